@@ -1,0 +1,390 @@
+"""The only wrapper around zenoh: sessions, typed publish/subscribe, liveliness, queries.
+
+Topology (embedded default): one session in *router* mode listens on
+``tcp/127.0.0.1:7447`` with multicast scouting off; every service is a *client* of it.
+(zenoh 1.10 does not relay between two peer-mode sessions through a router.)
+
+Backpressure is a visible choice per subscription:
+
+- :meth:`Bus.subscribe` -- a callback on zenoh's thread; keep it short.
+- :meth:`Bus.latest` / :meth:`Bus.latest_per_key` -- newest wins; overwritten messages are
+  counted as dropped (mocap, joint state, predictions).
+- :meth:`Bus.queue` -- FIFO, bounded; when full the new message is dropped and counted
+  (demonstrations, teacher input).
+
+Every received payload is decoded into its msgspec type; a decode or validation error is
+counted in :attr:`Bus.stats`, logged (rate-limited) with the key, and dropped. Exceptions
+raised in callbacks are caught, counted and logged: zenoh would swallow them silently.
+
+Errors: :class:`BusError` (no router reachable, query failed or timed out).
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass, field
+from typing import Any, Generic, Literal, TypeVar
+
+import msgspec
+import structlog
+import zenoh
+
+from common.keys import Keys
+from common.messages import decode, encode
+
+__all__ = [
+    "DEFAULT_ENDPOINT",
+    "Bus",
+    "BusConfig",
+    "BusError",
+    "BusStats",
+    "Latest",
+    "LatestPerKey",
+    "MessageQueue",
+    "open_session",
+    "zenoh_config",
+]
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+T = TypeVar("T")
+R = TypeVar("R")
+Mode = Literal["client", "peer", "router"]
+_log = structlog.get_logger(__name__)
+
+
+class BusError(RuntimeError):
+    """The bus could not do what was asked (no router, failed or timed-out query)."""
+
+
+class BusConfig(msgspec.Struct, frozen=True, kw_only=True):
+    """How a process joins the bus."""
+
+    mode: Mode = "client"
+    connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)  # routers to connect to (client/peer)
+    listen: tuple[str, ...] = ()  # endpoints to listen on (router/peer)
+    cell: str = "lab"
+    lease_ms: int = 2000  # how fast a hung peer's liveliness tokens vanish
+    connect_timeout_s: float = 10.0  # keep retrying the router this long at start
+
+
+def zenoh_config(config: BusConfig) -> zenoh.Config:
+    """A zenoh.Config for ``config``: multicast scouting off, short lease."""
+    z = zenoh.Config()
+    z.insert_json5("mode", msgspec.json.encode(config.mode).decode())
+    z.insert_json5("scouting/multicast/enabled", "false")
+    z.insert_json5("scouting/delay", "0")
+    z.insert_json5("transport/link/tx/lease", str(config.lease_ms))
+    if config.mode != "router" and config.connect:
+        z.insert_json5("connect/endpoints", msgspec.json.encode(list(config.connect)).decode())
+        # Fail fast so that open_session retries with our own timeout and logging.
+        z.insert_json5("connect/timeout_ms", "500")
+        z.insert_json5("connect/exit_on_failure", "true")
+    if config.listen or config.mode == "router":
+        listen = list(config.listen) or [DEFAULT_ENDPOINT]
+        z.insert_json5("listen/endpoints", msgspec.json.encode(listen).decode())
+    return z
+
+
+@contextmanager
+def open_session(config: BusConfig) -> Iterator[zenoh.Session]:
+    """Open a session, retrying until a router answers; always closed on exit."""
+    deadline = time.monotonic() + config.connect_timeout_s
+    delay_s = 0.05
+    while True:
+        try:
+            session = zenoh.open(zenoh_config(config))
+            break
+        except zenoh.ZError as exc:
+            if time.monotonic() >= deadline:
+                where = ", ".join(config.connect or config.listen)
+                raise BusError(f"cannot open a {config.mode} session on {where}: {exc}") from exc
+            _log.debug("bus.retry", error=str(exc), delay_s=delay_s)
+            time.sleep(delay_s)
+            delay_s = min(delay_s * 2, 1.0)
+    try:
+        yield session
+    finally:
+        session.close()  # type: ignore[no-untyped-call]  # zenoh's stub lacks annotations
+
+
+@dataclass
+class BusStats:
+    """Counters per key expression."""
+
+    received: collections.Counter[str] = field(default_factory=collections.Counter)
+    malformed: collections.Counter[str] = field(default_factory=collections.Counter)
+    callback_errors: collections.Counter[str] = field(default_factory=collections.Counter)
+    dropped: collections.Counter[str] = field(default_factory=collections.Counter)
+    published: collections.Counter[str] = field(default_factory=collections.Counter)
+
+    def total_malformed(self) -> int:
+        return sum(self.malformed.values())
+
+
+class Latest(Generic[T]):
+    """Newest-wins slot. ``wait`` returns a message newer than the last one it returned."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._value: T | None = None
+        self._key = ""
+        self._seq = 0
+        self._taken = 0
+        self.dropped = 0
+
+    def _put(self, value: T, key: str) -> None:
+        with self._cond:
+            if self._seq > self._taken:
+                self.dropped += 1
+            self._value, self._key = value, key
+            self._seq += 1
+            self._cond.notify_all()
+
+    def get(self) -> T | None:
+        """The newest message so far (None before the first)."""
+        with self._cond:
+            return self._value
+
+    def wait(self, timeout_s: float) -> T | None:
+        """Block until a message newer than the last returned one arrives, or time out."""
+        with self._cond:
+            if not self._cond.wait_for(lambda: self._seq > self._taken, timeout=timeout_s):
+                return None
+            self._taken = self._seq
+            return self._value
+
+    @property
+    def count(self) -> int:
+        with self._cond:
+            return self._seq
+
+
+class LatestPerKey(Generic[T]):
+    """Newest wins per key (e.g. one slot per subject on ``mocap/*/wrist``)."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._fresh: dict[str, T] = {}
+        self.dropped = 0
+
+    def _put(self, value: T, key: str) -> None:
+        with self._cond:
+            if key in self._fresh:
+                self.dropped += 1
+            self._fresh[key] = value
+            self._cond.notify_all()
+
+    def take(self, timeout_s: float) -> dict[str, T]:
+        """All keys updated since the last take (newest message each), waiting if none."""
+        with self._cond:
+            self._cond.wait_for(lambda: bool(self._fresh), timeout=timeout_s)
+            fresh, self._fresh = self._fresh, {}
+            return fresh
+
+
+class MessageQueue(Generic[T]):
+    """Bounded FIFO; a message arriving when full is dropped and counted."""
+
+    def __init__(self, maxsize: int) -> None:
+        if maxsize < 1:
+            raise ValueError("maxsize must be >= 1")
+        self._cond = threading.Condition()
+        self._items: collections.deque[tuple[T, str]] = collections.deque()
+        self._maxsize = maxsize
+        self.dropped = 0
+
+    def _put(self, value: T, key: str) -> None:
+        with self._cond:
+            if len(self._items) >= self._maxsize:
+                self.dropped += 1
+                return
+            self._items.append((value, key))
+            self._cond.notify()
+
+    def get(self, timeout_s: float) -> tuple[T, str] | None:
+        with self._cond:
+            if not self._cond.wait_for(lambda: bool(self._items), timeout=timeout_s):
+                return None
+            return self._items.popleft()
+
+    def __len__(self) -> int:
+        with self._cond:
+            return len(self._items)
+
+
+class Bus:
+    """A zenoh session seen through Kobo's message types and key builder."""
+
+    def __init__(self, session: zenoh.Session, *, service: str, keys: Keys | None = None) -> None:
+        self.session = session
+        self.service = service
+        self.keys = keys or Keys()
+        self.stats = BusStats()
+        self._log = _log.bind(service=service)
+        self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}
+        self._lock = threading.Lock()
+        self._declared: list[Any] = []  # keeps subscribers/queryables/tokens alive
+        self._last_warning: dict[str, float] = {}
+
+    # --- publishing -------------------------------------------------------------------------
+    def publish(self, key: str, message: msgspec.Struct, *, reliable: bool = False) -> None:
+        """Encode and put ``message`` on ``key``.
+
+        ``reliable=False`` (streams) drops under congestion instead of blocking the caller;
+        ``reliable=True`` (demonstrations, teacher input, commands) blocks instead.
+        """
+        publisher = self._publisher(key, reliable)
+        publisher.put(encode(message))
+        self.stats.published[key] += 1
+
+    def publish_raw(self, key: str, payload: bytes) -> None:
+        """Put raw bytes (for tools and tests that must send what a codec would refuse)."""
+        self._publisher(key, True).put(payload)
+
+    def _publisher(self, key: str, reliable: bool) -> zenoh.Publisher:
+        with self._lock:
+            publisher = self._publishers.get((key, reliable))
+            if publisher is None:
+                congestion = (
+                    zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
+                )
+                publisher = self.session.declare_publisher(
+                    key, congestion_control=congestion, express=not reliable
+                )
+                self._publishers[(key, reliable)] = publisher
+            return publisher
+
+    # --- subscribing ------------------------------------------------------------------------
+    def _warn(self, event: str, key: str, **fields: Any) -> None:
+        now = time.monotonic()
+        if now - self._last_warning.get(event + key, -1e9) >= 1.0:
+            self._last_warning[event + key] = now
+            self._log.warning(event, key=key, **fields)
+
+    def _handler(
+        self, message_type: Any, on_message: Callable[[Any, str], None]
+    ) -> Callable[[zenoh.Sample], None]:
+        def handle(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            try:
+                message = decode(sample.payload.to_bytes(), message_type)
+            except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as exc:
+                self.stats.malformed[key] += 1
+                self._warn("bus.malformed", key, error=str(exc), count=self.stats.malformed[key])
+                return
+            self.stats.received[key] += 1
+            try:
+                on_message(message, key)
+            except Exception as exc:
+                self.stats.callback_errors[key] += 1
+                self._log.exception("bus.callback_failed", key=key, error=str(exc))
+
+        return handle
+
+    def subscribe(
+        self, key: str, message_type: type[T], on_message: Callable[[T, str], None]
+    ) -> None:
+        """Call ``on_message(message, key)`` on zenoh's thread for each valid message."""
+        subscriber = self.session.declare_subscriber(key, self._handler(message_type, on_message))
+        self._declared.append(subscriber)
+
+    def latest(self, key: str, message_type: type[T]) -> Latest[T]:
+        slot: Latest[T] = Latest()
+        self.subscribe(key, message_type, slot._put)
+        return slot
+
+    def latest_per_key(self, key: str, message_type: type[T]) -> LatestPerKey[T]:
+        slots: LatestPerKey[T] = LatestPerKey()
+        self.subscribe(key, message_type, slots._put)
+        return slots
+
+    def queue(self, key: str, message_type: type[T], maxsize: int = 1000) -> MessageQueue[T]:
+        fifo: MessageQueue[T] = MessageQueue(maxsize)
+        self.subscribe(key, message_type, fifo._put)
+        return fifo
+
+    # --- queries ----------------------------------------------------------------------------
+    def serve(
+        self, key: str, request_type: type[T], handler: Callable[[T], msgspec.Struct]
+    ) -> None:
+        """Answer queries on ``key``; bad requests get an error reply, never a crash."""
+
+        def handle(query: zenoh.Query) -> None:
+            payload = query.payload
+            try:
+                request = decode(payload.to_bytes() if payload is not None else b"", request_type)
+                reply = handler(request)
+            except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as exc:
+                self.stats.malformed[key] += 1
+                self._warn("bus.bad_query", key, error=str(exc))
+                query.reply_err(f"bad request: {exc}".encode())
+                return
+            except Exception as exc:
+                self.stats.callback_errors[key] += 1
+                self._log.exception("bus.query_failed", key=key)
+                query.reply_err(f"failed: {exc}".encode())
+                return
+            query.reply(key, encode(reply))
+
+        self._declared.append(self.session.declare_queryable(key, handle))
+
+    def query(
+        self, key: str, request: msgspec.Struct, response_type: type[R], *, timeout_s: float = 2.0
+    ) -> R:
+        """Ask the queryable on ``key`` and decode the first answer."""
+        replies = self.session.get(key, payload=encode(request), timeout=timeout_s)
+        for reply in replies:
+            if reply.ok is not None:
+                try:
+                    return decode(reply.ok.payload.to_bytes(), response_type)
+                except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+                    raise BusError(f"{key}: malformed reply: {exc}") from exc
+            if reply.err is not None:
+                raise BusError(f"{key}: {reply.err.payload.to_string()}")
+        raise BusError(f"{key}: no answer within {timeout_s} s")
+
+    # --- liveliness -------------------------------------------------------------------------
+    def declare_alive(self) -> zenoh.LivelinessToken:
+        """Declare ``kobo/<cell>/@alive/<service>`` for as long as the session lives."""
+        token = self.session.liveliness().declare_token(self.keys.alive(self.service))
+        self._declared.append(token)
+        return token
+
+    def watch_alive(self, on_change: Callable[[str, bool], None]) -> None:
+        """``on_change(service, alive)`` for every token of the cell, current ones first."""
+
+        def handle(sample: zenoh.Sample) -> None:
+            try:
+                name = str(sample.key_expr).rsplit("/", 1)[-1]
+                on_change(name, sample.kind == zenoh.SampleKind.PUT)
+            except Exception:
+                self._log.exception("bus.alive_callback_failed")
+
+        subscriber = self.session.liveliness().declare_subscriber(
+            self.keys.alive_any, handle, history=True
+        )
+        self._declared.append(subscriber)
+
+    def alive_services(self, timeout_s: float = 1.0) -> list[str]:
+        """Names of the services whose tokens are alive now."""
+        names = []
+        for reply in self.session.liveliness().get(self.keys.alive_any, timeout=timeout_s):
+            if reply.ok is not None:
+                names.append(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+        return sorted(set(names))
+
+    def close(self) -> None:
+        """Undeclare everything this bus declared (the session is closed by its owner)."""
+        for entity in reversed(self._declared):
+            with suppress(zenoh.ZError):  # the session may already be closed
+                entity.undeclare()
+        self._declared.clear()
+        with self._lock:
+            for publisher in self._publishers.values():
+                with suppress(zenoh.ZError):
+                    publisher.undeclare()  # type: ignore[no-untyped-call]
+            self._publishers.clear()

@@ -1,0 +1,420 @@
+"""Every payload that crosses the bus, as frozen, tagged, versioned msgspec Structs.
+
+Wire format: MessagePack. Each Struct carries a tag ``<name>@<version>`` in the field
+``type``, so a decoder for one type rejects every other type, and a decoder for a union
+(e.g. :data:`SimCommand`) dispatches on it. Schema evolution: a new field always gets a
+default; an incompatible change bumps the version in the tag.
+
+Arrays travel as :class:`NDArray` (raw bytes + dtype + shape): msgspec does not take numpy
+arrays, and bytes are ~15x faster to encode than lists. Shapes are documented per field with
+``T`` samples, ``K`` components/goals, ``M`` particles, ``S`` prediction steps.
+
+Times: ``*_s`` are seconds. ``stamp_s`` is the producer's clock (mocap or wall time,
+``time.time()``); ``sim_time_s`` is the simulator's clock. Positions are metres in the robot
+base frame, joint angles radians, quaternions ``(w, x, y, z)``.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal, TypeVar
+
+import msgspec
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "AdaptedTrajectory",
+    "Demonstration",
+    "EpisodeResult",
+    "ExecutedCommand",
+    "FeedbackWindow",
+    "GoalBelief",
+    "GoalModel",
+    "HumanPrediction",
+    "InputError",
+    "JointState",
+    "JointTarget",
+    "JointTrajectory",
+    "LibraryRequest",
+    "LibrarySummary",
+    "Message",
+    "NDArray",
+    "RLDecision",
+    "RLProposal",
+    "RobotTrajectory",
+    "SimCommand",
+    "SimReset",
+    "SimStatus",
+    "SimStatusRequest",
+    "SimStop",
+    "SkillActivation",
+    "TaskEvent",
+    "TaskTarget",
+    "TaskTrajectory",
+    "TeacherInput",
+    "WristPose",
+    "decode",
+    "encode",
+]
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
+
+
+class NDArray(msgspec.Struct, frozen=True, kw_only=True, array_like=True):
+    """A numpy array as raw bytes (C order), its dtype string and its shape."""
+
+    data: bytes
+    dtype: str
+    shape: tuple[int, ...]
+
+    @classmethod
+    def of(cls, array: npt.ArrayLike, dtype: npt.DTypeLike = np.float64) -> NDArray:
+        a = np.ascontiguousarray(array, dtype=dtype)
+        return cls(data=a.tobytes(), dtype=a.dtype.str, shape=tuple(a.shape))
+
+    def to_numpy(self) -> npt.NDArray[Any]:
+        """A read-only view of the payload; raises ValueError when bytes and shape disagree."""
+        a = np.frombuffer(self.data, dtype=np.dtype(self.dtype))
+        expected = int(np.prod(self.shape)) if self.shape else 1
+        if a.size != expected:
+            raise ValueError(f"NDArray has {a.size} elements but shape {self.shape}")
+        return a.reshape(self.shape)
+
+
+class _Msg(msgspec.Struct, frozen=True, kw_only=True, tag_field="type"):
+    """Base of every tagged message."""
+
+
+# --- mocap ---------------------------------------------------------------------------------
+class WristPose(_Msg, frozen=True, kw_only=True, tag="wrist_pose@1"):
+    """One motion-capture sample of a person's wrist."""
+
+    subject: str
+    stamp_s: float  # sample time on the mocap clock
+    position_m: Vec3
+    orientation_wxyz: Quat | None = None
+    seq: int = 0  # per-subject sample counter (gaps reveal drops)
+
+
+# --- sim -----------------------------------------------------------------------------------
+class JointState(_Msg, frozen=True, kw_only=True, tag="joint_state@1"):
+    """State of the simulated Panda."""
+
+    sim_time_s: float
+    stamp_s: float  # wall clock when published
+    position_rad: tuple[float, ...]  # (7,)
+    velocity_rad_s: tuple[float, ...]  # (7,)
+    acceleration_rad_s2: tuple[float, ...] = ()  # (7,) commanded by ruckig
+    ee_position_m: Vec3 = (0.0, 0.0, 0.0)
+    ee_orientation_wxyz: Quat = (1.0, 0.0, 0.0, 0.0)
+    mode: str = "idle"  # idle | joint | task | braking
+    command_id: int = 0  # id of the command being executed (0: none)
+
+
+class JointTarget(_Msg, frozen=True, kw_only=True, tag="joint_target@1"):
+    """Move to one joint configuration (jerk-limited by ruckig)."""
+
+    position_rad: tuple[float, ...]  # (7,)
+    command_id: int = 0
+
+
+class JointTrajectory(_Msg, frozen=True, kw_only=True, tag="joint_trajectory@1"):
+    """Follow timed joint samples; times are relative to reception by the sim."""
+
+    times_s: NDArray  # (T,) increasing, from 0
+    positions_rad: NDArray  # (T, 7)
+    stale_after_s: NonNegative = 0.0  # brake if no newer command arrives in time; 0: never
+    command_id: int = 0
+
+
+class TaskTarget(_Msg, frozen=True, kw_only=True, tag="task_target@1"):
+    """Move the end effector to a position (and optional orientation) through IK."""
+
+    position_m: Vec3
+    orientation_wxyz: Quat | None = None
+    command_id: int = 0
+
+
+class TaskTrajectory(_Msg, frozen=True, kw_only=True, tag="task_trajectory@1"):
+    """Follow timed end-effector positions through damped-least-squares IK."""
+
+    times_s: NDArray  # (T,) increasing, from 0
+    positions_m: NDArray  # (T, 3)
+    orientations_wxyz: NDArray | None = None  # (T, 4)
+    stale_after_s: NonNegative = 0.0
+    command_id: int = 0
+
+
+class SimStop(_Msg, frozen=True, kw_only=True, tag="sim_stop@1"):
+    """Brake to rest within the jerk limits and hold."""
+
+    command_id: int = 0
+
+
+SimCommand = JointTarget | JointTrajectory | TaskTarget | TaskTrajectory | SimStop
+
+
+class ExecutedCommand(_Msg, frozen=True, kw_only=True, tag="executed_command@1"):
+    """What the sim actually executes after validation and clipping (lerobot's send_action)."""
+
+    command_id: int
+    kind: str
+    clipped: bool
+    detail: str = ""
+    sim_time_s: float = 0.0
+
+
+class SimStatusRequest(_Msg, frozen=True, kw_only=True, tag="sim_status_request@1"):
+    pass
+
+
+class SimReset(_Msg, frozen=True, kw_only=True, tag="sim_reset@1"):
+    """Reset the sim to a configuration (default: the home pose)."""
+
+    position_rad: tuple[float, ...] | None = None
+
+
+class SimStatus(_Msg, frozen=True, kw_only=True, tag="sim_status@1"):
+    sim_time_s: float
+    real_time_factor: float
+    mode: str
+    commands_accepted: int
+    commands_rejected: int
+    targets_clipped: int
+    watchdog_brakes: int
+    position_rad: tuple[float, ...] = ()
+
+
+class TaskEvent(_Msg, frozen=True, kw_only=True, tag="task_event@1"):
+    """Something that happened in the task (a piece delivered, an object grasped, ...)."""
+
+    name: str
+    stamp_s: float
+    source: str = ""
+    detail: dict[str, str] = msgspec.field(default_factory=dict)
+
+
+# --- perception ----------------------------------------------------------------------------
+class GoalModel(_Msg, frozen=True, kw_only=True, tag="goal_model@1"):
+    """Incremental GMM over zero-velocity points (thesis eq. 3.9-3.11)."""
+
+    subject: str
+    stamp_s: float
+    means_m: NDArray  # (K, 3)
+    covariances_m2: NDArray  # (K, 3, 3)
+    supports: NDArray  # (K,) number of zero-velocity points absorbed
+    goal_ids: tuple[int, ...] = ()  # (K,) stable ids across updates
+
+
+class GoalBelief(_Msg, frozen=True, kw_only=True, tag="goal_belief@1"):
+    """Posterior over the goal the person is reaching for (eq. 3.12-3.13)."""
+
+    subject: str
+    stamp_s: float
+    probabilities: NDArray  # (K,) sums to 1
+    goal_ids: tuple[int, ...] = ()
+    most_likely: int = -1  # goal id, -1 when no goal is known
+    velocity_m_s: Vec3 = (0.0, 0.0, 0.0)
+    at_goal: int = -1  # goal id the wrist rests at, -1 when moving
+
+
+class HumanPrediction(_Msg, frozen=True, kw_only=True, tag="human_prediction@1"):
+    """M particles of the wrist rolled S steps ahead (eq. 3.14-3.15)."""
+
+    subject: str
+    stamp_s: float
+    times_s: NDArray  # (S,) absolute stamps of the predicted steps
+    particles_m: NDArray  # (M, S, 3)
+
+
+# --- skills --------------------------------------------------------------------------------
+class Demonstration(_Msg, frozen=True, kw_only=True, tag="demonstration@1"):
+    """One coupled demonstration: an observed agent (human) and a controlled one (robot)."""
+
+    demo_id: str
+    times_s: NDArray  # (T,)
+    human: NDArray  # (T, Dh)
+    human_columns: tuple[str, ...]  # (Dh,) e.g. ("x", "y", "z")
+    robot: NDArray | None = None  # (T, Dr)
+    robot_columns: tuple[str, ...] = ()  # (Dr,) e.g. ("q1", ..., "q7")
+    subject: str = ""
+
+
+class SkillActivation(_Msg, frozen=True, kw_only=True, tag="skill_activation@1"):
+    """Which skill an unfolding motion belongs to (eq. 2.13), or that none explains it."""
+
+    subject: str
+    stamp_s: float
+    state: Literal["observing", "skill", "unknown", "done"]
+    skill_id: int = -1
+    responsibilities: NDArray | None = None  # (K,)
+    phase: float = 0.0  # estimated phase of the last observed sample, in [0, 1]
+    observed_samples: int = 0
+
+
+class RobotTrajectory(_Msg, frozen=True, kw_only=True, tag="robot_trajectory@1"):
+    """A planned robot motion: joint space (Dr = 7) or task space (Dr = 3)."""
+
+    source: str  # e.g. "skills", "learner"
+    space: Literal["joint", "task"]
+    times_s: NDArray  # (T,) relative to stamp_s
+    positions: NDArray  # (T, Dr)
+    stamp_s: float = 0.0
+    skill_id: int = -1
+    subject: str = ""
+    plan_id: int = 0
+
+
+class LibraryRequest(_Msg, frozen=True, kw_only=True, tag="library_request@1"):
+    pass
+
+
+class LibrarySummary(_Msg, frozen=True, kw_only=True, tag="library_summary@1"):
+    components: int
+    demonstrations: int
+    supports: tuple[float, ...] = ()  # (K,) s_k
+    ages: tuple[int, ...] = ()  # (K,) v_k
+    path: str = ""
+
+
+# --- adaptation ----------------------------------------------------------------------------
+class AdaptedTrajectory(_Msg, frozen=True, kw_only=True, tag="adapted_trajectory@1"):
+    """The adapted task-space plan sent on to the sim, with how it was obtained."""
+
+    stamp_s: float
+    mode: Literal["none", "spatial", "temporal", "combined"]
+    times_s: NDArray  # (T,) relative to stamp_s
+    positions_m: NDArray  # (T, 3)
+    phase: float = 0.0  # current phase z
+    phase_velocity: float = 1.0  # dz/dt relative to nominal (eq. 3.4)
+    min_predicted_distance_m: float = float("inf")
+    solve_time_ms: float = 0.0
+    feasible: bool = True
+    fallback: str = ""  # "", "temporal", "stop"
+    plan_id: int = 0
+
+
+# --- learner -------------------------------------------------------------------------------
+class RLProposal(_Msg, frozen=True, kw_only=True, tag="rl_proposal@1"):
+    """The robot's proposed next action before execution (thesis Alg. 2)."""
+
+    episode: int
+    step: int
+    state: int
+    state_description: dict[str, str]
+    available_actions: tuple[int, ...]
+    action_names: tuple[str, ...]
+    proposed_action: int
+    q_values: tuple[float, ...]
+    advice_values: tuple[float, ...]
+    confidence: float  # self-confidence beta
+    reason: str
+    deadline_s: float  # wall-clock time the advice window closes
+    stamp_s: float = 0.0
+
+
+class TeacherInput(_Msg, frozen=True, kw_only=True, tag="teacher_input@1"):
+    """What a person (or an oracle) tells the learner."""
+
+    kind: Literal["suggest", "reject", "dont_know", "feedback", "accept", "refuse"]
+    episode: int
+    step: int
+    action: int = -1  # for suggest
+    feedback: int = 0  # +1, 0, -1 for feedback
+    teacher: str = ""
+
+
+class InputError(_Msg, frozen=True, kw_only=True, tag="input_error@1"):
+    """Why a teacher input was not taken (Q and A unchanged)."""
+
+    message: str
+    stamp_s: float
+    episode: int = -1
+    step: int = -1
+
+
+class RLDecision(_Msg, frozen=True, kw_only=True, tag="rl_decision@1"):
+    """The action actually executed and who chose it (eq. 4.1)."""
+
+    episode: int
+    step: int
+    state: int
+    action: int
+    action_name: str
+    source: Literal["robot", "human", "robot_questioned", "random"]
+    reason: str
+    reward: float = 0.0
+    next_state: int = -1
+    stamp_s: float = 0.0
+    robot_message: str = ""  # e.g. "I am not sure ... I think it is better to do ..."
+
+
+class FeedbackWindow(_Msg, frozen=True, kw_only=True, tag="feedback_window@1"):
+    episode: int
+    step: int
+    action: int
+    open: bool
+    deadline_s: float = 0.0
+
+
+class EpisodeResult(_Msg, frozen=True, kw_only=True, tag="episode_result@1"):
+    episode: int
+    total_reward: float
+    steps: int
+    outcome: Literal["success", "failure", "max_steps"]
+    confidence: float = 0.0
+    stamp_s: float = 0.0
+
+
+Message = (
+    WristPose
+    | JointState
+    | JointTarget
+    | JointTrajectory
+    | TaskTarget
+    | TaskTrajectory
+    | SimStop
+    | ExecutedCommand
+    | SimStatusRequest
+    | SimReset
+    | SimStatus
+    | TaskEvent
+    | GoalModel
+    | GoalBelief
+    | HumanPrediction
+    | Demonstration
+    | SkillActivation
+    | RobotTrajectory
+    | LibraryRequest
+    | LibrarySummary
+    | AdaptedTrajectory
+    | RLProposal
+    | TeacherInput
+    | InputError
+    | RLDecision
+    | FeedbackWindow
+    | EpisodeResult
+)
+
+T = TypeVar("T")
+
+_encoder = msgspec.msgpack.Encoder()
+_decoders: dict[Any, msgspec.msgpack.Decoder[Any]] = {}
+
+
+def encode(message: msgspec.Struct) -> bytes:
+    """MessagePack bytes of a message."""
+    return _encoder.encode(message)
+
+
+def decode(data: bytes | memoryview, message_type: type[T]) -> T:
+    """Decode and validate; raises msgspec.ValidationError / DecodeError on bad input.
+
+    ``message_type`` may be a single Struct or a union of tagged Structs.
+    """
+    decoder = _decoders.get(message_type)
+    if decoder is None:
+        decoder = _decoders[message_type] = msgspec.msgpack.Decoder(message_type)
+    return decoder.decode(data)  # type: ignore[no-any-return]

@@ -1,0 +1,145 @@
+"""Helpers for integration tests against a real in-process zenoh router.
+
+Enable the fixtures with ``pytest_plugins = ["common.testing"]`` in a conftest::
+
+    def test_sim_publishes(router: str) -> None:
+        with running(SimService(SimConfig()), router), client_bus(router) as bus:
+            state = bus.latest(bus.keys.sim_joint_state, JointState).wait(5.0)
+            assert state is not None
+
+``router`` is an endpoint such as ``tcp/127.0.0.1:40123`` on an ephemeral port. No test
+sleeps to synchronise: wait on liveliness (:func:`wait_alive`) or on a received message.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import TypeVar
+
+import pytest
+
+from common.bus import Bus, BusConfig, open_session
+from common.keys import Keys
+from common.service import Service
+
+__all__ = [
+    "client_bus",
+    "free_endpoint",
+    "router",
+    "running",
+    "wait_alive",
+    "wait_for_subscriber",
+    "wait_until",
+]
+
+S = TypeVar("S", bound=Service)
+
+
+def free_endpoint() -> str:
+    """A TCP endpoint on 127.0.0.1 with a port the OS just reported free."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    return f"tcp/127.0.0.1:{port}"
+
+
+@contextmanager
+def in_process_router(endpoint: str | None = None) -> Iterator[str]:
+    """A router-mode session listening on ``endpoint`` (ephemeral by default)."""
+    endpoint = endpoint or free_endpoint()
+    with open_session(BusConfig(mode="router", listen=(endpoint,), connect=())):
+        yield endpoint
+
+
+@pytest.fixture
+def router() -> Iterator[str]:
+    """Endpoint of a fresh in-process router, closed after the test."""
+    with in_process_router() as endpoint:
+        yield endpoint
+
+
+def bus_config(endpoint: str, cell: str = "lab") -> BusConfig:
+    return BusConfig(mode="client", connect=(endpoint,), cell=cell, connect_timeout_s=5.0)
+
+
+@contextmanager
+def client_bus(endpoint: str, service: str = "test", cell: str = "lab") -> Iterator[Bus]:
+    """A Bus on a client session of the router at ``endpoint``."""
+    with open_session(bus_config(endpoint, cell)) as session:
+        bus = Bus(session, service=service, keys=Keys(cell))
+        try:
+            yield bus
+        finally:
+            bus.close()
+
+
+@contextmanager
+def running(service: S, endpoint: str, cell: str = "lab", alive: bool = True) -> Iterator[S]:
+    """Run ``service`` on a thread against the router at ``endpoint`` until exit.
+
+    Returns once ``start`` has finished and the liveliness token is declared; re-raises an
+    exception from ``run`` at exit.
+    """
+    stop = threading.Event()
+    failure: list[BaseException] = []
+    with open_session(bus_config(endpoint, cell)) as session:
+        bus = Bus(session, service=service.name, keys=Keys(cell))
+        service.start(bus)
+        if alive:
+            bus.declare_alive()
+
+        def body() -> None:
+            try:
+                service.run(stop)
+            except BaseException as exc:
+                failure.append(exc)
+
+        thread = threading.Thread(target=body, name=f"{service.name}-run", daemon=True)
+        thread.start()
+        try:
+            yield service
+        finally:
+            stop.set()
+            thread.join(timeout=10.0)
+            service.close()
+            bus.close()
+    if thread.is_alive():
+        raise RuntimeError(f"{service.name}.run did not return within 10 s of stop")
+    if failure:
+        raise failure[0]
+
+
+def wait_alive(bus: Bus, service: str, timeout_s: float = 5.0) -> bool:
+    """True once ``service``'s liveliness token is seen."""
+    seen = threading.Event()
+    bus.watch_alive(lambda name, up: seen.set() if (name == service and up) else None)
+    return seen.wait(timeout_s)
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float = 5.0, poll_s: float = 0.01) -> bool:
+    """Poll ``predicate`` until true or timeout (for state not observable as an event)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return predicate()
+
+
+def wait_for_subscriber(bus: Bus, key: str, timeout_s: float = 5.0) -> bool:
+    """True once some subscriber matches ``key`` (zenoh matching status), so a message
+    published next is not lost to a route that is still being set up."""
+    publisher = bus.session.declare_publisher(key)
+    try:
+        return wait_until(lambda: _matching(publisher.matching_status), timeout_s=timeout_s)
+    finally:
+        publisher.undeclare()  # type: ignore[no-untyped-call]
+
+
+def _matching(status: object) -> bool:
+    # zenoh's stub says bool; at run time it is a MatchingStatus with a .matching flag.
+    return bool(getattr(status, "matching", status))

@@ -1,0 +1,119 @@
+"""The bus over a real in-process router: typed delivery, bad payloads, liveliness, queries."""
+
+from __future__ import annotations
+
+import threading
+
+import msgspec
+import numpy as np
+import pytest
+
+from common.bus import Bus, BusError
+from common.messages import (
+    JointTarget,
+    JointTrajectory,
+    LibraryRequest,
+    LibrarySummary,
+    NDArray,
+    WristPose,
+    decode,
+    encode,
+)
+from common.service import ServiceBase
+from common.testing import client_bus, running, wait_alive, wait_for_subscriber, wait_until
+
+
+def pose(seq: int) -> WristPose:
+    return WristPose(subject="alice", stamp_s=seq * 0.01, position_m=(0.1, 0.2, 0.3), seq=seq)
+
+
+def test_typed_messages_arrive_in_order(router: str) -> None:
+    with client_bus(router, "rx") as rx, client_bus(router, "tx") as tx:
+        queue = rx.queue(rx.keys.wrist("alice"), WristPose)
+        wait_for_route(tx, rx.keys.wrist("alice"))
+        for seq in range(50):
+            tx.publish(tx.keys.wrist("alice"), pose(seq), reliable=True)
+        got = [queue.get(5.0) for _ in range(50)]
+        assert [item[0].seq for item in got if item is not None] == list(range(50))
+
+
+def test_garbage_and_wrong_types_are_counted_and_dropped(router: str) -> None:
+    with client_bus(router, "rx") as rx, client_bus(router, "tx") as tx:
+        key = rx.keys.sim_command
+        queue = rx.queue(key, JointTarget)
+        wait_for_route(tx, key)
+        tx.publish_raw(key, b"\x00\xffnot msgpack")
+        tx.publish(key, pose(1), reliable=True)  # valid msgpack, wrong tag
+        tx.publish(key, JointTarget(position_rad=(0.0,) * 7), reliable=True)
+        item = queue.get(5.0)
+        assert item is not None and isinstance(item[0], JointTarget)
+        assert wait_until(lambda: rx.stats.malformed[key] == 2)
+        assert rx.stats.received[key] == 1
+
+
+def test_a_raising_callback_does_not_stop_delivery(router: str) -> None:
+    seen: list[int] = []
+    done = threading.Event()
+
+    def flaky(message: WristPose, _key: str) -> None:
+        if message.seq == 0:
+            raise RuntimeError("boom")
+        seen.append(message.seq)
+        done.set()
+
+    with client_bus(router, "rx") as rx, client_bus(router, "tx") as tx:
+        rx.subscribe(rx.keys.wrist("alice"), WristPose, flaky)
+        wait_for_route(tx, rx.keys.wrist("alice"))
+        tx.publish(tx.keys.wrist("alice"), pose(0), reliable=True)
+        tx.publish(tx.keys.wrist("alice"), pose(1), reliable=True)
+        assert done.wait(5.0)
+        assert seen == [1]
+        assert rx.stats.callback_errors[rx.keys.wrist("alice")] == 1
+
+
+class Library(ServiceBase):
+    name = "library"
+
+    def start(self, bus: Bus) -> None:
+        bus.serve(bus.keys.skills_library, LibraryRequest, self.summary)
+
+    def summary(self, _request: LibraryRequest) -> LibrarySummary:
+        return LibrarySummary(components=3, demonstrations=12)
+
+
+def test_liveliness_and_queries(router: str) -> None:
+    with client_bus(router, "observer") as observer:
+        with running(Library(), router):
+            assert wait_alive(observer, "library")
+            assert "library" in observer.alive_services()
+            reply = observer.query(observer.keys.skills_library, LibraryRequest(), LibrarySummary)
+            assert reply.components == 3
+            with pytest.raises(BusError, match="bad request"):
+                observer.query(observer.keys.skills_library, pose(0), LibrarySummary)
+        assert wait_until(lambda: "library" not in observer.alive_services())
+
+
+def test_latest_keeps_only_the_newest(router: str) -> None:
+    with client_bus(router, "rx") as rx, client_bus(router, "tx") as tx:
+        slot = rx.latest(rx.keys.wrist("alice"), WristPose)
+        wait_for_route(tx, rx.keys.wrist("alice"))
+        for seq in range(20):
+            tx.publish(tx.keys.wrist("alice"), pose(seq), reliable=True)
+        assert wait_until(lambda: slot.count == 20)
+        newest = slot.wait(1.0)
+        assert newest is not None and newest.seq == 19
+        assert slot.dropped == 19
+        assert slot.wait(0.05) is None
+
+
+def wait_for_route(bus: Bus, key: str) -> None:
+    assert wait_for_subscriber(bus, key)
+
+
+def test_messages_round_trip_with_arrays() -> None:
+    q = np.arange(21.0).reshape(3, 7)
+    msg = JointTrajectory(times_s=NDArray.of([0.0, 0.1, 0.2]), positions_rad=NDArray.of(q))
+    back = decode(encode(msg), JointTrajectory)
+    np.testing.assert_array_equal(back.positions_rad.to_numpy(), q)
+    with pytest.raises(msgspec.ValidationError):
+        decode(encode(msg), WristPose)
