@@ -1,0 +1,228 @@
+"""``kobo demo``: the main job on the embedded default.
+
+The demo process opens the router in-process, starts every available service of
+:mod:`services.graph` as a child process (own process group, log file each), waits for
+their liveliness tokens, prepares what the services learn from (generated salad
+demonstrations), injects a scenario for ``--duration`` seconds, then stops everything in
+reverse order and checks the recording. It prints a short summary and exits 0 only when
+every service stayed up and the recording holds the wrist stream and the joint state.
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import signal
+import subprocess
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+import click
+import structlog
+import zenoh
+
+from common.bus import DEFAULT_ENDPOINT, Bus, BusConfig, BusError, open_session
+from common.keys import Keys
+from common.logs import configure_logging
+from services.cli.supervise import injector_node, node_command
+from services.graph import Node, nodes
+
+__all__ = ["demo"]
+
+_log = structlog.get_logger(__name__)
+
+
+@dataclass
+class Child:
+    node: Node
+    process: subprocess.Popen[bytes]
+    log_file: IO[bytes]
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        """SIGTERM the whole process group, SIGKILL after ``timeout_s``."""
+        if self.process.poll() is None:
+            os.killpg(self.process.pid, signal.SIGTERM)
+            try:
+                self.process.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.process.pid, signal.SIGKILL)
+                self.process.wait()
+        self.log_file.close()
+        return self.process.returncode
+
+
+@dataclass
+class Traffic:
+    """Messages seen per key on the bus (counted from the raw samples, no decoding)."""
+
+    counts: collections.Counter[str] = field(default_factory=collections.Counter)
+    first_s: dict[str, float] = field(default_factory=dict)
+    last_s: dict[str, float] = field(default_factory=dict)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        now = time.monotonic()
+        with self.lock:
+            self.counts[key] += 1
+            self.first_s.setdefault(key, now)
+            self.last_s[key] = now
+
+    def rate_hz(self, key: str) -> float:
+        with self.lock:
+            span = self.last_s.get(key, 0.0) - self.first_s.get(key, 0.0)
+            return (self.counts[key] - 1) / span if span > 0 else 0.0
+
+
+def start_child(node: Node, command: list[str], log_dir: Path) -> Child:
+    log_file = (log_dir / f"{node.name}.log").open("wb")
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    process = subprocess.Popen(
+        command, stdout=log_file, stderr=subprocess.STDOUT, start_new_session=True, env=env
+    )
+    return Child(node, process, log_file)
+
+
+def wait_alive(bus: Bus, names: set[str], children: list[Child], timeout_s: float) -> set[str]:
+    """Wait until all ``names`` hold a token; fail early when a child exits."""
+    seen: set[str] = set()
+    lock = threading.Lock()
+
+    def on_change(name: str, alive: bool) -> None:
+        with lock:
+            (seen.add if alive else seen.discard)(name)
+
+    bus.watch_alive(on_change)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with lock:
+            if names <= seen:
+                break
+        dead = [c.node.name for c in children if c.process.poll() is not None]
+        if dead:
+            raise click.ClickException(f"service(s) exited during start: {', '.join(dead)}")
+        time.sleep(0.05)
+    with lock:
+        return set(seen)
+
+
+@click.command()
+@click.option("--duration", default=20.0, show_default=True, help="Seconds of injected scenario.")
+@click.option(
+    "--record",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Recording to write [default: runs/demo-<time>/kobo.rrd].",
+)
+@click.option("--listen", default=DEFAULT_ENDPOINT, show_default=True, help="Router endpoint.")
+@click.option("--cell", default="lab", show_default=True)
+@click.option("--scenario", type=click.Choice(["salad", "pickplace"]), default="salad")
+@click.option("--seed", default=1, show_default=True)
+@click.option("--only", multiple=True, help="Run only these services (sim and bridge always).")
+def demo(
+    duration: float,
+    record: Path | None,
+    listen: str,
+    cell: str,
+    scenario: str,
+    seed: int,
+    only: tuple[str, ...],
+) -> None:
+    """Router + sim + bridge + services + an injected scenario, then a summary."""
+    configure_logging("console", "info", service="demo")
+    if duration <= 0:
+        raise click.UsageError("--duration must be positive")
+    run_dir = record.parent if record else Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
+    record = record or run_dir / "kobo.rrd"
+    log_dir = run_dir / "logs"
+    log_dir.mkdir(parents=True, exist_ok=True)
+    record.unlink(missing_ok=True)
+    keys = Keys(cell)
+    selected = tuple({*only, "sim", "bridge"}) if only else ()
+    try:
+        graph = nodes(selected, include_router=False)
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from exc
+    started = time.monotonic()
+    children: list[Child] = []
+    codes: dict[str, int] = {}
+    traffic = Traffic()
+    try:
+        with open_session(BusConfig(mode="router", listen=(listen,), connect=())) as router:
+            subscriber = router.declare_subscriber(keys.everything, traffic.on_sample)
+            with open_session(BusConfig(connect=(listen,), cell=cell)) as session:
+                bus = Bus(session, service="demo", keys=keys)
+                for node in graph:
+                    extra = demo_flags(node, record)
+                    children.append(
+                        start_child(node, node_command(node, listen, cell, extra), log_dir)
+                    )
+                names = {n.name for n in graph}
+                seen = wait_alive(bus, names, children, timeout_s=40.0)
+                if not names <= seen:
+                    raise click.ClickException(
+                        f"not up after 40 s: {', '.join(sorted(names - seen))} (logs: {log_dir})"
+                    )
+                _log.info(
+                    "demo.services_up",
+                    services=sorted(seen),
+                    after_s=round(time.monotonic() - started, 1),
+                )
+                injector = injector_node(scenario, "alice", seed)
+                children.append(
+                    start_child(injector, node_command(injector, listen, cell), log_dir)
+                )
+                deadline = time.monotonic() + duration
+                while time.monotonic() < deadline:
+                    dead = [c.node.name for c in children if c.process.poll() is not None]
+                    if dead:
+                        raise click.ClickException(
+                            f"service(s) died: {', '.join(dead)} (logs: {log_dir})"
+                        )
+                    time.sleep(0.1)
+                codes = {c.node.name: c.stop() for c in reversed(children)}
+                children.clear()
+                bus.close()
+            subscriber.undeclare()  # type: ignore[no-untyped-call]
+    except BusError as exc:
+        raise click.ClickException(f"cannot open the router on {listen}: {exc}") from exc
+    finally:
+        for child in reversed(children):
+            child.stop()
+    summarise(traffic, keys, codes, record, time.monotonic() - started)
+
+
+def demo_flags(node: Node, record: Path) -> list[str]:
+    """Per-node flags of the demo (the bridge records)."""
+    if node.name == "bridge":
+        return ["--record", str(record), "--no-serve"]
+    return []
+
+
+def summarise(
+    traffic: Traffic, keys: Keys, codes: dict[str, int], record: Path, elapsed_s: float
+) -> None:
+    from services.bridge.recording import entity_paths
+
+    failed = {name: code for name, code in codes.items() if code not in (0, -signal.SIGTERM)}
+    click.echo(f"\nKobo demo: {elapsed_s:.1f} s, services stopped cleanly: {not failed}")
+    with traffic.lock:
+        keys_seen = sorted(traffic.counts)
+    for key in keys_seen:
+        click.echo(f"  {key:<48} {traffic.counts[key]:>7} msgs  {traffic.rate_hz(key):7.1f} Hz")
+    paths = entity_paths(record) if record.exists() else set()
+    wrist = any(p.startswith("/mocap/") or p.startswith("mocap/") for p in paths)
+    joints = any("joint_state" in p for p in paths)
+    click.echo(
+        f"  recording {record}: {len(paths)} entities (wrist: {wrist}, joint state: {joints})"
+    )
+    problems = []
+    if failed:
+        problems.append(f"exit codes {failed}")
+    if not (wrist and joints):
+        problems.append("recording lacks the wrist stream or the joint state")
+    if problems:
+        raise click.ClickException("; ".join(problems))

@@ -1,0 +1,116 @@
+"""ProMP core: basis, ridge regression, conditioning, phase estimation, re-sampling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common.gaussian import Gaussian, condition_on_dims
+from common.promp import (
+    InteractionProMP,
+    ProMP,
+    RBFBasis,
+    arclength_progress,
+    estimate_phase_end,
+    observation_matrix,
+    phase_from_times,
+    resample_equidistant,
+    ridge_weights,
+    stack_observation,
+)
+
+
+def test_basis_is_normalised_and_takes_phase() -> None:
+    basis = RBFBasis(8)
+    phi = basis(np.linspace(0, 0.4, 20))
+    assert phi.shape == (20, 8)
+    np.testing.assert_allclose(phi.sum(axis=1), 1.0)
+    # A partial observation is not stretched: phase 0.4 puts mass on early bases only.
+    assert phi[-1, 6:].sum() < 0.01
+
+
+def test_ridge_recovers_weights_and_keeps_inputs() -> None:
+    basis = RBFBasis(6)
+    z = np.linspace(0, 1, 100)
+    phi = basis(z)
+    w_true = np.random.default_rng(0).standard_normal(12)
+    traj = phi @ w_true.reshape(2, 6).T
+    before = traj.copy()
+    w = ridge_weights(phi, traj, ridge=1e-10)
+    np.testing.assert_allclose(w, w_true, atol=1e-5)
+    np.testing.assert_array_equal(traj, before)
+    H = observation_matrix(phi, 2, [0, 1])
+    np.testing.assert_allclose(H @ w_true, stack_observation(traj), atol=1e-12)
+
+
+def _random_iprompt(rng: np.random.Generator, basis: RBFBasis) -> InteractionProMP:
+    n = basis.n_basis * 5
+    a = rng.standard_normal((n, n))
+    g = Gaussian.from_cov(rng.standard_normal(n), a @ a.T / n + 0.05 * np.eye(n))
+    return InteractionProMP(ProMP(basis, 5, g), n_human=2)
+
+
+def test_condition_on_human_equals_joint_conditioning() -> None:
+    rng = np.random.default_rng(1)
+    basis = RBFBasis(5)
+    ip = _random_iprompt(rng, basis)
+    phase = np.linspace(0, 0.5, 9)
+    human = rng.standard_normal((9, 2))
+    noise = 0.01
+    post, log_ml = ip.condition_on_human(phase, human, noise)
+    H = ip.promp.observation_matrix(phase, ip.human_dims)
+    m, d = H.shape
+    cov_w = ip.promp.weights.cov
+    joint_cov = np.block([[cov_w, cov_w @ H.T], [H @ cov_w, H @ cov_w @ H.T + noise * np.eye(m)]])
+    joint = Gaussian.from_cov(
+        np.concatenate([ip.promp.weights.mean, H @ ip.promp.weights.mean]), joint_cov
+    )
+    ref = condition_on_dims(joint, np.arange(d, d + m), stack_observation(human))
+    np.testing.assert_allclose(post.promp.weights.mean, ref.mean, atol=1e-8)
+    np.testing.assert_allclose(post.promp.weights.cov, ref.cov, atol=1e-8)
+    assert np.isfinite(log_ml)
+    assert post.robot_mean(np.linspace(0, 1, 4)).shape == (4, 3)
+
+
+def test_mean_variance_and_samples_agree() -> None:
+    rng = np.random.default_rng(2)
+    basis = RBFBasis(5)
+    promp = _random_iprompt(rng, basis).promp
+    z = np.linspace(0, 1, 7)
+    samples = promp.sample_trajectories(np.random.default_rng(3), z, 20000)
+    np.testing.assert_allclose(samples.mean(axis=0), promp.mean_trajectory(z), atol=0.05)
+    np.testing.assert_allclose(samples.var(axis=0), promp.variance_trajectory(z), rtol=0.06)
+
+
+def test_phase_end_estimated_from_partial_observation() -> None:
+    rng = np.random.default_rng(4)
+    basis = RBFBasis(8)
+    z = np.linspace(0, 1, 60)
+    demos = []
+    for _ in range(20):
+        y = np.stack(
+            [np.sin(np.pi * z) * 5 + rng.normal(0, 0.05), 10 * z**2 + rng.normal(0, 0.05)], axis=1
+        )
+        demos.append(ridge_weights(basis(z), y))
+    promp = ProMP.from_weight_samples(basis, 2, np.array(demos), floor=1e-4)
+    true_end = 0.45
+    zo = np.linspace(0, true_end, 25)
+    obs = np.stack([np.sin(np.pi * zo) * 5, 10 * zo**2], axis=1)
+    grid = np.linspace(0.1, 1.0, 19)
+    est = estimate_phase_end(promp, np.linspace(0, 1, 25), obs, 0.01, grid)
+    assert est.phase_end == pytest.approx(true_end, abs=0.051)
+    assert len(est.scores) == 19
+
+
+def test_resample_equidistant_spacing() -> None:
+    t = np.linspace(0, 1, 200) ** 3  # slow start, fast end
+    path = np.stack([t, np.zeros_like(t)], axis=1)
+    r = resample_equidistant(path, 11)
+    np.testing.assert_allclose(r[:, 0], np.linspace(0, 1, 11), atol=1e-3)
+    np.testing.assert_allclose(arclength_progress(path), t, atol=1e-12)
+
+
+def test_phase_from_times_rejects_unsorted() -> None:
+    np.testing.assert_allclose(phase_from_times([1.0, 2.0, 3.0]), [0, 0.5, 1])
+    with pytest.raises(ValueError):
+        phase_from_times([1.0, 1.0])
