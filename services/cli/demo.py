@@ -205,7 +205,7 @@ def demo_flags(node: Node, record: Path) -> list[str]:
 def summarise(
     traffic: Traffic, keys: Keys, codes: dict[str, int], record: Path, elapsed_s: float
 ) -> None:
-    from services.bridge.recording import entity_paths
+    from services.bridge import entity_paths
 
     failed = {name: code for name, code in codes.items() if code not in (0, -signal.SIGTERM)}
     click.echo(f"\nKobo demo: {elapsed_s:.1f} s, services stopped cleanly: {not failed}")
@@ -214,7 +214,7 @@ def summarise(
     for key in keys_seen:
         click.echo(f"  {key:<48} {traffic.counts[key]:>7} msgs  {traffic.rate_hz(key):7.1f} Hz")
     paths = entity_paths(record) if record.exists() else set()
-    wrist = any(p.startswith("/mocap/") or p.startswith("mocap/") for p in paths)
+    wrist = any(p.startswith("mocap/") and p.endswith("/wrist") for p in paths)
     joints = any("joint_state" in p for p in paths)
     click.echo(
         f"  recording {record}: {len(paths)} entities (wrist: {wrist}, joint state: {joints})"

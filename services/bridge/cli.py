@@ -1,0 +1,150 @@
+"""``kobo bridge`` (log the bus to Rerun) and ``kobo view`` (open a recording or the stream).
+
+Examples::
+
+    kobo bridge --record runs/session.rrd            # write a recording
+    kobo bridge --serve --web-port 9090              # live web viewer on 127.0.0.1
+    kobo view runs/session.rrd                       # native viewer on a recording
+    kobo view                                        # native viewer on the live stream
+    kobo view --web runs/session.rrd                 # web viewer (127.0.0.1) on a recording
+    kobo view --web                                  # web viewer on the live stream
+
+``view`` never imports the rerun SDK: it spawns the ``rerun`` CLI bundled with it, with
+analytics disabled (:mod:`services.bridge.viewer`).
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import tempfile
+from pathlib import Path
+from types import FrameType
+
+import click
+import msgspec
+
+from services.bridge.config import BridgeConfig
+from services.bridge.viewer import (
+    LiveViewer,
+    ViewerError,
+    free_port,
+    grpc_url,
+    private_env,
+    rerun_binary,
+)
+from services.cli.options import ServiceOptions, service_options
+
+__all__ = ["bridge", "view"]
+
+_PORT = click.IntRange(1, 65535)
+
+
+@click.command()
+@click.option(
+    "--record",
+    type=click.Path(dir_okay=False, writable=True, path_type=Path),
+    help="Write everything to this .rrd file (completed on stop).",
+)
+@click.option(
+    "--serve/--no-serve",
+    default=None,
+    help="Serve a live web viewer on 127.0.0.1 [default: from config, off].",
+)
+@click.option("--web-port", type=_PORT, help="HTTP port of the web viewer [default: 9090].")
+@click.option("--grpc-port", type=_PORT, help="gRPC port the bridge streams to [default: 9876].")
+@service_options
+def bridge(
+    options: ServiceOptions,
+    record: Path | None,
+    serve: bool | None,
+    web_port: int | None,
+    grpc_port: int | None,
+) -> None:
+    """Log everything on kobo/<cell>/** to a Rerun recording and/or a live viewer."""
+    from common.service import run_service
+    from services.bridge.recording import RecordingError
+    from services.bridge.service import BridgeService
+
+    config = options.load(BridgeConfig, section="bridge")
+    flags = {
+        "record_path": None if record is None else str(record),
+        "serve": serve,
+        "web_port": web_port,
+        "grpc_port": grpc_port,
+    }
+    config = msgspec.structs.replace(config, **{k: v for k, v in flags.items() if v is not None})
+    if not config.record_path and not config.serve:
+        raise click.UsageError("nothing to do: give --record FILE and/or --serve")
+    try:
+        code = run_service(BridgeService(config), options.bus)
+    except (ViewerError, RecordingError) as exc:
+        raise click.ClickException(str(exc)) from exc
+    raise SystemExit(code)
+
+
+@click.command()
+@click.argument("source", required=False)
+@click.option("--web", is_flag=True, help="Serve the web viewer on 127.0.0.1 and print its URL.")
+@click.option("--web-port", type=_PORT, default=9090, show_default=True)
+@click.option(
+    "--grpc-port",
+    type=_PORT,
+    default=None,
+    help="Port of the live bridge's gRPC proxy [default: 9876]; with a FILE and --web, the "
+    "port the file is served on [default: a free one].",
+)
+def view(source: str | None, web: bool, web_port: int, grpc_port: int | None) -> None:
+    """Open SOURCE (an .rrd file or a rerun+http:// URL) or the live stream in Rerun."""
+    if source is not None and "://" not in source:
+        path = Path(source)
+        if not path.is_file():
+            raise click.UsageError(f"{source}: no such recording")
+        source = str(path.resolve())
+    if source is None:
+        source = grpc_url("127.0.0.1", grpc_port or 9876)
+    try:
+        if web:
+            _serve_web(source, web_port, grpc_port)
+        else:
+            _native(source)
+    except ViewerError as exc:
+        raise click.ClickException(str(exc)) from exc
+
+
+class _TerminatedError(Exception):
+    """SIGTERM while serving: unwinds the wait so that the viewer is stopped in one place."""
+
+
+def _serve_web(source: str, web_port: int, grpc_port: int | None) -> None:
+    viewer = LiveViewer(web_port=web_port, grpc_port=grpc_port or free_port(), sources=[source])
+
+    def on_signal(_signum: int, _frame: FrameType | None) -> None:
+        raise _TerminatedError
+
+    previous = signal.signal(signal.SIGTERM, on_signal)
+    code = 0
+    try:
+        viewer.start()
+        click.echo(viewer.url)
+        code = viewer.wait()
+    except (KeyboardInterrupt, _TerminatedError):
+        code = 0
+    finally:
+        viewer.close()
+        signal.signal(signal.SIGTERM, previous)
+    if code != 0:
+        raise click.ClickException(f"rerun web viewer exited with code {code}")
+
+
+def _native(source: str) -> None:
+    args = ["--connect", source] if source.startswith("rerun+") else [source]
+    with tempfile.TemporaryDirectory(prefix="kobo-rerun-") as config_home:
+        try:
+            code = subprocess.call([str(rerun_binary()), *args], env=private_env(Path(config_home)))
+        except KeyboardInterrupt:
+            code = 0
+        except OSError as exc:
+            raise ViewerError(f"cannot start the rerun viewer: {exc}") from exc
+    if code != 0:
+        raise click.ClickException(f"rerun viewer exited with code {code}")

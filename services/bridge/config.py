@@ -1,0 +1,49 @@
+"""Typed configuration of the Rerun bridge (``[bridge]`` table of a Kobo config file).
+
+Rates are upper bounds on how often a stream is written to the recording, in messages per
+second of the stream's own clock (``sim_time_s`` for joint state, ``stamp_s`` otherwise);
+``0`` keeps every message. Lengths count samples.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import msgspec
+
+__all__ = ["BridgeConfig", "MappingConfig"]
+
+RateHz = Annotated[float, msgspec.Meta(ge=0.0, le=10_000.0)]
+Port = Annotated[int, msgspec.Meta(ge=1, le=65535)]
+
+
+class MappingConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """How messages become Rerun entities (see :mod:`services.bridge.mapping`)."""
+
+    joint_state_rate_hz: RateHz = 50.0  # q<i> scalars + ee point; the sim publishes >= 100 Hz
+    wrist_rate_hz: RateHz = 0.0  # wrist points: every sample (150 Hz per subject)
+    trail_length: Annotated[int, msgspec.Meta(ge=2, le=100_000)] = 150  # 1 s at 150 Hz
+    trail_rate_hz: RateHz = 15.0  # re-log the trail strip at most this often
+    ee_path_length: Annotated[int, msgspec.Meta(ge=2, le=100_000)] = 500  # 10 s at 50 Hz
+    belief_rate_hz: RateHz = 30.0  # goal belief scalars per subject
+    activation_rate_hz: RateHz = 30.0  # skill responsibilities per subject
+    prediction_rate_hz: RateHz = 10.0  # predicted particles (M x S points each)
+    max_prediction_points: Annotated[int, msgspec.Meta(ge=1)] = 2000  # subsample beyond this
+    goal_sigma: Annotated[float, msgspec.Meta(gt=0.0)] = 2.0  # ellipsoid half-axes in std devs
+
+
+class BridgeConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Where the bridge writes and serves."""
+
+    record_path: str = ""  # .rrd to write ("" = no file)
+    serve: bool = False  # host a live web viewer on 127.0.0.1
+    bind: str = "127.0.0.1"  # address of the spawned viewer's web and gRPC servers
+    web_port: Port = 9090  # HTTP port of the web viewer
+    grpc_port: Port = 9876  # gRPC proxy port the SDK streams to
+    server_memory_limit: str = "1GiB"  # what the proxy buffers for late viewers
+    application_id: str = "kobo"
+    queue_size: Annotated[int, msgspec.Meta(ge=1)] = 20_000  # FIFO between zenoh and Rerun
+    flush_timeout_s: Annotated[float, msgspec.Meta(gt=0.0)] = 20.0  # at close
+    viewer_start_timeout_s: Annotated[float, msgspec.Meta(gt=0.0)] = 15.0
+    stats_period_s: Annotated[float, msgspec.Meta(gt=0.0)] = 1.0  # bridge/* counters
+    mapping: MappingConfig = MappingConfig()

@@ -1,0 +1,163 @@
+"""The Rerun bridge service: everything on ``kobo/<cell>/**`` into a recording and a viewer.
+
+The bridge is the only Kobo process that imports rerun. Wiring:
+
+- one FIFO subscription (:meth:`Bus.queue`, ``queue_size`` deep) on ``kobo/<cell>/**``
+  decoded with the union :data:`common.messages.Message`: payloads of unknown type or that
+  fail validation are counted per key by the Bus (``bus.stats.malformed``) and dropped; when
+  the bridge falls behind, new messages are dropped and counted (``bridge/queue_dropped``);
+- :meth:`run` drains the queue on one thread through :class:`RerunMapper` (decimation,
+  trails) into a :class:`Recorder` (Rerun's time cursor is thread-local, so all logging
+  happens on that thread); messages queued before the stop are still written;
+- every ``stats_period_s`` it logs its own counters under ``bridge/`` (received, malformed,
+  queue_dropped, backlog);
+- :meth:`close` flushes and completes the ``.rrd`` and stops the spawned viewer.
+
+With ``serve`` it spawns ``rerun --serve-web`` bound to 127.0.0.1 (:class:`LiveViewer`)
+and streams to its gRPC proxy; the browser URL is logged as ``bridge.viewer``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+from typing import cast
+
+import rerun as rr
+import structlog
+
+from common import messages as m
+from common.bus import Bus, BusStats, MessageQueue
+from services.bridge.config import BridgeConfig
+from services.bridge.mapping import RerunMapper, static_entries
+from services.bridge.recording import Recorder
+from services.bridge.viewer import LiveViewer
+
+__all__ = ["BridgeService"]
+
+_log = structlog.get_logger(__name__)
+
+
+class BridgeService:
+    """Subscribes to the whole cell and logs it to Rerun (see the module docstring)."""
+
+    name = "bridge"
+
+    def __init__(self, config: BridgeConfig) -> None:
+        if not config.record_path and not config.serve:
+            raise ValueError("the bridge needs a record path, serve=true, or both")
+        self.config = config
+        self.mapper: RerunMapper | None = None
+        self.recorder: Recorder | None = None
+        self.viewer: LiveViewer | None = None
+        self.processed = 0  # messages taken off the queue
+        self._bus: Bus | None = None
+        self._queue: MessageQueue[m.Message] | None = None
+        self._log = _log.bind(service=self.name)
+        self._invalid_seen = 0
+        self._last_invalid_warning_s = -1e9
+
+    @property
+    def bus_stats(self) -> BusStats | None:
+        """The Bus counters (received, malformed per key); None before start."""
+        return None if self._bus is None else self._bus.stats
+
+    @property
+    def url(self) -> str | None:
+        """The live web viewer's URL (None without ``serve``)."""
+        return None if self.viewer is None else self.viewer.url
+
+    def start(self, bus: Bus) -> None:
+        config = self.config
+        self._bus = bus
+        self.mapper = RerunMapper(config.mapping, bus.keys)
+        if config.serve:
+            self.viewer = LiveViewer(
+                host=config.bind,
+                web_port=config.web_port,
+                grpc_port=config.grpc_port,
+                server_memory_limit=config.server_memory_limit,
+            )
+            self.viewer.start(timeout_s=config.viewer_start_timeout_s)
+            self._log.info("bridge.viewer", url=self.viewer.url, grpc=self.viewer.grpc_url)
+        record_path = Path(config.record_path) if config.record_path else None
+        self.recorder = Recorder(
+            config.application_id,
+            record_path=record_path,
+            grpc_url=None if self.viewer is None else self.viewer.grpc_url,
+        )
+        self.recorder.log_static(static_entries())
+        # Bus.queue is typed for one Struct class; the tagged union decodes the same way.
+        message_type = cast("type[m.Message]", m.Message)
+        self._queue = bus.queue(bus.keys.everything, message_type, maxsize=config.queue_size)
+        self._log.info("bridge.started", record=config.record_path or None, key=bus.keys.everything)
+
+    def run(self, stop: threading.Event) -> None:
+        queue = self._queue
+        if queue is None:
+            raise RuntimeError("BridgeService.run called before start")
+        next_stats_s = time.monotonic() + self.config.stats_period_s
+        while not stop.is_set():
+            item = queue.get(timeout_s=0.1)
+            if item is not None:
+                self._process(*item)
+            if time.monotonic() >= next_stats_s:
+                next_stats_s += self.config.stats_period_s
+                self._log_stats()
+        # What arrived before the stop still goes into the recording (bounded by the queue).
+        for _ in range(len(queue)):
+            item = queue.get(timeout_s=0.0)
+            if item is None:
+                break
+            self._process(*item)
+        self._log_stats()
+
+    def _process(self, message: m.Message, key: str) -> None:
+        assert self.mapper is not None and self.recorder is not None
+        self.processed += 1
+        frame = self.mapper.map(message, key, time.time())
+        if frame is not None:
+            self.recorder.apply(frame)
+            return
+        invalid = sum(self.mapper.stats.invalid.values())
+        if invalid != self._invalid_seen:
+            self._invalid_seen = invalid
+            now = time.monotonic()
+            if now - self._last_invalid_warning_s >= 1.0:  # rate-limited like Bus warnings
+                self._last_invalid_warning_s = now
+                self._log.warning("bridge.invalid_content", key=key, count=invalid)
+
+    def _log_stats(self) -> None:
+        if self.recorder is None or self._bus is None or self._queue is None:
+            return
+        stats = self._bus.stats
+        self.recorder.log_now(
+            time.time(),
+            (
+                ("bridge/received", rr.Scalars(float(sum(stats.received.values())))),
+                ("bridge/malformed", rr.Scalars(float(stats.total_malformed()))),
+                ("bridge/queue_dropped", rr.Scalars(float(self._queue.dropped))),
+                ("bridge/backlog", rr.Scalars(float(len(self._queue)))),
+            ),
+        )
+
+    def close(self) -> None:
+        try:
+            if self.recorder is not None:
+                path = self.recorder.close(timeout_s=self.config.flush_timeout_s)
+                self._log.info(
+                    "bridge.recorded",
+                    path=None if path is None else str(path),
+                    frames=self.recorder.frames,
+                    processed=self.processed,
+                    malformed=0 if self._bus is None else self._bus.stats.total_malformed(),
+                    dropped=0 if self._queue is None else self._queue.dropped,
+                    decimated=0
+                    if self.mapper is None
+                    else sum(self.mapper.stats.decimated.values()),
+                    invalid=0 if self.mapper is None else sum(self.mapper.stats.invalid.values()),
+                )
+        finally:
+            if self.viewer is not None:
+                self.viewer.close()

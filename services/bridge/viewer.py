@@ -1,0 +1,241 @@
+"""Spawning the installed ``rerun`` CLI: a web viewer bound to 127.0.0.1, or a native one.
+
+The SDK's serve helpers (``serve_web_viewer``, ``serve_grpc``) bind 0.0.0.0, so the bridge
+instead spawns the CLI that ships with rerun-sdk::
+
+    rerun --serve-web --bind 127.0.0.1 --port <grpc_port> --web-viewer-port <web_port>
+
+which hosts the web viewer over HTTP and a gRPC proxy that the SDK streams to
+(``rerun+http://127.0.0.1:<grpc_port>/proxy``). With a URL or file argument the CLI serves
+only the web viewer for that source.
+
+Analytics: the 0.41 CLI has no switch other than its config file (``rerun analytics
+disable`` writes ``<config dir>/rerun/analytics.json`` for the whole user account). So every
+process spawned here gets its own ``XDG_CONFIG_HOME`` holding an ``analytics.json`` with
+``analytics_enabled: false``: the user's own settings are left alone, and a config the CLI
+cannot parse leaves analytics off too (it fails to initialise them).
+
+This module does not import rerun; it only locates the ``rerun_cli`` package's binary.
+
+Errors: :class:`ViewerError` (binary missing, port taken, server not up in time).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import tempfile
+import time
+import urllib.parse
+from collections.abc import Sequence
+from pathlib import Path
+from typing import IO
+
+__all__ = [
+    "LiveViewer",
+    "ViewerError",
+    "free_port",
+    "grpc_url",
+    "private_env",
+    "rerun_binary",
+    "web_url",
+]
+
+
+class ViewerError(RuntimeError):
+    """The rerun viewer process could not be started (message is one line)."""
+
+
+def rerun_binary() -> Path:
+    """The ``rerun`` executable bundled with the installed rerun-sdk."""
+    spec = importlib.util.find_spec("rerun_cli")  # located, not imported
+    if spec is None or spec.origin is None:
+        raise ViewerError("rerun-sdk is not installed (no rerun_cli package)")
+    binary = Path(spec.origin).parent / "rerun"
+    if not binary.is_file():
+        raise ViewerError(f"rerun binary not found at {binary}")
+    return binary
+
+
+def grpc_url(host: str, grpc_port: int) -> str:
+    """The SDK/viewer URL of a gRPC proxy."""
+    return f"rerun+http://{host}:{grpc_port}/proxy"
+
+
+def web_url(host: str, web_port: int, source: str | None = None) -> str:
+    """The browser URL of a web viewer, optionally pointed at ``source`` (gRPC URL)."""
+    base = f"http://{host}:{web_port}/"
+    return base if source is None else base + "?url=" + urllib.parse.quote(source, safe="")
+
+
+def private_env(config_home: Path) -> dict[str, str]:
+    """The environment for a spawned CLI: a private config dir with analytics disabled."""
+    rerun_dir = config_home / "rerun"
+    rerun_dir.mkdir(parents=True, exist_ok=True)
+    config = {
+        "analytics_enabled": False,
+        "analytics_id": "kobo-analytics-disabled",
+        "metadata": {},
+        "config_file_path": str(rerun_dir / "analytics.json"),
+        "data_dir_path": str(config_home / "analytics-data"),
+    }
+    (rerun_dir / "analytics.json").write_text(json.dumps(config), encoding="utf-8")
+    env = dict(os.environ)
+    env["XDG_CONFIG_HOME"] = str(config_home)
+    return env
+
+
+def _port_open(host: str, port: int) -> bool:
+    try:
+        with socket.create_connection((host, port), timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on ``host`` that the OS just reported free."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind((host, 0))
+        return int(probe.getsockname()[1])
+
+
+def _check_free(host: str, port: int, what: str) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            raise ViewerError(f"{what} {host}:{port} is not free: {exc.strerror}") from exc
+
+
+class LiveViewer:
+    """A ``rerun --serve-web`` child process bound to ``host`` (127.0.0.1 by default).
+
+    Without ``sources`` it hosts the gRPC proxy on ``grpc_port`` that an SDK streams to;
+    with ``.rrd`` files it serves them on ``grpc_port``; with gRPC URLs (a running
+    bridge's proxy) it hosts only the web viewer, pointed at them.
+    """
+
+    def __init__(
+        self,
+        *,
+        host: str = "127.0.0.1",
+        web_port: int = 9090,
+        grpc_port: int = 9876,
+        sources: Sequence[str] = (),
+        server_memory_limit: str = "1GiB",
+    ) -> None:
+        self.host = host
+        self.web_port = web_port
+        self.grpc_port = grpc_port
+        self.sources = tuple(sources)
+        self.server_memory_limit = server_memory_limit
+        self._process: subprocess.Popen[bytes] | None = None
+        self._config_home: Path | None = None
+        self._stderr: IO[bytes] | None = None
+
+    @property
+    def serves_proxy(self) -> bool:
+        """True when this process hosts a gRPC server on ``grpc_port``: the proxy an SDK
+        streams to (no sources) or the server of the given files. Only URL sources are
+        shown directly by the web viewer."""
+        return not any("://" in source for source in self.sources)
+
+    @property
+    def grpc_url(self) -> str:
+        return grpc_url(self.host, self.grpc_port)
+
+    @property
+    def url(self) -> str:
+        """What to open in a browser."""
+        if self.serves_proxy:
+            return web_url(self.host, self.web_port, self.grpc_url)
+        return web_url(
+            self.host, self.web_port, self.sources[0] if len(self.sources) == 1 else None
+        )
+
+    def command(self) -> list[str]:
+        cmd = [
+            str(rerun_binary()),
+            "--serve-web",
+            "--bind",
+            self.host,
+            "--web-viewer-port",
+            str(self.web_port),
+            "--port",
+            str(self.grpc_port),
+            "--server-memory-limit",
+            self.server_memory_limit,
+        ]
+        return [*cmd, *self.sources]
+
+    def start(self, timeout_s: float = 15.0) -> None:
+        """Spawn the CLI and wait until its servers accept connections."""
+        _check_free(self.host, self.web_port, "web viewer port")
+        ports = [self.web_port]
+        if self.serves_proxy:
+            _check_free(self.host, self.grpc_port, "gRPC port")
+            ports.append(self.grpc_port)
+        self._config_home = Path(tempfile.mkdtemp(prefix="kobo-rerun-"))
+        # The child's output file lives as long as the child; closed in close().
+        self._stderr = (self._config_home / "rerun.log").open("wb")
+        try:
+            self._process = subprocess.Popen(
+                self.command(),
+                stdin=subprocess.DEVNULL,
+                stdout=self._stderr,
+                stderr=self._stderr,
+                env=private_env(self._config_home),
+                start_new_session=True,  # its own process group: stopped as a whole
+            )
+        except OSError as exc:
+            self.close()
+            raise ViewerError(f"cannot start the rerun viewer: {exc}") from exc
+        deadline = time.monotonic() + timeout_s
+        while not all(_port_open(self.host, port) for port in ports):
+            if self._process.poll() is not None:
+                tail = self._log_tail()
+                self.close()
+                raise ViewerError(f"rerun viewer exited at start: {tail}")
+            if time.monotonic() >= deadline:
+                self.close()
+                raise ViewerError(f"rerun viewer not serving on {ports} after {timeout_s} s")
+            time.sleep(0.05)  # readiness poll of a child process, not test synchronisation
+
+    def wait(self) -> int:
+        """Block until the viewer exits; its exit code."""
+        if self._process is None:
+            return 0
+        return self._process.wait()
+
+    def _log_tail(self) -> str:
+        if self._stderr is None:
+            return ""
+        self._stderr.flush()
+        text = Path(self._stderr.name).read_text(encoding="utf-8", errors="replace")
+        lines = [line.strip() for line in text.splitlines() if line.strip()]
+        return lines[-1] if lines else "(no output)"
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Stop the viewer's process group (SIGTERM, then SIGKILL) and clean up."""
+        process, self._process = self._process, None
+        if process is not None and process.poll() is None:
+            try:
+                os.killpg(process.pid, signal.SIGTERM)
+                process.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                os.killpg(process.pid, signal.SIGKILL)
+                process.wait(timeout=timeout_s)
+            except ProcessLookupError:
+                pass
+        if self._stderr is not None:
+            self._stderr.close()
+            self._stderr = None
+        if self._config_home is not None:
+            shutil.rmtree(self._config_home, ignore_errors=True)
+            self._config_home = None

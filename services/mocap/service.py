@@ -1,0 +1,111 @@
+"""The injector service: paced wrist samples -> WristPose on ``kobo/<cell>/mocap/<subject>/wrist``.
+
+Thin wiring around :mod:`services.mocap.injector`: the pacing (no drops, bounded-rate
+catch-up after stalls) is pure code; this file only encodes and publishes. Publishing is
+express and by default best-effort (``Bus.publish(reliable=False)``: under congestion zenoh
+drops a sample instead of blocking the pacer), the backpressure a 150 Hz stream wants;
+consumers read it newest-wins (``Bus.latest`` / ``latest_per_key``), and ``seq``
+(0, 1, 2, ...) reveals drops. ``block_on_congestion = true`` blocks instead (no transport
+drops; the pacer then catches up after the wait).
+
+Liveliness token ``inject-<subject>``; the service returns from ``run`` (and the process
+exits 0) when the stream ends, unless it loops.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterable
+
+import structlog
+
+from common import messages as m
+from common.bus import Bus
+from services.mocap.config import InjectConfig
+from services.mocap.injector import Pacer, ReplayStats, Sample, replay
+
+__all__ = ["InjectorService"]
+
+_log = structlog.get_logger(__name__)
+
+
+class InjectorService:
+    """Replays ``samples`` for ``config.subject`` at ``config.speed``."""
+
+    def __init__(self, config: InjectConfig, samples: Iterable[Sample]) -> None:
+        self.config = config
+        self.name = f"inject-{config.subject}"
+        self._samples = samples
+        self._bus: Bus | None = None
+        self._key = ""
+        self.stats = ReplayStats()
+        self.finished = threading.Event()  # set when run() returns (stream ended or stopped)
+
+    def start(self, bus: Bus) -> None:
+        self._bus = bus
+        self._key = bus.keys.wrist(self.config.subject)
+
+    def _wait_for_listener(self, bus: Bus, stop: threading.Event) -> None:
+        # A subscriber's route reaches a fresh client session shortly after it connects;
+        # waiting (bounded) for a match keeps the first samples from going nowhere.
+        if self.config.wait_subscriber_s <= 0:
+            return
+        publisher = bus.session.declare_publisher(self._key)
+        try:
+            deadline = time.monotonic() + self.config.wait_subscriber_s
+            while time.monotonic() < deadline and not stop.is_set():
+                status = publisher.matching_status
+                if bool(getattr(status, "matching", status)):
+                    return
+                stop.wait(0.005)
+        finally:
+            publisher.undeclare()  # type: ignore[no-untyped-call]
+
+    def run(self, stop: threading.Event) -> None:
+        bus = self._bus
+        if bus is None:
+            raise RuntimeError("InjectorService.run before start")
+        try:
+            self._wait_for_listener(bus, stop)
+            subject = self.config.subject
+            key = self._key
+            # Stamps: the scheduled monotonic time on the wall clock (see injector.py).
+            wall_minus_mono = time.time() - time.monotonic()
+            seq = 0
+            reliable = self.config.block_on_congestion
+
+            def emit(sample: Sample, due_s: float) -> None:
+                nonlocal seq
+                pose = m.WristPose(
+                    subject=subject,
+                    stamp_s=due_s + wall_minus_mono,
+                    position_m=sample.position_m,
+                    orientation_wxyz=sample.quat_wxyz,
+                    seq=seq,
+                )
+                bus.publish(key, pose, reliable=reliable)
+                seq += 1
+
+            pacer = Pacer(
+                speed=self.config.speed,
+                max_lag_s=self.config.max_lag_s,
+                catchup_factor=self.config.catchup_factor,
+            )
+            self.stats = pacer.stats
+            _log.info("inject.start", subject=subject, key=key, speed=self.config.speed)
+            replay(self._samples, pacer, clock=time.monotonic, wait=stop.wait, emit=emit)
+            _log.info(
+                "inject.end",
+                subject=subject,
+                emitted=self.stats.emitted,
+                late=self.stats.late,
+                rebases=self.stats.rebases,
+                shifted_s=round(self.stats.shifted_s, 4),
+                stopped=stop.is_set(),
+            )
+        finally:
+            self.finished.set()
+
+    def close(self) -> None:
+        self._bus = None

@@ -1,0 +1,288 @@
+"""The message -> Rerun mapping on synthetic messages: paths, content, decimation, bad input."""
+
+from __future__ import annotations
+
+import typing
+from typing import Any
+
+import msgspec
+import numpy as np
+import pytest
+
+from common import messages as m
+from common.keys import Keys
+from services.bridge.config import MappingConfig
+from services.bridge.mapping import LogFrame, RerunMapper, ellipsoid_axes
+
+KEYS = Keys()
+NOW_S = 1_800_000_000.0  # an epoch stamp (2027)
+
+
+def values(batch: Any) -> Any:
+    return batch.as_arrow_array().to_pylist()
+
+
+def paths(frame: LogFrame | None) -> list[str]:
+    assert frame is not None
+    return [path for path, _ in frame.entries]
+
+
+def entry(frame: LogFrame | None, path: str) -> Any:
+    assert frame is not None
+    found = [archetype for p, archetype in frame.entries if p == path]
+    assert len(found) == 1, f"{path} in {paths(frame)}"
+    return found[0]
+
+
+def wrist(i: int, subject: str = "alice", rate_hz: float = 150.0) -> m.WristPose:
+    return m.WristPose(
+        subject=subject, stamp_s=NOW_S + i / rate_hz, position_m=(0.1, 0.2, i * 1e-3)
+    )
+
+
+def joint_state(i: int, rate_hz: float = 200.0) -> m.JointState:
+    q = tuple(0.1 * j + i * 1e-3 for j in range(7))
+    return m.JointState(
+        sim_time_s=i / rate_hz,
+        stamp_s=NOW_S + i / rate_hz,
+        position_rad=q,
+        velocity_rad_s=(0.0,) * 7,
+        ee_position_m=(0.4, 0.0, 0.5 + i * 1e-3),
+    )
+
+
+def test_wrist_point_and_trail_keep_the_last_n_samples() -> None:
+    mapper = RerunMapper(MappingConfig(trail_length=5, trail_rate_hz=0.0))
+    frames = [mapper.map(wrist(i), KEYS.wrist("alice"), NOW_S) for i in range(12)]
+    last = frames[-1]
+    assert paths(last) == ["mocap/alice/wrist", "mocap/alice/trail"]
+    assert values(entry(last, "mocap/alice/wrist").positions) == [pytest.approx([0.1, 0.2, 0.011])]
+    (strip,) = values(entry(last, "mocap/alice/trail").strips)
+    assert [p[2] for p in strip] == pytest.approx([i * 1e-3 for i in range(7, 12)])
+    assert last is not None and last.sim_time_s is None
+    assert last.wall_time_s == pytest.approx(NOW_S + 11 / 150)
+    # The first sample has no trail yet (a strip needs two points).
+    assert paths(frames[0]) == ["mocap/alice/wrist"]
+
+
+def test_subjects_have_separate_trails() -> None:
+    mapper = RerunMapper(MappingConfig(trail_rate_hz=0.0))
+    for i in range(3):
+        mapper.map(wrist(i, "alice"), KEYS.wrist("alice"), NOW_S)
+    frame = mapper.map(wrist(10, "bob"), KEYS.wrist("bob"), NOW_S)
+    frame = mapper.map(wrist(11, "bob"), KEYS.wrist("bob"), NOW_S)
+    (strip,) = values(entry(frame, "mocap/bob/trail").strips)
+    assert len(strip) == 2
+
+
+def test_joint_state_is_decimated_on_sim_time() -> None:
+    mapper = RerunMapper(MappingConfig(joint_state_rate_hz=50.0))
+    frames = [mapper.map(joint_state(i), KEYS.sim_joint_state, NOW_S) for i in range(200)]
+    logged = [f for f in frames if f is not None and "robot/joint_state/q1" in paths(f)]
+    assert len(logged) == 50  # 1 s of 200 Hz kept at 50 Hz: every 4th sample
+    assert [f.sim_time_s for f in logged[:3]] == pytest.approx([0.0, 0.02, 0.04])
+    assert mapper.stats.decimated["joint_state@1"] == 150
+    frame = logged[1]
+    assert values(entry(frame, "robot/joint_state/q7").scalars) == pytest.approx([0.6 + 0.004])
+    assert frame.wall_time_s == pytest.approx(NOW_S + 0.02)
+    assert "robot/ee" in paths(frame) and "robot/ee_path" in paths(frame)
+
+
+def test_joint_state_every_sample_when_rate_is_zero_and_mode_logged_on_change() -> None:
+    mapper = RerunMapper(MappingConfig(joint_state_rate_hz=0.0))
+    frames = [mapper.map(joint_state(i), KEYS.sim_joint_state, NOW_S) for i in range(10)]
+    assert all(f is not None and "robot/joint_state/q1" in paths(f) for f in frames)
+    modes = [f for f in frames if f is not None and "robot/mode" in paths(f)]
+    assert len(modes) == 1
+    braking = msgspec.structs.replace(joint_state(10), mode="braking")
+    frame = mapper.map(braking, KEYS.sim_joint_state, NOW_S)
+    assert values(entry(frame, "robot/mode").text) == ["mode: braking"]
+
+
+def test_decimation_restarts_when_sim_time_goes_back() -> None:
+    mapper = RerunMapper(MappingConfig(joint_state_rate_hz=10.0))
+    kept = [mapper.map(joint_state(i), KEYS.sim_joint_state, NOW_S) for i in (0, 10, 20)]
+    assert [f is not None for f in kept] == [True, False, True]  # 0.0, 0.05, 0.1 s
+    reset = mapper.map(joint_state(0), KEYS.sim_joint_state, NOW_S)  # sim reset to 0
+    assert reset is not None and "robot/joint_state/q1" in paths(reset)
+
+
+def test_relative_stamps_fall_back_to_receive_time() -> None:
+    mapper = RerunMapper()
+    relative = m.WristPose(subject="alice", stamp_s=3.5, position_m=(0.0, 0.0, 0.0))
+    frame = mapper.map(relative, KEYS.wrist("alice"), NOW_S + 7.0)
+    assert frame is not None and frame.wall_time_s == NOW_S + 7.0
+
+
+def test_goal_model_points_and_ellipsoids() -> None:
+    means = np.array([[0.1, 0.2, 0.3], [0.5, 0.0, 0.2]])
+    covariances = np.stack([np.diag([1e-4, 4e-4, 9e-4]), np.diag([1e-4, 1e-4, 1e-4])])
+    message = m.GoalModel(
+        subject="alice",
+        stamp_s=NOW_S,
+        means_m=m.NDArray.of(means),
+        covariances_m2=m.NDArray.of(covariances),
+        supports=m.NDArray.of([3.0, 4.0]),
+        goal_ids=(7, 9),
+    )
+    frame = RerunMapper(MappingConfig(goal_sigma=2.0)).map(message, KEYS.goals("alice"), NOW_S)
+    goals = entry(frame, "perception/alice/goals")
+    assert values(goals.positions) == [pytest.approx(list(p)) for p in means]
+    assert values(goals.labels) == ["goal 7", "goal 9"]
+    extent = entry(frame, "perception/alice/goals/extent")
+    assert sorted(values(extent.half_sizes)[0]) == pytest.approx([0.02, 0.04, 0.06], rel=1e-5)
+
+
+def test_ellipsoid_axes_reconstruct_the_covariance() -> None:
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(4, 3, 3))
+    covariances = a @ np.swapaxes(a, 1, 2) + 1e-3 * np.eye(3)
+    before = covariances.copy()
+    half_sizes, quaternions = ellipsoid_axes(covariances, sigma=1.0)
+    from scipy.spatial.transform import Rotation
+
+    rotations = Rotation.from_quat(quaternions).as_matrix()  # (K, 3, 3), x y z w
+    rebuilt = rotations @ (half_sizes[:, :, None] ** 2 * np.swapaxes(rotations, 1, 2))
+    np.testing.assert_allclose(rebuilt, covariances, atol=1e-9)
+    np.testing.assert_array_equal(covariances, before)  # input not mutated
+
+
+def test_belief_scalars_per_goal_id_and_index_fallback() -> None:
+    mapper = RerunMapper(MappingConfig(belief_rate_hz=0.0))
+    with_ids = m.GoalBelief(
+        subject="bob", stamp_s=NOW_S, probabilities=m.NDArray.of([0.25, 0.75]), goal_ids=(4, 2)
+    )
+    frame = mapper.map(with_ids, KEYS.belief("bob"), NOW_S)
+    assert values(entry(frame, "perception/bob/belief/2").scalars) == [0.75]
+    without_ids = m.GoalBelief(subject="bob", stamp_s=NOW_S, probabilities=m.NDArray.of([1.0]))
+    assert "perception/bob/belief/0" in paths(mapper.map(without_ids, KEYS.belief("bob"), NOW_S))
+
+
+def test_prediction_points_are_capped() -> None:
+    particles = np.random.default_rng(1).normal(size=(100, 30, 3))
+    message = m.HumanPrediction(
+        subject="alice",
+        stamp_s=NOW_S,
+        times_s=m.NDArray.of(NOW_S + np.arange(30) * 0.05),
+        particles_m=m.NDArray.of(particles),
+    )
+    mapper = RerunMapper(MappingConfig(max_prediction_points=500))
+    frame = mapper.map(message, KEYS.prediction("alice"), NOW_S)
+    assert 0 < len(values(entry(frame, "perception/alice/prediction").positions)) <= 500
+    (mean,) = values(entry(frame, "perception/alice/prediction/mean").strips)
+    np.testing.assert_allclose(mean, particles.mean(axis=0), rtol=1e-6, atol=1e-6)
+
+
+def test_activation_text_on_change_and_responsibilities() -> None:
+    mapper = RerunMapper(MappingConfig(activation_rate_hz=0.0))
+
+    def activation(state: Any, skill_id: int) -> m.SkillActivation:
+        return m.SkillActivation(
+            subject="alice",
+            stamp_s=NOW_S,
+            state=state,
+            skill_id=skill_id,
+            responsibilities=m.NDArray.of([0.2, 0.8]),
+            phase=0.4,
+        )
+
+    first = mapper.map(activation("skill", 1), KEYS.activation("alice"), NOW_S)
+    assert values(entry(first, "skills/alice/activation").text) == ["skill: skill 1"]
+    assert values(entry(first, "skills/alice/activation/responsibility/1").scalars) == [0.8]
+    again = mapper.map(activation("skill", 1), KEYS.activation("alice"), NOW_S)
+    assert "skills/alice/activation" not in paths(again)
+    unknown = mapper.map(activation("unknown", -1), KEYS.activation("alice"), NOW_S)
+    assert values(entry(unknown, "skills/alice/activation").level) == ["WARN"]
+
+
+def test_robot_trajectory_path_depends_on_key_and_space() -> None:
+    mapper = RerunMapper()
+    times = m.NDArray.of(np.linspace(0.0, 1.0, 5))
+    task = m.RobotTrajectory(
+        source="skills", space="task", times_s=times, positions=m.NDArray.of(np.zeros((5, 3)))
+    )
+    joint = m.RobotTrajectory(
+        source="skills", space="joint", times_s=times, positions=m.NDArray.of(np.zeros((5, 7)))
+    )
+    assert paths(mapper.map(task, KEYS.robot_trajectory, NOW_S)) == ["robot/trajectory"]
+    assert paths(mapper.map(task, KEYS.adaptation_plan, NOW_S)) == ["adaptation/plan"]
+    curves = entry(mapper.map(joint, KEYS.robot_trajectory, NOW_S), "robot/trajectory/joints")
+    assert len(values(curves.strips)) == 7
+
+
+def test_adapted_trajectory_and_fallback_warning() -> None:
+    message = m.AdaptedTrajectory(
+        stamp_s=NOW_S,
+        mode="temporal",
+        times_s=m.NDArray.of(np.linspace(0.0, 1.0, 4)),
+        positions_m=m.NDArray.of(np.ones((4, 3))),
+        phase_velocity=0.5,
+        feasible=False,
+        fallback="stop",
+    )
+    frame = RerunMapper().map(message, KEYS.adapted_trajectory, NOW_S)
+    assert values(entry(frame, "adaptation/phase_velocity").scalars) == [0.5]
+    assert "adaptation/min_predicted_distance_m" not in paths(frame)  # inf is not plotted
+    assert values(entry(frame, "adaptation/fallback").level) == ["WARN"]
+
+
+def test_task_event_and_learner_text() -> None:
+    mapper = RerunMapper()
+    event = m.TaskEvent(name="delivered", stamp_s=NOW_S, source="sim", detail={"piece": "3"})
+    text = values(entry(mapper.map(event, KEYS.sim_events, NOW_S), "task/events").text)
+    assert text == ["delivered [sim] piece=3"]
+    decision = m.RLDecision(
+        episode=1, step=2, state=3, action=1, action_name="grasp", source="human", reason="told"
+    )
+    frame = mapper.map(decision, KEYS.learner_decision, NOW_S)
+    assert "grasp by human" in values(entry(frame, "learner/decision").text)[0]
+    assert frame is not None and frame.wall_time_s == NOW_S  # no stamp: receive time
+
+
+def test_bad_array_content_is_counted_not_raised() -> None:
+    bad = m.NDArray(data=b"\x00" * 7, dtype="<f8", shape=(2, 3))
+    message = m.GoalBelief(subject="alice", stamp_s=NOW_S, probabilities=bad)
+    mapper = RerunMapper()
+    assert mapper.map(message, KEYS.belief("alice"), NOW_S) is None
+    wide = m.AdaptedTrajectory(
+        stamp_s=NOW_S,
+        mode="none",
+        times_s=m.NDArray.of([0.0, 1.0]),
+        positions_m=m.NDArray.of(np.zeros((2, 4))),
+    )
+    assert mapper.map(wide, KEYS.adapted_trajectory, NOW_S) is None
+    assert mapper.stats.invalid == {"goal_belief@1": 1, "adapted_trajectory@1": 1}
+
+
+def test_requests_are_ignored_and_counted() -> None:
+    mapper = RerunMapper()
+    assert mapper.map(m.SimStatusRequest(), KEYS.sim_status, NOW_S) is None
+    assert mapper.stats.ignored["sim_status_request@1"] == 1
+
+
+def test_every_message_type_except_requests_is_mapped() -> None:
+    members = set(typing.get_args(m.Message))
+    handled = {t for t in members if t in RerunMapper()._handlers}
+    # A new message type needs a mapping (or, for a query request, a place in this set).
+    assert members - handled == {m.SimStatusRequest, m.LibraryRequest, m.AdaptationModeRequest}
+
+
+def test_styling_of_high_rate_entities_is_sent_once_as_static() -> None:
+    mapper = RerunMapper()
+    first = mapper.map(wrist(0), KEYS.wrist("alice"), NOW_S)
+    second = mapper.map(wrist(1), KEYS.wrist("alice"), NOW_S)
+    assert first is not None and second is not None
+    assert [path for path, _ in first.static] == ["mocap/alice/wrist", "mocap/alice/trail"]
+    assert second.static == ()
+    point: Any = dict(first.static)["mocap/alice/wrist"]
+    assert len(values(point.colors)) == 1
+    assert entry(second, "mocap/alice/wrist").colors is None  # per sample: positions only
+
+
+def test_package_import_does_not_import_rerun() -> None:
+    import subprocess
+    import sys
+
+    code = "import sys, services.bridge; print('rerun' in sys.modules)"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.stdout.strip() == "False", result.stderr

@@ -1,0 +1,141 @@
+"""The bridge over a real in-process router: bus messages end up in a complete .rrd."""
+
+from __future__ import annotations
+
+import subprocess
+import tempfile
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+
+from common import messages as m
+from common.testing import client_bus, running, wait_for_subscriber, wait_until
+from services.bridge.config import BridgeConfig
+from services.bridge.mapping import SIM_TIMELINE, WALL_TIMELINE
+from services.bridge.recording import RecordingError, entity_paths, partial_path
+from services.bridge.service import BridgeService
+from services.bridge.viewer import free_port, private_env, rerun_binary
+
+NOW_S = 1_800_000_000.0
+
+
+def test_bus_messages_are_recorded(router: str, tmp_path: Path) -> None:
+    record = tmp_path / "session.rrd"
+    service = BridgeService(BridgeConfig(record_path=str(record)))
+    published = 0
+    with running(service, router) as bridge, client_bus(router, "tx") as bus:
+        keys = bus.keys
+        assert wait_for_subscriber(bus, keys.wrist("alice"))
+        for i in range(60):
+            for subject in ("alice", "bob"):
+                pose = m.WristPose(
+                    subject=subject, stamp_s=NOW_S + i / 150, position_m=(0.1, 0.2, 0.3), seq=i
+                )
+                bus.publish(keys.wrist(subject), pose, reliable=True)
+                published += 1
+        for i in range(80):
+            state = m.JointState(
+                sim_time_s=i / 200,
+                stamp_s=NOW_S + i / 200,
+                position_rad=(0.0,) * 7,
+                velocity_rad_s=(0.0,) * 7,
+            )
+            bus.publish(keys.sim_joint_state, state, reliable=True)
+            published += 1
+        belief = m.GoalBelief(
+            subject="alice", stamp_s=NOW_S, probabilities=m.NDArray.of(np.array([0.4, 0.6]))
+        )
+        bus.publish(keys.belief("alice"), belief, reliable=True)
+        bus.publish(keys.sim_events, m.TaskEvent(name="grasp", stamp_s=NOW_S), reliable=True)
+        published += 2
+        bus.publish_raw(keys.sim_command, b"\xff garbage")
+        bus.publish_raw(keys.sim_events, b'{"type": "no_such_message@1"}')
+        stats = bridge.bus_stats
+        assert stats is not None
+        assert wait_until(
+            lambda: bridge.processed >= published and stats.total_malformed() >= 2,
+            timeout_s=10.0,
+        )
+        malformed = dict(stats.malformed)
+    assert malformed == {keys.sim_command: 1, keys.sim_events: 1}
+    assert record.is_file() and not partial_path(record).exists()
+    found = entity_paths(record)
+    expected = {
+        "mocap/alice/wrist",
+        "mocap/alice/trail",
+        "mocap/bob/wrist",
+        "robot/ee",
+        "robot/ee_path",
+        "perception/alice/belief/0",
+        "perception/alice/belief/1",
+        "task/events",
+        "bridge/malformed",
+        *(f"robot/joint_state/q{i}" for i in range(1, 8)),
+    }
+    assert expected <= found, sorted(expected - found)
+    rows = {"/mocap/alice/wrist": 0, "/robot/joint_state/q1": 0}
+    for chunk in rr.chunk.RrdReader(record).stream().to_chunks():
+        if chunk.entity_path in rows and not chunk.is_static:  # static: colours, once
+            rows[chunk.entity_path] += chunk.num_rows
+    # Every wrist sample; joint state decimated from 200 Hz to the default 50 Hz.
+    assert rows == {"/mocap/alice/wrist": 60, "/robot/joint_state/q1": 20}
+    store = rr.chunk.RrdReader(record).store()
+    timelines = {column.name for column in store.schema().index_columns()}
+    assert {WALL_TIMELINE, SIM_TIMELINE} <= timelines
+
+
+def test_the_bridge_needs_a_sink() -> None:
+    with pytest.raises(ValueError, match="record path"):
+        BridgeService(BridgeConfig())
+
+
+def safe_paths(path: Path) -> set[str]:
+    try:
+        return entity_paths(path)
+    except RecordingError:  # not written yet, or caught mid-write
+        return set()
+
+
+def test_live_viewer_gets_the_stream(router: str, tmp_path: Path) -> None:
+    config = BridgeConfig(
+        serve=True, web_port=free_port(), grpc_port=free_port(), record_path=str(tmp_path / "a.rrd")
+    )
+    with running(BridgeService(config), router) as bridge, client_bus(router, "tx") as bus:
+        assert bridge.url is not None and bridge.viewer is not None
+        with urllib.request.urlopen(bridge.url, timeout=5) as page:
+            assert page.status == 200
+        assert wait_for_subscriber(bus, bus.keys.wrist("carol"))
+        pose = m.WristPose(subject="carol", stamp_s=NOW_S, position_m=(0.0, 0.1, 0.2))
+        bus.publish(bus.keys.wrist("carol"), pose, reliable=True)
+        assert wait_until(lambda: bridge.processed >= 1, timeout_s=10.0)
+        # A second client of the viewer's gRPC proxy (which buffers for late viewers)
+        # saves what it was sent.
+        saved = tmp_path / "from_proxy.rrd"
+        with tempfile.TemporaryDirectory() as config_home:
+            client = subprocess.Popen(
+                [
+                    str(rerun_binary()),
+                    "--save",
+                    str(saved),
+                    "--connect",
+                    bridge.viewer.grpc_url,
+                    "--bind",
+                    "127.0.0.1",
+                    "--port",
+                    str(free_port()),
+                ],
+                env=private_env(Path(config_home)),
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+            try:
+                assert wait_until(
+                    lambda: "mocap/carol/wrist" in safe_paths(saved), timeout_s=20.0, poll_s=0.1
+                )
+            finally:
+                client.terminate()
+                client.wait(timeout=10)
+    assert "mocap/carol/wrist" in entity_paths(tmp_path / "a.rrd")
