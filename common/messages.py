@@ -23,6 +23,8 @@ import numpy as np
 import numpy.typing as npt
 
 __all__ = [
+    "AdaptationModeRequest",
+    "AdaptationStatus",
     "AdaptedTrajectory",
     "Demonstration",
     "EpisodeResult",
@@ -185,6 +187,8 @@ class SimStatus(_Msg, frozen=True, kw_only=True, tag="sim_status@1"):
     targets_clipped: int
     watchdog_brakes: int
     position_rad: tuple[float, ...] = ()
+    commands_malformed: int = 0  # payloads on the command key that failed to decode
+    sim_time_dropped_s: float = 0.0  # backlog given up after stalls (catch-up cap)
 
 
 class TaskEvent(_Msg, frozen=True, kw_only=True, tag="task_event@1"):
@@ -294,6 +298,25 @@ class AdaptedTrajectory(_Msg, frozen=True, kw_only=True, tag="adapted_trajectory
     feasible: bool = True
     fallback: str = ""  # "", "temporal", "stop"
     plan_id: int = 0
+    prediction_stamp_s: float = 0.0  # stamp_s of the newest HumanPrediction used (0: none)
+
+
+class AdaptationModeRequest(_Msg, frozen=True, kw_only=True, tag="adaptation_mode_request@1"):
+    """Query the adaptation service; with ``mode`` set, switch to it first (run time)."""
+
+    mode: Literal["none", "spatial", "temporal", "combined"] | None = None
+
+
+class AdaptationStatus(_Msg, frozen=True, kw_only=True, tag="adaptation_status@1"):
+    """Reply of the adaptation queryable: the mode in force and counters."""
+
+    mode: Literal["none", "spatial", "temporal", "combined"]
+    plans_received: int = 0
+    replans: int = 0
+    infeasible_replans: int = 0
+    active_plan_id: int = -1  # -1: no motion being executed
+    phase: float = 0.0
+    last_solve_time_ms: float = 0.0
 
 
 # --- learner -------------------------------------------------------------------------------
@@ -313,17 +336,27 @@ class RLProposal(_Msg, frozen=True, kw_only=True, tag="rl_proposal@1"):
     reason: str
     deadline_s: float  # wall-clock time the advice window closes
     stamp_s: float = 0.0
+    # "advice": a_pi awaits advice; "question": the robot doubts the teacher's suggestion
+    # (Alg. 2 line 15) and waits for accept / refuse until deadline_s
+    phase: Literal["advice", "question"] = "advice"
+    question: str = ""  # "I am not sure if it is a good idea to do ... Is that okay?"
+    suggested_action: int = -1  # the teacher's a_h being questioned
+    robot_actions: tuple[int, ...] = ()  # argmax_a Q(s, a), offered instead
+    task: str = ""  # "kitchen" | "sorting"
 
 
 class TeacherInput(_Msg, frozen=True, kw_only=True, tag="teacher_input@1"):
     """What a person (or an oracle) tells the learner."""
 
-    kind: Literal["suggest", "reject", "dont_know", "feedback", "accept", "refuse"]
+    kind: Literal[
+        "suggest", "reject", "dont_know", "feedback", "accept", "refuse", "modify_state"
+    ]
     episode: int
     step: int
-    action: int = -1  # for suggest
+    action: int = -1  # for suggest; for accept: which of the offered robot_actions (optional)
     feedback: int = 0  # +1, 0, -1 for feedback
     teacher: str = ""
+    state: int = -1  # for modify_state: s_h of eq. 4.5, applied after the current step
 
 
 class InputError(_Msg, frozen=True, kw_only=True, tag="input_error@1"):
@@ -357,6 +390,8 @@ class FeedbackWindow(_Msg, frozen=True, kw_only=True, tag="feedback_window@1"):
     action: int
     open: bool
     deadline_s: float = 0.0
+    action_name: str = ""
+    feedback: int = 0  # when closing: the f_h taken (0 also when none came)
 
 
 class EpisodeResult(_Msg, frozen=True, kw_only=True, tag="episode_result@1"):
@@ -390,6 +425,8 @@ Message = (
     | LibraryRequest
     | LibrarySummary
     | AdaptedTrajectory
+    | AdaptationModeRequest
+    | AdaptationStatus
     | RLProposal
     | TeacherInput
     | InputError

@@ -85,7 +85,8 @@ def test_liveliness_and_queries(router: str) -> None:
     with client_bus(router, "observer") as observer:
         with running(Library(), router):
             assert wait_alive(observer, "library")
-            assert "library" in observer.alive_services()
+            # a liveliness query may be answered before the router has the token
+            assert wait_until(lambda: "library" in observer.alive_services())
             reply = observer.query(observer.keys.skills_library, LibraryRequest(), LibrarySummary)
             assert reply.components == 3
             with pytest.raises(BusError, match="bad request"):

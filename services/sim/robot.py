@@ -1,0 +1,468 @@
+"""The simulated Panda: MuJoCo physics, ruckig references, joint control, commands.
+
+Notation (shapes in brackets): joint positions ``q`` (7,) [rad], measured by the physics;
+the ruckig reference ``r = (q_r, q̇_r, q̈_r)`` (7,) each (see :mod:`services.sim.motion`);
+the physics step ``Δt`` (``physics_dt_s``, 1 ms). One :meth:`PandaSim.step`:
+
+1. the active motion gives a target state: a clipped joint target, the PCHIP path of a
+   joint trajectory one cycle ahead (``τ + Δt``, see :mod:`~services.sim.motion`), or the
+   DLS-IK solution of a task path there (:mod:`~services.sim.ik`); a streamed trajectory
+   that went stale (no newer command within ``stale_after_s``) switches to braking;
+2. ruckig advances ``r`` by ``Δt`` toward the target, within v/a/j limits; ``q_r`` is
+   clipped to the position limits as a last guard (counted) before it reaches the physics;
+3. computed-torque joint PD (``mj_step1`` → ``mj_step2`` so the law sees the current state)::
+
+       τ = M(q) (q̈_r + ω² (q_r - q) + 2ζω (q̇_r - q̇)) + c(q, q̇) - f_passive(q, q̇)
+
+   with ``M`` from ``mj_mulM``, ``c = qfrc_bias`` (Coriolis + gravity) and ``f_passive``
+   (joint damping + gravity compensation of the MJCF), clipped to Franka's torque limits.
+
+Commands are applied at the current sim time; trajectory times are relative to it.
+Not thread-safe: one thread owns a :class:`PandaSim`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+from common import messages as m
+from services.sim.config import SimConfig
+from services.sim.ik import DampedLeastSquaresIK, IKResult, IKSettings
+from services.sim.limits import N_JOINTS, JointLimits
+from services.sim.model import Kinematics, Pose, load_model
+from services.sim.motion import (
+    OrientationPath,
+    ReferenceGenerationError,
+    ReferenceGenerator,
+    SampledPath,
+)
+
+__all__ = ["InvalidCommandError", "Mode", "PandaSim", "SimCounters"]
+
+FloatArray = npt.NDArray[np.float64]
+Mode = Literal["idle", "joint", "task", "braking"]
+_ROUND_OFF_RAD = 1e-9
+
+
+class InvalidCommandError(ValueError):
+    """A command that cannot be executed (wrong shape, non-finite, bad times); one line."""
+
+
+@dataclass
+class SimCounters:
+    commands_accepted: int = 0
+    commands_rejected: int = 0
+    targets_clipped: int = 0  # accepted commands whose target had to be clipped/changed
+    reference_clips: int = 0  # cycles where the last guard clipped q_r (should stay 0)
+    watchdog_brakes: int = 0
+    ik_failures: int = 0  # tracking cycles whose IK did not reach the tolerance
+    reference_errors: int = 0  # cycles where ruckig refused every target (then: brake)
+
+
+@dataclass
+class _Motion:
+    """What the reference is following; ``start_s`` is the sim time of acceptance."""
+
+    mode: Mode
+    command_id: int
+    start_s: float
+    target_q: FloatArray | None = None  # fixed joint target (JointTarget, TaskTarget, hold)
+    joint_path: SampledPath | None = None
+    task_path: SampledPath | None = None
+    orientation_path: OrientationPath | None = None
+    stale_after_s: float = 0.0
+    ik_q: FloatArray | None = None  # previous IK solution (warm start)
+
+    @property
+    def end_s(self) -> float:
+        path = self.joint_path or self.task_path
+        return self.start_s + (path.end_s if path is not None else 0.0)
+
+
+def _kind(cmd: m.SimCommand) -> str:
+    return type(cmd).__struct_config__.tag.split("@")[0]  # type: ignore[union-attr]
+
+
+def _joints(mask: npt.NDArray[np.bool_]) -> str:
+    return ",".join(str(j + 1) for j in np.flatnonzero(mask))
+
+
+def _array(nd: m.NDArray, name: str, shape: tuple[int | None, ...]) -> FloatArray:
+    try:
+        a = np.asarray(nd.to_numpy(), dtype=np.float64)
+    except (ValueError, TypeError) as exc:
+        raise InvalidCommandError(f"{name}: {exc}") from exc
+    if a.ndim != len(shape) or any(
+        s is not None and s != d for s, d in zip(shape, a.shape, strict=True)
+    ):
+        want = "x".join("T" if s is None else str(s) for s in shape)
+        raise InvalidCommandError(f"{name} must have shape ({want}), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InvalidCommandError(f"{name} must be finite")
+    return a
+
+
+class PandaSim:
+    """In-process simulated Panda; see the package docstring for the API."""
+
+    def __init__(self, config: SimConfig | None = None) -> None:
+        self.config = config or SimConfig()
+        c = self.config
+        self.limits: JointLimits = c.limits.joint_limits()
+        self.model = load_model(c.physics_dt_s)
+        self.data = mujoco.MjData(self.model)
+        self.dt_s = c.physics_dt_s
+        self._fk = Kinematics(self.model)
+        self.ik = DampedLeastSquaresIK(
+            Kinematics(self.model),
+            self.limits,
+            IKSettings(
+                damping=c.ik_damping,
+                max_iterations=c.ik_max_iterations,
+                tolerance_m=c.ik_tolerance_m,
+                tolerance_rad=c.ik_tolerance_rad,
+                orientation_weight_m_rad=c.ik_orientation_weight_m_rad,
+                nullspace_gain=c.ik_nullspace_gain,
+            ),
+        )
+        self.reference = ReferenceGenerator(self.limits, self.dt_s)
+        omega = 2 * np.pi * c.controller_bandwidth_hz
+        self._kp = omega**2
+        self._kd = 2 * c.controller_damping_ratio * omega
+        self._tau_max = self.limits.tau_max
+        self._q_min = self.limits.q_min + c.limits.position_margin_rad
+        self._q_max = self.limits.q_max - c.limits.position_margin_rad
+        self._mu = np.zeros(N_JOINTS)
+        self._q_rest = np.array(c.ik_rest_position_rad, dtype=np.float64)
+        self._ns_rate = c.ik_nullspace_rate_per_s
+        self.counters = SimCounters()
+        self._motion = _Motion(mode="idle", command_id=0, start_s=0.0)
+        self.reset(c.initial_position_rad)
+
+    # --- state -----------------------------------------------------------------------------
+    @property
+    def sim_time_s(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def mode(self) -> Mode:
+        return self._motion.mode
+
+    @property
+    def command_id(self) -> int:
+        return self._motion.command_id
+
+    def position(self) -> FloatArray:
+        """Measured joint positions ``q`` (7,) [rad] (a copy)."""
+        return np.array(self.data.qpos, dtype=np.float64)
+
+    def velocity(self) -> FloatArray:
+        """Measured joint velocities ``q̇`` (7,) [rad/s] (a copy)."""
+        return np.array(self.data.qvel, dtype=np.float64)
+
+    def ee_pose(self) -> Pose:
+        """End-effector (TCP site) pose at the current joint positions."""
+        return self._fk.pose(self.data.qpos)
+
+    def ee_position(self) -> FloatArray:
+        """End-effector position (3,) [m] in the base frame."""
+        return self.ee_pose().position_m
+
+    def forward_kinematics(self, q_rad: npt.ArrayLike) -> Pose:
+        """End-effector pose for any joint positions ``q`` (7,); does not touch the physics."""
+        return self._fk.pose(q_rad)
+
+    def state(self, stamp_s: float | None = None) -> m.JointState:
+        """The current :class:`~common.messages.JointState` (``stamp_s`` defaults to now)."""
+        pose = self.ee_pose()
+        p, quat = pose.position_m, pose.orientation_wxyz
+        return m.JointState(
+            sim_time_s=self.sim_time_s,
+            stamp_s=time.time() if stamp_s is None else stamp_s,
+            position_rad=tuple(self.data.qpos.tolist()),
+            velocity_rad_s=tuple(self.data.qvel.tolist()),
+            acceleration_rad_s2=tuple(self.reference.acceleration.tolist()),
+            ee_position_m=(float(p[0]), float(p[1]), float(p[2])),
+            ee_orientation_wxyz=(float(quat[0]), float(quat[1]), float(quat[2]), float(quat[3])),
+            mode=self.mode,
+            command_id=self.command_id,
+        )
+
+    def status(self, real_time_factor: float = 0.0) -> m.SimStatus:
+        c = self.counters
+        return m.SimStatus(
+            sim_time_s=self.sim_time_s,
+            real_time_factor=real_time_factor,
+            mode=self.mode,
+            commands_accepted=c.commands_accepted,
+            commands_rejected=c.commands_rejected,
+            targets_clipped=c.targets_clipped,
+            watchdog_brakes=c.watchdog_brakes,
+            position_rad=tuple(self.data.qpos.tolist()),
+        )
+
+    # --- control ---------------------------------------------------------------------------
+    def reset(self, q_rad: npt.ArrayLike | None = None) -> m.SimStatus:
+        """Put the robot at rest at ``q`` (default: the configured initial pose), idle.
+
+        Keeps the sim clock and counters; an out-of-limit ``q`` is clipped (and counted).
+        """
+        q = np.asarray(self.config.initial_position_rad if q_rad is None else q_rad, float)
+        if q.shape != (N_JOINTS,) or not np.all(np.isfinite(q)):
+            raise InvalidCommandError(f"reset position must be {N_JOINTS} finite numbers")
+        clip = self.limits.clip_position(q, self.config.limits.position_margin_rad)
+        if clip.clipped:
+            self.counters.targets_clipped += 1
+        self.data.qpos[:] = clip.value
+        self.data.qvel[:] = 0.0
+        self.data.qacc[:] = 0.0
+        self.data.ctrl[:] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+        self.reference.reset(clip.value)
+        self._motion = _Motion(mode="idle", command_id=0, start_s=self.sim_time_s)
+        self._motion.target_q = clip.value.copy()
+        return self.status()
+
+    def command(self, cmd: m.SimCommand) -> m.ExecutedCommand:
+        """Accept a command now; returns what will be executed, raises InvalidCommandError."""
+        try:
+            executed = self._accept(cmd)
+        except InvalidCommandError:
+            self.counters.commands_rejected += 1
+            raise
+        self.counters.commands_accepted += 1
+        if executed.clipped:
+            self.counters.targets_clipped += 1
+        return executed
+
+    def stop(self, command_id: int = 0) -> m.ExecutedCommand:
+        """Brake to rest within the jerk limits (same as a SimStop command)."""
+        return self.command(m.SimStop(command_id=command_id))
+
+    def _executed(self, cmd: m.SimCommand, clipped: bool, detail: str) -> m.ExecutedCommand:
+        return m.ExecutedCommand(
+            command_id=cmd.command_id,
+            kind=_kind(cmd),
+            clipped=clipped,
+            detail=detail,
+            sim_time_s=self.sim_time_s,
+        )
+
+    def _accept(self, cmd: m.SimCommand) -> m.ExecutedCommand:
+        now = self.sim_time_s
+        margin = self.config.limits.position_margin_rad
+        if isinstance(cmd, m.SimStop):
+            self._motion = _Motion(mode="braking", command_id=cmd.command_id, start_s=now)
+            return self._executed(cmd, False, "braking to rest")
+        if isinstance(cmd, m.JointTarget):
+            q = np.asarray(cmd.position_rad, dtype=np.float64)
+            if q.shape != (N_JOINTS,) or not np.all(np.isfinite(q)):
+                raise InvalidCommandError(f"joint target must be {N_JOINTS} finite numbers")
+            clip = self.limits.clip_position(q, margin)
+            self._motion = _Motion(
+                mode="joint", command_id=cmd.command_id, start_s=now, target_q=clip.value
+            )
+            detail = f"joints {_joints(clip.mask)} clipped to limits" if clip.clipped else ""
+            return self._executed(cmd, clip.clipped, detail)
+        if isinstance(cmd, m.JointTrajectory):
+            times = _array(cmd.times_s, "times_s", (None,))
+            q_path = _array(cmd.positions_rad, "positions_rad", (times.size, N_JOINTS))
+            clip = self.limits.clip_position(q_path, margin)
+            try:
+                path = SampledPath(times, clip.value)
+            except ValueError as exc:
+                raise InvalidCommandError(str(exc)) from exc
+            self._motion = _Motion(
+                mode="joint",
+                command_id=cmd.command_id,
+                start_s=now,
+                joint_path=path,
+                stale_after_s=cmd.stale_after_s or self.config.watchdog_stale_after_s,
+            )
+            detail = f"{times.size} samples over {path.end_s:.3f} s"
+            if clip.clipped:
+                detail += f"; joints {_joints(clip.mask)} clipped to limits"
+            return self._executed(cmd, clip.clipped, detail)
+        if isinstance(cmd, m.TaskTarget):
+            p = np.asarray(cmd.position_m, dtype=np.float64)
+            if not np.all(np.isfinite(p)):
+                raise InvalidCommandError("task target position must be finite")
+            try:
+                result = self.ik.solve(
+                    p,
+                    self.reference.position,
+                    orientation_wxyz=cmd.orientation_wxyz,
+                    q_rest_rad=self._q_rest,  # the null space keeps the arm near its rest pose
+                )
+            except ValueError as exc:
+                raise InvalidCommandError(str(exc)) from exc
+            self._motion = _Motion(
+                mode="task", command_id=cmd.command_id, start_s=now, target_q=result.q_rad
+            )
+            return self._executed(cmd, not result.converged, _ik_detail(result))
+        if isinstance(cmd, m.TaskTrajectory):
+            times = _array(cmd.times_s, "times_s", (None,))
+            x_path = _array(cmd.positions_m, "positions_m", (times.size, 3))
+            try:
+                path = SampledPath(times, x_path)
+                orient = (
+                    None
+                    if cmd.orientations_wxyz is None
+                    else OrientationPath(
+                        times, _array(cmd.orientations_wxyz, "orientations_wxyz", (times.size, 4))
+                    )
+                )
+            except ValueError as exc:
+                raise InvalidCommandError(str(exc)) from exc
+            # Reachability of the first sample decides whether the command is "clipped": a
+            # full IK now also gives the tracking IK a converged warm start.
+            first_quat = None if orient is None else orient.sample(0.0)[0]
+            first = self.ik.solve(
+                x_path[0], self.reference.position, first_quat, q_rest_rad=self._q_rest
+            )
+            self._motion = _Motion(
+                mode="task",
+                command_id=cmd.command_id,
+                start_s=now,
+                task_path=path,
+                orientation_path=orient,
+                stale_after_s=cmd.stale_after_s or self.config.watchdog_stale_after_s,
+                ik_q=first.q_rad,
+            )
+            detail = f"{times.size} samples over {path.end_s:.3f} s; first " + _ik_detail(first)
+            return self._executed(cmd, not first.converged, detail)
+        raise InvalidCommandError(f"unknown command type {type(cmd).__name__}")
+
+    # --- time ------------------------------------------------------------------------------
+    def step(self, n: int = 1) -> None:
+        """Advance the physics by ``n`` steps of ``physics_dt_s``."""
+        for _ in range(n):
+            self._step_once()
+
+    def advance(self, dt_s: float) -> None:
+        """Advance the sim clock by ``dt_s`` (rounded to whole physics steps)."""
+        self.step(max(0, round(dt_s / self.dt_s)))
+
+    def step_until(self, sim_time_s: float) -> None:
+        """Step until the sim clock reaches ``sim_time_s`` (no-op if already past)."""
+        n = int(np.ceil((sim_time_s - self.sim_time_s) / self.dt_s - 1e-9))
+        self.step(max(0, n))
+
+    def _target(self, motion: _Motion, tau_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        zero = np.zeros(N_JOINTS)
+        if motion.joint_path is not None:
+            s = motion.joint_path.sample(tau_s)
+            return s.position, s.velocity, s.acceleration
+        if motion.task_path is not None:
+            return self._task_target(motion, tau_s)
+        assert motion.target_q is not None
+        return motion.target_q, zero, zero
+
+    def _task_target(
+        self, motion: _Motion, tau_s: float
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        assert motion.task_path is not None and motion.ik_q is not None
+        s = motion.task_path.sample(tau_s)
+        quat = None
+        xdot = s.velocity
+        if motion.orientation_path is not None:
+            quat, omega = motion.orientation_path.sample(tau_s)
+            w = self.config.ik_orientation_weight_m_rad
+            xdot = np.concatenate([s.velocity, w * omega])
+        result = self.ik.solve(
+            s.position,
+            motion.ik_q,
+            orientation_wxyz=quat,
+            max_iterations=self.config.ik_tracking_iterations,
+            # No per-iteration posture pull here (q_rest None): k_ns per cycle would move the
+            # target through the null space at ~k_ns/Δt without ruckig knowing; the pull is
+            # added below as a rate instead.
+            q_rest_rad=None,
+        )
+        if not result.converged:
+            self.counters.ik_failures += 1
+        # Posture regulation in the null space, as a velocity that ruckig is told about:
+        # q̇_ns = (I - J⁺J) k (q_rest - q). It keeps repeated motions from drifting.
+        qd_ns = self.ik.nullspace(result.jacobian, self._ns_rate * (self._q_rest - result.q_rad))
+        q = np.clip(result.q_rad + qd_ns * self.dt_s, self._q_min, self._q_max)
+        motion.ik_q = q
+        qd = self.ik.joint_velocity(result.jacobian, xdot) + qd_ns
+        # At a limit, a velocity pointing outward would carry the reference past it.
+        qd[(q <= self._q_min) & (qd < 0)] = 0.0
+        qd[(q >= self._q_max) & (qd > 0)] = 0.0
+        return q, qd, np.zeros(N_JOINTS)
+
+    def _step_once(self) -> None:
+        motion = self._motion
+        now = self.sim_time_s
+        streamed = motion.joint_path is not None or motion.task_path is not None
+        if streamed and motion.stale_after_s > 0 and now - motion.start_s > motion.stale_after_s:
+            # No newer command arrived in time: the commander is gone or stuck.
+            self.counters.watchdog_brakes += 1
+            motion = self._motion = _Motion(
+                mode="braking", command_id=motion.command_id, start_s=now
+            )
+        ref = self.reference
+        try:
+            if motion.mode == "braking":
+                if ref.brake():
+                    self._hold(motion.command_id)
+            else:
+                # The state the path has when the new reference holds (one cycle ahead).
+                q_t, qd_t, qdd_t = self._target(motion, now + self.dt_s - motion.start_s)
+                moving = motion.joint_path is not None or motion.task_path is not None
+                reached = ref.track(q_t, qd_t, qdd_t, synchronized=not moving)
+                if reached and motion.mode != "idle" and now + self.dt_s >= motion.end_s:
+                    self._hold(motion.command_id)
+        except ReferenceGenerationError:
+            # Not seen in testing; if ruckig ever refuses, stop safely instead of crashing
+            # the physics loop: brake, and if even braking fails, hold where the robot is.
+            self.counters.reference_errors += 1
+            if motion.mode == "braking":
+                ref.reset(self.data.qpos)
+                self._hold(motion.command_id)
+            else:
+                self._motion = _Motion(mode="braking", command_id=motion.command_id, start_s=now)
+        q_r = ref.position
+        qd_r = ref.velocity
+        outside = (q_r < self._q_min) | (q_r > self._q_max)
+        if outside.any():
+            # ruckig ignores position limits; never let an overshoot reach the physics.
+            # Arriving at a target on the limit lands within round-off of it: not counted.
+            overshoot = np.maximum(self._q_min - q_r, q_r - self._q_max).max()
+            if overshoot > _ROUND_OFF_RAD:
+                self.counters.reference_clips += 1
+            q_r = np.clip(q_r, self._q_min, self._q_max)
+            qd_r = np.where(outside, 0.0, qd_r)
+        self._control(q_r, qd_r, ref.acceleration)
+
+    def _hold(self, command_id: int) -> None:
+        self._motion = _Motion(
+            mode="idle",
+            command_id=command_id,
+            start_s=self.sim_time_s,
+            target_q=np.clip(self.reference.position, self._q_min, self._q_max),
+        )
+
+    def _control(self, q_r: FloatArray, qd_r: FloatArray, qdd_r: FloatArray) -> None:
+        d = self.data
+        mujoco.mj_step1(self.model, d)
+        u = qdd_r + self._kp * (q_r - d.qpos) + self._kd * (qd_r - d.qvel)
+        mujoco.mj_mulM(self.model, d, self._mu, u)
+        tau = self._mu + d.qfrc_bias - d.qfrc_passive
+        d.ctrl[:] = np.clip(tau, -self._tau_max, self._tau_max)
+        mujoco.mj_step2(self.model, d)
+
+
+def _ik_detail(result: IKResult) -> str:
+    text = f"ik residual {result.position_error_m * 1e3:.2f} mm"
+    if result.orientation_error_rad:
+        text += f", {np.degrees(result.orientation_error_rad):.2f} deg"
+    text += f" after {result.iterations} iterations"
+    return text if result.converged else text + " (target not reachable: closest pose used)"
