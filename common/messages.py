@@ -348,9 +348,7 @@ class RLProposal(_Msg, frozen=True, kw_only=True, tag="rl_proposal@1"):
 class TeacherInput(_Msg, frozen=True, kw_only=True, tag="teacher_input@1"):
     """What a person (or an oracle) tells the learner."""
 
-    kind: Literal[
-        "suggest", "reject", "dont_know", "feedback", "accept", "refuse", "modify_state"
-    ]
+    kind: Literal["suggest", "reject", "dont_know", "feedback", "accept", "refuse", "modify_state"]
     episode: int
     step: int
     action: int = -1  # for suggest; for accept: which of the offered robot_actions (optional)

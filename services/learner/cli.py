@@ -1,0 +1,151 @@
+"""Commands: ``kobo learner`` (the service), ``kobo rl bench`` (R6-R9), ``kobo teach``."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from services.cli.options import ServiceOptions, bus_config_from, bus_flags, service_options
+
+__all__ = ["learner", "rl", "teach"]
+
+
+@click.command()
+@service_options
+def learner(options: ServiceOptions) -> None:
+    """Run MINT-RL episodes live: proposals out, teacher input in, the Panda moves."""
+    from common.service import run_service
+    from services.learner.config import LearnerConfig
+    from services.learner.service import LearnerService
+
+    config = options.load(LearnerConfig, section="learner")
+    try:
+        service = LearnerService(config)
+    except ValueError as exc:
+        raise click.ClickException(str(exc)) from exc
+    raise SystemExit(run_service(service, options.bus))
+
+
+@click.group()
+def rl() -> None:
+    """Interactive reinforcement learning (thesis ch. 4) without the bus."""
+
+
+@rl.command()
+@click.option("--task", type=click.Choice(["kitchen", "sorting"]), required=True)
+@click.option(
+    "--oracle",
+    "oracles",
+    multiple=True,
+    metavar="KIND[:P]",
+    help="Simulated human, repeatable: none, advice:P, reject, feedback:P, subgoals, "
+    "structure, structure-feedback, wrong-advice:P, wrong-feedback:P, refuse:P.",
+)
+@click.option(
+    "--confidence",
+    type=click.Choice(["off", "heuristic", "state"]),
+    default="off",
+    show_default=True,
+)
+@click.option("--runs", type=click.IntRange(min=1), default=None, help="Seeds [thesis: 50 / 100].")
+@click.option("--episodes", type=click.IntRange(min=1), default=None, help="Episodes per run.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--eval-policy",
+    type=click.Choice(["shared", "q"]),
+    default="shared",
+    show_default=True,
+    help="Evaluate Alg. 5 without exploration, or greedy Q alone.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+@click.option(
+    "--plot",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write the learning curve (mean +- std) as a PNG.",
+)
+def bench(
+    task: str,
+    oracles: tuple[str, ...],
+    confidence: str,
+    runs: int | None,
+    episodes: int | None,
+    seed: int,
+    eval_policy: str,
+    as_json: bool,
+    plot: Path | None,
+) -> None:
+    """Learning curve and episodes to 80 % (kitchen) / 100 % (sorting) of the max reward."""
+    from services.learner.choices import params_for
+    from services.learner.evaluation import Experiment, run_experiment
+    from services.learner.mintrl import Confidence
+    from services.learner.oracles import Oracle, parse_oracle
+    from services.learner.tasks import make_task
+
+    params = params_for(task)
+    try:
+        specs = tuple(parse_oracle(o) for o in oracles)
+        Oracle(list(specs), make_task(task))  # validates the combination
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--oracle") from exc
+    experiment = Experiment(
+        task=task,
+        oracles=specs,
+        confidence=Confidence(confidence),
+        runs=runs or params.default_runs,
+        episodes=episodes or params.default_episodes,
+        seed=seed,
+        eval_policy=eval_policy,
+    )
+
+    def progress(episode: int, total: int, reward: float) -> None:
+        if episode == total or episode % max(1, total // 50) == 0:
+            end = "\n" if episode == total else "\r"
+            sys.stderr.write(f"episode {episode}/{total}  mean reward {reward:8.2f}{end}")
+            sys.stderr.flush()
+
+    result = run_experiment(experiment, progress)
+    if plot is not None:
+        from services.learner.plots import plot_panels
+
+        label = "+".join(str(s) for s in specs) or "none"
+        plot_panels([(f"{task}, confidence {confidence}", [(label, result)])], plot)
+        click.echo(f"wrote {plot}", err=True)
+    data = result.to_json()
+    if as_json:
+        click.echo(json.dumps(data))
+        return
+    summary = result.summary()
+    curve = result.rewards.mean(axis=0)
+    click.echo(f"task {task}  oracles {data['settings']['oracles']}  confidence {confidence}")  # type: ignore[index]
+    click.echo(f"runs {experiment.runs}  episodes {experiment.episodes}  {result.seconds:.1f} s")
+    click.echo(
+        f"episodes to {params.threshold_fraction:.0%} of max reward: median {summary['median']}"
+        f"  q25 {summary['q25']}  q75 {summary['q75']}  never {summary['never']}"
+    )
+    marks = [e for e in (1, 5, 10, 20, 50, 100, 200, 400) if e <= curve.size]
+    click.echo("mean reward after episode: " + "  ".join(f"{e}:{curve[e - 1]:.1f}" for e in marks))
+
+
+@click.command()
+@bus_flags
+@click.option("--port", type=click.IntRange(1, 65535), default=8765, show_default=True)
+@click.option(
+    "--ui-mode",
+    type=click.Choice(["A", "B", "AB"]),
+    default="A",
+    show_default=True,
+    help="Initial mode (thesis fig. 4.5): A = suggest / reject / don't know; "
+    "B = reject, then feedback; AB = both. Switchable in the page.",
+)
+def teach(port: int, ui_mode: str, **kwargs: object) -> None:
+    """Serve the web teacher console on http://127.0.0.1:PORT (touch friendly)."""
+    from common.logs import configure_logging
+    from services.learner.console.app import serve
+
+    configure_logging(kwargs.pop("log_format"), kwargs.pop("log_level"))  # type: ignore[arg-type]
+    bus = bus_config_from(kwargs)
+    raise SystemExit(serve(bus, port=port, mode=ui_mode))

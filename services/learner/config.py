@@ -1,0 +1,27 @@
+"""Configuration of the learner service (``[learner]`` table, ``--set key=value``)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import msgspec
+
+__all__ = ["LearnerConfig"]
+
+Seconds = Annotated[float, msgspec.Meta(ge=0.0)]
+
+
+class LearnerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    task: Literal["kitchen", "sorting"] = "kitchen"
+    confidence: Literal["off", "heuristic", "state"] = "off"
+    subgoals: bool = False  # the teacher's subgoal rewards of the task (eq. 4.3-4.6)
+    advice_window_s: Seconds = 10.0  # time to advise on a proposal (thesis: 10 s, Mode B 5 s)
+    question_window_s: Seconds = 10.0  # time to answer the robot's question; then: refused
+    feedback_window_s: Seconds = 10.0  # time for feedback after execution; 0: no window
+    repeat_s: Annotated[float, msgspec.Meta(gt=0.0)] = 1.0  # re-publish an open window this
+    # often, so consoles that join (or a message lost while routes settle) catch up
+    headless: bool = False  # True: do not move the simulated Panda (fast)
+    motion_timeout_s: Annotated[float, msgspec.Meta(gt=0.0)] = 20.0  # wait for the sim
+    state_path: str = "runs/learner/{task}.npz"  # Q and A tables; "" keeps them in memory
+    seed: int = 0
+    max_episodes: Annotated[int, msgspec.Meta(ge=0)] = 0  # stop after this many; 0: never

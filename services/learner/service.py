@@ -1,0 +1,334 @@
+"""The learner service: runs MINT-RL episodes live with a teacher on the bus.
+
+Wiring only: decode teacher input, drive :class:`~.session.LiveLearner` through Alg. 2,
+publish what happens, move the simulated Panda, persist the tables.
+
+Keys (see :mod:`common.keys`):
+
+- publishes ``learner/proposal`` (RLProposal: state, a_pi, Q, A, beta, why, deadline; and the
+  robot's questions), ``learner/decision`` (RLDecision), ``learner/feedback_window``,
+  ``learner/episode`` (EpisodeResult), ``learner/input_error`` (InputError), and one motion
+  per executed action on ``sim/command`` unless ``headless``;
+- consumes ``learner/input`` (TeacherInput, FIFO; malformed payloads are answered with an
+  InputError and counted in ``bus.stats.malformed``) and ``sim/joint_state`` (newest wins).
+
+Windows: advice ``advice_window_s`` (no input: a_pi is executed), question
+``question_window_s`` (no answer: the teacher's suggestion stands), feedback
+``feedback_window_s`` (no feedback: f_h = 0). Input whose episode/step do not match the open
+window, whose kind belongs to another window, or that names a bad action is answered with an
+InputError and changes nothing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import structlog
+import zenoh
+
+from common import messages as m
+from common.bus import Bus
+from services.learner.choices import params_for
+from services.learner.config import LearnerConfig
+from services.learner.mintrl import Confidence, MintConfig
+from services.learner.motions import motion_for
+from services.learner.session import BadInputError, Ended, LiveLearner, Phase, Proposal
+from services.learner.store import load_learner, save_learner
+from services.learner.tasks import make_task
+
+__all__ = ["LearnerService"]
+
+_log = structlog.get_logger(__name__)
+_POLL_S = 0.05  # granularity at which a waiting window notices ``stop``
+
+
+class LearnerService:
+    name = "learner"
+
+    def __init__(self, config: LearnerConfig) -> None:
+        self.config = config
+        self.task = make_task(config.task)
+        self.params = params_for(config.task)
+        self.mint_config = MintConfig(
+            gamma=self.params.gamma,
+            confidence=Confidence(config.confidence),
+            delta_beta=self.params.delta_beta,
+            i_min=self.params.i_min,
+        )
+        self.path = Path(config.state_path.format(task=config.task)) if config.state_path else None
+        learner = load_learner(self.path, config.task, self.mint_config) if self.path else None
+        self.live = LiveLearner(
+            self.task,
+            self.params,
+            self.mint_config,
+            subgoals=config.subgoals,
+            seed=config.seed,
+            learner=learner,
+        )
+        self.inputs: queue.Queue[m.TeacherInput] = queue.Queue(maxsize=1000)
+        self.errors = 0
+        self.accepted: list[m.TeacherInput] = []  # every input taken, in order (for tools)
+        self.episodes_done = 0
+        self._lock = threading.Lock()  # guards the open window seen by the input callback
+        self._window: tuple[int, int] | None = None
+        self._pending_state = -1
+        self._command_id = 0
+        self._subscriber: Any = None
+
+    # --- service protocol ----------------------------------------------------------------
+    def start(self, bus: Bus) -> None:
+        self.bus = bus
+        self.joint_state = bus.latest(bus.keys.sim_joint_state, m.JointState)
+        self._subscriber = bus.session.declare_subscriber(bus.keys.learner_input, self._on_input)
+        if self.path is not None:
+            _log.info("learner.state", path=str(self.path), episodes=self.live.episode)
+
+    def run(self, stop: threading.Event) -> None:
+        limit = self.config.max_episodes
+        while not stop.is_set() and (limit == 0 or self.episodes_done < limit):
+            self._step(stop)
+
+    def close(self) -> None:
+        if self._subscriber is not None:
+            with contextlib.suppress(zenoh.ZError):  # the session may be closed already
+                self._subscriber.undeclare()
+            self._subscriber = None
+        self._persist()
+
+    # --- input ---------------------------------------------------------------------------
+    def _on_input(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            message = m.decode(sample.payload.to_bytes(), m.TeacherInput)
+        except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as exc:
+            self.bus.stats.malformed[key] += 1
+            self._error(f"malformed teacher input: {exc}")
+            return
+        self.bus.stats.received[key] += 1
+        try:
+            self.inputs.put_nowait(message)
+        except queue.Full:
+            self.bus.stats.dropped[key] += 1
+            self._error("teacher input dropped: the learner is not keeping up", message)
+
+    def _error(self, text: str, message: m.TeacherInput | None = None) -> None:
+        self.errors += 1
+        _log.warning("learner.input_error", error=text)
+        self.bus.publish(
+            self.bus.keys.learner_input_error,
+            m.InputError(
+                message=text,
+                stamp_s=time.time(),
+                episode=message.episode if message else -1,
+                step=message.step if message else -1,
+            ),
+            reliable=True,
+        )
+
+    def _wait(
+        self,
+        kinds: tuple[str, ...],
+        deadline_s: float,
+        stop: threading.Event,
+        announce: tuple[str, msgspec.Struct] | None = None,
+    ) -> m.TeacherInput | None:
+        """The first valid input of ``kinds`` for the open window before the deadline.
+
+        ``announce`` (key, message) is published now and every ``repeat_s`` while waiting.
+        """
+        window = (self.live.episode, self.live.step)
+        next_announce = 0.0
+        while not stop.is_set():
+            now = time.time()
+            remaining = deadline_s - now
+            if remaining <= 0:
+                return None
+            if announce is not None and now >= next_announce:
+                self.bus.publish(announce[0], announce[1], reliable=True)
+                next_announce = now + self.config.repeat_s
+            try:
+                message = self.inputs.get(timeout=min(remaining, _POLL_S))
+            except queue.Empty:
+                continue
+            if (message.episode, message.step) != window:
+                self._error(
+                    f"{message.kind} for episode {message.episode} step {message.step} is "
+                    f"outside the open window (episode {window[0]} step {window[1]})",
+                    message,
+                )
+            elif message.kind == "modify_state":
+                if 0 <= message.state < self.task.state_count:
+                    self._pending_state = message.state
+                else:
+                    self._error(
+                        f"state {message.state} is outside 0..{self.task.state_count - 1}", message
+                    )
+            elif message.kind not in kinds:
+                self._error(
+                    f"{message.kind} is not taken now (the {self.live.phase} window is open)",
+                    message,
+                )
+            elif message.kind == "suggest" or (message.kind == "accept" and message.action >= 0):
+                try:
+                    if message.kind == "suggest":
+                        self.live.check_action(message.action)
+                    self.accepted.append(message)
+                    return message
+                except BadInputError as exc:
+                    self._error(str(exc), message)
+            elif message.kind == "feedback" and message.feedback not in (-1, 0, 1):
+                self._error(f"feedback {message.feedback} must be +1, 0 or -1", message)
+            else:
+                self.accepted.append(message)
+                return message
+        return None
+
+    # --- one step of Alg. 2 ----------------------------------------------------------------
+    def _step(self, stop: threading.Event) -> None:
+        live, cfg, keys = self.live, self.config, self.bus.keys
+        proposal = live.propose()
+        deadline = time.time() + cfg.advice_window_s
+        announce = (keys.learner_proposal, self._proposal(proposal, deadline))
+        advice = self._wait(("suggest", "reject", "dont_know"), deadline, stop, announce)
+        if stop.is_set():
+            return
+        kind = advice.kind if advice is not None else "none"
+        try:
+            question = live.advise(kind, advice.action if advice is not None else -1)
+        except BadInputError as exc:  # validated in _wait; kept as a guard
+            self._error(str(exc), advice)
+            question = live.advise("none")
+        if question is not None:
+            deadline = time.time() + cfg.question_window_s
+            asked = msgspec.structs.replace(
+                self._proposal(proposal, deadline),
+                phase="question",
+                question=question.message,
+                suggested_action=question.suggested,
+                robot_actions=question.robot_actions,
+            )
+            reply = self._wait(("accept", "refuse"), deadline, stop, (keys.learner_proposal, asked))
+            accept = reply is not None and reply.kind == "accept"
+            try:
+                live.answer(accept, reply.action if reply is not None and accept else -1)
+            except BadInputError as exc:
+                self._error(str(exc), reply)
+                live.answer(False)
+        decision = live.execute()
+        names = self.task.action_names
+        self.bus.publish(
+            keys.learner_decision,
+            m.RLDecision(
+                episode=decision.episode,
+                step=decision.step,
+                state=decision.state,
+                action=decision.action,
+                action_name=names[decision.action] if decision.action >= 0 else "(rejected)",
+                source=decision.source,  # type: ignore[arg-type]
+                reason=decision.reason,
+                reward=decision.reward,
+                next_state=decision.next_state,
+                stamp_s=time.time(),
+                robot_message=decision.robot_message,
+            ),
+            reliable=True,
+        )
+        feedback = 0
+        if decision.action >= 0:
+            if not cfg.headless:
+                self._move(names[decision.action], decision.state, stop)
+            if cfg.feedback_window_s > 0:
+                feedback = self._feedback(decision.action, stop)
+        if stop.is_set():
+            return
+        ended = live.learn(feedback, self._pending_state)
+        self._pending_state = -1
+        if ended is not None:
+            self._episode(ended)
+        self._persist()
+
+    def _feedback(self, action: int, stop: threading.Event) -> int:
+        live, keys = self.live, self.bus.keys
+        deadline = time.time() + self.config.feedback_window_s
+        window = m.FeedbackWindow(
+            episode=live.episode,
+            step=live.step,
+            action=action,
+            open=True,
+            deadline_s=deadline,
+            action_name=self.task.action_names[action],
+        )
+        message = self._wait(("feedback",), deadline, stop, (keys.learner_feedback_window, window))
+        feedback = message.feedback if message is not None else 0
+        closed = msgspec.structs.replace(window, open=False, feedback=feedback)
+        self.bus.publish(keys.learner_feedback_window, closed, reliable=True)
+        return feedback
+
+    def _episode(self, ended: Ended) -> None:
+        self.episodes_done += 1
+        result = m.EpisodeResult(
+            episode=ended.episode,
+            total_reward=ended.total_reward,
+            steps=ended.steps,
+            outcome=ended.outcome,  # type: ignore[arg-type]
+            confidence=ended.confidence,
+            stamp_s=time.time(),
+        )
+        self.bus.publish(self.bus.keys.learner_episode, result, reliable=True)
+        _log.info("learner.episode", episode=ended.episode, outcome=ended.outcome)
+
+    def _move(self, action_name: str, state: int, stop: threading.Event) -> None:
+        """Send the action's motion and wait until the sim holds it (or time out)."""
+        self._command_id += 1
+        joints = self.joint_state.get()
+        command = motion_for(
+            self.config.task,
+            action_name,
+            state,
+            tuple(joints.position_rad) if joints is not None else None,
+            self._command_id,
+        )
+        if command is None:
+            _log.warning("learner.no_motion", action=action_name, reason="no joint state yet")
+            return
+        self.bus.publish(self.bus.keys.sim_command, command, reliable=True)
+        deadline = time.monotonic() + self.config.motion_timeout_s
+        while not stop.is_set() and time.monotonic() < deadline:
+            state_msg = self.joint_state.wait(_POLL_S)
+            if (
+                state_msg is not None
+                and state_msg.command_id == self._command_id
+                and state_msg.mode == "idle"
+            ):
+                return
+        if not stop.is_set():
+            _log.warning("learner.motion_timeout", action=action_name, id=self._command_id)
+
+    def _proposal(self, p: Proposal, deadline_s: float) -> m.RLProposal:
+        names = self.task.action_names
+        return m.RLProposal(
+            episode=p.episode,
+            step=p.step,
+            state=p.state,
+            state_description=self.live.describe(),
+            available_actions=p.available,
+            action_names=names,
+            proposed_action=p.action,
+            q_values=p.q_values,
+            advice_values=p.advice_values,
+            confidence=p.confidence,
+            reason=p.reason,
+            deadline_s=deadline_s,
+            stamp_s=time.time(),
+            task=self.config.task,
+        )
+
+    def _persist(self) -> None:
+        if self.path is not None and self.live.phase is Phase.IDLE:
+            save_learner(self.path, self.live.learner, self.config.task)
