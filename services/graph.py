@@ -34,6 +34,7 @@ GRAPH: tuple[Node, ...] = (
     Node("skills", ("skills", "serve"), 40, "services.skills.service"),
     Node("adaptation", ("adaptation", "serve"), 50, "services.adaptation.service"),
     Node("learner", ("learner",), 60, "services.learner.service"),
+    Node("teach", ("teach",), 70, "services.learner.console.app"),
 )
 
 

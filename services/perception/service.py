@@ -1,0 +1,230 @@
+"""Perception service: wrist poses in; goal model, goal belief and predictions out.
+
+Wiring only (the algorithms are in :mod:`services.perception.tracker` and its parts)::
+
+    kobo/<cell>/mocap/*/wrist                 WristPose       in, newest wins per subject
+    kobo/<cell>/perception/<s>/goals          GoalModel       on change (and on first sight)
+    kobo/<cell>/perception/<s>/belief         GoalBelief      every accepted frame
+    kobo/<cell>/perception/<s>/prediction     HumanPrediction prediction_rate_hz (mocap clock)
+
+Backpressure: frames land in a newest-wins slot per subject (:meth:`Bus.latest_per_key`);
+when the loop falls behind, older frames of a subject are overwritten and counted in
+``dropped_frames`` -- never queued without bound. The tracker's gate rejects stale
+(out-of-order), NaN and teleporting samples and counts them per subject. Subjects beyond
+``max_subjects`` are ignored and counted. Each subject's learned state is saved atomically
+(``<state_dir>/<subject>.perception.msgpack``) at most every ``persist_interval_s`` after a
+change, and on close; every saved subject is reloaded at start and its goal model published
+then and again with the subject's first frame (for consumers that joined later).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import structlog
+from threadpoolctl import threadpool_limits
+
+from common import messages as m
+from common.bus import Bus, LatestPerKey
+from common.keys import subject_of
+from services.perception.config import PerceptionServiceConfig
+from services.perception.tracker import Perception, StateError, Update
+
+__all__ = ["PerceptionService"]
+
+_log = structlog.get_logger(__name__)
+_SUFFIX = ".perception.msgpack"
+
+
+@dataclass
+class _Subject:
+    tracker: Perception
+    path: Path
+    last_prediction_s: float = float("-inf")
+    dirty: bool = False
+    last_save_s: float = float("-inf")
+    announced: bool = False  # goals published since this subject's first frame
+
+
+class PerceptionService:
+    """One :class:`Perception` per subject, fed from the bus."""
+
+    name = "perception"
+
+    def __init__(self, config: PerceptionServiceConfig | None = None) -> None:
+        self.config = config or PerceptionServiceConfig()
+        self._subjects: dict[str, _Subject] = {}
+        self._lock = threading.Lock()  # guards _subjects for stats() from other threads
+        self._frames: LatestPerKey[m.WristPose] | None = None
+        self.ignored_subjects = 0
+        self.processed_frames = 0
+        self.bus: Bus | None = None
+
+    # --- lifecycle -------------------------------------------------------------------------
+    def start(self, bus: Bus) -> None:
+        """Reload every persisted subject (announcing its goals), then subscribe."""
+        self.bus = bus
+        state_dir = Path(self.config.state_dir)
+        state_dir.mkdir(parents=True, exist_ok=True)
+        for path in sorted(state_dir.glob(f"*{_SUFFIX}")):
+            name = path.name[: -len(_SUFFIX)]
+            try:
+                bus.keys.goals(name)  # a file name that is no valid subject chunk is skipped
+            except ValueError:
+                continue
+            self._subject(name)
+        self._frames = bus.latest_per_key(bus.keys.wrist_any, m.WristPose)
+
+    def run(self, stop: threading.Event) -> None:
+        assert self._frames is not None, "start() first"
+        with threadpool_limits(1):
+            while not stop.is_set():
+                fresh = self._frames.take(self.config.poll_timeout_s)
+                for key, pose in fresh.items():
+                    self._process(key, pose)
+                self._persist(force=False)
+
+    def close(self) -> None:
+        self._persist(force=True)
+        with self._lock:
+            rejected = sum(s.tracker.stats.rejected for s in self._subjects.values())
+        _log.info(
+            "perception.closed",
+            subjects=len(self._subjects),
+            processed_frames=self.processed_frames,
+            dropped_frames=self.dropped_frames,
+            rejected_frames=rejected,
+            ignored_subjects=self.ignored_subjects,
+        )
+
+    # --- observability ---------------------------------------------------------------------
+    @property
+    def dropped_frames(self) -> int:
+        return self._frames.dropped if self._frames is not None else 0
+
+    def subjects(self) -> tuple[str, ...]:
+        with self._lock:
+            return tuple(self._subjects)
+
+    def stats(self) -> dict[str, Any]:
+        """Counters: frames processed/dropped, and per subject the tracker's stats."""
+        with self._lock:
+            per_subject = {name: s.tracker.stats for name, s in self._subjects.items()}
+        return {
+            "processed_frames": self.processed_frames,
+            "dropped_frames": self.dropped_frames,
+            "ignored_subjects": self.ignored_subjects,
+            "subjects": per_subject,
+        }
+
+    # --- per frame -------------------------------------------------------------------------
+    def _subject(self, name: str) -> _Subject | None:
+        subject = self._subjects.get(name)
+        if subject is not None:
+            return subject
+        if len(self._subjects) >= self.config.max_subjects:
+            self.ignored_subjects += 1
+            return None
+        tracker = Perception(self.config.tracker)
+        path = Path(self.config.state_dir) / f"{name}{_SUFFIX}"
+        if path.exists():
+            try:
+                tracker.load(path)
+                _log.info("perception.loaded", subject=name, goals=len(tracker.goal_ids))
+            except StateError as exc:
+                _log.warning("perception.state_unusable", subject=name, error=str(exc))
+        subject = _Subject(tracker, path)
+        with self._lock:
+            self._subjects[name] = subject
+        if tracker.goal_ids:
+            self._publish_goals(name, subject.tracker, time.time())
+        return subject
+
+    def _process(self, key: str, pose: m.WristPose) -> None:
+        assert self.bus is not None
+        name = subject_of(key)
+        subject = self._subject(name)
+        if subject is None:
+            return
+        tracker = subject.tracker
+        if not subject.announced:
+            # a consumer that joined after start() learns the reloaded goals now
+            subject.announced = True
+            if tracker.goal_ids and not subject.dirty:
+                self._publish_goals(name, tracker, pose.stamp_s)
+        update = tracker.update(pose.stamp_s, pose.position_m)
+        self.processed_frames += 1
+        if not update.accepted:
+            return
+        if update.goals_changed:
+            subject.dirty = True
+            self._publish_goals(name, tracker, update.stamp_s)
+        if self.config.publish_belief:
+            self._publish_belief(name, update)
+        period_s = 1.0 / self.config.prediction_rate_hz
+        if update.stamp_s - subject.last_prediction_s >= period_s:
+            subject.last_prediction_s = update.stamp_s
+            prediction = tracker.predict()
+            self.bus.publish(
+                self.bus.keys.prediction(name),
+                m.HumanPrediction(
+                    subject=name,
+                    stamp_s=update.stamp_s,
+                    times_s=m.NDArray.of(prediction.times_s),
+                    particles_m=m.NDArray.of(prediction.particles_m),
+                ),
+            )
+
+    def _publish_goals(self, name: str, tracker: Perception, stamp_s: float) -> None:
+        assert self.bus is not None
+        goals = tracker.goals
+        self.bus.publish(
+            self.bus.keys.goals(name),
+            m.GoalModel(
+                subject=name,
+                stamp_s=stamp_s,
+                means_m=m.NDArray.of(goals.means_m),
+                covariances_m2=m.NDArray.of(goals.covariances_m2),
+                supports=m.NDArray.of(goals.supports),
+                goal_ids=goals.ids,
+            ),
+            reliable=True,  # rare and stateful: a consumer must not miss one
+        )
+
+    def _publish_belief(self, name: str, update: Update) -> None:
+        assert self.bus is not None
+        v = update.velocity_m_s
+        self.bus.publish(
+            self.bus.keys.belief(name),
+            m.GoalBelief(
+                subject=name,
+                stamp_s=update.stamp_s,
+                probabilities=m.NDArray.of(update.probabilities),
+                goal_ids=update.goal_ids,
+                most_likely=update.most_likely,
+                velocity_m_s=(float(v[0]), float(v[1]), float(v[2])),
+                at_goal=update.at_goal,
+            ),
+        )
+
+    # --- persistence -----------------------------------------------------------------------
+    def _persist(self, *, force: bool) -> None:
+        now = time.monotonic()
+        with self._lock:
+            subjects = list(self._subjects.items())
+        for name, subject in subjects:
+            if not subject.dirty:
+                continue
+            if not force and now - subject.last_save_s < self.config.persist_interval_s:
+                continue
+            try:
+                subject.tracker.save(subject.path)
+            except OSError as exc:
+                _log.error("perception.save_failed", subject=name, error=str(exc))
+                continue
+            subject.dirty = False
+            subject.last_save_s = now
