@@ -114,3 +114,11 @@ def test_phase_from_times_rejects_unsorted() -> None:
     np.testing.assert_allclose(phase_from_times([1.0, 2.0, 3.0]), [0, 0.5, 1])
     with pytest.raises(ValueError):
         phase_from_times([1.0, 1.0])
+
+
+def test_public_surface_is_what_the_docstring_says() -> None:
+    import common.promp as pkg
+
+    for name in pkg.__all__:
+        assert getattr(pkg, name) is not None
+        assert name in (pkg.__doc__ or ""), f"{name} is exported but not documented"

@@ -1,0 +1,228 @@
+"""Speed of the skill library (thesis ch. 2), side by side with baselines measured in the same run.
+
+1. Run-time decision for a 10-component library of 80-D Interaction ProMPs (Dh = 3,
+   Dr = 7, N = 8) and a 30-step human observation: gating over the components with
+   phase-speed estimation (7 coarse + 4 refined candidate phase ends) + conditioning of
+   the chosen expert (eq. 2.13-2.14). Baselines: the same decision with dense M x M inverses and
+   determinants (naive), and dfki-ric movement_primitives' ``ProMP.condition_position``
+   (30 sequential point conditionings with the robot dimensions left unobserved) for the
+   conditioning alone, when that package is installed. Target: <= 1 ms p50.
+2. Update cost per demonstration vs N (generated salad weights) against a batch EM refit
+   on all N demonstrations with the true K (``services.skills.baselines.batch_em``:
+   scikit-learn, 5 k-means restarts) (target: >= 100x cheaper at N = 200).
+
+Usage: ``.venv/bin/python benchmarks/skills_speed.py [--quick]``. BLAS is pinned to one thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from common.gaussian import Gaussian
+from common.promp import InteractionProMP, ProMP, RBFBasis, stack_observation
+from services.skills.config import LibraryConfig
+from services.skills.decision import GateCache, decide, posterior_mean_woodbury
+from services.skills.mixture import IncrementalMixture
+
+N_BASIS, DH, DR, K, T_OBS = 8, 3, 7, 10, 30
+
+
+def random_library(rng: np.random.Generator) -> list[Gaussian]:
+    q = (DH + DR) * N_BASIS
+    out = []
+    for k in range(K):
+        a = rng.standard_normal((q, q)) * 0.3
+        out.append(Gaussian.from_cov(rng.normal(2.0 * k, 1.0, q), a @ a.T / q + 0.05 * np.eye(q)))
+    return out
+
+
+def percentiles(samples_s: list[float]) -> tuple[float, float]:
+    a = np.array(samples_s) * 1e3
+    return float(np.percentile(a, 50)), float(np.percentile(a, 90))
+
+
+def naive_decision(
+    experts: list[Gaussian],
+    basis: RBFBasis,
+    u: np.ndarray,
+    y: np.ndarray,
+    noise: float,
+    grid: np.ndarray,
+) -> int:
+    """The same decision with dense inverses and determinants of S (M x M)."""
+    o = stack_observation(y)
+    best_k, best = -1, -math.inf
+    p = DH * N_BASIS
+    for k, g in enumerate(experts):
+        mu, cov = g.mean[:p], g.cov[:p, :p]
+        for z_end in grid:
+            phi = basis(z_end * u)
+            H = np.kron(np.eye(DH), phi)
+            S = H @ cov @ H.T + noise * np.eye(H.shape[0])
+            r = o - H @ mu
+            ll = -0.5 * (r @ np.linalg.inv(S) @ r + np.log(np.linalg.det(2 * np.pi * S)))
+            if ll > best:
+                best, best_k, best_z = ll, k, z_end
+    g = experts[best_k]
+    H = np.zeros((T_OBS * DH, (DH + DR) * N_BASIS))
+    H[:, :p] = np.kron(np.eye(DH), basis(best_z * u))
+    cov = g.cov
+    gain = cov @ H.T @ np.linalg.inv(H @ cov @ H.T + noise * np.eye(H.shape[0]))
+    _ = g.mean + gain @ (o - H @ g.mean)
+    return best_k
+
+
+def bench_decision(repeats: int) -> list[tuple[str, float, float]]:
+    rng = np.random.default_rng(0)
+    basis = RBFBasis(N_BASIS)
+    experts = random_library(rng)
+    promps = {k: ProMP(basis, DH + DR, g) for k, g in enumerate(experts)}
+    p = DH * N_BASIS
+    cache = GateCache.build(
+        np.array([g.mean[:p] for g in experts]),
+        np.array([g.chol[:p, :p] for g in experts]),
+        np.log(np.full(K, 1.0 / K)),
+        tuple(range(K)),
+    )
+    u = np.linspace(0.0, 1.0, T_OBS)
+    truth = InteractionProMP(promps[3], DH)
+    y = truth.promp.mean_trajectory(0.5 * u)[:, :DH] + rng.normal(0, 0.05, (T_OBS, DH))
+    grid = np.linspace(0.1, 1.0, 7)
+    rows = []
+
+    def timed(fn) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+        fn()
+        samples = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            samples.append(time.perf_counter() - t0)
+        return percentiles(samples)
+
+    ours = timed(lambda: decide(cache, promps, DH, u, y, 0.05, grid, 1e-4, 50))
+    rows.append(("kobo decision (gate 10x(7+4) + condition)", *ours))
+    known = timed(lambda: decide(cache, promps, DH, u, y, 0.05, grid[3:4], 1e-4, 50))
+    rows.append(("kobo decision, phase known (gate 10 + condition)", *known))
+    cond = timed(lambda: truth.condition_on_human(0.5 * u, y, 0.05))
+    rows.append(("kobo conditioning, full posterior (eq. 2.14)", *cond))
+    fast = timed(
+        lambda: posterior_mean_woodbury(promps[3], DH, cache.precisions[3], 0.5 * u, y, 0.05)
+    )
+    rows.append(("kobo conditioning, posterior mean (decision path)", *fast))
+    naive = timed(lambda: naive_decision(experts, basis, u, y, 0.05, grid))
+    rows.append(("naive dense-inverse decision (same math)", *naive))
+    try:
+        from movement_primitives.promp import ProMP as MPProMP  # type: ignore[import-untyped]
+    except ImportError:
+        rows.append(("movement_primitives conditioning: not installed", math.nan, math.nan))
+    else:
+        mp = MPProMP(DH + DR, N_BASIS)
+        # movement_primitives orders weights per dimension like eq. 2.4.
+        mp.from_weight_distribution(experts[3].mean, experts[3].cov)
+        y_cov = np.diag([0.05] * DH + [1e8] * DR)
+
+        def mp_condition() -> None:
+            c = mp
+            for t_i, y_i in zip(0.5 * u, y, strict=True):
+                c = c.condition_position(np.concatenate([y_i, np.zeros(DR)]), y_cov, t=t_i)
+
+        rows.append(("movement_primitives 30x condition_position", *timed(mp_condition)))
+    return rows
+
+
+def salad_weights(n: int) -> np.ndarray:
+    """Stacked weights (n, 80) of generated salad demonstrations of one subject."""
+    from services.mocap.scenarios.salad import (
+        SKILLS,
+        calibration_stream,
+        salad_demonstrations,
+        salad_subjects,
+    )
+    from services.skills.demos import DemoData
+    from services.skills.library import SkillLibrary
+    from services.skills.normalize import Workspace
+
+    profile_rng, data_rng = np.random.default_rng(3).spawn(2)
+    profile = salad_subjects(1, profile_rng)[0]
+    demo_rng, cal_rng = data_rng.spawn(2)
+    lib = SkillLibrary()
+    lib.set_workspace(
+        "s", Workspace.from_recording(calibration_stream(profile, cal_rng).positions_m)
+    )
+    lib.human_columns, lib.robot_columns = ("x", "y", "z"), tuple(f"q{i}" for i in range(1, 8))
+    labeled = salad_demonstrations(profile, -(-n // len(SKILLS)), demo_rng)
+    order = np.random.default_rng(4).permutation(len(labeled))[:n]
+    out = []
+    for i in order:
+        d = labeled[int(i)].demo
+        demo = DemoData(
+            "x",
+            np.asarray(d.times_s),
+            np.asarray(d.human),
+            ("x", "y", "z"),
+            np.asarray(d.robot),
+            lib.robot_columns,
+            "s",
+        )
+        out.append(lib.weights_of(demo))
+    return np.array(out)
+
+
+def bench_updates(sizes: list[int]) -> list[tuple[int, float, float, int]]:
+    from services.skills.baselines import batch_em
+
+    n_max = max(sizes)
+    data = salad_weights(n_max)
+    q = data.shape[1]
+    mix = IncrementalMixture(LibraryConfig(), n_gate=DH * N_BASIS, n_total=q)
+    per_demo: dict[int, float] = {}
+    comps: dict[int, int] = {}
+    done = 0
+    for n in sorted(sizes):
+        samples = []
+        for i in range(done, n):
+            t0 = time.perf_counter()
+            mix.learn(data[i])
+            samples.append(time.perf_counter() - t0)
+        per_demo[n] = float(np.median(samples[-min(20, len(samples)) :]))
+        comps[n] = len(mix.components)
+        done = n
+    out = []
+    for n in sizes:
+        t0 = time.perf_counter()
+        batch_em(data[:n], 5, seed=0, floor=LibraryConfig().floor_var_nu2)
+        out.append((n, per_demo[n] * 1e3, (time.perf_counter() - t0) * 1e3, comps[n]))
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true")
+    args = parser.parse_args()
+    with threadpool_limits(1):
+        rows = bench_decision(100 if args.quick else 1000)
+        print(
+            f"decision: K={K} components, {(DH + DR) * N_BASIS}-D Interaction ProMPs, "
+            f"{T_OBS}-step observation (target p50 <= 1 ms)"
+        )
+        print(f"{'method':<52} {'p50 ms':>8} {'p90 ms':>8}")
+        for name, p50, p90 in rows:
+            print(f"{name:<52} {p50:>8.3f} {p90:>8.3f}")
+        sizes = [10, 50, 100, 200]
+        print(
+            "\nupdate cost per demonstration vs N, generated salad weights (80-D), against a"
+            " batch EM refit on all N (K = 5, 5 k-means restarts as in the evaluation);"
+            " target >= 100x cheaper at N = 200"
+        )
+        print(f"{'N':>5} {'incremental ms':>15} {'K':>4} {'EM refit ms':>12} {'ratio':>8}")
+        for n, inc, em, k in bench_updates([10, 50, 100] if args.quick else sizes):
+            print(f"{n:>5} {inc:>15.3f} {k:>4} {em:>12.1f} {em / inc:>8.0f}x")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,63 @@
+"""Equidistant spatial re-sampling (thesis 2.3.1) and arc-length progress.
+
+Re-sampling a path ``(T, D)`` at ``n`` points equally spaced in arc length decouples the
+representation from the demonstrator's speed; its phase is then the arc-length fraction.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["arclength_progress", "resample_equidistant"]
+
+Array = npt.NDArray[np.float64]
+
+
+def arclength_progress(path: npt.ArrayLike, min_step: float = 0.0) -> Array:
+    """Cumulative arc length of ``path`` ``(T, D)`` divided by its total, shape ``(T,)``.
+
+    With ``min_step > 0`` the arc length is that of the polyline through the samples that
+    are at least ``min_step`` away from the previously kept one (a dead band): marker
+    jitter while the hand rests would otherwise add spurious length (1 cm noise at 150 Hz
+    adds ~0.4 m per second of rest). A path that does not move gets ``linspace(0, 1, T)``.
+    """
+    p = np.asarray(path, dtype=np.float64)
+    if p.ndim != 2 or p.shape[0] < 2:
+        raise ValueError(f"path must have shape (T, D) with T >= 2, got {p.shape}")
+    if min_step > 0.0:
+        cum = np.zeros(p.shape[0])
+        anchor, length = p[0], 0.0
+        for i in range(1, p.shape[0]):
+            step = float(np.linalg.norm(p[i] - anchor))
+            if step >= min_step:
+                length += step
+                anchor = p[i]
+            cum[i] = length
+    else:
+        steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(steps)])
+    total = cum[-1]
+    if not total > 0.0:
+        return np.linspace(0.0, 1.0, p.shape[0])
+    out: Array = cum / total
+    return out
+
+
+def resample_equidistant(path: npt.ArrayLike, n_samples: int) -> Array:
+    """``n_samples`` points of ``path`` ``(T, D)`` equally spaced in arc length, ``(n, D)``.
+
+    Linear interpolation between the recorded samples; samples with zero displacement are
+    skipped so the interpolation is well defined.
+    """
+    if n_samples < 2:
+        raise ValueError("n_samples must be at least 2")
+    p = np.asarray(path, dtype=np.float64)
+    s = arclength_progress(p)
+    keep = np.concatenate([[True], np.diff(s) > 0.0])
+    s, q = s[keep], p[keep]
+    if s.size < 2:
+        return np.repeat(p[:1], n_samples, axis=0)
+    target = np.linspace(0.0, 1.0, n_samples)
+    out: Array = np.stack([np.interp(target, s, q[:, d]) for d in range(p.shape[1])], axis=1)
+    return out

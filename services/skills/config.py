@@ -1,0 +1,93 @@
+"""Typed configuration of the skill library (thesis ch. 2) and of the skills service.
+
+:class:`LibraryConfig` holds every hyperparameter of Algorithm 1 with the defaults found to
+work on the generated salad data and on LASA letters (both normalised to ``[0, 10]``).
+Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
+eq. 2.15); robot quantities in radians.
+
+Mapping of the thesis' thresholds to dimension-aware tests (see :mod:`services.skills.mixture`):
+
+- ``T_nov`` ("p(w|k) < T_nov for all k", Algorithm 1): a raw density is useless at 24-80 D
+  (it flags ~100 % of inliers). For a Gaussian component the density is a monotone function
+  of the squared Mahalanobis distance d^2, and d^2 ~ chi^2_D for samples of the component.
+  We therefore call ``w`` novel for ``k`` when ``P(chi^2_D >= d^2) < novelty_p``, i.e. when
+  ``w`` lies outside the ``1 - novelty_p`` highest-density region of ``k``:
+  ``T_nov`` <-> ``novelty_p`` (a tail probability, the same meaning at every D).
+- ``T_merge^k = T_merge s_k^beta`` (eq. 2.10-2.11): ``j`` merges into ``i`` when
+  ``P(chi^2_D >= d^2(mu_j | i)) > merge_p * s_i^merge_beta``; consolidated components
+  (large ``s_i``) need ever closer means, and never merge once ``merge_p s_i^beta >= 1``.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import msgspec
+
+__all__ = ["LibraryConfig", "SkillsConfig"]
+
+Positive = Annotated[float, msgspec.Meta(gt=0.0)]
+Probability = Annotated[float, msgspec.Meta(gt=0.0, lt=1.0)]
+
+
+class LibraryConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Hyperparameters of the incremental mixture of Interaction ProMPs (Algorithm 1)."""
+
+    # --- representation (eq. 1.1-1.3, 2.3-2.4) --------------------------------------------
+    n_basis: Annotated[int, msgspec.Meta(ge=2, le=50)] = 8  # N RBFs per dimension
+    basis_width: Positive = 0.5  # RBF width h in units of the centre spacing
+    ridge: Annotated[float, msgspec.Meta(ge=0.0)] = 1e-6  # beta of eq. 2.3
+    # "time": phase = time fraction; "arclength": equidistant spatial re-sampling (2.3.1),
+    # the human phase of a sample is its arc-length fraction along the (dead-banded) human
+    # path, which makes the gate blind to speed and to rests; robot weights keep the time
+    # phase (the robot keeps moving while the hand rests) and each component tracks the
+    # mean duration to time the response.
+    phase_mode: Literal["time", "arclength"] = "arclength"
+    arclength_min_step_nu: Annotated[float, msgspec.Meta(ge=0.0)] = 0.3  # dead band
+    # --- personal workspace (eq. 2.15) ----------------------------------------------------
+    normalised_range: Positive = 10.0  # the thesis' [0, 10]
+    z_range_fraction: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.9
+    start_relative: bool = True  # subtract the normalised start point (eq. 2.15)
+    # --- components (eq. 2.9) -------------------------------------------------------------
+    sigma_init_nu: Positive = 0.5  # std of Sigma_init on human weights
+    sigma_init_robot_rad: Positive = 0.05  # std of Sigma_init on robot weights
+    floor_var_nu2: Positive = 0.05  # variance floor added to human-weight covariances
+    floor_var_robot_rad2: Positive = 1e-5  # variance floor on robot-weight covariances
+    # --- novelty, merging, aging (Algorithm 1, eq. 2.10-2.12) -------------------------------
+    novelty_p: Probability = 1e-4  # T_nov as a chi^2 tail probability (see module doc)
+    merge_p: Probability = 0.05  # T_merge as a chi^2 tail probability
+    merge_beta: Annotated[float, msgspec.Meta(ge=0.0)] = 1.0  # consolidation exponent beta
+    merge_min_age: Annotated[int, msgspec.Meta(ge=0)] = 3  # v_min^merge
+    prune_min_support: Annotated[float, msgspec.Meta(ge=0.0)] = 1.5  # s_min
+    prune_min_age: Annotated[int, msgspec.Meta(ge=1)] = 40  # v_min^del
+    # --- run time (eq. 2.13-2.14) ---------------------------------------------------------
+    observation_noise_var_nu2: Positive = 0.05  # Sigma_o = I sigma_o
+    runtime_novelty_p: Probability = 1e-4  # "unknown" when the observation is novel for all k
+    # Candidate phase ends: a coarse grid on [phase_grid_min, 1], then a per-component
+    # refinement to a third of its step (resolution 0.05 with the defaults).
+    phase_grid_size: Annotated[int, msgspec.Meta(ge=1, le=200)] = 7
+    phase_grid_min: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.1
+    max_observation_samples: Annotated[int, msgspec.Meta(ge=2)] = 30  # subsampling at run time
+    trajectory_samples: Annotated[int, msgspec.Meta(ge=2)] = 50  # robot trajectory length
+
+
+class SkillsConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """The skills service (``kobo skills serve``)."""
+
+    library_path: str = "runs/skills/library.kobo"  # persisted library (msgpack, atomic)
+    demo_log_path: str = "runs/skills/demonstrations.log"  # append-only, before learning
+    learn_dir: str = ""  # optional directory of demonstration CSVs learned on start
+    calibration_dir: str = ""  # DIR/<subject>/calibration.csv workspaces ("" = none)
+    command_sim: bool = True  # also send the robot trajectory to the sim as a command
+    # Segmentation by speed over a window. Measured on the salad generator's marker noise
+    # (1 cm, 0.2 s correlation + 2 mm white, 150 Hz): the apparent speed at rest is
+    # 0.06 / 0.10 / 0.14 m/s (median / 90 % / 99 %), reaches have a median of 0.3 m/s.
+    motion_start_speed_m_s: Positive = 0.2  # start when faster than this
+    motion_stop_speed_m_s: Positive = 0.15  # ... and stop when slower for stop_hold_s
+    stop_hold_s: Positive = 0.25
+    speed_window_s: Positive = 0.2  # speed is estimated over this window
+    min_motion_s: Positive = 0.3  # shorter motions are ignored
+    min_observed_s: Positive = 0.25  # first decision after this much of a motion
+    decide_every_samples: Annotated[int, msgspec.Meta(ge=1)] = 15  # activation rate
+    trajectory_stale_after_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
+    library: LibraryConfig = msgspec.field(default_factory=LibraryConfig)

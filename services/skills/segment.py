@@ -1,0 +1,99 @@
+"""Segmenting a wrist stream into motions by speed (start fast, stop after a slow hold).
+
+Speed at sample ``t`` is ``|p_t - p_{t-w}| / (t - t_{t-w})`` over a window ``w`` (seconds),
+robust to 1 cm marker jitter at 150 Hz. A motion starts when the speed exceeds
+``start_speed_m_s`` (it begins at the window's first sample, so the start point is the
+resting position before the rise) and ends once the speed stayed below ``stop_speed_m_s``
+for ``stop_hold_s`` (the rest samples are trimmed off).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["MotionSegmenter", "SegmentEvent"]
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SegmentEvent:
+    kind: Literal["start", "update", "end"]
+    times_s: Array  # (T,) the motion so far
+    positions_m: Array  # (T, D)
+
+
+class MotionSegmenter:
+    """Feed samples one by one with :meth:`push`; a motion yields start/update/end events."""
+
+    def __init__(
+        self,
+        start_speed_m_s: float,
+        stop_speed_m_s: float,
+        stop_hold_s: float,
+        window_s: float,
+        min_motion_s: float,
+    ) -> None:
+        self.start_speed = start_speed_m_s
+        self.stop_speed = stop_speed_m_s
+        self.stop_hold_s = stop_hold_s
+        self.window_s = window_s
+        self.min_motion_s = min_motion_s
+        self._recent: deque[tuple[float, Array]] = deque()
+        self._motion: list[tuple[float, Array]] | None = None
+        self._slow_since: float | None = None
+        self._last_fast_index = 0
+
+    @property
+    def moving(self) -> bool:
+        return self._motion is not None
+
+    def _speed(self, t: float) -> float:
+        t0, p0 = self._recent[0]
+        t1, p1 = self._recent[-1]
+        dt = t1 - t0
+        return float(np.linalg.norm(p1 - p0) / dt) if dt > 0.0 else 0.0
+
+    def push(self, t: float, position: npt.ArrayLike) -> SegmentEvent | None:
+        p = np.array(position, dtype=np.float64)
+        if self._recent and t <= self._recent[-1][0]:
+            return None  # out of order or duplicate sample: ignore
+        self._recent.append((t, p))
+        while len(self._recent) > 2 and t - self._recent[1][0] >= self.window_s:
+            self._recent.popleft()
+        speed = self._speed(t)
+        if self._motion is None:
+            # Only a window of at least half its length gives a speed above the jitter.
+            if speed > self.start_speed and t - self._recent[0][0] >= 0.5 * self.window_s:
+                self._motion = list(self._recent)
+                self._slow_since = None
+                self._last_fast_index = len(self._motion) - 1
+                return self._event("start")
+            return None
+        self._motion.append((t, p))
+        if speed >= self.stop_speed:
+            self._slow_since = None
+            self._last_fast_index = len(self._motion) - 1
+            return self._event("update")
+        if self._slow_since is None:
+            self._slow_since = t
+        if t - self._slow_since < self.stop_hold_s:
+            return self._event("update")
+        samples = self._motion[: self._last_fast_index + 1]
+        self._motion = None
+        if len(samples) < 2 or samples[-1][0] - samples[0][0] < self.min_motion_s:
+            return None
+        return SegmentEvent(
+            "end", np.array([s[0] for s in samples]), np.array([s[1] for s in samples])
+        )
+
+    def _event(self, kind: Literal["start", "update"]) -> SegmentEvent:
+        assert self._motion is not None
+        return SegmentEvent(
+            kind, np.array([s[0] for s in self._motion]), np.array([s[1] for s in self._motion])
+        )

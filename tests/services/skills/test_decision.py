@@ -1,0 +1,91 @@
+"""Batched Woodbury scoring and the fast posterior mean equal the closed forms."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.gaussian import Gaussian, condition_linear
+from common.promp import ProMP, RBFBasis, stack_observation
+from services.skills.decision import (
+    GateCache,
+    decide,
+    posterior_mean,
+    posterior_mean_woodbury,
+    score_observation,
+)
+
+
+def _experts(rng: np.random.Generator, k: int, n: int, dims: int) -> list[Gaussian]:
+    q = n * dims
+    out = []
+    for i in range(k):
+        a = rng.standard_normal((q, q))
+        out.append(Gaussian.from_cov(rng.normal(i, 1.0, q), a @ a.T / q + 0.1 * np.eye(q)))
+    return out
+
+
+def test_score_equals_condition_linear_evidence() -> None:
+    rng = np.random.default_rng(0)
+    basis, dh = RBFBasis(5), 2
+    experts = _experts(rng, 3, 5, 4)
+    p = dh * 5
+    cache = GateCache.build(
+        np.array([g.mean[:p] for g in experts]),
+        np.array([g.chol[:p, :p] for g in experts]),
+        np.log(np.full(3, 1 / 3)),
+        (0, 1, 2),
+    )
+    u = np.linspace(0, 1, 12)
+    y = rng.standard_normal((12, dh))
+    grid = np.array([0.3, 0.7, 1.0])
+    log_ml, d2 = score_observation(cache, basis, dh, u, y, 0.1, grid)
+    per_k = np.stack([grid] * 3, axis=1)
+    log_ml2, _ = score_observation(cache, basis, dh, u, y, 0.1, per_k)
+    np.testing.assert_allclose(log_ml, log_ml2)
+    for gi, z in enumerate(grid):
+        for k, g in enumerate(experts):
+            human = ProMP(basis, 4, g).marginal(np.arange(dh))
+            H = human.observation_matrix(z * u, np.arange(dh))
+            o = stack_observation(y)
+            _, ref = condition_linear(human.weights, H, o, 0.1)
+            assert log_ml[gi, k] == np.float64(ref) or abs(log_ml[gi, k] - ref) < 1e-8
+            S = H @ human.weights.cov @ H.T + 0.1 * np.eye(H.shape[0])
+            r = o - H @ human.weights.mean
+            assert abs(d2[gi, k] - r @ np.linalg.solve(S, r)) < 1e-8
+
+
+def test_posterior_mean_equals_eq_2_14() -> None:
+    rng = np.random.default_rng(1)
+    basis = RBFBasis(6)
+    g = _experts(rng, 1, 6, 5)[0]
+    expert = ProMP(basis, 5, g)
+    z = np.linspace(0, 0.6, 9)
+    y = rng.standard_normal((9, 2))
+    fast = posterior_mean(expert, 2, z, y, 0.05)
+    post, _ = expert.condition(z, y, [0, 1], 0.05)
+    np.testing.assert_allclose(fast, post.weights.mean, atol=1e-9)
+    precision = np.asarray(np.linalg.inv(g.cov[:12, :12]), dtype=np.float64)
+    woodbury = posterior_mean_woodbury(expert, 2, precision, z, y, 0.05)
+    np.testing.assert_allclose(woodbury, post.weights.mean, atol=1e-8)
+
+
+def test_decide_picks_generating_component_and_phase() -> None:
+    rng = np.random.default_rng(2)
+    basis = RBFBasis(6)
+    experts = _experts(rng, 4, 6, 5)
+    experts = [Gaussian(g.mean * 3.0, g.chol * 0.2) for g in experts]  # well separated
+    p = 12
+    cache = GateCache.build(
+        np.array([g.mean[:p] for g in experts]),
+        np.array([g.chol[:p, :p] for g in experts]),
+        np.log(np.full(4, 0.25)),
+        (10, 11, 12, 13),
+    )
+    promps = {i + 10: ProMP(basis, 5, g) for i, g in enumerate(experts)}
+    u = np.linspace(0, 1, 20)
+    y = promps[12].mean_trajectory(0.55 * u)[:, :2]
+    d = decide(cache, promps, 2, u, y, 0.01, np.linspace(0.1, 1.0, 7), 1e-4, 30)
+    assert d.state == "skill" and d.component_id == 12
+    assert abs(d.phase_end - 0.55) <= 0.05
+    assert d.robot_trajectory is not None and d.robot_trajectory.shape == (30, 3)
+    assert abs(d.responsibilities.sum() - 1.0) < 1e-12

@@ -1,0 +1,113 @@
+"""The library end to end on synthetic skills: learn, decide, condition, persist."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.skills.config import LibraryConfig
+from services.skills.evaluation import component_labels, evaluate, observe_prefix
+from services.skills.library import LibraryError, SkillLibrary
+from services.skills.normalize import Workspace
+
+from .synth import GOALS_M, calibration, make_demo
+
+LABELS = sorted(GOALS_M)
+
+
+@pytest.fixture(scope="module")
+def trained() -> tuple[SkillLibrary, dict[str, str]]:
+    rng = np.random.default_rng(0)
+    lib = SkillLibrary()
+    lib.set_workspace("s1", Workspace.from_recording(calibration()))
+    labels = {}
+    demos = [make_demo(label, rng, demo_id=f"{label}{i}") for label in LABELS for i in range(6)]
+    for i in rng.permutation(len(demos)):
+        lib.learn(demos[i])
+        labels[demos[i].demo_id] = demos[i].demo_id.rstrip("0123456789")
+    return lib, labels
+
+
+def test_recognises_partial_motions_and_conditions(
+    trained: tuple[SkillLibrary, dict[str, str]],
+) -> None:
+    lib, labels = trained
+    comp_label = component_labels(lib, labels)
+    rng = np.random.default_rng(1)
+    correct = 0
+    for label in LABELS:
+        demo = make_demo(label, rng)
+        t, h = observe_prefix(demo, 0.6)
+        d = lib.decide(t, h, "s1")
+        assert np.isclose(d.responsibilities.sum(), 1.0) and np.all(np.isfinite(d.responsibilities))
+        assert d.state == "skill"
+        correct += comp_label[d.component_id] == label
+        assert d.robot_trajectory is not None and d.robot_trajectory.shape == (50, 7)
+        assert 0.4 <= d.phase_end <= 0.8  # the observation is not stretched to phase 1
+    assert correct == len(LABELS)
+
+
+def test_far_motion_is_unknown(trained: tuple[SkillLibrary, dict[str, str]]) -> None:
+    lib, _ = trained
+    t = np.linspace(0, 1.5, 60)
+    away = np.stack([0.1 - 0.4 * t, -0.5 * t, -0.3 * t], axis=1)  # backwards: no skill does it
+    d = lib.decide(t, away, "s1")
+    assert d.state == "unknown" and d.component_id == -1
+
+
+def test_persistence_roundtrip(
+    tmp_path: Path, trained: tuple[SkillLibrary, dict[str, str]]
+) -> None:
+    lib, _ = trained
+    path = tmp_path / "lib.kobo"
+    lib.save(path)
+    again = SkillLibrary.load(path)
+    assert again.components == lib.components and again.demonstrations == lib.demonstrations
+    rng = np.random.default_rng(2)
+    demo = make_demo("bowl", rng)
+    a = lib.decide(demo.times_s, demo.human, "s1")
+    b = again.decide(demo.times_s, demo.human, "s1")
+    assert a.component_id == b.component_id
+    assert a.robot_trajectory is not None and b.robot_trajectory is not None
+    np.testing.assert_allclose(a.robot_trajectory, b.robot_trajectory)
+    assert not list(tmp_path.glob(".*.tmp"))  # no temporary left behind
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(LibraryError, match="not a skill library"):
+        SkillLibrary.load(path)
+
+
+def test_conditioning_beats_prior_on_correlated_robot() -> None:
+    # Robot joints depend linearly on where the hand goes: conditioning must exploit it.
+    rng = np.random.default_rng(3)
+    # One component for the one skill; the synthetic demos have no rests: time phase.
+    lib = SkillLibrary(LibraryConfig(sigma_init_nu=1.5, phase_mode="time"))
+    lib.set_workspace("s1", Workspace.from_recording(calibration()))
+    demos = []
+    for i in range(30):
+        d = make_demo("tomato", rng, demo_id=f"t{i}")
+        goal_y = d.human[-1, 1]
+        robot = d.robot + 6.0 * (goal_y - 0.2) * np.linspace(0, 1, d.times_s.size)[:, None]
+        demos.append(
+            type(d)(d.demo_id, d.times_s, d.human, d.human_columns, robot, d.robot_columns, "s1")
+        )
+    train, test = demos[:25], demos[25:]
+    res = evaluate(
+        [("tomato", d) for d in train],
+        [("tomato", d) for d in test],
+        lib.config,
+        observe=0.8,
+        workspaces=lib.workspaces,
+    )
+    assert res["overall"]["correct"] == 1.0 and res["components"] == 1
+    # Sigma_init still inflates the human block after 25 demos (thesis fig. 2.5), which
+    # weakens but does not remove the gain of conditioning.
+    assert res["robot_rmse"] < res["robot_rmse_unconditioned"]
+
+
+def test_column_mismatch_rejected(trained: tuple[SkillLibrary, dict[str, str]]) -> None:
+    lib, _ = trained
+    rng = np.random.default_rng(4)
+    with pytest.raises(ValueError, match="columns"):
+        lib.learn(make_demo("bowl", rng, with_robot=False))

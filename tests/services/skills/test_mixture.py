@@ -1,0 +1,126 @@
+"""Algorithm 1: novelty, recursive updates, merging, aging out, responsibilities."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.skills.config import LibraryConfig
+from services.skills.mixture import IncrementalMixture
+
+
+def _mixture(**kw: float) -> IncrementalMixture:
+    return IncrementalMixture(LibraryConfig(**kw), n_gate=16, n_total=24)  # type: ignore[arg-type]
+
+
+def test_far_demo_makes_new_component_near_updates() -> None:
+    rng = np.random.default_rng(0)
+    mix = _mixture()
+    a = np.zeros(24)
+    r0 = mix.learn(a + rng.normal(0, 0.1, 24), "a0")
+    assert r0.kind == "new"
+    r1 = mix.learn(a + rng.normal(0, 0.1, 24), "a1")
+    assert r1.kind == "update" and r1.component_id == r0.component_id
+    r2 = mix.learn(a + 5.0, "b0")
+    assert r2.kind == "new" and len(mix.components) == 2
+    assert mix.component(r0.component_id).demo_ids == ("a0", "a1")
+    assert mix.component(r0.component_id).support == pytest.approx(2.0, abs=1e-6)
+
+
+def test_update_follows_eq_2_6_to_2_8() -> None:
+    mix = _mixture()
+    mix.learn(np.zeros(24))
+    w = np.full(24, 0.5)
+    before = mix.components[0]
+    mix.learn(w)
+    after = mix.components[0]
+    lam = 1.0  # the only component
+    s = before.support + lam
+    gamma = lam / s
+    gamma_t = gamma + np.exp(-s) * lam
+    mean = before.mean + gamma * (w - before.mean)
+    e = w - mean
+    dm = mean - before.mean
+    cov = (
+        (1 - gamma_t) * before.cov_raw
+        + gamma_t * np.outer(e, e)
+        - (gamma_t - gamma) * np.outer(dm, dm)
+    )
+    np.testing.assert_allclose(after.mean, mean)
+    np.testing.assert_allclose(after.cov_raw, cov)
+    assert after.age == 2 and after.support == pytest.approx(2.0)
+
+
+def test_responsibilities_sum_to_one_without_nan_at_80d() -> None:
+    mix = IncrementalMixture(LibraryConfig(), n_gate=80, n_total=80)
+    rng = np.random.default_rng(1)
+    for k in range(4):
+        mix.learn(np.full(80, 10.0 * k) + rng.normal(0, 0.1, 80))
+    for w in (np.zeros(80), np.full(80, 1e3), np.full(80, 15.0)):
+        lam = mix.responsibilities(w)
+        assert np.all(np.isfinite(lam))
+        assert lam.sum() == pytest.approx(1.0)
+
+
+def test_novelty_is_dimension_aware() -> None:
+    # Inliers drawn from a component's own distribution are not novel at 80-D.
+    mix = IncrementalMixture(LibraryConfig(), n_gate=80, n_total=80)
+    mix.learn(np.zeros(80))
+    rng = np.random.default_rng(2)
+    cfg = LibraryConfig()
+    inliers = rng.normal(0, cfg.sigma_init_nu, (200, 80))
+    novel = sum(mix.is_novel(w) for w in inliers)
+    assert novel <= 2
+    assert mix.is_novel(np.full(80, 3.0))
+
+
+def test_merge_happens_for_overlapping_components() -> None:
+    # Two components created close together (strict novelty), later overlapping enough.
+    mix = _mixture(novelty_p=0.4, merge_p=0.1, merge_min_age=1, sigma_init_nu=0.3)
+    mix.learn(np.zeros(24))
+    r = mix.learn(np.full(24, 0.6))
+    assert r.kind == "new" and len(mix.components) == 2
+    rng = np.random.default_rng(3)
+    merged: list[tuple[int, int]] = []
+    for _ in range(10):
+        res = mix.learn(np.full(24, 0.3) + rng.normal(0, 0.01, 24))
+        merged.extend(res.merged)
+    assert merged, "overlapping components should merge"
+    assert len(mix.components) == 1
+    assert mix.components[0].support == pytest.approx(12.0, abs=1e-6)
+
+
+def test_consolidated_components_do_not_merge() -> None:
+    mix = _mixture(merge_p=0.1, merge_beta=1.0, merge_min_age=1)
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        mix.learn(np.zeros(24) + rng.normal(0, 0.1, 24))
+        mix.learn(np.full(24, 5.0) + rng.normal(0, 0.1, 24))
+    assert len(mix.components) == 2
+
+
+def test_outlier_ages_out() -> None:
+    mix = _mixture(prune_min_age=5, prune_min_support=1.5)
+    rng = np.random.default_rng(5)
+    mix.learn(np.zeros(24))
+    out = mix.learn(np.full(24, 50.0))  # outlier component
+    assert out.kind == "new"
+    removed: list[int] = []
+    for _ in range(8):
+        removed.extend(mix.learn(rng.normal(0, 0.1, 24)).removed)
+    assert removed == [out.component_id]
+    assert [c.id for c in mix.components] == [0]
+
+
+def test_bad_weights_rejected_and_input_kept() -> None:
+    mix = _mixture()
+    w = np.zeros(24)
+    mix.learn(w)
+    w2 = np.full(24, 0.1)
+    copy = w2.copy()
+    mix.learn(w2)
+    np.testing.assert_array_equal(w2, copy)
+    with pytest.raises(ValueError):
+        mix.learn(np.full(24, np.nan))
+    with pytest.raises(ValueError):
+        mix.learn(np.zeros(10))

@@ -1,0 +1,46 @@
+"""Motion segmentation by speed on a noisy wrist stream."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.skills.segment import MotionSegmenter
+
+
+def test_finds_each_motion_under_marker_noise() -> None:
+    rng = np.random.default_rng(0)
+    rate = 150.0
+    pieces = []
+    pos = np.zeros(3)
+    for goal in (np.array([0.4, 0.1, 0.2]), np.zeros(3), np.array([0.0, 0.4, 0.3])):
+        pieces.append(np.repeat(pos[None], int(0.8 * rate), axis=0))  # rest
+        s = np.linspace(0, 1, int(1.2 * rate))
+        profile = 10 * s**3 - 15 * s**4 + 6 * s**5  # minimum jerk
+        pieces.append(pos + np.outer(profile, goal - pos))
+        pos = goal
+    pieces.append(np.repeat(pos[None], int(0.8 * rate), axis=0))
+    path = np.concatenate(pieces)
+    drift = np.cumsum(rng.normal(0, 0.0005, path.shape), axis=0)
+    drift -= np.linspace(0, 1, path.shape[0])[:, None] * drift[-1]  # bounded slow drift
+    noisy = path + rng.normal(0, 0.002, path.shape) + 0.01 * drift / max(np.abs(drift).max(), 1e-9)
+    seg = MotionSegmenter(0.10, 0.05, 0.25, 0.2, 0.3)
+    kinds, ends = [], []
+    for i, p in enumerate(noisy):
+        ev = seg.push(i / rate, p)
+        if ev is not None and ev.kind != "update":
+            kinds.append(ev.kind)
+            if ev.kind == "end":
+                ends.append(ev)
+    assert kinds == ["start", "end"] * 3
+    for ev, goal in zip(
+        ends, (np.array([0.4, 0.1, 0.2]), np.zeros(3), np.array([0.0, 0.4, 0.3])), strict=True
+    ):
+        assert np.linalg.norm(ev.positions_m[-1] - goal) < 0.05
+        assert 0.8 < ev.times_s[-1] - ev.times_s[0] < 1.6
+
+
+def test_out_of_order_samples_ignored() -> None:
+    seg = MotionSegmenter(0.1, 0.05, 0.25, 0.2, 0.3)
+    assert seg.push(1.0, (0, 0, 0)) is None
+    assert seg.push(0.5, (5, 5, 5)) is None
+    assert not seg.moving

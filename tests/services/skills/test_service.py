@@ -1,0 +1,128 @@
+"""The skills service over a real in-process router: learn, persist, recognise, restart."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from common import messages as m
+from common.bus import Bus, Latest
+from common.testing import client_bus, running, wait_for_subscriber, wait_until
+from services.skills.config import SkillsConfig
+from services.skills.demos import to_message
+from services.skills.service import SkillsService
+
+from .synth import GOALS_M, calibration, make_demo
+
+LABELS = sorted(GOALS_M)[:3]
+
+
+def _config(tmp_path: Path) -> SkillsConfig:
+    cal_dir = tmp_path / "cal" / "s1"
+    cal_dir.mkdir(parents=True)
+    cal = calibration()
+    t = np.arange(cal.shape[0]) / 100.0
+    np.savetxt(
+        cal_dir / "calibration.csv",
+        np.hstack([t[:, None], cal]),
+        delimiter=",",
+        header="t,x,y,z",
+        comments="",
+    )
+    return SkillsConfig(
+        library_path=str(tmp_path / "lib.kobo"),
+        demo_log_path=str(tmp_path / "demos.log"),
+        calibration_dir=str(tmp_path / "cal"),
+    )
+
+
+def _summary(bus: Bus, timeout_s: float = 2.0) -> m.LibrarySummary:
+    return bus.query(
+        bus.keys.skills_library, m.LibraryRequest(), m.LibrarySummary, timeout_s=timeout_s
+    )
+
+
+def test_learn_persist_recognise_restart(router: str, tmp_path: Path) -> None:
+    cfg = _config(tmp_path)
+    rng = np.random.default_rng(0)
+    demos = [
+        make_demo(label, rng, noise_m=0.002, demo_id=f"{label}{i}")
+        for i in range(4)
+        for label in LABELS
+    ]
+    with running(SkillsService(cfg), router) as svc, client_bus(router) as bus:
+        assert wait_for_subscriber(bus, bus.keys.demonstrations)
+        bus.publish_raw(bus.keys.demonstrations, b"\x93garbage")  # malformed: counted, dropped
+        odd = make_demo("bowl", rng, with_robot=False, demo_id="odd")
+        for d in demos:
+            bus.publish(bus.keys.demonstrations, to_message(d), reliable=True)
+        bus.publish(bus.keys.demonstrations, to_message(odd), reliable=True)  # wrong columns
+        assert wait_until(lambda: svc.rejected == 1, timeout_s=20.0)
+        summary = _summary(bus)
+        assert summary.demonstrations == len(demos)
+        assert summary.components >= len(LABELS)
+        assert Path(cfg.library_path).exists() and Path(cfg.demo_log_path).exists()
+        assert svc._bus is not None
+        assert svc._bus.stats.malformed[bus.keys.demonstrations] == 1
+
+        activations: list[m.SkillActivation] = []
+        done = threading.Event()
+
+        def on_activation(msg: m.SkillActivation, _key: str) -> None:
+            activations.append(msg)
+            if msg.state == "done":
+                done.set()
+
+        bus.subscribe(bus.keys.activation("s1"), m.SkillActivation, on_activation)
+        trajectory = bus.latest(bus.keys.robot_trajectory, m.RobotTrajectory)
+        command: Latest[m.JointTrajectory] = bus.latest(bus.keys.sim_command, m.JointTrajectory)
+        assert wait_for_subscriber(bus, bus.keys.wrist("s1"))
+        motion = make_demo("tomato", rng, noise_m=0.002, rate_hz=60.0)
+        rest_before = np.repeat(motion.human[:1], 30, axis=0)
+        rest_after = np.repeat(motion.human[-1:], 40, axis=0)
+        path = np.concatenate([rest_before, motion.human, rest_after])
+        for i, p in enumerate(path):
+            bus.publish(
+                bus.keys.wrist("s1"),
+                m.WristPose(
+                    subject="s1",
+                    stamp_s=100.0 + i / 60.0,
+                    position_m=(float(p[0]), float(p[1]), float(p[2])),
+                    seq=i,
+                ),
+                reliable=True,
+            )
+        got = trajectory.wait(10.0)
+        assert got is not None and got.space == "joint" and got.source == "skills"
+        assert got.positions.to_numpy().shape == (cfg.library.trajectory_samples, 7)
+        cmd = command.wait(5.0)
+        assert isinstance(cmd, m.JointTrajectory)
+        assert done.wait(10.0)
+        states = [a.state for a in activations]
+        assert states[0] == "observing" and "skill" in states and states[-1] == "done"
+        skill = [a for a in activations if a.state == "skill"][-1]
+        assert skill.skill_id == got.skill_id
+        r = skill.responsibilities
+        assert r is not None and abs(float(r.to_numpy().sum()) - 1.0) < 1e-9
+        components = summary.components
+
+    # Restart: the library is reloaded from the file.
+    with running(SkillsService(cfg), router), client_bus(router) as bus:
+        again = _summary(bus)
+        assert again.components == components and again.demonstrations == len(demos)
+
+
+def test_logged_but_unsaved_demonstrations_are_replayed(router: str, tmp_path: Path) -> None:
+    from common.persist import append_record
+
+    cfg = _config(tmp_path)
+    rng = np.random.default_rng(5)
+    for i in range(3):  # a crash after the log append, before the library was saved
+        append_record(
+            cfg.demo_log_path, m.encode(to_message(make_demo("bowl", rng, demo_id=f"b{i}")))
+        )
+    with running(SkillsService(cfg), router), client_bus(router) as bus:
+        assert _summary(bus).demonstrations == 3
+    assert Path(cfg.library_path).exists()
