@@ -18,6 +18,7 @@ in. Layout (``<cell>`` defaults to ``lab``, ``<subject>`` names a tracked person
     kobo/<cell>/skills/library                 queryable: LibraryRequest -> LibrarySummary
     kobo/<cell>/adaptation/plan                RobotTrajectory      per skill call / refill plan
     kobo/<cell>/adaptation/trajectory          AdaptedTrajectory    replanning rate
+    kobo/<cell>/adaptation/mode                queryable: AdaptationModeRequest -> AdaptationStatus
     kobo/<cell>/learner/proposal               RLProposal           per step
     kobo/<cell>/learner/decision               RLDecision           per step
     kobo/<cell>/learner/feedback_window        FeedbackWindow       per step
@@ -114,6 +115,10 @@ class Keys:
         return f"{self.prefix}/skills/{_check_chunk('subject', subject)}/activation"
 
     @property
+    def activation_any(self) -> str:
+        return f"{self.prefix}/skills/*/activation"
+
+    @property
     def robot_trajectory(self) -> str:
         return f"{self.prefix}/skills/robot_trajectory"
 
@@ -129,6 +134,10 @@ class Keys:
     @property
     def adapted_trajectory(self) -> str:
         return f"{self.prefix}/adaptation/trajectory"
+
+    @property
+    def adaptation_mode(self) -> str:
+        return f"{self.prefix}/adaptation/mode"
 
     # --- learner -----------------------------------------------------------------------
     @property

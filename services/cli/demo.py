@@ -11,8 +11,10 @@ every service stayed up and the recording holds the wrist stream and the joint s
 from __future__ import annotations
 
 import collections
+import json
 import os
 import signal
+import socket
 import subprocess
 import threading
 import time
@@ -27,7 +29,8 @@ import zenoh
 from common.bus import DEFAULT_ENDPOINT, Bus, BusConfig, BusError, open_session
 from common.keys import Keys
 from common.logs import configure_logging
-from services.cli.supervise import injector_node, node_command
+from common.messages import EpisodeResult, RLDecision, RobotTrajectory, SkillActivation
+from services.cli.supervise import injector_node, kobo_executable, node_command
 from services.graph import Node, nodes
 
 __all__ = ["demo"]
@@ -75,6 +78,12 @@ class Traffic:
         with self.lock:
             span = self.last_s.get(key, 0.0) - self.first_s.get(key, 0.0)
             return (self.counts[key] - 1) / span if span > 0 else 0.0
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
 
 
 def start_child(node: Node, command: list[str], log_dir: Path) -> Child:
@@ -140,6 +149,7 @@ def demo(
     log_dir = run_dir / "logs"
     log_dir.mkdir(parents=True, exist_ok=True)
     record.unlink(missing_ok=True)
+    plan = DemoPlan(run_dir, record, scenario, seed, teach_port=free_tcp_port())
     keys = Keys(cell)
     selected = tuple({*only, "sim", "bridge"}) if only else ()
     try:
@@ -155,8 +165,9 @@ def demo(
             subscriber = router.declare_subscriber(keys.everything, traffic.on_sample)
             with open_session(BusConfig(connect=(listen,), cell=cell)) as session:
                 bus = Bus(session, service="demo", keys=keys)
+                activity = Activity(bus)
                 for node in graph:
-                    extra = demo_flags(node, record)
+                    extra = prepare(node, plan)
                     children.append(
                         start_child(node, node_command(node, listen, cell, extra), log_dir)
                     )
@@ -171,7 +182,7 @@ def demo(
                     services=sorted(seen),
                     after_s=round(time.monotonic() - started, 1),
                 )
-                injector = injector_node(scenario, "alice", seed)
+                injector = injector_node(scenario, plan.subject, seed)
                 children.append(
                     start_child(injector, node_command(injector, listen, cell), log_dir)
                 )
@@ -192,18 +203,97 @@ def demo(
     finally:
         for child in reversed(children):
             child.stop()
-    summarise(traffic, keys, codes, record, time.monotonic() - started)
+    summarise(traffic, activity, codes, record, time.monotonic() - started)
 
 
-def demo_flags(node: Node, record: Path) -> list[str]:
-    """Per-node flags of the demo (the bridge records)."""
+@dataclass(frozen=True)
+class DemoPlan:
+    """Where the demo keeps its files and what it injects."""
+
+    run_dir: Path
+    record: Path
+    scenario: str
+    seed: int
+    teach_port: int
+
+    @property
+    def subject(self) -> str:
+        # The salad generator's subject<K> is the same person as `inject --subject subject<K>`.
+        return "subject1" if self.scenario == "salad" else "alice"
+
+
+def prepare(node: Node, plan: DemoPlan) -> list[str]:
+    """Per-node flags of the demo; state lives in the run directory, never in runs/ shared."""
+    state = plan.run_dir / "state"
     if node.name == "bridge":
-        return ["--record", str(record), "--no-serve"]
+        return ["--record", str(plan.record), "--no-serve"]
+    if node.name == "skills":
+        data = plan.run_dir / "data"
+        generate = [kobo_executable(), "generate", "salad", "--out", str(data)]
+        generate += ["--subjects", "1", "--per-skill", "6", "--seed", str(plan.seed)]
+        subprocess.run(generate, check=True, capture_output=True, timeout=120)
+        return [
+            *("--set", f"learn_dir={json_str(data / plan.subject)}"),
+            *("--set", f"calibration_dir={json_str(data)}"),
+            *("--set", f"library_path={json_str(state / 'skills' / 'library.kobo')}"),
+            *("--set", f"demo_log_path={json_str(state / 'skills' / 'demonstrations.log')}"),
+        ]
+    if node.name == "perception":
+        return ["--set", f"state_dir={json_str(state / 'perception')}"]
+    if node.name == "learner":
+        # No teacher in the demo: short windows, so the robot acts on its own and learns.
+        return [
+            *("--set", "headless=true", "--set", "task=sorting"),
+            *("--set", "advice_window_s=0.3", "--set", "question_window_s=0.3"),
+            *("--set", "feedback_window_s=0.2"),
+            *("--set", f"state_path={json_str(state / 'learner' / '{task}.npz')}"),
+        ]
+    if node.name == "teach":
+        return ["--port", str(plan.teach_port)]
     return []
 
 
+def json_str(path: Path) -> str:
+    """A path as a TOML string for ``--set`` (quoted, so it is never parsed as a number)."""
+    return json.dumps(str(path))
+
+
+class Activity:
+    """What the services did, decoded from the bus for the summary."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.lock = threading.Lock()
+        self.activations: collections.Counter[str] = collections.Counter()
+        self.skills_seen: set[int] = set()
+        self.robot_trajectories = 0
+        self.decisions = 0
+        self.episodes = 0
+        bus.subscribe(bus.keys.activation_any, SkillActivation, self._on_activation)
+        bus.subscribe(bus.keys.robot_trajectory, RobotTrajectory, self._on_trajectory)
+        bus.subscribe(bus.keys.learner_decision, RLDecision, self._on_decision)
+        bus.subscribe(bus.keys.learner_episode, EpisodeResult, self._on_episode)
+
+    def _on_activation(self, message: SkillActivation, _key: str) -> None:
+        with self.lock:
+            self.activations[message.state] += 1
+            if message.state == "skill":
+                self.skills_seen.add(message.skill_id)
+
+    def _on_trajectory(self, _message: RobotTrajectory, _key: str) -> None:
+        with self.lock:
+            self.robot_trajectories += 1
+
+    def _on_decision(self, _message: RLDecision, _key: str) -> None:
+        with self.lock:
+            self.decisions += 1
+
+    def _on_episode(self, _message: EpisodeResult, _key: str) -> None:
+        with self.lock:
+            self.episodes += 1
+
+
 def summarise(
-    traffic: Traffic, keys: Keys, codes: dict[str, int], record: Path, elapsed_s: float
+    traffic: Traffic, activity: Activity, codes: dict[str, int], record: Path, elapsed_s: float
 ) -> None:
     from services.bridge import entity_paths
 
@@ -213,6 +303,13 @@ def summarise(
         keys_seen = sorted(traffic.counts)
     for key in keys_seen:
         click.echo(f"  {key:<48} {traffic.counts[key]:>7} msgs  {traffic.rate_hz(key):7.1f} Hz")
+    with activity.lock:
+        states = ", ".join(f"{k}: {v}" for k, v in sorted(activity.activations.items()))
+        click.echo(
+            f"  skills: activations ({states or 'none'}), skills recognised "
+            f"{sorted(activity.skills_seen)}, robot trajectories {activity.robot_trajectories}"
+        )
+        click.echo(f"  learner: {activity.decisions} decisions, {activity.episodes} episodes")
     paths = entity_paths(record) if record.exists() else set()
     wrist = any(p.startswith("mocap/") and p.endswith("/wrist") for p in paths)
     joints = any("joint_state" in p for p in paths)
