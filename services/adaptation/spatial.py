@@ -1,0 +1,495 @@
+"""Online spatial deformation of a task-space ProMP (thesis eq. 3.1-3.3).
+
+Notation (thesis section 3.2.1): ``N`` basis functions, task space ``D = 3``; the stacked
+weights ``w`` have shape ``(3 N,)`` with the block of axis ``d`` at ``w[d*N:(d+1)*N]``
+(``common.promp.regression``), so a point of the trajectory at phase ``z`` is
+``y(z) = [phi(z) w_x, phi(z) w_y, phi(z) w_z]`` with ``phi(z)`` shape ``(N,)``.
+
+Problem (eq. 3.1), with the diagonal of the weight covariance ``Sigma_w``::
+
+    min_w   (w - mu_w)^T diag(Sigma_w)^-1 (w - mu_w)
+    s.t.    Delta_t(w) >= eps_o                       for every horizon segment t   (3.3)
+            |y(z_n; w) - y(z_n; w_curr)|^2 <= eps_w    jump bound at the current phase
+            |y(1; w) - y(1; mu_w)|^2 <= eps_g^2         the motion still ends at its goal
+            y_z(z_g; w) >= z_min                        for a grid of phases (no table dive)
+
+``Delta_t`` is the distance of the segment ``(y(z_{t-1}), y(z_t))`` to the obstacles ``O_t``
+of that segment (eq. 3.2 on the closed segment, see :mod:`.geometry`), smoothed by a soft
+minimum so that SLSQP sees a differentiable constraint; the soft minimum is a lower bound
+of the hard one, so the smoothing errs on the safe side. Every constraint comes with its
+analytic Jacobian (shape ``(S, 3 N)`` for the obstacles), which is what makes a replan of
+50 particles x 20 steps take milliseconds instead of the ``3 N + 1`` evaluations per
+iteration of finite differences (``benchmarks/adaptation_replan.py``).
+
+Warm start: the demonstration whose trajectory is farthest from the obstacles (thesis
+end of 3.2.1), or the current weights if they are farther still (online, the previous
+solution is the natural warm start). Result check: after the solver, the *hard*
+constraints are re-evaluated; a solution that violates them (or whose Mahalanobis
+distance exceeds ``max_mahalanobis``) is reported infeasible, and the caller falls back to
+stopping or temporal scaling -- an unbounded or colliding plan never leaves this module as
+feasible. A cheap necessary-condition test (:func:`certainly_infeasible`) skips hopeless
+solves, and an optional wall-time budget bounds the rest.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from scipy import optimize
+
+from services.adaptation.geometry import closest_points, segment_distance_values, soft_min
+
+__all__ = [
+    "DeformationProblem",
+    "DeformationResult",
+    "certainly_infeasible",
+    "choose_warm_start",
+    "constraint_values",
+    "deform",
+    "obstacle_constraint",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+DIM = 3  # task space x, y, z
+
+
+@dataclass(frozen=True)
+class DeformationProblem:
+    """One replan of eq. 3.1.
+
+    Attributes:
+        Phi_path: basis at the horizon points ``z_0 = z_n, z_1, ..., z_S``, shape (S + 1, N);
+            segment ``t`` joins rows ``t - 1`` and ``t``.
+        obstacles_m: obstacles ``O_t`` of each segment, shape (S, P, 3).
+        mean_w: ProMP weight mean ``mu_w``, shape (3 N,).
+        var_w: diagonal of ``Sigma_w``, shape (3 N,), > 0.
+        w_curr: weights of the plan being executed, shape (3 N,).
+        phi_now: basis at the current phase ``z_n``, shape (N,).
+        eps_o_m: minimum segment-to-obstacle distance ``eps_o``.
+        eps_w_m2: jump bound ``eps_w`` on the squared position change at ``z_n``.
+        demo_weights: weights of the demonstrations (warm-start candidates), shape (K, 3 N).
+        Phi_grid: basis at phases of the rest of the path where the height bound holds,
+            shape (G, N); ``None`` disables the bound.
+        min_height_m: lower bound ``z_min`` on the end-effector height over ``Phi_grid``.
+        phi_goal: basis at phase 1, shape (N,); ``None`` disables the goal bound.
+        goal_tolerance_m: ``eps_g``, how far the deformed end point may leave the mean's
+            (a refill motion must still reach E; not in eq. 3.1, where the goal is only
+            held by the small end-point variance, which a strong enough obstacle beats).
+        soft_min_tau_m: soft-minimum temperature of eq. 3.3 (metres).
+        max_mahalanobis: a solution farther than this (squared diagonal Mahalanobis) from
+            ``mu_w`` is rejected as unbounded.
+    """
+
+    Phi_path: FloatArray
+    obstacles_m: FloatArray
+    mean_w: FloatArray
+    var_w: FloatArray
+    w_curr: FloatArray
+    phi_now: FloatArray
+    eps_o_m: float
+    eps_w_m2: float
+    demo_weights: FloatArray
+    Phi_grid: FloatArray | None = None
+    min_height_m: float = -math.inf
+    phi_goal: FloatArray | None = None
+    goal_tolerance_m: float = 0.02
+    soft_min_tau_m: float = 0.003
+    max_mahalanobis: float = 1e4
+
+    def __post_init__(self) -> None:
+        n = self.Phi_path.shape[1]
+        s = self.Phi_path.shape[0] - 1
+        if self.Phi_path.ndim != 2 or s < 1:
+            raise ValueError(f"Phi_path must have shape (S + 1, N), S >= 1: {self.Phi_path.shape}")
+        if self.obstacles_m.ndim != 3 or self.obstacles_m.shape[0] != s:
+            raise ValueError(f"obstacles_m must have shape ({s}, P, 3): {self.obstacles_m.shape}")
+        if self.obstacles_m.shape[2] != DIM:
+            raise ValueError(f"obstacles_m must have shape ({s}, P, 3): {self.obstacles_m.shape}")
+        for name in ("mean_w", "var_w", "w_curr"):
+            if getattr(self, name).shape != (DIM * n,):
+                raise ValueError(f"{name} must have shape ({DIM * n},)")
+        if self.phi_now.shape != (n,):
+            raise ValueError(f"phi_now must have shape ({n},)")
+        if self.demo_weights.ndim != 2 or self.demo_weights.shape[1] != DIM * n:
+            raise ValueError(f"demo_weights must have shape (K, {DIM * n})")
+        if not np.all(self.var_w > 0.0):
+            raise ValueError("var_w must be positive")
+        if self.eps_o_m < 0.0 or self.eps_w_m2 <= 0.0:
+            raise ValueError("eps_o_m must be >= 0 and eps_w_m2 > 0")
+        if self.phi_goal is not None and self.phi_goal.shape != (n,):
+            raise ValueError(f"phi_goal must have shape ({n},)")
+        if self.Phi_grid is not None and self.Phi_grid.shape[1] != n:
+            raise ValueError(f"Phi_grid must have shape (G, {n})")
+
+    @property
+    def n_basis(self) -> int:
+        return int(self.Phi_path.shape[1])
+
+
+@dataclass(frozen=True)
+class DeformationResult:
+    """Outcome of :func:`deform`.
+
+    Attributes:
+        w: deformed weights (the warm start or ``w_curr`` when infeasible), shape (3 N,).
+        feasible: the hard constraints hold at ``w`` (within 1 mm / 0.1 %).
+        min_distance_m: hard minimum segment-to-obstacle distance at ``w``.
+        mahalanobis: ``(w - mu_w)^T diag(Sigma_w)^-1 (w - mu_w)``.
+        iterations: solver iterations (0: the mean or warm start was already feasible).
+        solve_time_ms: wall time of the whole call.
+        reason: why infeasible (empty when feasible).
+    """
+
+    w: FloatArray
+    feasible: bool
+    min_distance_m: float
+    mahalanobis: float
+    iterations: int
+    solve_time_ms: float
+    reason: str = ""
+
+
+def _points(Phi: FloatArray, w: FloatArray) -> FloatArray:
+    """Trajectory points ``(T, 3)`` of weights ``(3 N,)`` on ``Phi`` ``(T, N)``."""
+    out: FloatArray = Phi @ w.reshape(DIM, -1).T
+    return out
+
+
+def obstacle_constraint(
+    problem: DeformationProblem, w: FloatArray, hard: bool = False
+) -> tuple[FloatArray, FloatArray]:
+    """``Delta_t(w) - eps_o`` per segment and its Jacobian (eq. 3.2-3.3).
+
+    Returns values shape (S,) and Jacobian shape (S, 3 N). ``hard`` uses the plain minimum
+    of eq. 3.3 (sub-gradient of the closest obstacle) instead of the soft minimum.
+    """
+    Phi = problem.Phi_path
+    y = _points(Phi, w)  # (S + 1, 3)
+    d, s, diff = closest_points(y[:-1], y[1:], problem.obstacles_m)
+    if hard:
+        idx = np.argmin(d, axis=1)
+        rows = np.arange(d.shape[0])
+        delta = d[rows, idx]
+        weights = np.zeros_like(d)
+        weights[rows, idx] = 1.0
+    else:
+        delta, weights = soft_min(d, problem.soft_min_tau_m)
+    # d Delta / d y_{t-1} = sum_p weight (1 - s) n and d Delta / d y_t = sum_p weight s n,
+    # shape (S, 3), with n = (p - o) / d (zero where d = 0).
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scaled = np.where(d > 0.0, weights / d, 0.0)
+    w_end = scaled * s
+    w_start = scaled - w_end
+    g_start = np.stack([np.sum(w_start * c, axis=1) for c in diff], axis=1)
+    g_end = np.stack([np.sum(w_end * c, axis=1) for c in diff], axis=1)
+    # Chain rule through y = Phi W: block d of the Jacobian is g[:, d] * Phi row.
+    jac = (g_start[:, :, None] * Phi[:-1, None, :] + g_end[:, :, None] * Phi[1:, None, :]).reshape(
+        d.shape[0], -1
+    )
+    return delta - problem.eps_o_m, jac
+
+
+def obstacle_values(problem: DeformationProblem, w: FloatArray) -> FloatArray:
+    """Soft ``Delta_t(w) - eps_o`` per segment, shape (S,), without the Jacobian."""
+    y = _points(problem.Phi_path, w)
+    d = segment_distance_values(y[:-1], y[1:], problem.obstacles_m)
+    out: FloatArray = soft_min(d, problem.soft_min_tau_m)[0] - problem.eps_o_m
+    return out
+
+
+def clearances(problem: DeformationProblem, W: FloatArray) -> FloatArray:
+    """Hard minimum segment-to-obstacle distance of each candidate ``W`` (B, 3 N) -> (B,)."""
+    n = problem.n_basis
+    # Points of every candidate: (B, S + 1, 3) = Phi (S + 1, N) x W_d (B, N) per axis.
+    y = np.einsum("tn,bdn->btd", problem.Phi_path, W.reshape(W.shape[0], DIM, n))
+    d = segment_distance_values(y[:, :-1], y[:, 1:], problem.obstacles_m)
+    out: FloatArray = d.reshape(W.shape[0], -1).min(axis=1)
+    return out
+
+
+def _jump_constraint(problem: DeformationProblem, w: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``eps_w - |y(z_n; w) - y(z_n; w_curr)|^2`` shape (1,) and its Jacobian (1, 3 N)."""
+    diff = (w - problem.w_curr).reshape(DIM, -1) @ problem.phi_now  # (3,)
+    value = np.array([problem.eps_w_m2 - float(diff @ diff)])
+    jac = (-2.0 * diff[:, None] * problem.phi_now[None, :]).reshape(1, -1)
+    return value, jac
+
+
+def _goal_constraint(problem: DeformationProblem, w: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``eps_g^2 - |y(1; w) - y(1; mu_w)|^2`` shape (1,) and its Jacobian (1, 3 N)."""
+    phi_end = problem.phi_goal
+    if phi_end is None:
+        return np.zeros(1), np.zeros((1, problem.mean_w.size))
+    diff = (w - problem.mean_w).reshape(DIM, -1) @ phi_end
+    value = np.array([problem.goal_tolerance_m**2 - float(diff @ diff)])
+    jac = (-2.0 * diff[:, None] * phi_end[None, :]).reshape(1, -1)
+    return value, jac
+
+
+def _height_constraint(
+    problem: DeformationProblem, w: FloatArray
+) -> tuple[FloatArray, FloatArray] | None:
+    """``y_z(z_g; w) - z_min`` shape (G,) and its constant Jacobian (G, 3 N)."""
+    if problem.Phi_grid is None or not math.isfinite(problem.min_height_m):
+        return None
+    n = problem.n_basis
+    value = problem.Phi_grid @ w[2 * n : 3 * n] - problem.min_height_m
+    jac = np.zeros((problem.Phi_grid.shape[0], DIM * n))
+    jac[:, 2 * n :] = problem.Phi_grid
+    return value, jac
+
+
+def constraint_values(problem: DeformationProblem, w: FloatArray, hard: bool = True) -> FloatArray:
+    """All inequality constraints ``c(w) >= 0``: obstacles (S), jump (1), goal (1), height (G)."""
+    if hard:
+        y = _points(problem.Phi_path, w)
+        d = segment_distance_values(y[:-1], y[1:], problem.obstacles_m)
+        obstacle = d.min(axis=1) - problem.eps_o_m
+    else:
+        obstacle = obstacle_values(problem, w)
+    parts = [
+        obstacle,
+        _jump_constraint(problem, w)[0],
+        _goal_constraint(problem, w)[0],
+    ]
+    height = _height_constraint(problem, w)
+    if height is not None:
+        parts.append(height[0])
+    return np.concatenate(parts)
+
+
+def _objective(problem: DeformationProblem, w: FloatArray) -> tuple[float, FloatArray]:
+    diff = w - problem.mean_w
+    scaled = diff / problem.var_w
+    return float(diff @ scaled), 2.0 * scaled
+
+
+def choose_warm_start(problem: DeformationProblem) -> FloatArray:
+    """The candidate whose horizon trajectory is farthest from the obstacles.
+
+    Candidates: ``w_curr`` and the demonstrations (thesis 3.2.1) -- online, the previous
+    replan's solution is usually the closest to the new optimum, which is what keeps
+    successive replans at a few SLSQP iterations. Evaluated in one batch.
+    """
+    candidates = np.concatenate([problem.w_curr[None, :], problem.demo_weights])
+    best = int(np.argmax(clearances(problem, candidates)))
+    return np.array(candidates[best], dtype=np.float64)
+
+
+def _is_feasible(problem: DeformationProblem, w: FloatArray) -> tuple[bool, str]:
+    if not np.all(np.isfinite(w)):
+        return False, "non-finite weights"
+    c = constraint_values(problem, w, hard=True)
+    s = problem.Phi_path.shape[0] - 1
+    if np.min(c[:s]) < -1e-3:
+        return False, f"obstacle distance {np.min(c[:s]) + problem.eps_o_m:.3f} m < eps_o"
+    if c[s] < -1e-3 * problem.eps_w_m2:
+        return False, "jump bound eps_w violated"
+    if c[s + 1] < -1e-3 * problem.goal_tolerance_m**2:
+        return False, "goal bound eps_g violated"
+    if c.size > s + 2 and np.min(c[s + 2 :]) < -1e-3:
+        return False, "height bound violated"
+    mahalanobis = _objective(problem, w)[0]
+    if mahalanobis > problem.max_mahalanobis:
+        return False, f"Mahalanobis distance {mahalanobis:.3g} above bound"
+    return True, ""
+
+
+def _cached(
+    problem: DeformationProblem, func: Callable[[DeformationProblem, FloatArray], Any]
+) -> Callable[[FloatArray], Any]:
+    """Memoise on the last ``w``: SLSQP asks for the value and the Jacobian separately."""
+    last: dict[str, Any] = {}
+
+    def call(w: FloatArray) -> Any:
+        key = w.tobytes()
+        if last.get("key") != key:
+            last["key"] = key
+            last["value"] = func(problem, w)
+        return last["value"]
+
+    return call
+
+
+def certainly_infeasible(problem: DeformationProblem) -> str:
+    """A cheap necessary-condition test; the reason when no ``w`` can satisfy eq. 3.1.
+
+    - The current point can move by at most ``sqrt(eps_w)``: if an obstacle of the first
+      segment is closer than ``eps_o - sqrt(eps_w)`` to it, segment 1 cannot clear it.
+    - Segments that sit at the goal (the robot has arrived within the horizon) can move by
+      at most ``eps_g``: an obstacle closer than ``eps_o - eps_g`` to the goal blocks them.
+
+    Returns ``""`` when the test is inconclusive.
+    """
+    current = _points(problem.phi_now[None, :], problem.w_curr)[0]
+    reach = math.sqrt(problem.eps_w_m2)
+    near_now = np.linalg.norm(problem.obstacles_m[0] - current, axis=1).min()
+    if near_now < problem.eps_o_m - reach:
+        return f"an obstacle is {near_now:.3f} m from the current point"
+    if problem.phi_goal is not None:
+        goal = _points(problem.phi_goal[None, :], problem.mean_w)[0]
+        at_goal = np.all(np.abs(problem.Phi_path - problem.phi_goal) < 1e-9, axis=1)
+        segments = at_goal[1:] & at_goal[:-1]
+        if np.any(segments):
+            near_goal = np.linalg.norm(problem.obstacles_m[segments] - goal, axis=2).min()
+            if near_goal < problem.eps_o_m - problem.goal_tolerance_m:
+                return f"an obstacle is {near_goal:.3f} m from the goal"
+    return ""
+
+
+def deform(
+    problem: DeformationProblem,
+    *,
+    analytic: bool = True,
+    max_iterations: int = 60,
+    max_time_ms: float = math.inf,
+    tolerance: float = 1e-4,
+    active_obstacles: int = 16,
+) -> DeformationResult:
+    """Solve eq. 3.1 with SLSQP.
+
+    Args:
+        problem: the replan.
+        analytic: pass the analytic gradient and Jacobians (default). ``False`` lets scipy
+            approximate them by forward differences -- the baseline of
+            ``benchmarks/adaptation_replan.py``.
+        max_iterations: SLSQP iteration limit (bounds the replan time).
+        max_time_ms: wall-time budget; the solver stops after the iteration that exceeds
+            it (its iterate is then accepted only if it passes the hard check).
+        active_obstacles: the solver sees only this many obstacles per segment, the ones
+            nearest to the warm start (0: all); the result is checked against all, and
+            re-solved with all when one of the others came too close.
+        tolerance: SLSQP ``ftol`` on the objective normalised by its warm-start value (so
+            the stopping rule is relative: ``1e-4`` is 0.01 % of the warm start's distance).
+
+    Returns:
+        The deformed weights, or ``feasible=False`` with the reason; in that case ``w`` is
+        ``w_curr`` (the caller decides the fallback).
+    """
+    started = time.perf_counter()
+
+    def done(w: FloatArray, feasible: bool, iterations: int, reason: str = "") -> DeformationResult:
+        d = float(clearances(problem, w[None, :])[0])
+        return DeformationResult(
+            w=w,
+            feasible=feasible,
+            min_distance_m=d,
+            mahalanobis=_objective(problem, w)[0],
+            iterations=iterations,
+            solve_time_ms=(time.perf_counter() - started) * 1e3,
+            reason=reason,
+        )
+
+    # No obstacle in the way of the mean (and no jump to get there): nothing to optimise.
+    mean = np.array(problem.mean_w, dtype=np.float64)
+    if _is_feasible(problem, mean)[0]:
+        return done(mean, True, 0)
+
+    hopeless = certainly_infeasible(problem)
+    if hopeless:
+        return done(np.array(problem.w_curr), False, 0, hopeless)
+    x0 = choose_warm_start(problem)
+    deadline = started + max_time_ms / 1e3
+    solver_problem = _nearest_obstacles(problem, x0, active_obstacles)
+    try:
+        w, iterations, message = _solve(
+            solver_problem, x0, analytic, max_iterations, tolerance, deadline
+        )
+        feasible, reason = _is_feasible(problem, w)
+        if not feasible and solver_problem is not problem and time.perf_counter() < deadline:
+            # An obstacle outside the active set came too close: once more with all of them.
+            w, more, message = _solve(problem, w, analytic, max_iterations, tolerance, deadline)
+            iterations += more
+            feasible, reason = _is_feasible(problem, w)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        return done(np.array(problem.w_curr), False, 0, f"solver error: {exc}")
+    if not feasible:
+        # The warm start itself may be a valid (if less close to the mean) answer.
+        if _is_feasible(problem, x0)[0]:
+            return done(x0, True, iterations)
+        return done(np.array(problem.w_curr), False, iterations, reason or message)
+    return done(w, True, iterations)
+
+
+def _nearest_obstacles(problem: DeformationProblem, w: FloatArray, k: int) -> DeformationProblem:
+    """``problem`` with only the ``k`` obstacles per segment nearest to ``w``'s segment.
+
+    Far particles carry ~zero soft-min weight; the hard check afterwards uses all of them.
+    """
+    P = problem.obstacles_m.shape[1]
+    if k <= 0 or k >= P:
+        return problem
+    y = _points(problem.Phi_path, w)
+    d = segment_distance_values(y[:-1], y[1:], problem.obstacles_m)  # (S, P)
+    idx = np.argpartition(d, k - 1, axis=1)[:, :k]  # (S, k)
+    nearest = np.take_along_axis(problem.obstacles_m, idx[:, :, None], axis=1)
+    return replace(problem, obstacles_m=nearest)
+
+
+def _solve(
+    problem: DeformationProblem,
+    x0: FloatArray,
+    analytic: bool,
+    max_iterations: int,
+    tolerance: float,
+    deadline: float,
+) -> tuple[FloatArray, int, str]:
+    """SLSQP on eq. 3.1 from ``x0``; returns ``(w, iterations, message)``."""
+    # SLSQP is sensitive to scaling: optimise the whitened u = (w - mu_w) / sigma_w, whose
+    # objective is |u|^2 (identity Hessian), and map Jacobians by the chain rule.
+    sigma = np.sqrt(problem.var_w)
+
+    def to_w(u: FloatArray) -> FloatArray:
+        out: FloatArray = problem.mean_w + sigma * u
+        return out
+
+    obstacles = _cached(problem, obstacle_constraint)
+    obstacle_value = _cached(problem, obstacle_values)
+    jump = _cached(problem, _jump_constraint)
+    goal = _cached(problem, _goal_constraint)
+    constraints: list[dict[str, Any]] = [
+        {"type": "ineq", "fun": lambda u: obstacle_value(to_w(u))},
+        {"type": "ineq", "fun": lambda u: jump(to_w(u))[0]},
+    ]
+    if problem.phi_goal is not None:
+        constraints.append({"type": "ineq", "fun": lambda u: goal(to_w(u))[0]})
+    if analytic:
+        constraints[0]["jac"] = lambda u: obstacles(to_w(u))[1] * sigma
+        constraints[1]["jac"] = lambda u: jump(to_w(u))[1] * sigma
+        if problem.phi_goal is not None:
+            constraints[2]["jac"] = lambda u: goal(to_w(u))[1] * sigma
+    height = _height_constraint(problem, x0)
+    if height is not None:
+        height_jac = height[1] * sigma
+        # The height constraint is affine in w: its value at the mean plus the Jacobian.
+        height_offset = height[0] + height[1] @ (problem.mean_w - x0)
+        constraints.append({"type": "ineq", "fun": lambda u: height_offset + height_jac @ u})
+        if analytic:
+            constraints[-1]["jac"] = lambda u: height_jac
+    u0 = (x0 - problem.mean_w) / sigma
+    scale = max(float(u0 @ u0), 1.0)  # objective of order 1 for a relative ftol
+
+    def out_of_time(_: FloatArray) -> None:
+        if time.perf_counter() > deadline:
+            raise StopIteration
+
+    result = optimize.minimize(
+        (lambda u: (float(u @ u) / scale, (2.0 / scale) * u))
+        if analytic
+        else (lambda u: float(u @ u) / scale),
+        u0,
+        jac=True if analytic else None,
+        method="SLSQP",
+        constraints=constraints,
+        options={"maxiter": max_iterations, "ftol": tolerance},
+        callback=out_of_time if math.isfinite(deadline) else None,
+    )
+    w = to_w(np.asarray(result.x, dtype=np.float64))
+    return w, int(getattr(result, "nit", 0)), str(result.message)

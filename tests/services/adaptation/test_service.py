@@ -1,0 +1,126 @@
+"""Integration over a real in-process router: wrist stream -> perception -> adapted plan."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from common import messages as m
+from common.testing import client_bus, running, wait_for_subscriber
+from services.adaptation.config import AdaptationConfig
+from services.adaptation.service import AdaptationService
+from services.perception.config import PerceptionServiceConfig
+from services.perception.service import PerceptionService
+
+START = np.array([0.30, 0.55, 0.10])
+GOAL = np.array([0.50, -0.25, 0.10])
+
+
+def _straight_plan(plan_id: int) -> m.RobotTrajectory:
+    times = np.linspace(0.0, 4.0, 81)
+    s = times / times[-1]
+    positions = START + np.outer(s, GOAL - START)
+    return m.RobotTrajectory(
+        source="test",
+        space="task",
+        times_s=m.NDArray.of(times),
+        positions=m.NDArray.of(positions),
+        plan_id=plan_id,
+    )
+
+
+def test_injected_stream_gives_predictions_and_an_adapted_plan(router: str, tmp_path: Path) -> None:
+    perception = PerceptionService(PerceptionServiceConfig(state_dir=str(tmp_path)))
+    adaptation = AdaptationService(AdaptationConfig(mode="spatial", replan_rate_hz=50.0))
+    # The person's wrist rests on the robot's straight path, 1.4 s into it (the robot gets
+    # within 0.1 m of it inside the 1 s prediction horizon).
+    wrist = START + 0.35 * (GOAL - START) + np.array([0.0, 0.0, 0.02])
+    predicted = threading.Event()
+    adapted: list[m.AdaptedTrajectory] = []
+    commands: list[m.TaskTrajectory] = []
+    got_adapted = threading.Event()
+
+    def on_adapted(msg: m.AdaptedTrajectory, _key: str) -> None:
+        adapted.append(msg)
+        if np.isfinite(msg.min_predicted_distance_m) and msg.phase > 0.05:
+            got_adapted.set()
+
+    def on_command(msg: m.SimCommand, _key: str) -> None:
+        if isinstance(msg, m.TaskTrajectory):
+            commands.append(msg)
+
+    with (
+        running(perception, router),
+        running(adaptation, router),
+        client_bus(router) as bus,
+    ):
+        bus.subscribe(bus.keys.adapted_trajectory, m.AdaptedTrajectory, on_adapted)
+        bus.subscribe(bus.keys.sim_command, m.SimCommand, on_command)  # type: ignore[arg-type]
+        bus.subscribe(bus.keys.prediction_any, m.HumanPrediction, lambda *_: predicted.set())
+        assert wait_for_subscriber(bus, bus.keys.wrist("alice"))
+        assert wait_for_subscriber(bus, bus.keys.adaptation_plan)
+        status = bus.query(bus.keys.adaptation_mode, m.AdaptationModeRequest(), m.AdaptationStatus)
+        assert status.mode == "spatial" and status.active_plan_id == -1
+        rng = np.random.default_rng(0)
+        t0 = 1000.0
+        for k in range(3000):  # up to 20 s of 150 Hz frames, until the plan is adapted
+            x = wrist + 0.002 * rng.normal(size=3)
+            pose = m.WristPose(
+                subject="alice",
+                stamp_s=t0 + k / 150.0,
+                position_m=(float(x[0]), float(x[1]), float(x[2])),
+                seq=k,
+            )
+            bus.publish(bus.keys.wrist("alice"), pose)
+            if predicted.is_set() and status.plans_received == 0:
+                bus.publish(bus.keys.adaptation_plan, _straight_plan(7), reliable=True)
+                status = m.AdaptationStatus(mode="spatial", plans_received=1)
+            if got_adapted.wait(1.0 / 150.0):
+                break
+        assert got_adapted.is_set(), "no adapted plan based on predictions"
+        status = bus.query(
+            bus.keys.adaptation_mode, m.AdaptationModeRequest(mode="temporal"), m.AdaptationStatus
+        )
+        assert status.mode == "temporal" and status.plans_received == 1 and status.replans > 0
+
+    final = [a for a in adapted if np.isfinite(a.min_predicted_distance_m)][-1]
+    assert final.plan_id == 7 and final.mode in ("spatial", "temporal")
+    assert final.feasible or final.fallback == "stop"
+    if final.feasible:
+        assert final.min_predicted_distance_m >= 0.2 - 1e-3
+    # Within the prediction horizon (1 s) the straight plan comes within 0.1 m of the
+    # person; the adapted one keeps its distance (beyond it, later replans take over).
+    spatial = [a for a in adapted if a.mode == "spatial" and a.feasible and a.phase > 0.0]
+    assert spatial
+    horizon = spatial[-1].times_s.to_numpy() <= 1.0
+    path = spatial[-1].positions_m.to_numpy()[horizon]
+    assert np.min(np.linalg.norm(path - wrist, axis=1)) > 0.15
+    # Every plan streamed to the sim carries the watchdog deadline.
+    assert commands and all(c.stale_after_s == 0.3 for c in commands)
+    assert all(c.positions_m.to_numpy().shape[1] == 3 for c in commands)
+
+
+def test_joint_space_plans_are_rejected(router: str) -> None:
+    service = AdaptationService()
+    with running(service, router), client_bus(router) as bus:
+        assert wait_for_subscriber(bus, bus.keys.adaptation_plan)
+        joint = m.RobotTrajectory(
+            source="test",
+            space="joint",
+            times_s=m.NDArray.of([0.0, 1.0]),
+            positions=m.NDArray.of(np.zeros((2, 7))),
+        )
+        bus.publish(bus.keys.adaptation_plan, joint, reliable=True)
+        task = _straight_plan(3)
+        bus.publish(bus.keys.adaptation_plan, task, reliable=True)
+        status = None
+        for _ in range(200):
+            status = bus.query(
+                bus.keys.adaptation_mode, m.AdaptationModeRequest(), m.AdaptationStatus
+            )
+            if status.plans_received == 1 and service.plans_rejected == 1:
+                break
+        assert status is not None and status.plans_received == 1
+        assert service.plans_rejected == 1
