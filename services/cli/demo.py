@@ -29,7 +29,13 @@ import zenoh
 from common.bus import DEFAULT_ENDPOINT, Bus, BusConfig, BusError, open_session
 from common.keys import Keys
 from common.logs import configure_logging
-from common.messages import EpisodeResult, RLDecision, RobotTrajectory, SkillActivation
+from common.messages import (
+    AdaptedTrajectory,
+    EpisodeResult,
+    RLDecision,
+    RobotTrajectory,
+    SkillActivation,
+)
 from services.cli.supervise import injector_node, kobo_executable, node_command
 from services.graph import Node, nodes
 
@@ -80,6 +86,45 @@ class Traffic:
             return (self.counts[key] - 1) / span if span > 0 else 0.0
 
 
+def run_phase(
+    phase: str,
+    plan: DemoPlan,
+    bus: Bus,
+    children: list[Child],
+    listen: str,
+    cell: str,
+    log_dir: Path,
+    activity: Activity,
+    duration_s: float,
+) -> None:
+    """Inject one scenario for ``duration_s``; the pick-and-place phase also drives refills."""
+    subject = plan.salad_subject if phase == "salad" else plan.pickplace_subject
+    injector = injector_node(phase, subject, plan.seed)
+    child = start_child(injector, node_command(injector, listen, cell), log_dir)
+    children.append(child)
+    driver = None
+    if phase == "pickplace":
+        from services.cli.refill import RefillDriver
+
+        driver = RefillDriver(bus, plan.seed)
+        driver.start()
+    _log.info("demo.phase", phase=phase, subject=subject, duration_s=round(duration_s, 1))
+    try:
+        deadline = time.monotonic() + duration_s
+        while time.monotonic() < deadline:
+            dead = [c.node.name for c in children if c.process.poll() is not None]
+            if dead:
+                raise click.ClickException(f"service(s) died: {', '.join(dead)} (logs: {log_dir})")
+            time.sleep(0.1)
+    finally:
+        if driver is not None:
+            driver.stop()
+            with activity.lock:
+                activity.refills = (driver.plans_sent, driver.plans_finished)
+    child.stop()
+    children.remove(child)
+
+
 def free_tcp_port() -> int:
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
@@ -128,7 +173,13 @@ def wait_alive(bus: Bus, names: set[str], children: list[Child], timeout_s: floa
 )
 @click.option("--listen", default=DEFAULT_ENDPOINT, show_default=True, help="Router endpoint.")
 @click.option("--cell", default="lab", show_default=True)
-@click.option("--scenario", type=click.Choice(["salad", "pickplace"]), default="salad")
+@click.option(
+    "--scenario",
+    type=click.Choice(["both", "salad", "pickplace"]),
+    default="both",
+    show_default=True,
+    help="both: salad skills for the first half, shared-workspace refills for the second.",
+)
 @click.option("--seed", default=1, show_default=True)
 @click.option("--only", multiple=True, help="Run only these services (sim and bridge always).")
 def demo(
@@ -182,18 +233,18 @@ def demo(
                     services=sorted(seen),
                     after_s=round(time.monotonic() - started, 1),
                 )
-                injector = injector_node(scenario, plan.subject, seed)
-                children.append(
-                    start_child(injector, node_command(injector, listen, cell), log_dir)
-                )
-                deadline = time.monotonic() + duration
-                while time.monotonic() < deadline:
-                    dead = [c.node.name for c in children if c.process.poll() is not None]
-                    if dead:
-                        raise click.ClickException(
-                            f"service(s) died: {', '.join(dead)} (logs: {log_dir})"
-                        )
-                    time.sleep(0.1)
+                for phase in plan.phases:
+                    run_phase(
+                        phase,
+                        plan,
+                        bus,
+                        children,
+                        listen,
+                        cell,
+                        log_dir,
+                        activity,
+                        duration / len(plan.phases),
+                    )
                 codes = {c.node.name: c.stop() for c in reversed(children)}
                 children.clear()
                 bus.close()
@@ -216,10 +267,13 @@ class DemoPlan:
     seed: int
     teach_port: int
 
+    # The salad generator's subject<K> is the same person as `inject --subject subject<K>`.
+    salad_subject: str = "subject1"
+    pickplace_subject: str = "alice"
+
     @property
-    def subject(self) -> str:
-        # The salad generator's subject<K> is the same person as `inject --subject subject<K>`.
-        return "subject1" if self.scenario == "salad" else "alice"
+    def phases(self) -> list[str]:
+        return ["salad", "pickplace"] if self.scenario == "both" else [self.scenario]
 
 
 def prepare(node: Node, plan: DemoPlan) -> list[str]:
@@ -233,7 +287,8 @@ def prepare(node: Node, plan: DemoPlan) -> list[str]:
         generate += ["--subjects", "1", "--per-skill", "6", "--seed", str(plan.seed)]
         subprocess.run(generate, check=True, capture_output=True, timeout=120)
         return [
-            *("--set", f"learn_dir={json_str(data / plan.subject)}"),
+            *("--set", f"learn_dir={json_str(data / plan.salad_subject)}"),
+            *("--set", f"subjects={json.dumps([plan.salad_subject])}"),
             *("--set", f"calibration_dir={json_str(data)}"),
             *("--set", f"library_path={json_str(state / 'skills' / 'library.kobo')}"),
             *("--set", f"demo_log_path={json_str(state / 'skills' / 'demonstrations.log')}"),
@@ -268,6 +323,11 @@ class Activity:
         self.robot_trajectories = 0
         self.decisions = 0
         self.episodes = 0
+        self.adapted = 0
+        self.min_predicted_distance_m = float("inf")
+        self.modes: set[str] = set()
+        self.refills = (0, 0)
+        bus.subscribe(bus.keys.adapted_trajectory, AdaptedTrajectory, self._on_adapted)
         bus.subscribe(bus.keys.activation_any, SkillActivation, self._on_activation)
         bus.subscribe(bus.keys.robot_trajectory, RobotTrajectory, self._on_trajectory)
         bus.subscribe(bus.keys.learner_decision, RLDecision, self._on_decision)
@@ -278,6 +338,14 @@ class Activity:
             self.activations[message.state] += 1
             if message.state == "skill":
                 self.skills_seen.add(message.skill_id)
+
+    def _on_adapted(self, message: AdaptedTrajectory, _key: str) -> None:
+        with self.lock:
+            self.adapted += 1
+            self.modes.add(message.mode)
+            self.min_predicted_distance_m = min(
+                self.min_predicted_distance_m, message.min_predicted_distance_m
+            )
 
     def _on_trajectory(self, _message: RobotTrajectory, _key: str) -> None:
         with self.lock:
@@ -308,6 +376,11 @@ def summarise(
         click.echo(
             f"  skills: activations ({states or 'none'}), skills recognised "
             f"{sorted(activity.skills_seen)}, robot trajectories {activity.robot_trajectories}"
+        )
+        click.echo(
+            f"  adaptation: {activity.adapted} adapted plans (mode {sorted(activity.modes)}), "
+            f"min predicted distance {activity.min_predicted_distance_m:.3f} m, "
+            f"refill legs sent/finished {activity.refills[0]}/{activity.refills[1]}"
         )
         click.echo(f"  learner: {activity.decisions} decisions, {activity.episodes} episodes")
     paths = entity_paths(record) if record.exists() else set()

@@ -79,6 +79,7 @@ class SkillsConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     learn_dir: str = ""  # optional directory of demonstration CSVs learned on start
     calibration_dir: str = ""  # DIR/<subject>/calibration.csv workspaces ("" = none)
     command_sim: bool = True  # also send the robot trajectory to the sim as a command
+    subjects: tuple[str, ...] = ()  # serve only these people's wrist streams; () = everyone
     # Segmentation by speed over a window. Measured on the salad generator's marker noise
     # (1 cm, 0.2 s correlation + 2 mm white, 150 Hz): the apparent speed at rest is
     # 0.06 / 0.10 / 0.14 m/s (median / 90 % / 99 %), reaches have a median of 0.3 m/s.

@@ -181,6 +181,8 @@ class SkillsService:
 
     # --- recognition ---------------------------------------------------------------------
     def _on_wrist(self, pose: m.WristPose, _key: str) -> None:
+        if self.config.subjects and pose.subject not in self.config.subjects:
+            return
         # Newest-wins would reorder a motion; dropping under overload is safer.
         with contextlib.suppress(queue.Full):
             self._wrist.put_nowait(pose)

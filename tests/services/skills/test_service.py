@@ -126,3 +126,17 @@ def test_logged_but_unsaved_demonstrations_are_replayed(router: str, tmp_path: P
     with running(SkillsService(cfg), router), client_bus(router) as bus:
         assert _summary(bus).demonstrations == 3
     assert Path(cfg.library_path).exists()
+
+
+def test_only_the_configured_subjects_are_served(tmp_path: Path) -> None:
+    cfg = SkillsConfig(
+        library_path=str(tmp_path / "lib.kobo"),
+        demo_log_path=str(tmp_path / "demos.log"),
+        subjects=("s1",),
+    )
+    svc = SkillsService(cfg)
+    for subject in ("s2", "s1", "s3"):
+        pose = m.WristPose(subject=subject, stamp_s=0.0, position_m=(0.5, 0.0, 0.2))
+        svc._on_wrist(pose, f"kobo/lab/mocap/{subject}/wrist")
+    assert svc._wrist.qsize() == 1
+    assert svc._wrist.get_nowait().subject == "s1"

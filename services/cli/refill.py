@@ -1,0 +1,95 @@
+"""The robot's task in the shared workspace of thesis fig. 3.5, as a bus client.
+
+The robot refills the shared box E from its supply F, over and over: it sends the mean of
+the learned refill ProMP (F->E, then E->F) as a task-space :class:`RobotTrajectory` to the
+adaptation service (``adaptation/plan``), which deforms or retimes it around the predicted
+person and streams it to the sim. The next plan goes out once the adaptation service
+reports (``adaptation/mode`` status) that the previous one is finished.
+
+This is task sequencing glue for ``kobo demo``, not an algorithm: the ProMPs come from
+:func:`services.adaptation.sharedspace.learn_refill_promps`.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import structlog
+
+from common.bus import Bus, BusError
+from common.messages import AdaptationModeRequest, AdaptationStatus, NDArray, RobotTrajectory
+from services.adaptation.sharedspace import learn_refill_promps
+from services.mocap.scenarios.pickplace import LAYOUT
+
+__all__ = ["RefillDriver"]
+
+_log = structlog.get_logger(__name__)
+
+
+class RefillDriver:
+    """Sends refill plans F->E, E->F, ... until stopped; counts what it sent."""
+
+    def __init__(self, bus: Bus, seed: int, samples: int = 60, poll_s: float = 0.1) -> None:
+        self._bus = bus
+        self._promps = learn_refill_promps(LAYOUT, np.random.default_rng(seed))
+        self._samples = samples
+        self._poll_s = poll_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="refill-driver", daemon=True)
+        self.plans_sent = 0
+        self.plans_finished = 0
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+    def _plan(self, name: str, plan_id: int) -> RobotTrajectory:
+        promp = self._promps[name]
+        phases = np.linspace(0.0, 1.0, self._samples)
+        return RobotTrajectory(
+            source="refill",
+            space="task",
+            times_s=NDArray.of(phases * promp.duration_s),
+            positions=NDArray.of(promp.positions(phases)),
+            stamp_s=time.time(),
+            plan_id=plan_id,
+        )
+
+    def _status(self) -> AdaptationStatus | None:
+        try:
+            return self._bus.query(
+                self._bus.keys.adaptation_mode,
+                AdaptationModeRequest(),
+                AdaptationStatus,
+                timeout_s=1.0,
+            )
+        except BusError as exc:
+            _log.warning("refill.status_failed", error=str(exc))
+            return None
+
+    def _run(self) -> None:
+        legs = ("F->E", "E->F")
+        plan_id = 1000
+        while not self._stop.is_set():
+            plan_id += 1
+            self._bus.publish(
+                self._bus.keys.adaptation_plan,
+                self._plan(legs[self.plans_sent % 2], plan_id),
+                reliable=True,
+            )
+            self.plans_sent += 1
+            started = False
+            while not self._stop.wait(self._poll_s):
+                status = self._status()
+                if status is None:
+                    continue
+                if status.active_plan_id == plan_id:
+                    started = True
+                elif started:  # finished (or replaced): next leg
+                    self.plans_finished += 1
+                    break
