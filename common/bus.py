@@ -99,7 +99,8 @@ def open_session(config: BusConfig) -> Iterator[zenoh.Session]:
             session = zenoh.open(zenoh_config(config))
             break
         except zenoh.ZError as exc:
-            if time.monotonic() >= deadline:
+            # A listener that cannot bind will not bind later: only connecting is retried.
+            if config.mode == "router" or time.monotonic() >= deadline:
                 where = ", ".join(config.connect or config.listen)
                 raise BusError(f"cannot open a {config.mode} session on {where}: {exc}") from exc
             _log.debug("bus.retry", error=str(exc), delay_s=delay_s)
@@ -266,7 +267,10 @@ class Bus:
             self._log.warning(event, key=key, **fields)
 
     def _handler(
-        self, message_type: Any, on_message: Callable[[Any, str], None]
+        self,
+        message_type: Any,
+        on_message: Callable[[Any, str], None],
+        on_malformed: Callable[[str, Exception], None] | None = None,
     ) -> Callable[[zenoh.Sample], None]:
         def handle(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
@@ -275,6 +279,12 @@ class Bus:
             except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as exc:
                 self.stats.malformed[key] += 1
                 self._warn("bus.malformed", key, error=str(exc), count=self.stats.malformed[key])
+                if on_malformed is not None:
+                    try:
+                        on_malformed(key, exc)
+                    except Exception:
+                        self.stats.callback_errors[key] += 1
+                        self._log.exception("bus.malformed_callback_failed", key=key)
                 return
             self.stats.received[key] += 1
             try:
@@ -286,11 +296,20 @@ class Bus:
         return handle
 
     def subscribe(
-        self, key: str, message_type: type[T], on_message: Callable[[T, str], None]
+        self,
+        key: str,
+        message_type: type[T],
+        on_message: Callable[[T, str], None],
+        *,
+        on_malformed: Callable[[str, Exception], None] | None = None,
     ) -> None:
-        """Call ``on_message(message, key)`` on zenoh's thread for each valid message."""
-        subscriber = self.session.declare_subscriber(key, self._handler(message_type, on_message))
-        self._declared.append(subscriber)
+        """Call ``on_message(message, key)`` on zenoh's thread for each valid message.
+
+        A payload that does not decode is counted and logged; ``on_malformed(key, error)``
+        is told too, for services that answer bad input (e.g. with an error message).
+        """
+        handler = self._handler(message_type, on_message, on_malformed)
+        self._declared.append(self.session.declare_subscriber(key, handler))
 
     def latest(self, key: str, message_type: type[T]) -> Latest[T]:
         slot: Latest[T] = Latest()

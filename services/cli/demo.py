@@ -250,7 +250,7 @@ def demo(
                 bus.close()
             subscriber.undeclare()  # type: ignore[no-untyped-call]
     except BusError as exc:
-        raise click.ClickException(f"cannot open the router on {listen}: {exc}") from exc
+        raise click.ClickException(str(exc)) from exc
     finally:
         for child in reversed(children):
             child.stop()

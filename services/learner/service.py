@@ -21,16 +21,13 @@ InputError and changes nothing.
 
 from __future__ import annotations
 
-import contextlib
 import queue
 import threading
 import time
 from pathlib import Path
-from typing import Any
 
 import msgspec
 import structlog
-import zenoh
 
 from common import messages as m
 from common.bus import Bus
@@ -79,13 +76,17 @@ class LearnerService:
         self._window: tuple[int, int] | None = None
         self._pending_state = -1
         self._command_id = 0
-        self._subscriber: Any = None
 
     # --- service protocol ----------------------------------------------------------------
     def start(self, bus: Bus) -> None:
         self.bus = bus
         self.joint_state = bus.latest(bus.keys.sim_joint_state, m.JointState)
-        self._subscriber = bus.session.declare_subscriber(bus.keys.learner_input, self._on_input)
+        bus.subscribe(
+            bus.keys.learner_input,
+            m.TeacherInput,
+            self._on_input,
+            on_malformed=lambda _key, exc: self._error(f"malformed teacher input: {exc}"),
+        )
         if self.path is not None:
             _log.info("learner.state", path=str(self.path), episodes=self.live.episode)
 
@@ -95,22 +96,10 @@ class LearnerService:
             self._step(stop)
 
     def close(self) -> None:
-        if self._subscriber is not None:
-            with contextlib.suppress(zenoh.ZError):  # the session may be closed already
-                self._subscriber.undeclare()
-            self._subscriber = None
         self._persist()
 
     # --- input ---------------------------------------------------------------------------
-    def _on_input(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        try:
-            message = m.decode(sample.payload.to_bytes(), m.TeacherInput)
-        except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as exc:
-            self.bus.stats.malformed[key] += 1
-            self._error(f"malformed teacher input: {exc}")
-            return
-        self.bus.stats.received[key] += 1
+    def _on_input(self, message: m.TeacherInput, key: str) -> None:
         try:
             self.inputs.put_nowait(message)
         except queue.Full:

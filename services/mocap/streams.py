@@ -18,21 +18,20 @@ File formats (UTF-8 CSV with one header row, ``#`` comment lines and blank lines
 Every file check raises :class:`StreamFormatError`, whose message is one line naming the
 file and the 1-based line number of the offending row (the header is line 1 when there are
 no comments): missing or duplicate columns, wrong column count, a non-number or NaN/inf,
-non-increasing time, an empty file.
+non-increasing time, an empty file. The table checks are :func:`common.csvtable.read_table`'s,
+re-raised as :class:`StreamFormatError` at this module's boundary; the column checks are here.
 """
 
 from __future__ import annotations
 
-import csv
-import io
-import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
+from common.csvtable import CsvTable, CsvTableError, Problem, read_table
 from common.persist import atomic_write_text
 
 __all__ = [
@@ -68,18 +67,23 @@ def _frozen(array: npt.ArrayLike, shape_tail: tuple[int, ...], name: str) -> Flo
     return a
 
 
-def _check_times(times_s: FloatArray, name: str) -> None:
-    if times_s.shape[0] == 0:
-        raise StreamFormatError(f"{name}: no samples")
-    if not np.all(np.isfinite(times_s)):
-        raise StreamFormatError(f"{name}: times must be finite")
-    steps = np.diff(times_s)
+def _frozen_times(times_s: npt.ArrayLike) -> FloatArray:
+    """A read-only float64 copy of ``times_s``, checked: shape (T,), T >= 1, finite, increasing."""
+    times = np.array(times_s, dtype=np.float64, copy=True)
+    if times.ndim != 1:
+        raise StreamFormatError(f"times_s must have shape (T,), got {times.shape}")
+    times.flags.writeable = False
+    if times.shape[0] == 0:
+        raise StreamFormatError("times_s: no samples")
+    if not np.all(np.isfinite(times)):
+        raise StreamFormatError("times_s: times must be finite")
+    steps = np.diff(times)
     if np.any(steps <= 0.0):
         i = int(np.argmax(steps <= 0.0)) + 1
         raise StreamFormatError(
-            f"{name}: time must increase, sample {i} has t={times_s[i]:g} after "
-            f"t={times_s[i - 1]:g}"
+            f"times_s: time must increase, sample {i} has t={times[i]:g} after t={times[i - 1]:g}"
         )
+    return times
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -100,11 +104,7 @@ class WristStream:
     quats_wxyz: FloatArray | None = None
 
     def __post_init__(self) -> None:
-        times = np.array(self.times_s, dtype=np.float64, copy=True)
-        if times.ndim != 1:
-            raise StreamFormatError(f"times_s must have shape (T,), got {times.shape}")
-        times.flags.writeable = False
-        _check_times(times, "times_s")
+        times = _frozen_times(self.times_s)
         positions = _frozen(self.positions_m, (3,), "positions_m")
         if positions.shape[0] != times.shape[0]:
             raise StreamFormatError(
@@ -166,11 +166,7 @@ class Demonstration:
     robot_columns: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
-        times = np.array(self.times_s, dtype=np.float64, copy=True)
-        if times.ndim != 1:
-            raise StreamFormatError(f"times_s must have shape (T,), got {times.shape}")
-        times.flags.writeable = False
-        _check_times(times, "times_s")
+        times = _frozen_times(self.times_s)
         human = _frozen(self.human, (len(self.human_columns),), "human")
         if human.shape[0] != times.shape[0] or not np.all(np.isfinite(human)):
             raise StreamFormatError("human must be finite with one row per sample")
@@ -188,76 +184,24 @@ class Demonstration:
 # --- CSV reading -------------------------------------------------------------------------
 
 
-def _rows(path: Path) -> Iterator[tuple[int, list[str]]]:
-    """(line number, cells) of the non-blank, non-comment rows of a CSV file."""
+# Wording of the table errors these files have always had (common.csvtable's default, but
+# for an empty field): callers and users match on it.
+_WORDING = {Problem.EMPTY_VALUE: "column {column!r} is not a number: ''"}
+
+
+def _read_table(path: Path) -> CsvTable:
+    """The checked table of a stream or demonstration CSV (``t`` present and increasing)."""
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError as exc:
-        raise StreamFormatError(f"{path}: no such file") from exc
-    except (OSError, UnicodeDecodeError) as exc:
-        raise StreamFormatError(f"{path}: cannot read: {exc}") from exc
-    reader = csv.reader(io.StringIO(text))
-    for cells in reader:
-        if not cells or all(not c.strip() for c in cells) or cells[0].lstrip().startswith("#"):
-            continue
-        yield reader.line_num, [c.strip() for c in cells]
-
-
-def _read_table(path: Path) -> tuple[int, list[str], FloatArray]:
-    """Header and (N, C) float matrix of a CSV; checks counts, numbers, finiteness, time."""
-    rows = _rows(path)
-    try:
-        header_line, header = next(rows)
-    except StopIteration:
-        raise StreamFormatError(f"{path}: empty file (no header row)") from None
-    seen: set[str] = set()
-    for name in header:
-        if not name:
-            raise StreamFormatError(f"{path}: row {header_line}: empty column name in header")
-        if name in seen:
-            raise StreamFormatError(f"{path}: row {header_line}: duplicate column {name!r}")
-        seen.add(name)
-    if _TIME not in seen:
-        raise StreamFormatError(f"{path}: row {header_line}: missing column 't'")
-    t_index = header.index(_TIME)
-    values: list[list[float]] = []
-    previous_t = -math.inf
-    for line, cells in rows:
-        if len(cells) != len(header):
-            raise StreamFormatError(
-                f"{path}: row {line}: {len(cells)} columns, header has {len(header)}"
-            )
-        row: list[float] = []
-        for name, cell in zip(header, cells, strict=True):
-            try:
-                value = float(cell)
-            except ValueError:
-                raise StreamFormatError(
-                    f"{path}: row {line}: column {name!r} is not a number: {cell!r}"
-                ) from None
-            if not math.isfinite(value):
-                raise StreamFormatError(f"{path}: row {line}: column {name!r} is {cell}")
-            row.append(value)
-        if row[t_index] <= previous_t:
-            raise StreamFormatError(
-                f"{path}: row {line}: time {row[t_index]:g} does not increase "
-                f"(previous {previous_t:g})"
-            )
-        previous_t = row[t_index]
-        values.append(row)
-    if not values:
-        raise StreamFormatError(f"{path}: no data rows after the header")
-    return header_line, header, np.asarray(values, dtype=np.float64)
-
-
-def _columns(header: Sequence[str], names: Sequence[str]) -> list[int]:
-    return [header.index(n) for n in names]
+        return read_table(path, increasing=_TIME)
+    except CsvTableError as exc:
+        raise StreamFormatError(exc.render(_WORDING)) from exc
 
 
 def read_stream(path: Path | str) -> WristStream:
     """Read a wrist-stream CSV (``t,x,y,z`` [``,qw,qx,qy,qz``]); see the module docstring."""
     file = Path(path)
-    line, header, table = _read_table(file)
+    table = _read_table(file)
+    line, header = table.header_line, table.header
     missing = [c for c in POSITION_COLUMNS if c not in header]
     if missing:
         raise StreamFormatError(f"{file}: row {line}: missing column(s) {', '.join(missing)}")
@@ -267,10 +211,10 @@ def read_stream(path: Path | str) -> WristStream:
         raise StreamFormatError(
             f"{file}: row {line}: quaternion needs all of qw,qx,qy,qz; missing {', '.join(absent)}"
         )
-    quats = table[:, _columns(header, QUATERNION_COLUMNS)] if present_q else None
+    quats = table.columns(QUATERNION_COLUMNS) if present_q else None
     return WristStream(
-        times_s=table[:, header.index(_TIME)],
-        positions_m=table[:, _columns(header, POSITION_COLUMNS)],
+        times_s=table.column(_TIME),
+        positions_m=table.columns(POSITION_COLUMNS),
         quats_wxyz=quats,
     )
 
@@ -278,7 +222,8 @@ def read_stream(path: Path | str) -> WristStream:
 def read_demonstration(path: Path | str) -> Demonstration:
     """Read a demonstration CSV (``t``, ``h_*`` columns, optional ``r_*`` columns)."""
     file = Path(path)
-    line, header, table = _read_table(file)
+    table = _read_table(file)
+    line, header = table.header_line, table.header
     human = [c for c in header if c.startswith("h_")]
     robot = [c for c in header if c.startswith("r_")]
     if not human:
@@ -289,10 +234,10 @@ def read_demonstration(path: Path | str) -> Demonstration:
             f"{file}: row {line}: column(s) {', '.join(stray)} are neither t, h_<name> nor r_<name>"
         )
     return Demonstration(
-        times_s=table[:, header.index(_TIME)],
-        human=table[:, _columns(header, human)],
+        times_s=table.column(_TIME),
+        human=table.columns(human),
         human_columns=tuple(c[2:] for c in human),
-        robot=table[:, _columns(header, robot)] if robot else None,
+        robot=table.columns(robot) if robot else None,
         robot_columns=tuple(c[2:] for c in robot),
     )
 

@@ -6,14 +6,15 @@ optional controlled-agent columns ``r_<name>`` (e.g. ``r_q1``..``r_q7``). A cali
 recording (``calibration.csv``) has ``t`` and the same ``h_*`` columns. For evaluation,
 labels are the names of the sub-directories (``DIR/<label>/*.csv``); learning never sees
 them. Every problem raises :class:`DemonstrationError` whose message is one line naming the
-file and, where it applies, the row (1-based line number, the header is line 1).
+file and, where it applies, the row (1-based line number, the header is line 1). The table
+checks (header, field counts, numbers, increasing ``t``, at least 2 rows) are
+:func:`common.csvtable.read_table`'s, re-raised here in this module's wording; unlike the
+mocap reader, comment and blank lines are not skipped.
 """
 
 from __future__ import annotations
 
-import csv
-import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,6 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from common import messages as m
+from common.csvtable import CsvTable, CsvTableError, Problem, read_table
 
 __all__ = [
     "CALIBRATION_FILE",
@@ -75,72 +77,53 @@ class DemoData:
             raise DemonstrationError(f"{self.demo_id}: positions must be finite")
 
 
-def _read_table(path: Path) -> tuple[list[str], Array]:
+# This module's wording of the table errors (common.csvtable's checks); callers match on it.
+_WORDING = {
+    Problem.NO_FILE: "cannot read ({strerror})",
+    Problem.UNREADABLE: "cannot read ({strerror})",
+    Problem.NOT_UTF8: "not a UTF-8 text file",
+    Problem.NO_HEADER: "empty file (expected a header row)",
+    Problem.DUPLICATE_NAME: "duplicate column names",
+    Problem.MISSING_COLUMN: "no '{column}' column in the header",
+    Problem.FIELD_COUNT: "{count} fields but the header has {expected}",
+    Problem.EMPTY_VALUE: "missing value in '{column}'",
+    Problem.NOT_A_NUMBER: "'{column}' is not a number ({cell!r})",
+    Problem.NOT_FINITE: "'{column}' is {cell}",
+    Problem.NOT_INCREASING: "time {value} does not increase",
+    Problem.NO_ROWS: "needs at least {min_rows} data rows",
+    Problem.TOO_FEW_ROWS: "needs at least {min_rows} data rows",
+}
+
+
+def _read_table(path: Path) -> CsvTable:
+    """The checked table: ``t`` present and increasing, >= 2 rows, no comment lines."""
     try:
-        with path.open(newline="", encoding="utf-8") as handle:
-            rows = list(csv.reader(handle))
-    except OSError as exc:
-        raise DemonstrationError(f"{path}: cannot read ({exc.strerror})") from exc
-    except UnicodeDecodeError as exc:
-        raise DemonstrationError(f"{path}: not a UTF-8 text file") from exc
-    if not rows:
-        raise DemonstrationError(f"{path}: empty file (expected a header row)")
-    header = [c.strip() for c in rows[0]]
-    if "t" not in header:
-        raise DemonstrationError(f"{path}: row 1: no 't' column in the header")
-    if len(set(header)) != len(header):
-        raise DemonstrationError(f"{path}: row 1: duplicate column names")
-    data = np.empty((len(rows) - 1, len(header)))
-    for i, row in enumerate(rows[1:]):
-        line = i + 2
-        if len(row) != len(header):
-            raise DemonstrationError(
-                f"{path}: row {line}: {len(row)} fields but the header has {len(header)}"
-            )
-        for j, field in enumerate(row):
-            text = field.strip()
-            if not text:
-                raise DemonstrationError(f"{path}: row {line}: missing value in '{header[j]}'")
-            try:
-                value = float(text)
-            except ValueError:
-                raise DemonstrationError(
-                    f"{path}: row {line}: '{header[j]}' is not a number ({text!r})"
-                ) from None
-            if not math.isfinite(value):
-                raise DemonstrationError(f"{path}: row {line}: '{header[j]}' is {text}")
-            data[i, j] = value
-    if data.shape[0] < 2:
-        raise DemonstrationError(f"{path}: needs at least 2 data rows")
-    t = data[:, header.index("t")]
-    bad = np.nonzero(np.diff(t) <= 0.0)[0]
-    if bad.size:
-        line = int(bad[0]) + 3
-        raise DemonstrationError(f"{path}: row {line}: time {t[bad[0] + 1]} does not increase")
-    return header, data
+        return read_table(path, increasing="t", min_rows=2, comments=False)
+    except CsvTableError as exc:
+        raise DemonstrationError(exc.render(_WORDING)) from exc
 
 
-def _columns(header: list[str], prefix: str) -> list[int]:
-    return [i for i, c in enumerate(header) if c.startswith(prefix) and len(c) > len(prefix)]
+def _columns(header: Sequence[str], prefix: str) -> list[str]:
+    return [c for c in header if c.startswith(prefix) and len(c) > len(prefix)]
 
 
 def read_demo(path: Path | str, subject: str = "", demo_id: str | None = None) -> DemoData:
     """Read one demonstration CSV (see the module docstring)."""
     p = Path(path)
-    header, data = _read_table(p)
-    hi, ri = _columns(header, "h_"), _columns(header, "r_")
-    unknown = [c for i, c in enumerate(header) if c != "t" and i not in hi and i not in ri]
+    table = _read_table(p)
+    hi, ri = _columns(table.header, "h_"), _columns(table.header, "r_")
+    unknown = [c for c in table.header if c != "t" and c not in hi and c not in ri]
     if unknown:
         raise DemonstrationError(f"{p}: row 1: unexpected column '{unknown[0]}' (t, h_*, r_*)")
     if not hi:
         raise DemonstrationError(f"{p}: row 1: no observed-agent columns 'h_*'")
     return DemoData(
         demo_id=demo_id if demo_id is not None else str(p),
-        times_s=data[:, header.index("t")].copy(),
-        human=data[:, hi].copy(),
-        human_columns=tuple(header[i][2:] for i in hi),
-        robot=data[:, ri].copy() if ri else None,
-        robot_columns=tuple(header[i][2:] for i in ri),
+        times_s=table.column("t"),
+        human=table.columns(hi),
+        human_columns=tuple(c[2:] for c in hi),
+        robot=table.columns(ri) if ri else None,
+        robot_columns=tuple(c[2:] for c in ri),
         subject=subject,
     )
 
@@ -152,14 +135,14 @@ def read_calibration(path: Path | str) -> tuple[tuple[str, ...], Array]:
     (``t,x,y,z``, as written by ``kobo generate salad``).
     """
     p = Path(path)
-    header, data = _read_table(p)
-    hi = _columns(header, "h_")
+    table = _read_table(p)
+    hi = _columns(table.header, "h_")
     if hi:
-        return tuple(header[i][2:] for i in hi), data[:, hi].copy()
-    plain = [header.index(c) for c in ("x", "y", "z") if c in header]
+        return tuple(c[2:] for c in hi), table.columns(hi)
+    plain = [c for c in ("x", "y", "z") if c in table.header]
     if not plain:
         raise DemonstrationError(f"{p}: row 1: no position columns (h_* or x, y, z)")
-    return tuple(header[i] for i in plain), data[:, plain].copy()
+    return tuple(plain), table.columns(plain)
 
 
 def labeled_demos(directory: Path | str, subject: str = "") -> list[tuple[str, DemoData]]:

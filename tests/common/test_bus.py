@@ -8,7 +8,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from common.bus import Bus, BusError
+from common.bus import Bus, BusConfig, BusError, open_session
 from common.messages import (
     JointTarget,
     JointTrajectory,
@@ -118,3 +118,27 @@ def test_messages_round_trip_with_arrays() -> None:
     np.testing.assert_array_equal(back.positions_rad.to_numpy(), q)
     with pytest.raises(msgspec.ValidationError):
         decode(encode(msg), WristPose)
+
+
+def test_a_second_router_on_a_taken_endpoint_is_refused(router: str) -> None:
+    taken = BusConfig(mode="router", listen=(router,), connect=())
+    with pytest.raises(BusError, match="cannot open a router session"), open_session(taken):
+        pass
+
+
+def test_subscribers_can_answer_malformed_input(router: str) -> None:
+    told: list[str] = []
+    answered = threading.Event()
+
+    def on_malformed(key: str, error: Exception) -> None:
+        told.append(f"{key}: {type(error).__name__}")
+        answered.set()
+
+    with client_bus(router, "rx") as rx, client_bus(router, "tx") as tx:
+        key = rx.keys.learner_input
+        rx.subscribe(key, JointTarget, lambda _m, _k: None, on_malformed=on_malformed)
+        wait_for_route(tx, key)
+        tx.publish_raw(key, b"\xc1")
+        assert answered.wait(5.0)
+        assert told == [f"{key}: DecodeError"]
+        assert rx.stats.malformed[key] == 1
