@@ -28,6 +28,8 @@ import click
 
 from common.bus import DEFAULT_ENDPOINT, Bus, BusConfig, BusError, open_session
 from common.keys import Keys
+from common.logs import configure_logging
+from services.bridge.viewer import grpc_url, web_url
 from services.graph import Node, nodes
 
 __all__ = ["down", "render_config", "status", "up"]
@@ -147,6 +149,20 @@ def wait_for_tokens(
     default=Path("runs/up"),
     show_default=True,
 )
+@click.option(
+    "--record",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Bridge recording [default: <run-dir>/kobo.rrd].",
+)
+@click.option(
+    "--serve/--no-serve",
+    default=True,
+    show_default=True,
+    help="Bridge also serves the live Rerun web viewer on 127.0.0.1.",
+)
+@click.option("--web-port", default=9090, show_default=True, help="Web viewer port.")
+@click.option("--grpc-port", default=9876, show_default=True, help="Viewer's gRPC port.")
 @click.option("--foreground", is_flag=True, help="Keep supervisord in the foreground.")
 @click.option("--wait-s", default=30.0, show_default=True, help="Wait this long for tokens.")
 def up(
@@ -157,10 +173,15 @@ def up(
     subject: str,
     seed: int,
     run_dir: Path,
+    record: Path | None,
+    serve: bool,
+    web_port: int,
+    grpc_port: int,
     foreground: bool,
     wait_s: float,
 ) -> None:
     """Start the router and the services under supervisord (restart on crash)."""
+    configure_logging("console", "info", service="up")
     config_path = run_dir / "supervisord.conf"
     if (run_dir / "supervisord.pid").exists() and _supervisorctl(
         config_path, "pid"
@@ -172,7 +193,15 @@ def up(
         raise click.UsageError(str(exc)) from exc
     if scenario != "none":
         chosen.append(injector_node(scenario, subject, seed))
-    programs = [(node, node_command(node, listen, cell)) for node in chosen]
+    bridge_flags = ["--record", str((record or run_dir / "kobo.rrd").resolve())]
+    if serve:
+        bridge_flags += ["--serve", "--web-port", str(web_port), "--grpc-port", str(grpc_port)]
+    else:
+        bridge_flags += ["--no-serve"]
+    programs = [
+        (node, node_command(node, listen, cell, bridge_flags if node.name == "bridge" else ()))
+        for node in chosen
+    ]
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     config_path.write_text(render_config(run_dir, programs, nodaemon=foreground))
     exe = Path(sys.executable).parent / "supervisord"
@@ -188,6 +217,9 @@ def up(
         state = "up" if node.name in seen or node.name == "router" else "NOT UP"
         click.echo(f"{node.name:<16} {state}")
     click.echo(f"logs: {run_dir / 'logs'}   ({elapsed_s:.1f} s)")
+    if serve and any(node.name == "bridge" for node in chosen):
+        stream = grpc_url("127.0.0.1", grpc_port)
+        click.echo(f"viewer: {web_url('127.0.0.1', web_port, stream)}")
     if not expected <= seen:
         raise click.ClickException(
             f"not up after {wait_s:.0f} s: {', '.join(sorted(expected - seen))} "
@@ -204,6 +236,7 @@ def up(
 )
 def down(run_dir: Path) -> None:
     """Stop every service in reverse start order, then supervisord."""
+    configure_logging("console", "info", service="down")
     config_path = run_dir / "supervisord.conf"
     if not config_path.exists():
         raise click.ClickException(f"nothing to stop: no {config_path}")
@@ -228,6 +261,7 @@ def down(run_dir: Path) -> None:
 )
 def status(connect: str, cell: str, run_dir: Path) -> None:
     """Live services (from liveliness tokens) and what supervisord thinks of them."""
+    configure_logging("console", "info", service="status")
     try:
         with open_session(BusConfig(connect=(connect,), cell=cell, connect_timeout_s=2.0)) as s:
             bus = Bus(s, service="kobo-cli", keys=Keys(cell))
