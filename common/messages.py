@@ -77,8 +77,19 @@ class NDArray(msgspec.Struct, frozen=True, kw_only=True, array_like=True):
         return cls(data=a.tobytes(), dtype=a.dtype.str, shape=tuple(a.shape))
 
     def to_numpy(self) -> npt.NDArray[Any]:
-        """A read-only view of the payload; raises ValueError when bytes and shape disagree."""
-        a = np.frombuffer(self.data, dtype=np.dtype(self.dtype))
+        """A read-only view of the payload.
+
+        Raises ValueError when bytes and shape disagree or the dtype is not a numeric one
+        (bool, int, uint, float): numpy would raise TypeError for an unknown dtype string,
+        which consumers that catch ValueError for bad payloads would not expect.
+        """
+        try:
+            dtype = np.dtype(self.dtype)
+        except TypeError as exc:
+            raise ValueError(f"NDArray dtype {self.dtype!r} is not a numpy dtype") from exc
+        if dtype.kind not in "biuf":
+            raise ValueError(f"NDArray dtype {self.dtype!r} is not numeric")
+        a = np.frombuffer(self.data, dtype=dtype)
         expected = int(np.prod(self.shape)) if self.shape else 1
         if a.size != expected:
             raise ValueError(f"NDArray has {a.size} elements but shape {self.shape}")

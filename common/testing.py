@@ -88,7 +88,13 @@ def running(service: S, endpoint: str, cell: str = "lab", alive: bool = True) ->
     failure: list[BaseException] = []
     with open_session(bus_config(endpoint, cell)) as session:
         bus = Bus(session, service=service.name, keys=Keys(cell))
-        service.start(bus)
+        try:
+            service.start(bus)
+        except BaseException:
+            # The Service contract (and run_service): close is called after a failed start.
+            service.close()
+            bus.close()
+            raise
         if alive:
             bus.declare_alive()
 

@@ -72,6 +72,7 @@ class AdaptationService:
         self.plans_rejected = 0
         self.replans = 0
         self.infeasible_replans = 0
+        self.replan_failures = 0  # replans that raised: the robot is stopped, the service lives
         self.last_plan: AdaptedPlan | None = None
         self._bus: Bus | None = None
 
@@ -157,7 +158,15 @@ class AdaptationService:
             if stop.is_set():
                 break
             self._take_plan()
-            self.step(time.time())
+            try:
+                self.step(time.time())
+            except Exception:
+                # A replan that raises must neither kill the service nor leave the robot
+                # following a plan nobody checks: stop it now, try again next period.
+                self.replan_failures += 1
+                _log.exception("adaptation.replan_failed", failures=self.replan_failures)
+                if self._bus is not None:
+                    self._bus.publish(self._bus.keys.sim_command, m.SimStop(), reliable=True)
             last = time.monotonic()
 
     def _take_plan(self) -> None:

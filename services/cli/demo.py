@@ -20,6 +20,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import FrameType
 from typing import IO
 
 import click
@@ -125,6 +126,11 @@ def run_phase(
     children.remove(child)
 
 
+def _terminate(signum: int, _frame: FrameType | None) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not cut the cleanup
+    raise SystemExit(128 + signum)
+
+
 def free_tcp_port() -> int:
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
@@ -193,6 +199,9 @@ def demo(
 ) -> None:
     """Router + sim + bridge + services + an injected scenario, then a summary."""
     configure_logging("console", "info", service="demo")
+    # Children run in their own sessions (so a Ctrl-C reaches only us and we stop them in
+    # order): SIGTERM must unwind through the cleanup below too, or they are orphaned.
+    signal.signal(signal.SIGTERM, _terminate)
     if duration <= 0:
         raise click.UsageError("--duration must be positive")
     run_dir = record.parent if record else Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")

@@ -16,6 +16,7 @@ actually up, not only what supervisord started.
 from __future__ import annotations
 
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -58,11 +59,21 @@ def injector_node(scenario: str, subject: str, seed: int) -> Node:
     return Node(f"inject-{subject}", args, 90, "services.mocap.service")
 
 
+def _literal(value: object) -> str:
+    """``value`` for a supervisord.conf value: ``%`` starts an expansion there."""
+    return str(value).replace("%", "%%")
+
+
 def render_config(
     run_dir: Path, programs: list[tuple[Node, list[str]]], *, nodaemon: bool = False
 ) -> str:
-    """A complete supervisord.conf for ``programs`` (node, command line)."""
-    run_dir = run_dir.resolve()
+    """A complete supervisord.conf for ``programs`` (node, command line).
+
+    supervisord splits ``command`` with :func:`shlex.split` after expanding ``%(...)s``,
+    so arguments are shell-quoted and ``%`` doubled: paths with spaces or ``%`` survive.
+    (A program's ``stdout_logfile`` is expanded twice by supervisord, hence doubled twice.)
+    """
+    run_dir = Path(_literal(run_dir.resolve()))
     lines = [
         "[unix_http_server]",
         f"file={run_dir / 'supervisor.sock'}",
@@ -84,7 +95,7 @@ def render_config(
     for node, command in programs:
         lines += [
             f"[program:{node.name}]",
-            "command=" + " ".join(command),
+            "command=" + _literal(shlex.join(command)),
             f"priority={node.priority}",
             "autostart=true",
             "autorestart=true",
@@ -95,7 +106,7 @@ def render_config(
             "stopasgroup=true",
             "killasgroup=true",
             "redirect_stderr=true",
-            f"stdout_logfile={run_dir / 'logs' / (node.name + '.log')}",
+            f"stdout_logfile={_literal(run_dir / 'logs' / (node.name + '.log'))}",
             "stdout_logfile_maxbytes=20MB",
             "stdout_logfile_backups=2",
             'environment=PYTHONUNBUFFERED="1"',

@@ -21,6 +21,7 @@ InputError and changes nothing.
 
 from __future__ import annotations
 
+import collections
 import queue
 import threading
 import time
@@ -70,7 +71,9 @@ class LearnerService:
         )
         self.inputs: queue.Queue[m.TeacherInput] = queue.Queue(maxsize=1000)
         self.errors = 0
-        self.accepted: list[m.TeacherInput] = []  # every input taken, in order (for tools)
+        # the most recent inputs taken, in order (for tools and tests); bounded so a
+        # long-running learner does not grow without limit
+        self.accepted: collections.deque[m.TeacherInput] = collections.deque(maxlen=1000)
         self.episodes_done = 0
         self._lock = threading.Lock()  # guards the open window seen by the input callback
         self._window: tuple[int, int] | None = None

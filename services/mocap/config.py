@@ -12,7 +12,7 @@ Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
 
 
-class InjectConfig(msgspec.Struct, frozen=True, kw_only=True):
+class InjectConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """How one subject's wrist stream is replayed onto the bus."""
 
     subject: str = "alice"  # key chunk of kobo/<cell>/mocap/<subject>/wrist

@@ -292,7 +292,13 @@ class IncrementalMixture:
             + b.support * (b.cov_raw + np.outer(b.mean, b.mean))
         ) / s
         cov = second - np.outer(mean, mean)
-        return self.make_component(a.id, mean, cov, s, max(a.age, b.age), a.demo_ids + b.demo_ids)
+        # The durations are running means over the absorbed demonstrations: merge them
+        # with the same support weights as the means (arc-length mode times the response
+        # with them).
+        duration = (a.support * a.duration_s + b.support * b.duration_s) / s
+        return self.make_component(
+            a.id, mean, cov, s, max(a.age, b.age), a.demo_ids + b.demo_ids, duration
+        )
 
     def _age_out(self) -> tuple[int, ...]:
         cfg = self.config

@@ -9,6 +9,7 @@ for ``stop_hold_s`` (the rest samples are trimmed off).
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 from typing import Literal
@@ -61,6 +62,8 @@ class MotionSegmenter:
 
     def push(self, t: float, position: npt.ArrayLike) -> SegmentEvent | None:
         p = np.array(position, dtype=np.float64)
+        if not (math.isfinite(t) and np.all(np.isfinite(p))):
+            return None  # a dropped-out marker: NaN would poison the speed and the motion
         if self._recent and t <= self._recent[-1][0]:
             return None  # out of order or duplicate sample: ignore
         self._recent.append((t, p))

@@ -26,11 +26,13 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
 import structlog
 from threadpoolctl import threadpool_limits
 
 from common import messages as m
 from common.bus import Bus
+from common.keys import subject_of
 from common.persist import append_record, read_records
 from services.skills.config import SkillsConfig
 from services.skills.decision import Decision
@@ -68,7 +70,9 @@ class SkillsService:
         self.library = SkillLibrary(config.library)
         self.rejected = 0  # invalid demonstrations (decoded, but unusable)
         self._lock = threading.Lock()  # library: learner vs. queryable
-        self._wrist: queue.Queue[m.WristPose] = queue.Queue(maxsize=20000)
+        # ~20 s at 150 Hz: deep enough for a stall, shallow enough that decisions are
+        # never made on minutes-old motion (the newest samples are dropped when full).
+        self._wrist: queue.Queue[m.WristPose] = queue.Queue(maxsize=3000)
         self._subjects: dict[str, _Motion] = {}
         self._plan_id = 0
         self._bus: Bus | None = None
@@ -119,11 +123,17 @@ class SkillsService:
         pending = records[self.library.log_records :]
         for record in pending:  # logged but not yet saved: learn them again
             try:
-                self._learn(from_message(m.decode(record, m.Demonstration)), log=False)
-            except ValueError as exc:
+                demo = from_message(m.decode(record, m.Demonstration))
+            except ValueError as exc:  # undecodable: consume the record here
                 self.rejected += 1
                 self.library.log_records += 1
                 _log.warning("skills.replay_rejected", error=str(exc))
+                continue
+            try:
+                self._learn(demo, log=False)  # consumes the record even when it fails
+            except ValueError as exc:
+                self.rejected += 1
+                _log.warning("skills.replay_rejected", demo=demo.demo_id, error=str(exc))
         if self.library.demonstrations == 0 and self.config.learn_dir:
             root = Path(self.config.learn_dir)
             subjects = {d: d.name for d in find_calibrations(root)}
@@ -180,8 +190,14 @@ class SkillsService:
             )
 
     # --- recognition ---------------------------------------------------------------------
-    def _on_wrist(self, pose: m.WristPose, _key: str) -> None:
-        if self.config.subjects and pose.subject not in self.config.subjects:
+    def _on_wrist(self, pose: m.WristPose, key: str) -> None:
+        # The subject is the key's chunk (a valid one by construction); the payload's
+        # field may be empty or hold characters that no per-subject key accepts, and
+        # building the activation key from it would raise in the run loop.
+        subject = subject_of(key)
+        if pose.subject != subject:
+            pose = msgspec.structs.replace(pose, subject=subject)
+        if self.config.subjects and subject not in self.config.subjects:
             return
         # Newest-wins would reorder a motion; dropping under overload is safer.
         with contextlib.suppress(queue.Full):

@@ -33,6 +33,18 @@ _log = structlog.get_logger(__name__)
 HOST = "127.0.0.1"
 
 
+# A browser that stops reading (tab in the background, flaky Wi-Fi) must not make the
+# console buffer without bound: keep the newest frames, drop the oldest.
+SSE_QUEUE_FRAMES = 256
+
+
+def _offer(q: asyncio.Queue[str], frame: str) -> None:
+    """Put ``frame`` on ``q``, dropping the oldest frame when it is full (event-loop thread)."""
+    if q.full():
+        q.get_nowait()
+    q.put_nowait(frame)
+
+
 class InputBody(BaseModel):
     """What the page posts; mirrors :class:`~common.messages.TeacherInput`."""
 
@@ -71,13 +83,13 @@ class ConsoleHub:
                 clients = list(self._clients)
             text = f"event: {kind}\ndata: {json.dumps(data)}\n\n"
             for loop, q in clients:
-                loop.call_soon_threadsafe(q.put_nowait, text)
+                loop.call_soon_threadsafe(_offer, q, text)
 
         return on_message
 
     def attach(self) -> asyncio.Queue[str]:
         """A queue of SSE frames for a new browser, primed with the latest state."""
-        q: asyncio.Queue[str] = asyncio.Queue()
+        q: asyncio.Queue[str] = asyncio.Queue(maxsize=SSE_QUEUE_FRAMES)
         with self._lock:
             self._clients.append((asyncio.get_running_loop(), q))
             for kind in ("episode", "decision", "proposal", "feedback_window"):

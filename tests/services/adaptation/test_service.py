@@ -6,9 +6,10 @@ import threading
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from common import messages as m
-from common.testing import client_bus, running, wait_for_subscriber
+from common.testing import client_bus, running, wait_for_subscriber, wait_until
 from services.adaptation.config import AdaptationConfig
 from services.adaptation.service import AdaptationService
 from services.perception.config import PerceptionServiceConfig
@@ -124,3 +125,20 @@ def test_joint_space_plans_are_rejected(router: str) -> None:
                 break
         assert status is not None and status.plans_received == 1
         assert service.plans_rejected == 1
+
+
+def test_a_replan_that_raises_stops_the_robot_and_the_service_lives_on(
+    router: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    adaptation = AdaptationService(AdaptationConfig(mode="spatial", replan_rate_hz=50.0))
+
+    def explode(_now_s: float) -> None:
+        raise RuntimeError("solver blew up")
+
+    with running(adaptation, router), client_bus(router) as bus:
+        stops = bus.latest(bus.keys.sim_command, m.SimStop)
+        assert wait_for_subscriber(bus, bus.keys.adaptation_plan)
+        monkeypatch.setattr(adaptation, "step", explode)
+        bus.publish(bus.keys.adaptation_plan, _straight_plan(7), reliable=True)
+        assert stops.wait(5.0) is not None
+        assert wait_until(lambda: adaptation.replan_failures >= 2)

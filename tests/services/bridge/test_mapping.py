@@ -251,7 +251,16 @@ def test_bad_array_content_is_counted_not_raised() -> None:
         positions_m=m.NDArray.of(np.zeros((2, 4))),
     )
     assert mapper.map(wide, KEYS.adapted_trajectory, NOW_S) is None
-    assert mapper.stats.invalid == {"goal_belief@1": 1, "adapted_trajectory@1": 1}
+    # An unknown dtype string (numpy raises TypeError) must not escape either: it would
+    # end the bridge's drain loop.
+    garbage = m.NDArray(data=b"\x00" * 8, dtype="zz", shape=(1,))
+    command = m.JointTrajectory(times_s=garbage, positions_rad=m.NDArray.of(np.zeros((1, 7))))
+    assert mapper.map(command, KEYS.sim_command, NOW_S) is None
+    assert mapper.stats.invalid == {
+        "goal_belief@1": 1,
+        "adapted_trajectory@1": 1,
+        "joint_trajectory@1": 1,
+    }
 
 
 def test_requests_are_ignored_and_counted() -> None:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -37,3 +40,45 @@ def test_demo_refuses_a_bad_duration() -> None:
     )
     assert result.returncode == 2
     assert "--duration must be positive" in result.stderr
+
+
+def _children_of(pid: int) -> list[int]:
+    """Pids whose parent is ``pid`` (from /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # the process ended while we looked
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+@pytest.mark.slow
+def test_sigterm_stops_the_demo_and_its_children(tmp_path: Path) -> None:
+    record = tmp_path / "demo" / "kobo.rrd"
+    command = [KOBO, "demo", "--duration", "120", "--scenario", "salad", "--only", "sim"]
+    command += ["--listen", free_endpoint(), "--record", str(record)]
+    demo = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    children: list[int] = []
+    try:
+        assert demo.stderr is not None
+        for line in demo.stderr:  # wait for the event, not for a time
+            if "demo.phase" in line:
+                break
+        children = _children_of(demo.pid)
+        assert len(children) >= 3  # sim, bridge, injector
+        demo.send_signal(signal.SIGTERM)
+        assert demo.wait(timeout=60) == 128 + signal.SIGTERM
+        alive = [pid for pid in children if Path(f"/proc/{pid}").exists()]
+        assert alive == [], f"children left running: {alive}"
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+            demo.wait()
+        if demo.stderr is not None:
+            demo.stderr.close()
+        for pid in children:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(pid, signal.SIGKILL)

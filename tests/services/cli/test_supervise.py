@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -32,6 +33,22 @@ def test_config_starts_in_graph_order_and_stops_whole_groups(tmp_path: Path) -> 
     assert text.count("autorestart=true") == len(chosen)
     assert "[program:router]" in text and "[program:inject-alice]" in text
     assert [n.name for n in nodes(("sim",))] == ["router", "sim"]
+
+
+def test_config_keeps_paths_with_spaces_and_percent_signs(tmp_path: Path) -> None:
+    from supervisor.options import ServerOptions
+
+    run_dir = tmp_path / "my run 100%"
+    (run_dir / "logs").mkdir(parents=True)
+    command = ["/opt/kobo", "bridge", "--record", str(run_dir / "a b%(here)s.rrd")]
+    config_path = run_dir / "supervisord.conf"
+    config_path.write_text(render_config(run_dir, [(nodes(("bridge",))[-1], command)]))
+    options = ServerOptions()  # supervisord's own parser
+    options.configfile = str(config_path)
+    options.process_config(do_usage=False)
+    program = options.process_group_configs[0].process_configs[0]
+    assert shlex.split(program.command) == command
+    assert program.stdout_logfile == str(run_dir.resolve() / "logs" / "bridge.log")
 
 
 def test_unknown_services_are_refused() -> None:

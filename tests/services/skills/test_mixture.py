@@ -90,6 +90,20 @@ def test_merge_happens_for_overlapping_components() -> None:
     assert mix.components[0].support == pytest.approx(12.0, abs=1e-6)
 
 
+def test_merge_keeps_support_weighted_duration() -> None:
+    # The arc-length mode times the robot response with the component's mean duration;
+    # a merge must keep it (support-weighted), not reset it.
+    mix = _mixture(novelty_p=0.4, merge_p=0.1, merge_min_age=1, sigma_init_nu=0.3)
+    mix.learn(np.zeros(24), duration_s=2.0)
+    mix.learn(np.full(24, 0.6), duration_s=2.0)
+    rng = np.random.default_rng(3)
+    merged = []
+    for _ in range(10):
+        merged.extend(mix.learn(np.full(24, 0.3) + rng.normal(0, 0.01, 24), duration_s=2.0).merged)
+    assert merged and len(mix.components) == 1
+    assert mix.components[0].duration_s == pytest.approx(2.0, rel=1e-9)
+
+
 def test_consolidated_components_do_not_merge() -> None:
     mix = _mixture(merge_p=0.1, merge_beta=1.0, merge_min_age=1)
     rng = np.random.default_rng(4)

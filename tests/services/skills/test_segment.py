@@ -44,3 +44,24 @@ def test_out_of_order_samples_ignored() -> None:
     assert seg.push(1.0, (0, 0, 0)) is None
     assert seg.push(0.5, (5, 5, 5)) is None
     assert not seg.moving
+
+
+def test_non_finite_samples_never_enter_a_motion() -> None:
+    # A NaN sample inside a motion would reach the decision and the robot trajectory.
+    seg = MotionSegmenter(0.1, 0.05, 0.25, 0.2, 0.3)
+    rate = 100.0
+    path = np.concatenate(
+        [np.zeros((50, 3)), np.outer(np.linspace(0.0, 0.5, 100), [1.0, 0.0, 0.0])]
+    )
+    path = np.concatenate([path, np.repeat(path[-1:], 60, axis=0)])
+    events = []
+    for i, p in enumerate(path):
+        if i in (70, 71, 120):
+            assert seg.push(i / rate, (np.nan, 0.0, 0.0)) is None
+            assert seg.push(i / rate + 0.001, (0.0, np.inf, 0.0)) is None
+            continue
+        ev = seg.push(i / rate, p)
+        if ev is not None:
+            events.append(ev)
+    assert [e.kind for e in events if e.kind != "update"] == ["start", "end"]
+    assert all(np.all(np.isfinite(e.positions_m)) for e in events)

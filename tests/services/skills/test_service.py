@@ -140,3 +140,38 @@ def test_only_the_configured_subjects_are_served(tmp_path: Path) -> None:
         svc._on_wrist(pose, f"kobo/lab/mocap/{subject}/wrist")
     assert svc._wrist.qsize() == 1
     assert svc._wrist.get_nowait().subject == "s1"
+
+
+def test_replay_counts_each_rejected_record_once(tmp_path: Path) -> None:
+    # A logged demonstration that cannot be learned is consumed exactly once, so that the
+    # library's log position stays equal to the number of log records.
+    from common.persist import append_record, read_records
+
+    cfg = _config(tmp_path)
+    rng = np.random.default_rng(6)
+    demos = [
+        make_demo("bowl", rng, demo_id="b0"),
+        make_demo("bowl", rng, with_robot=False, demo_id="odd"),  # wrong columns
+        make_demo("bowl", rng, demo_id="b1"),
+    ]
+    for d in demos:
+        append_record(cfg.demo_log_path, m.encode(to_message(d)))
+    append_record(cfg.demo_log_path, b"\x93garbage")  # undecodable
+    svc = SkillsService(cfg)
+    svc._load()
+    assert svc.rejected == 2
+    assert svc.library.demonstrations == 2
+    assert svc.library.log_records == len(read_records(cfg.demo_log_path)) == 4
+
+
+def test_wrist_subject_comes_from_the_key(tmp_path: Path) -> None:
+    # A payload subject that is no valid key chunk (here empty) must not reach the run
+    # loop, where the activation key is built from it.
+    cfg = SkillsConfig(
+        library_path=str(tmp_path / "lib.kobo"), demo_log_path=str(tmp_path / "demos.log")
+    )
+    svc = SkillsService(cfg)
+    for subject in ("", "a/b"):
+        pose = m.WristPose(subject=subject, stamp_s=0.0, position_m=(0.5, 0.0, 0.2))
+        svc._on_wrist(pose, "kobo/lab/mocap/s1/wrist")
+    assert [svc._wrist.get_nowait().subject for _ in range(2)] == ["s1", "s1"]

@@ -104,7 +104,7 @@ def test_console_shows_proposal_and_sends_advice_and_feedback(router: str, tmp_p
             assert wait_until(lambda: len(service.accepted) >= 2, timeout_s=10.0)
         finally:
             browser.close()
-    kinds = [(i.kind, i.action, i.feedback) for i in service.accepted[:2]]
+    kinds = [(i.kind, i.action, i.feedback) for i in list(service.accepted)[:2]]
     assert kinds == [("suggest", action, 0), ("feedback", -1, 1)]
     # Alg. 4 in the learner: +1 for the suggestion and +1 for the good feedback
     assert service.live.learner.advice[0, state, action] == 2.0
@@ -143,7 +143,7 @@ def test_console_shows_the_robots_question_with_q_values(router: str) -> None:
             assert wait_until(lambda: len(service.accepted) >= 3, timeout_s=10.0)
         finally:
             browser.close()
-    kinds = [(i.kind, i.action, i.feedback, i.teacher) for i in service.accepted[:3]]
+    kinds = [(i.kind, i.action, i.feedback, i.teacher) for i in list(service.accepted)[:3]]
     assert kinds == [
         ("suggest", 2, 0, "console"),
         ("accept", 1, 0, "console"),
