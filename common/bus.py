@@ -245,6 +245,28 @@ class Bus:
     def publish_raw(self, key: str, payload: bytes) -> None:
         """Put raw bytes (for tools and tests that must send what a codec would refuse)."""
         self._publisher(key, True).put(payload)
+        self.stats.published[key] += 1
+
+    def wait_for_subscriber(
+        self, key: str, timeout_s: float, stop: threading.Event | None = None
+    ) -> bool:
+        """True once some subscriber matches ``key`` (zenoh's matching status).
+
+        A route to a fresh session takes a moment to form; waiting for the match keeps the
+        first messages published on ``key`` from going nowhere.
+        """
+        publisher = self.session.declare_publisher(key)
+        try:
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline and not (stop is not None and stop.is_set()):
+                status = publisher.matching_status
+                # zenoh's stub says bool; at run time it is a MatchingStatus with .matching
+                if bool(getattr(status, "matching", status)):
+                    return True
+                time.sleep(0.005)
+            return False
+        finally:
+            publisher.undeclare()  # type: ignore[no-untyped-call]
 
     def _publisher(self, key: str, reliable: bool) -> zenoh.Publisher:
         with self._lock:
@@ -387,6 +409,51 @@ class Bus:
             self.keys.alive_any, handle, history=True
         )
         self._declared.append(subscriber)
+
+    def wait_for_services(
+        self,
+        names: set[str],
+        timeout_s: float,
+        abort: Callable[[], str | None] | None = None,
+    ) -> set[str]:
+        """Wait until every service in ``names`` holds a token; returns those seen.
+
+        ``abort()`` is polled while waiting: a non-empty answer (e.g. "sim exited") ends the
+        wait with :class:`BusError` carrying it.
+        """
+        seen: set[str] = set()
+        changed = threading.Condition()
+
+        def on_change(name: str, alive: bool) -> None:
+            with changed:
+                (seen.add if alive else seen.discard)(name)
+                changed.notify_all()
+
+        self.watch_alive(on_change)
+        deadline = time.monotonic() + timeout_s
+        with changed:
+            while not names <= seen:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                changed.wait(min(remaining, 0.05))
+                reason = abort() if abort is not None else None
+                if reason:
+                    raise BusError(reason)
+            return set(seen)
+
+    def subscribe_raw(self, key: str, on_payload: Callable[[str, bytes], None]) -> None:
+        """``on_payload(key, payload)`` for every sample, undecoded (counters, recorders)."""
+
+        def handle(sample: zenoh.Sample) -> None:
+            key_seen = str(sample.key_expr)
+            try:
+                on_payload(key_seen, sample.payload.to_bytes())
+            except Exception:
+                self.stats.callback_errors[key_seen] += 1
+                self._log.exception("bus.callback_failed", key=key_seen)
+
+        self._declared.append(self.session.declare_subscriber(key, handle))
 
     def alive_services(self, timeout_s: float = 1.0) -> list[str]:
         """Names of the services whose tokens are alive now."""

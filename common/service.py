@@ -68,8 +68,10 @@ def run_service(service: Service, bus_config: BusConfig) -> int:
                 log.info("service.ready", connect=list(bus_config.connect), mode=bus_config.mode)
                 service.run(stop)
             finally:
-                service.close()
+                # Undeclare first: no callback may change state while it is persisted, and
+                # dependants see the token go before the service has let go of anything.
                 bus.close()
+                service.close()
                 log.info("service.stopped", malformed=bus.stats.total_malformed())
     finally:
         for signum, handler in previous.items():

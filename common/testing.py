@@ -13,7 +13,6 @@ sleeps to synchronise: wait on liveliness (:func:`wait_alive`) or on a received 
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -24,6 +23,7 @@ import pytest
 
 from common.bus import Bus, BusConfig, open_session
 from common.keys import Keys
+from common.net import free_endpoint
 from common.service import Service
 
 __all__ = [
@@ -37,14 +37,6 @@ __all__ = [
 ]
 
 S = TypeVar("S", bound=Service)
-
-
-def free_endpoint() -> str:
-    """A TCP endpoint on 127.0.0.1 with a port the OS just reported free."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    return f"tcp/127.0.0.1:{port}"
 
 
 @contextmanager
@@ -92,8 +84,8 @@ def running(service: S, endpoint: str, cell: str = "lab", alive: bool = True) ->
             service.start(bus)
         except BaseException:
             # The Service contract (and run_service): close is called after a failed start.
+            bus.close()  # first: no callback may run while the service persists
             service.close()
-            bus.close()
             raise
         if alive:
             bus.declare_alive()
@@ -111,8 +103,8 @@ def running(service: S, endpoint: str, cell: str = "lab", alive: bool = True) ->
         finally:
             stop.set()
             thread.join(timeout=10.0)
+            bus.close()  # first: no callback may run while the service persists
             service.close()
-            bus.close()
     if thread.is_alive():
         raise RuntimeError(f"{service.name}.run did not return within 10 s of stop")
     if failure:
@@ -121,9 +113,7 @@ def running(service: S, endpoint: str, cell: str = "lab", alive: bool = True) ->
 
 def wait_alive(bus: Bus, service: str, timeout_s: float = 5.0) -> bool:
     """True once ``service``'s liveliness token is seen."""
-    seen = threading.Event()
-    bus.watch_alive(lambda name, up: seen.set() if (name == service and up) else None)
-    return seen.wait(timeout_s)
+    return service in bus.wait_for_services({service}, timeout_s)
 
 
 def wait_until(predicate: Callable[[], bool], timeout_s: float = 5.0, poll_s: float = 0.01) -> bool:
@@ -137,15 +127,5 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float = 5.0, poll_s: fl
 
 
 def wait_for_subscriber(bus: Bus, key: str, timeout_s: float = 5.0) -> bool:
-    """True once some subscriber matches ``key`` (zenoh matching status), so a message
-    published next is not lost to a route that is still being set up."""
-    publisher = bus.session.declare_publisher(key)
-    try:
-        return wait_until(lambda: _matching(publisher.matching_status), timeout_s=timeout_s)
-    finally:
-        publisher.undeclare()  # type: ignore[no-untyped-call]
-
-
-def _matching(status: object) -> bool:
-    # zenoh's stub says bool; at run time it is a MatchingStatus with a .matching flag.
-    return bool(getattr(status, "matching", status))
+    """True once some subscriber matches ``key``, so a message published next is not lost."""
+    return bus.wait_for_subscriber(key, timeout_s)

@@ -24,12 +24,14 @@ class Node:
     priority: int  # lower starts first, stops last
     module: str  # the node runs only if this module is importable
     connects: bool = True  # takes --connect/--cell bus flags
+    stop_timeout_s: float = 10.0  # SIGTERM -> SIGKILL grace (supervisord stopwaitsecs)
 
 
 GRAPH: tuple[Node, ...] = (
     Node("router", ("router",), 10, "services.cli.router", connects=False),
     Node("sim", ("sim",), 20, "services.sim.service"),
-    Node("bridge", ("bridge",), 30, "services.bridge.service"),
+    # The bridge flushes and completes its recording on SIGTERM (flush_timeout_s 20 s).
+    Node("bridge", ("bridge",), 30, "services.bridge.service", stop_timeout_s=25.0),
     Node("perception", ("perception", "serve"), 40, "services.perception.service"),
     Node("skills", ("skills", "serve"), 40, "services.skills.service"),
     Node("adaptation", ("adaptation", "serve"), 50, "services.adaptation.service"),

@@ -36,6 +36,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import IO
 
+from common.net import free_port
+
 __all__ = [
     "LiveViewer",
     "ViewerError",
@@ -96,13 +98,6 @@ def _port_open(host: str, port: int) -> bool:
             return True
     except OSError:
         return False
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port on ``host`` that the OS just reported free."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind((host, 0))
-        return int(probe.getsockname()[1])
 
 
 def _check_free(host: str, port: int, what: str) -> None:

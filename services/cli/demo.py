@@ -14,7 +14,6 @@ import collections
 import json
 import os
 import signal
-import socket
 import subprocess
 import threading
 import time
@@ -25,7 +24,6 @@ from typing import IO
 
 import click
 import structlog
-import zenoh
 
 from common.bus import DEFAULT_ENDPOINT, Bus, BusConfig, BusError, open_session
 from common.keys import Keys
@@ -37,6 +35,7 @@ from common.messages import (
     RobotTrajectory,
     SkillActivation,
 )
+from common.net import free_port
 from services.cli.supervise import injector_node, kobo_executable, node_command
 from services.graph import Node, nodes
 
@@ -51,8 +50,9 @@ class Child:
     process: subprocess.Popen[bytes]
     log_file: IO[bytes]
 
-    def stop(self, timeout_s: float = 10.0) -> int:
-        """SIGTERM the whole process group, SIGKILL after ``timeout_s``."""
+    def stop(self) -> int:
+        """SIGTERM the whole process group, SIGKILL after the node's stop timeout."""
+        timeout_s = self.node.stop_timeout_s
         if self.process.poll() is None:
             os.killpg(self.process.pid, signal.SIGTERM)
             try:
@@ -73,8 +73,7 @@ class Traffic:
     last_s: dict[str, float] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
+    def on_payload(self, key: str, _payload: bytes) -> None:
         now = time.monotonic()
         with self.lock:
             self.counts[key] += 1
@@ -131,12 +130,6 @@ def _terminate(signum: int, _frame: FrameType | None) -> None:
     raise SystemExit(128 + signum)
 
 
-def free_tcp_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
 def start_child(node: Node, command: list[str], log_dir: Path) -> Child:
     log_file = (log_dir / f"{node.name}.log").open("wb")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -146,27 +139,10 @@ def start_child(node: Node, command: list[str], log_dir: Path) -> Child:
     return Child(node, process, log_file)
 
 
-def wait_alive(bus: Bus, names: set[str], children: list[Child], timeout_s: float) -> set[str]:
-    """Wait until all ``names`` hold a token; fail early when a child exits."""
-    seen: set[str] = set()
-    lock = threading.Lock()
-
-    def on_change(name: str, alive: bool) -> None:
-        with lock:
-            (seen.add if alive else seen.discard)(name)
-
-    bus.watch_alive(on_change)
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with lock:
-            if names <= seen:
-                break
-        dead = [c.node.name for c in children if c.process.poll() is not None]
-        if dead:
-            raise click.ClickException(f"service(s) exited during start: {', '.join(dead)}")
-        time.sleep(0.05)
-    with lock:
-        return set(seen)
+def exited(children: list[Child]) -> str | None:
+    """Why waiting for the services is pointless (a child exited), or None."""
+    dead = [c.node.name for c in children if c.process.poll() is not None]
+    return f"service(s) exited during start: {', '.join(dead)}" if dead else None
 
 
 @click.command()
@@ -209,7 +185,7 @@ def demo(
     log_dir = run_dir / "logs"
     log_dir.mkdir(parents=True, exist_ok=True)
     record.unlink(missing_ok=True)
-    plan = DemoPlan(run_dir, record, scenario, seed, teach_port=free_tcp_port())
+    plan = DemoPlan(run_dir, record, scenario, seed, teach_port=free_port())
     keys = Keys(cell)
     selected = tuple({*only, "sim", "bridge"}) if only else ()
     try:
@@ -222,7 +198,9 @@ def demo(
     traffic = Traffic()
     try:
         with open_session(BusConfig(mode="router", listen=(listen,), connect=())) as router:
-            subscriber = router.declare_subscriber(keys.everything, traffic.on_sample)
+            # Counted on the router's own session: it sees every sample of the cell once.
+            router_bus = Bus(router, service="demo-router", keys=keys)
+            router_bus.subscribe_raw(keys.everything, traffic.on_payload)
             with open_session(BusConfig(connect=(listen,), cell=cell)) as session:
                 bus = Bus(session, service="demo", keys=keys)
                 activity = Activity(bus)
@@ -232,7 +210,7 @@ def demo(
                         start_child(node, node_command(node, listen, cell, extra), log_dir)
                     )
                 names = {n.name for n in graph}
-                seen = wait_alive(bus, names, children, timeout_s=40.0)
+                seen = bus.wait_for_services(names, 40.0, abort=lambda: exited(children))
                 if not names <= seen:
                     raise click.ClickException(
                         f"not up after 40 s: {', '.join(sorted(names - seen))} (logs: {log_dir})"
@@ -257,7 +235,7 @@ def demo(
                 codes = {c.node.name: c.stop() for c in reversed(children)}
                 children.clear()
                 bus.close()
-            subscriber.undeclare()  # type: ignore[no-untyped-call]
+            router_bus.close()
     except BusError as exc:
         raise click.ClickException(str(exc)) from exc
     finally:

@@ -15,12 +15,12 @@ actually up, not only what supervisord started.
 
 from __future__ import annotations
 
+import math
 import os
 import shlex
 import shutil
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -102,7 +102,7 @@ def render_config(
             "startsecs=1",
             "startretries=10",
             "stopsignal=TERM",
-            "stopwaitsecs=10",
+            f"stopwaitsecs={math.ceil(node.stop_timeout_s)}",
             "stopasgroup=true",
             "killasgroup=true",
             "redirect_stderr=true",
@@ -126,25 +126,13 @@ def wait_for_tokens(
     endpoint: str, cell: str, names: set[str], timeout_s: float
 ) -> tuple[set[str], float]:
     """Connect to the router and wait until every name in ``names`` has a token."""
-    seen: set[str] = set()
-    all_up = threading.Event()
-    lock = threading.Lock()
     started = time.monotonic()
-
-    def on_change(name: str, alive: bool) -> None:
-        with lock:
-            (seen.add if alive else seen.discard)(name)
-            if names <= seen:
-                all_up.set()
-
     config = BusConfig(connect=(endpoint,), cell=cell, connect_timeout_s=timeout_s)
     with open_session(config) as session:
         bus = Bus(session, service="kobo-cli", keys=Keys(cell))
-        bus.watch_alive(on_change)
-        all_up.wait(timeout_s)
+        seen = bus.wait_for_services(names, timeout_s)
         bus.close()
-    with lock:
-        return set(seen), time.monotonic() - started
+    return seen, time.monotonic() - started
 
 
 @click.command()

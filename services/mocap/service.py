@@ -51,16 +51,7 @@ class InjectorService:
         # waiting (bounded) for a match keeps the first samples from going nowhere.
         if self.config.wait_subscriber_s <= 0:
             return
-        publisher = bus.session.declare_publisher(self._key)
-        try:
-            deadline = time.monotonic() + self.config.wait_subscriber_s
-            while time.monotonic() < deadline and not stop.is_set():
-                status = publisher.matching_status
-                if bool(getattr(status, "matching", status)):
-                    return
-                stop.wait(0.005)
-        finally:
-            publisher.undeclare()  # type: ignore[no-untyped-call]
+        bus.wait_for_subscriber(self._key, self.config.wait_subscriber_s, stop)
 
     def run(self, stop: threading.Event) -> None:
         bus = self._bus
