@@ -16,6 +16,9 @@ Every received payload is decoded into its msgspec type; a decode or validation 
 counted in :attr:`Bus.stats`, logged (rate-limited) with the key, and dropped. Exceptions
 raised in callbacks are caught, counted and logged: zenoh would swallow them silently.
 
+Message types may be one Struct or a union of tagged Structs (e.g. ``SimCommand``); a
+union's callback receives whichever member arrived.
+
 Errors: :class:`BusError` (no router reachable, query failed or timed out).
 """
 
@@ -27,7 +30,8 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
-from typing import Any, Generic, Literal, TypeVar
+from types import UnionType
+from typing import Any, Generic, Literal, TypeVar, overload
 
 import msgspec
 import structlog
@@ -317,11 +321,29 @@ class Bus:
 
         return handle
 
+    @overload
     def subscribe(
         self,
         key: str,
         message_type: type[T],
         on_message: Callable[[T, str], None],
+        *,
+        on_malformed: Callable[[str, Exception], None] | None = None,
+    ) -> None: ...
+    @overload
+    def subscribe(
+        self,
+        key: str,
+        message_type: UnionType,
+        on_message: Callable[[Any, str], None],
+        *,
+        on_malformed: Callable[[str, Exception], None] | None = None,
+    ) -> None: ...
+    def subscribe(
+        self,
+        key: str,
+        message_type: Any,
+        on_message: Callable[[Any, str], None],
         *,
         on_malformed: Callable[[str, Exception], None] | None = None,
     ) -> None:
@@ -333,25 +355,45 @@ class Bus:
         handler = self._handler(message_type, on_message, on_malformed)
         self._declared.append(self.session.declare_subscriber(key, handler))
 
-    def latest(self, key: str, message_type: type[T]) -> Latest[T]:
-        slot: Latest[T] = Latest()
+    @overload
+    def latest(self, key: str, message_type: type[T]) -> Latest[T]: ...
+    @overload
+    def latest(self, key: str, message_type: UnionType) -> Latest[Any]: ...
+    def latest(self, key: str, message_type: Any) -> Latest[Any]:
+        slot: Latest[Any] = Latest()
         self.subscribe(key, message_type, slot._put)
         return slot
 
-    def latest_per_key(self, key: str, message_type: type[T]) -> LatestPerKey[T]:
-        slots: LatestPerKey[T] = LatestPerKey()
+    @overload
+    def latest_per_key(self, key: str, message_type: type[T]) -> LatestPerKey[T]: ...
+    @overload
+    def latest_per_key(self, key: str, message_type: UnionType) -> LatestPerKey[Any]: ...
+    def latest_per_key(self, key: str, message_type: Any) -> LatestPerKey[Any]:
+        slots: LatestPerKey[Any] = LatestPerKey()
         self.subscribe(key, message_type, slots._put)
         return slots
 
-    def queue(self, key: str, message_type: type[T], maxsize: int = 1000) -> MessageQueue[T]:
-        fifo: MessageQueue[T] = MessageQueue(maxsize)
+    @overload
+    def queue(self, key: str, message_type: type[T], maxsize: int = 1000) -> MessageQueue[T]: ...
+    @overload
+    def queue(
+        self, key: str, message_type: UnionType, maxsize: int = 1000
+    ) -> MessageQueue[Any]: ...
+    def queue(self, key: str, message_type: Any, maxsize: int = 1000) -> MessageQueue[Any]:
+        fifo: MessageQueue[Any] = MessageQueue(maxsize)
         self.subscribe(key, message_type, fifo._put)
         return fifo
 
     # --- queries ----------------------------------------------------------------------------
+    @overload
     def serve(
         self, key: str, request_type: type[T], handler: Callable[[T], msgspec.Struct]
-    ) -> None:
+    ) -> None: ...
+    @overload
+    def serve(
+        self, key: str, request_type: UnionType, handler: Callable[[Any], msgspec.Struct]
+    ) -> None: ...
+    def serve(self, key: str, request_type: Any, handler: Callable[[Any], msgspec.Struct]) -> None:
         """Answer queries on ``key``; bad requests get an error reply, never a crash."""
 
         def handle(query: zenoh.Query) -> None:

@@ -22,7 +22,6 @@ from __future__ import annotations
 import threading
 import time
 from pathlib import Path
-from typing import cast
 
 import rerun as rr
 import structlog
@@ -88,9 +87,7 @@ class BridgeService:
             grpc_url=None if self.viewer is None else self.viewer.grpc_url,
         )
         self.recorder.log_static(static_entries())
-        # Bus.queue is typed for one Struct class; the tagged union decodes the same way.
-        message_type = cast("type[m.Message]", m.Message)
-        self._queue = bus.queue(bus.keys.everything, message_type, maxsize=config.queue_size)
+        self._queue = bus.queue(bus.keys.everything, m.Message, maxsize=config.queue_size)
         self._log.info("bridge.started", record=config.record_path or None, key=bus.keys.everything)
 
     def run(self, stop: threading.Event) -> None:

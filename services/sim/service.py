@@ -86,8 +86,8 @@ class SimService:
     # --- bus side (zenoh threads) ------------------------------------------------------------
     def start(self, bus: Bus) -> None:
         self._bus = bus
-        bus.subscribe(bus.keys.sim_command, m.SimCommand, self._on_command)  # type: ignore[arg-type]
-        bus.serve(bus.keys.sim_status, StatusRequest, self._on_status)  # type: ignore[arg-type]
+        bus.subscribe(bus.keys.sim_command, m.SimCommand, self._on_command)
+        bus.serve(bus.keys.sim_status, StatusRequest, self._on_status)
 
     def _on_command(self, command: m.SimCommand, _key: str) -> None:
         self._commands.put(command)

@@ -58,7 +58,7 @@ def test_injected_stream_gives_predictions_and_an_adapted_plan(router: str, tmp_
         client_bus(router) as bus,
     ):
         bus.subscribe(bus.keys.adapted_trajectory, m.AdaptedTrajectory, on_adapted)
-        bus.subscribe(bus.keys.sim_command, m.SimCommand, on_command)  # type: ignore[arg-type]
+        bus.subscribe(bus.keys.sim_command, m.SimCommand, on_command)
         bus.subscribe(bus.keys.prediction_any, m.HumanPrediction, lambda *_: predicted.set())
         assert wait_for_subscriber(bus, bus.keys.wrist("alice"))
         assert wait_for_subscriber(bus, bus.keys.adaptation_plan)

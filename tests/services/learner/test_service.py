@@ -162,7 +162,7 @@ def test_robot_questions_wrong_advice_on_the_bus(router: str, tmp_path: Path) ->
 def test_each_action_moves_the_panda_unless_headless(router: str, tmp_path: Path) -> None:
     with client_bus(router) as bus:
         proposals = bus.queue(bus.keys.learner_proposal, m.RLProposal)
-        commands: Any = bus.queue(bus.keys.sim_command, m.SimCommand)  # type: ignore[arg-type]
+        commands: Any = bus.queue(bus.keys.sim_command, m.SimCommand)
         service = LearnerService(
             config(
                 tmp_path, state_path="", headless=False, feedback_window_s=0.0, motion_timeout_s=0.2
