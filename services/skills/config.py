@@ -80,6 +80,11 @@ class SkillsConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     calibration_dir: str = ""  # DIR/<subject>/calibration.csv workspaces ("" = none)
     command_sim: bool = True  # also send the robot trajectory to the sim as a command
     subjects: tuple[str, ...] = ()  # serve only these people's wrist streams; () = everyone
+    # Workspace of anyone without a calibration recording (robot base frame, metres): the
+    # hyperparameters live in normalised units (eq. 2.15), so raw metres would break them.
+    # The default is a seated adult across the table; () learns in raw units.
+    default_workspace_lower_m: tuple[float, ...] = (0.3, -0.5, 0.0)
+    default_workspace_upper_m: tuple[float, ...] = (1.0, 0.55, 0.7)
     # Segmentation by speed over a window. Measured on the salad generator's marker noise
     # (1 cm, 0.2 s correlation + 2 mm white, 150 Hz): the apparent speed at rest is
     # 0.06 / 0.10 / 0.14 m/s (median / 90 % / 99 %), reaches have a median of 0.3 m/s.
@@ -92,3 +97,10 @@ class SkillsConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     decide_every_samples: Annotated[int, msgspec.Meta(ge=1)] = 15  # activation rate
     trajectory_stale_after_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
     library: LibraryConfig = msgspec.field(default_factory=LibraryConfig)
+
+    def __post_init__(self) -> None:
+        lower, upper = self.default_workspace_lower_m, self.default_workspace_upper_m
+        if len(lower) != len(upper):
+            raise ValueError("default_workspace_lower_m and _upper_m must have equal length")
+        if any(not hi > lo for lo, hi in zip(lower, upper, strict=True)):
+            raise ValueError("default_workspace_upper_m must exceed default_workspace_lower_m")

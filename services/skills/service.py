@@ -107,6 +107,11 @@ class SkillsService:
         return Path(self.config.library_path)
 
     def _load(self) -> None:
+        if self.config.default_workspace_lower_m:
+            default = Workspace(
+                self.config.default_workspace_lower_m, self.config.default_workspace_upper_m
+            )
+            self.library.set_workspace("", default)
         if self.config.calibration_dir:
             for directory, path in find_calibrations(self.config.calibration_dir).items():
                 _, points = read_calibration(path)

@@ -6,9 +6,11 @@ import threading
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from common import messages as m
 from common.bus import Bus, Latest
+from common.config import ConfigError, load_config
 from common.testing import client_bus, running, wait_for_subscriber, wait_until
 from services.skills.config import SkillsConfig
 from services.skills.demos import to_message
@@ -175,3 +177,21 @@ def test_wrist_subject_comes_from_the_key(tmp_path: Path) -> None:
         pose = m.WristPose(subject=subject, stamp_s=0.0, position_m=(0.5, 0.0, 0.2))
         svc._on_wrist(pose, "kobo/lab/mocap/s1/wrist")
     assert [svc._wrist.get_nowait().subject for _ in range(2)] == ["s1", "s1"]
+
+
+def test_people_without_calibration_get_the_default_workspace(router: str, tmp_path: Path) -> None:
+    cfg = SkillsConfig(
+        library_path=str(tmp_path / "lib.kobo"),
+        demo_log_path=str(tmp_path / "demos.log"),
+        default_workspace_lower_m=(0.0, -1.0, 0.0),
+        default_workspace_upper_m=(2.0, 1.0, 1.0),
+    )
+    with running(SkillsService(cfg), router) as svc:
+        workspace = svc.library.workspace_for("uncalibrated")
+        assert workspace is not None
+        assert (workspace.lower, workspace.upper) == ((0.0, -1.0, 0.0), (2.0, 1.0, 1.0))
+
+
+def test_a_default_workspace_must_be_a_box() -> None:
+    with pytest.raises(ConfigError, match="must exceed"):
+        load_config(SkillsConfig, None, ["default_workspace_upper_m=[0.0, 0.0, 0.0]"])
