@@ -272,7 +272,10 @@ def prepare(node: Node, plan: DemoPlan) -> list[str]:
         data = plan.run_dir / "data"
         generate = [kobo_executable(), "generate", "salad", "--out", str(data)]
         generate += ["--subjects", "1", "--per-skill", "6", "--seed", str(plan.seed)]
-        subprocess.run(generate, check=True, capture_output=True, timeout=120)
+        result = subprocess.run(generate, capture_output=True, text=True, timeout=120, check=False)
+        if result.returncode != 0:
+            tail = (result.stderr.strip().splitlines() or ["(no output)"])[-1]
+            raise click.ClickException(f"generating salad demonstrations failed: {tail}")
         return [
             *("--set", f"learn_dir={json_str(data / plan.salad_subject)}"),
             *("--set", f"subjects={json.dumps([plan.salad_subject])}"),

@@ -99,7 +99,8 @@ def render_config(
             f"priority={node.priority}",
             "autostart=true",
             "autorestart=true",
-            "startsecs=1",
+            # Up for 3 s counts as started; a crash before that backs off (+1 s per retry).
+            "startsecs=3",
             "startretries=10",
             "stopsignal=TERM",
             f"stopwaitsecs={math.ceil(node.stop_timeout_s)}",
