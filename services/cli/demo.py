@@ -1,9 +1,12 @@
 """``kobo demo``: the main job on the embedded default.
 
-The demo process opens the router in-process, starts every available service of
-:mod:`services.graph` as a child process (own process group, log file each), waits for
-their liveliness tokens, prepares what the services learn from (generated salad
-demonstrations), injects a scenario for ``--duration`` seconds, then stops everything in
+The demo process opens the router in-process, prepares what the services learn from
+(generated salad demonstrations of one subject), starts every available service of
+:mod:`services.graph` as a child process (own process group, log file each) and waits for
+their liveliness tokens. Then it runs its phases for ``--duration`` seconds in all: the
+salad stream of that subject (skills recognise it, the sim moves to the handover), and the
+shared-workspace pick-and-place of another person while :class:`~services.cli.refill.
+RefillDriver` asks the adaptation service for refills. Finally it stops everything in
 reverse order and checks the recording. It prints a short summary and exits 0 only when
 every service stayed up and the recording holds the wrist stream and the joint state.
 """
@@ -112,9 +115,9 @@ def run_phase(
     try:
         deadline = time.monotonic() + duration_s
         while time.monotonic() < deadline:
-            dead = [c.node.name for c in children if c.process.poll() is not None]
-            if dead:
-                raise click.ClickException(f"service(s) died: {', '.join(dead)} (logs: {log_dir})")
+            reason = exited(children)
+            if reason:
+                raise click.ClickException(f"{reason} (logs: {log_dir})")
             time.sleep(0.1)
     finally:
         if driver is not None:
@@ -140,9 +143,9 @@ def start_child(node: Node, command: list[str], log_dir: Path) -> Child:
 
 
 def exited(children: list[Child]) -> str | None:
-    """Why waiting for the services is pointless (a child exited), or None."""
+    """Which children have exited (the demo cannot go on), or None."""
     dead = [c.node.name for c in children if c.process.poll() is not None]
-    return f"service(s) exited during start: {', '.join(dead)}" if dead else None
+    return f"service(s) exited: {', '.join(dead)}" if dead else None
 
 
 @click.command()
