@@ -153,7 +153,11 @@ class SimService:
             except InvalidCommandError as exc:
                 future.set_exception(exc)
                 continue
-            _log.info("sim.reset", position_rad=request.position_rad)
+            # A command that arrived before the reset must not move the robot after it.
+            stale = self._commands.take()
+            _log.info(
+                "sim.reset", position_rad=request.position_rad, dropped_command=stale is not None
+            )
             with self._status_lock:
                 self._status = status
             future.set_result(status)

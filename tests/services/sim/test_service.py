@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future
 from contextlib import contextmanager
 
 import numpy as np
@@ -186,3 +187,13 @@ def test_a_stall_is_caught_up_with_capped_steps_and_the_excess_dropped(router: s
         before = latest.wait(TIMEOUT_S)
         after = latest.wait(TIMEOUT_S)
         assert before is not None and after is not None and after.sim_time_s > before.sim_time_s
+
+
+def test_a_reset_drops_the_command_that_was_waiting_before_it() -> None:
+    service = SimService(SimConfig())
+    service._commands.put(m.JointTarget(position_rad=(0.5,) * 7))
+    done: Future[m.SimStatus] = Future()
+    service._resets.put((m.SimReset(), done))
+    service._take_resets()  # what the physics loop does first on each tick
+    assert done.result(timeout=1.0).mode == "idle"
+    assert service._commands.take() is None
