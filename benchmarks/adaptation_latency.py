@@ -32,18 +32,18 @@ from pathlib import Path
 
 import numpy as np
 
-from common import messages as m
-from common.testing import (
+from kobo.common import messages as m
+from kobo.common.testing import (
     client_bus,
     in_process_router,
     running,
     wait_alive,
     wait_for_subscriber,
 )
-from services.adaptation.config import AdaptationConfig
-from services.adaptation.service import AdaptationService
-from services.perception.config import PerceptionServiceConfig
-from services.perception.service import PerceptionService
+from kobo.services.adaptation.config import AdaptationConfig
+from kobo.services.adaptation.service import AdaptationService
+from kobo.services.perception.config import PerceptionServiceConfig
+from kobo.services.perception.service import PerceptionService
 
 START = np.array([0.30, 0.55, 0.10])
 GOAL = np.array([0.50, -0.25, 0.10])

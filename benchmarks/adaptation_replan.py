@@ -25,13 +25,13 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from services.adaptation.sharedspace import (
+from kobo.bench.sharedspace import (
     SharedSpaceConfig,
     learn_refill_promps,
     run_sharedspace,
 )
-from services.adaptation.spatial import DeformationProblem, deform, obstacle_constraint
-from services.mocap.scenarios.pickplace import LAYOUT
+from kobo.scenarios.pickplace import LAYOUT
+from kobo.services.adaptation.spatial import DeformationProblem, deform, obstacle_constraint
 
 M_PARTICLES = 50
 S_STEPS = 20

@@ -36,14 +36,20 @@ from typing import Any
 import msgspec
 from threadpoolctl import threadpool_limits
 
-from common import messages as m
-from common.keys import Keys
-from common.logs import configure_logging
-from common.testing import client_bus, in_process_router, running, wait_for_subscriber, wait_until
-from services.bridge.config import BridgeConfig, MappingConfig
-from services.bridge.mapping import RerunMapper
-from services.bridge.recording import Recorder, entity_paths
-from services.bridge.service import BridgeService
+from kobo.common import messages as m
+from kobo.common.keys import Keys
+from kobo.common.logs import configure_logging
+from kobo.common.testing import (
+    client_bus,
+    in_process_router,
+    running,
+    wait_for_subscriber,
+    wait_until,
+)
+from kobo.services.bridge.config import BridgeConfig, MappingConfig
+from kobo.services.bridge.mapping import RerunMapper
+from kobo.services.bridge.recording import Recorder, entity_paths
+from kobo.services.bridge.service import BridgeService
 
 SUBJECTS = ("alice", "bob", "carol")
 WRIST_HZ = 150.0

@@ -16,8 +16,8 @@ import time
 
 import zenoh
 
-from common.bus import BusConfig, open_session
-from common.testing import free_endpoint, in_process_router
+from kobo.common.bus import BusConfig, open_session
+from kobo.common.testing import free_endpoint, in_process_router
 
 
 def ping_pong(ping_session: zenoh.Session, echo_session: zenoh.Session, n: int) -> list[float]:

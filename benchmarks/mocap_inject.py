@@ -27,15 +27,15 @@ from contextlib import ExitStack
 import numpy as np
 import zenoh
 
-from common import messages as m
-from common.bus import Bus, BusConfig, open_session
-from common.keys import Keys
-from common.logs import configure_logging
-from common.testing import free_endpoint
-from services.mocap.config import InjectConfig
-from services.mocap.injector import Sample, stream_samples
-from services.mocap.service import InjectorService
-from services.mocap.sources import scenario_stream
+from kobo.common import messages as m
+from kobo.common.bus import Bus, BusConfig, open_session
+from kobo.common.keys import Keys
+from kobo.common.logs import configure_logging
+from kobo.common.testing import free_endpoint
+from kobo.services.mocap.config import InjectConfig
+from kobo.services.mocap.injector import Sample, stream_samples
+from kobo.services.mocap.service import InjectorService
+from kobo.services.mocap.sources import scenario_stream
 
 NOMINAL_HZ = 150.0
 

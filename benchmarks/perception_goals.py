@@ -30,10 +30,10 @@ import numpy.typing as npt
 from sklearn.mixture import GaussianMixture
 from threadpoolctl import threadpool_limits
 
-from services.mocap.scenarios.motion import MarkerNoise, StreamSampler
-from services.mocap.scenarios.pickplace import GOALS, LAYOUT, PickPlaceHuman
-from services.perception import Perception, TrackerConfig
-from services.perception.config import ZeroVelocityConfig
+from kobo.scenarios.motion import MarkerNoise, StreamSampler
+from kobo.scenarios.pickplace import GOALS, LAYOUT, PickPlaceHuman
+from kobo.services.perception import Perception, TrackerConfig
+from kobo.services.perception.config import ZeroVelocityConfig
 
 Array = npt.NDArray[np.float64]
 TRUE_GOALS: dict[str, Array] = LAYOUT.goals()

@@ -24,10 +24,10 @@ import numpy as np
 import numpy.typing as npt
 from threadpoolctl import threadpool_limits
 
-from services.mocap.scenarios.motion import Segment
-from services.mocap.scenarios.pickplace import GOALS, pickplace_stream
-from services.perception import Perception, TrackerConfig
-from services.perception.config import ZeroVelocityConfig
+from kobo.scenarios.motion import Segment
+from kobo.scenarios.pickplace import GOALS, pickplace_stream
+from kobo.services.perception import Perception, TrackerConfig
+from kobo.services.perception.config import ZeroVelocityConfig
 
 Array = npt.NDArray[np.float64]
 HORIZONS_S = (0.25, 0.5, 1.0)

@@ -40,13 +40,13 @@ import numpy as np
 import numpy.typing as npt
 from threadpoolctl import threadpool_limits
 
-from common.bus import Bus, BusConfig, open_session
-from common.messages import GoalBelief, WristPose
-from common.testing import free_endpoint, in_process_router, wait_for_subscriber, wait_until
-from services.mocap.scenarios.pickplace import pickplace_stream
-from services.perception import Perception, TrackerConfig
-from services.perception.goals import IncrementalGoalModel
-from services.perception.transitions import TransitionModel
+from kobo.common.bus import Bus, BusConfig, open_session
+from kobo.common.messages import GoalBelief, WristPose
+from kobo.common.testing import free_endpoint, in_process_router, wait_for_subscriber, wait_until
+from kobo.scenarios.pickplace import pickplace_stream
+from kobo.services.perception import Perception, TrackerConfig
+from kobo.services.perception.goals import IncrementalGoalModel
+from kobo.services.perception.transitions import TransitionModel
 
 Array = npt.NDArray[np.float64]
 RATE_HZ = 150.0

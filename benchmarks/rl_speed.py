@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
-from services.learner.evaluation import Experiment, run_experiment
-from services.learner.oracles import parse_oracle
+from kobo.services.learner.evaluation import Experiment, run_experiment
+from kobo.services.learner.oracles import parse_oracle
 
 
 def main() -> int:

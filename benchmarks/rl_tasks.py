@@ -15,11 +15,11 @@ import sys
 import time
 from pathlib import Path
 
-from services.learner.choices import params_for
-from services.learner.evaluation import Experiment, ExperimentResult, run_experiment
-from services.learner.mintrl import Confidence
-from services.learner.oracles import parse_oracle
-from services.learner.plots import plot_panels
+from kobo.services.learner.choices import params_for
+from kobo.services.learner.evaluation import Experiment, ExperimentResult, run_experiment
+from kobo.services.learner.mintrl import Confidence
+from kobo.services.learner.oracles import parse_oracle
+from kobo.services.learner.plots import plot_panels
 
 THESIS = {  # median episodes to threshold reported in section 4.3 (or the stated speed-up)
     ("kitchen", "none", "off"): "111",

@@ -23,11 +23,11 @@ import mujoco
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from common import messages as m
-from services.sim.config import SimConfig
-from services.sim.limits import HOME_RAD
-from services.sim.model import load_model
-from services.sim.robot import PandaSim
+from kobo.common import messages as m
+from kobo.services.sim.config import SimConfig
+from kobo.services.sim.limits import HOME_RAD
+from kobo.services.sim.model import load_model
+from kobo.services.sim.robot import PandaSim
 
 TICK_STEPS = 5  # physics steps per 200 Hz tick
 

@@ -23,12 +23,12 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from common.config import load_config
-from services.skills.baselines import Mixture, batch_em, kl_mixtures, labeled_ml
-from services.skills.config import LibraryConfig
-from services.skills.demos import DemoData
-from services.skills.library import SkillLibrary
-from services.skills.normalize import Workspace
+from kobo.common.config import load_config
+from kobo.services.skills.baselines import Mixture, batch_em, kl_mixtures, labeled_ml
+from kobo.services.skills.config import LibraryConfig
+from kobo.services.skills.demos import DemoData
+from kobo.services.skills.library import SkillLibrary
+from kobo.services.skills.normalize import Workspace
 
 LETTERS = ("CShape", "GShape", "LShape", "NShape", "WShape")
 

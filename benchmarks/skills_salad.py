@@ -1,7 +1,7 @@
 """(R2) salad skills per generated subject (Table 2.1 form) and (R3) components per skill
 across subjects with and without the start-relative transform (Table 2.3 form).
 
-Data: ``services.mocap.scenarios.salad`` (board, tomato, bowl, dressing, standup; each
+Data: ``kobo.scenarios.salad`` (board, tomato, bowl, dressing, standup; each
 subject with its own workspace, start, speed, 1 cm marker noise) and each subject's
 calibration recording (eq. 2.15). Hyperparameters: the defaults of ``LibraryConfig``,
 identical for all subjects (as in the thesis).
@@ -27,18 +27,18 @@ import msgspec
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from common.config import load_config
-from services.mocap.scenarios.salad import (
+from kobo.common.config import load_config
+from kobo.scenarios.salad import (
     SKILLS,
     calibration_stream,
     salad_demonstrations,
     salad_subjects,
 )
-from services.skills.config import LibraryConfig
-from services.skills.demos import DemoData
-from services.skills.evaluation import evaluate
-from services.skills.library import SkillLibrary
-from services.skills.normalize import Workspace
+from kobo.services.skills.config import LibraryConfig
+from kobo.services.skills.demos import DemoData
+from kobo.services.skills.evaluation import evaluate
+from kobo.services.skills.library import SkillLibrary
+from kobo.services.skills.normalize import Workspace
 
 
 def generate(n_subjects: int, per_skill: int, seed: int):  # type: ignore[no-untyped-def]

@@ -8,7 +8,7 @@
    (30 sequential point conditionings with the robot dimensions left unobserved) for the
    conditioning alone, when that package is installed. Target: <= 1 ms p50.
 2. Update cost per demonstration vs N (generated salad weights) against a batch EM refit
-   on all N demonstrations with the true K (``services.skills.baselines.batch_em``:
+   on all N demonstrations with the true K (``kobo.services.skills.baselines.batch_em``:
    scikit-learn, 5 k-means restarts) (target: >= 100x cheaper at N = 200).
 
 Usage: ``.venv/bin/python benchmarks/skills_speed.py [--quick]``. BLAS is pinned to one thread.
@@ -23,11 +23,11 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from common.gaussian import Gaussian
-from common.promp import InteractionProMP, ProMP, RBFBasis, stack_observation
-from services.skills.config import LibraryConfig
-from services.skills.decision import GateCache, decide, posterior_mean_woodbury
-from services.skills.mixture import IncrementalMixture
+from kobo.common.gaussian import Gaussian
+from kobo.common.promp import InteractionProMP, ProMP, RBFBasis, stack_observation
+from kobo.services.skills.config import LibraryConfig
+from kobo.services.skills.decision import GateCache, decide, posterior_mean_woodbury
+from kobo.services.skills.mixture import IncrementalMixture
 
 N_BASIS, DH, DR, K, T_OBS = 8, 3, 7, 10, 30
 
@@ -137,15 +137,15 @@ def bench_decision(repeats: int) -> list[tuple[str, float, float]]:
 
 def salad_weights(n: int) -> np.ndarray:
     """Stacked weights (n, 80) of generated salad demonstrations of one subject."""
-    from services.mocap.scenarios.salad import (
+    from kobo.scenarios.salad import (
         SKILLS,
         calibration_stream,
         salad_demonstrations,
         salad_subjects,
     )
-    from services.skills.demos import DemoData
-    from services.skills.library import SkillLibrary
-    from services.skills.normalize import Workspace
+    from kobo.services.skills.demos import DemoData
+    from kobo.services.skills.library import SkillLibrary
+    from kobo.services.skills.normalize import Workspace
 
     profile_rng, data_rng = np.random.default_rng(3).spawn(2)
     profile = salad_subjects(1, profile_rng)[0]
@@ -174,7 +174,7 @@ def salad_weights(n: int) -> np.ndarray:
 
 
 def bench_updates(sizes: list[int]) -> list[tuple[int, float, float, int]]:
-    from services.skills.baselines import batch_em
+    from kobo.services.skills.baselines import batch_em
 
     n_max = max(sizes)
     data = salad_weights(n_max)

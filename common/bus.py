@@ -37,8 +37,8 @@ import msgspec
 import structlog
 import zenoh
 
-from common.keys import Keys
-from common.messages import decode, encode
+from kobo.common.keys import Keys
+from kobo.common.messages import decode, encode
 
 __all__ = [
     "DEFAULT_ENDPOINT",

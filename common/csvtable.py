@@ -1,7 +1,7 @@
 """Numeric CSV tables with a header row, read with one-line errors naming file and row (pure).
 
 The low-level reader behind the wrist-stream and demonstration files
-(:mod:`services.mocap.streams`, :mod:`services.skills.demos`): it knows nothing of the
+(:mod:`kobo.common.formats`, :mod:`kobo.services.skills.demos`): it knows nothing of the
 columns' meaning. A table is a header row of unique, non-empty column names, then N rows of
 C numbers each, parsed as the matrix ``values`` of shape (N, C), float64. Checked here, in
 file order, stopping at the first problem:

@@ -2,7 +2,7 @@
 
 A service is any object with ``name``, ``start(bus)``, ``run(stop)`` and ``close()``
 (:class:`Service`). :func:`run_service` owns the process-level concerns so that services
-stay testable: in tests, :func:`common.testing.running` drives the same object on a thread
+stay testable: in tests, :func:`kobo.common.testing.running` drives the same object on a thread
 against an in-process router.
 """
 
@@ -15,8 +15,8 @@ from typing import Protocol
 
 import structlog
 
-from common.bus import Bus, BusConfig, open_session
-from common.keys import Keys
+from kobo.common.bus import Bus, BusConfig, open_session
+from kobo.common.keys import Keys
 
 __all__ = ["Service", "ServiceBase", "run_service"]
 

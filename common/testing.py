@@ -1,6 +1,7 @@
 """Helpers for integration tests against a real in-process zenoh router.
 
-Enable the fixtures with ``pytest_plugins = ["common.testing"]`` in a conftest::
+The ``router`` fixture comes from the pytest plugin :mod:`kobo.common.pytest_plugin`, which
+pytest loads by itself wherever Kobo is installed (entry point ``pytest11``)::
 
     def test_sim_publishes(router: str) -> None:
         with running(SimService(SimConfig()), router), client_bus(router) as bus:
@@ -19,17 +20,15 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import TypeVar
 
-import pytest
-
-from common.bus import Bus, BusConfig, open_session
-from common.keys import Keys
-from common.net import free_endpoint
-from common.service import Service
+from kobo.common.bus import Bus, BusConfig, open_session
+from kobo.common.keys import Keys
+from kobo.common.net import free_endpoint
+from kobo.common.service import Service
 
 __all__ = [
     "client_bus",
     "free_endpoint",
-    "router",
+    "in_process_router",
     "running",
     "wait_alive",
     "wait_for_subscriber",
@@ -44,13 +43,6 @@ def in_process_router(endpoint: str | None = None) -> Iterator[str]:
     """A router-mode session listening on ``endpoint`` (ephemeral by default)."""
     endpoint = endpoint or free_endpoint()
     with open_session(BusConfig(mode="router", listen=(endpoint,), connect=())):
-        yield endpoint
-
-
-@pytest.fixture
-def router() -> Iterator[str]:
-    """Endpoint of a fresh in-process router, closed after the test."""
-    with in_process_router() as endpoint:
         yield endpoint
 
 

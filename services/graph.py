@@ -28,15 +28,15 @@ class Node:
 
 
 GRAPH: tuple[Node, ...] = (
-    Node("router", ("router",), 10, "services.cli.router", connects=False),
-    Node("sim", ("sim",), 20, "services.sim.service"),
+    Node("router", ("router",), 10, "kobo.cli.router", connects=False),
+    Node("sim", ("sim",), 20, "kobo.services.sim.service"),
     # The bridge flushes and completes its recording on SIGTERM (flush_timeout_s 20 s).
-    Node("bridge", ("bridge",), 30, "services.bridge.service", stop_timeout_s=25.0),
-    Node("perception", ("perception", "serve"), 40, "services.perception.service"),
-    Node("skills", ("skills", "serve"), 40, "services.skills.service"),
-    Node("adaptation", ("adaptation", "serve"), 50, "services.adaptation.service"),
-    Node("learner", ("learner",), 60, "services.learner.service"),
-    Node("teach", ("teach",), 70, "services.learner.console.app"),
+    Node("bridge", ("bridge",), 30, "kobo.services.bridge.service", stop_timeout_s=25.0),
+    Node("perception", ("perception", "serve"), 40, "kobo.services.perception.service"),
+    Node("skills", ("skills", "serve"), 40, "kobo.services.skills.service"),
+    Node("adaptation", ("adaptation", "serve"), 50, "kobo.services.adaptation.service"),
+    Node("learner", ("learner",), 60, "kobo.services.learner.service"),
+    Node("teach", ("teach",), 70, "kobo.services.learner.console.app"),
 )
 
 

@@ -2,7 +2,7 @@
 
 Stable API (also used by the task-space ProMPs of ch. 3)::
 
-    from common.promp import RBFBasis, ProMP, InteractionProMP, ridge_weights, ...
+    from kobo.common.promp import RBFBasis, ProMP, InteractionProMP, ridge_weights, ...
 
     basis = RBFBasis(n_basis=8, width=1.0)      # normalised RBFs on explicit phase z in [0,1]
     Phi = basis(phase)                          # (T, N) for phase (T,)
@@ -26,14 +26,14 @@ Stable API (also used by the task-space ProMPs of ch. 3)::
 
 Weight layout (eq. 2.4): ``w[d*N:(d+1)*N]`` is dimension ``d``; the observation matrix
 ``H = observation_matrix(Phi, D, dims)`` maps it to ``o = [y_{:,d1}; y_{:,d2}; ...]`` (the
-thesis' ``H_t^T``). Weight distributions are :class:`common.gaussian.Gaussian` (mean +
+thesis' ``H_t^T``). Weight distributions are :class:`kobo.common.gaussian.Gaussian` (mean +
 Cholesky). Nothing here mutates its inputs.
 """
 
-from common.promp.basis import RBFBasis, phase_from_times
-from common.promp.promp import InteractionProMP, PhaseEstimate, ProMP, estimate_phase_end
-from common.promp.regression import observation_matrix, ridge_weights, stack_observation
-from common.promp.resample import arclength_progress, resample_equidistant
+from kobo.common.promp.basis import RBFBasis, phase_from_times
+from kobo.common.promp.promp import InteractionProMP, PhaseEstimate, ProMP, estimate_phase_end
+from kobo.common.promp.regression import observation_matrix, ridge_weights, stack_observation
+from kobo.common.promp.resample import arclength_progress, resample_equidistant
 
 __all__ = [
     "InteractionProMP",

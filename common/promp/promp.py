@@ -1,7 +1,7 @@
 """ProMPs and Interaction ProMPs over stacked weights (thesis eq. 1.1-1.4, 2.1, 2.14).
 
 Notation: ``N`` basis functions, ``D`` dimensions, stacked weights :math:`w` of shape
-``(D N,)`` (eq. 2.4 layout, see :mod:`common.promp.regression`), weight distribution
+``(D N,)`` (eq. 2.4 layout, see :mod:`kobo.common.promp.regression`), weight distribution
 :math:`p(w) = \\mathcal{N}(\\mu_w, \\Sigma_w)` (eq. 1.4) kept as mean + Cholesky factor.
 Trajectory distribution at phase :math:`z_t`: mean :math:`\\Phi_t \\mu_w`, covariance
 :math:`\\Phi_t \\Sigma_w \\Phi_t^T` (+ :math:`\\Sigma_o` when noise is asked for).
@@ -9,7 +9,7 @@ Trajectory distribution at phase :math:`z_t`: mean :math:`\\Phi_t \\mu_w`, covar
 An Interaction ProMP stacks an observed agent (human, ``Dh`` dims) and a controlled agent
 (robot, ``Dr`` dims): :math:`\\bar w = [w_h; w_r]` of shape ``((Dh + Dr) N,)`` (eq. 2.1).
 Conditioning on a (partial, possibly sparse) human observation uses eq. (2.14) through
-:func:`common.gaussian.condition_linear` and returns the log marginal likelihood too.
+:func:`kobo.common.gaussian.condition_linear` and returns the log marginal likelihood too.
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from common.gaussian import Gaussian, condition_linear
-from common.promp.basis import RBFBasis
-from common.promp.regression import observation_matrix, stack_observation
+from kobo.common.gaussian import Gaussian, condition_linear
+from kobo.common.promp.basis import RBFBasis
+from kobo.common.promp.regression import observation_matrix, stack_observation
 
 __all__ = ["InteractionProMP", "PhaseEstimate", "ProMP", "estimate_phase_end"]
 

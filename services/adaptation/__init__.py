@@ -3,8 +3,8 @@
 In-process API (pure, no transport)::
 
     import numpy as np
-    from services.adaptation.adapter import Adapter, AdapterConfig, Prediction
-    from services.adaptation.promp_task import TaskProMP
+    from kobo.services.adaptation.adapter import Adapter, AdapterConfig, Prediction
+    from kobo.common.promp.task import TaskProMP
 
     promp = TaskProMP.fit("F->E", demonstrations)      # [(times_s (T,), positions_m (T, 3))]
     # or TaskProMP.from_plan(name, times_s, positions_m) around one planned trajectory
@@ -17,7 +17,7 @@ In-process API (pure, no transport)::
 
 Modules: :mod:`.geometry` (segment distances, eq. 3.2-3.3), :mod:`.spatial` (eq. 3.1 with
 analytic Jacobians, SLSQP), :mod:`.temporal` (eq. 3.4-3.8), :mod:`.adapter` (modes and
-fallbacks), :mod:`.promp_task` (task-space ProMPs on ``common.promp``), :mod:`.demos`
+fallbacks), :mod:`.promp_task` (task-space ProMPs on ``kobo.common.promp``), :mod:`.demos`
 (generated kinesthetic-style refill demonstrations), :mod:`.human` (reactive simulated
 person of fig. 3.5), :mod:`.sharedspace` (the task on sim time, ``kobo bench sharedspace``),
 :mod:`.config`, :mod:`.service` (the only module that sees a Bus), :mod:`.cli`.

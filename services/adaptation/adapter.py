@@ -42,10 +42,10 @@ import numpy as np
 import numpy.typing as npt
 from threadpoolctl import threadpool_limits
 
-from services.adaptation.geometry import segment_distances
-from services.adaptation.promp_task import TaskProMP
-from services.adaptation.spatial import DeformationProblem, deform
-from services.adaptation.temporal import TemporalConfig, TemporalScaler, stop_phase
+from kobo.common.promp.task import TaskProMP
+from kobo.services.adaptation.geometry import segment_distances
+from kobo.services.adaptation.spatial import DeformationProblem, deform
+from kobo.services.adaptation.temporal import TemporalConfig, TemporalScaler, stop_phase
 
 __all__ = [
     "MODES",

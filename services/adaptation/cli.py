@@ -6,7 +6,7 @@ import json
 
 import click
 
-from services.cli.options import ServiceOptions, service_options
+from kobo.common.flags import ServiceOptions, service_options
 
 __all__ = ["adaptation", "bench_sharedspace"]
 
@@ -32,9 +32,9 @@ def adaptation() -> None:
 @service_options
 def serve(options: ServiceOptions) -> None:
     """Run the adaptation service on the bus."""
-    from common.service import run_service
-    from services.adaptation.config import AdaptationConfig
-    from services.adaptation.service import AdaptationService
+    from kobo.common.service import run_service
+    from kobo.services.adaptation.config import AdaptationConfig
+    from kobo.services.adaptation.service import AdaptationService
 
     config = options.load(AdaptationConfig, section="adaptation")
     raise SystemExit(run_service(AdaptationService(config), options.bus))
@@ -61,7 +61,7 @@ def bench_sharedspace(
     as_json: bool,
 ) -> None:
     """Run the shared-workspace task of thesis fig. 3.5 in the sim and print its figures."""
-    from services.adaptation.sharedspace import SharedSpaceConfig, run_sharedspace
+    from kobo.bench.sharedspace import SharedSpaceConfig, run_sharedspace
 
     modes = mode or _MODES
     seeds = seed or (0,)

@@ -1,9 +1,9 @@
 """Typed configuration of the adaptation service (thesis 3.2.1-3.2.2).
 
 :class:`AdaptationConfig` is loaded from defaults, an optional TOML file (table
-``[adaptation]``) and ``--set`` overrides (``common.config``); constraints are msgspec
+``[adaptation]``) and ``--set`` overrides (``kobo.common.config``); constraints are msgspec
 ``Meta`` so a bad value fails at load time with one line. :meth:`AdaptationConfig.adapter`
-turns it into the pure :class:`~services.adaptation.adapter.AdapterConfig`.
+turns it into the pure :class:`~kobo.services.adaptation.adapter.AdapterConfig`.
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from typing import Annotated, Literal
 
 import msgspec
 
-from services.adaptation.adapter import AdapterConfig
-from services.adaptation.temporal import TemporalConfig
+from kobo.services.adaptation.adapter import AdapterConfig
+from kobo.services.adaptation.temporal import TemporalConfig
 
 __all__ = ["AdaptationConfig"]
 

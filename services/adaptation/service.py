@@ -1,6 +1,6 @@
 """The adaptation service: current plan + human predictions + joint state in, adapted plan out.
 
-Keys (``common.keys``):
+Keys (``kobo.common.keys``):
 
 ==============================  =====================  ===========================================
 key                             type                   use
@@ -34,11 +34,11 @@ from dataclasses import dataclass
 import numpy as np
 import structlog
 
-from common import messages as m
-from common.bus import Bus
-from services.adaptation.adapter import MODES, AdaptedPlan, Adapter, Mode, Prediction
-from services.adaptation.config import AdaptationConfig
-from services.adaptation.promp_task import TaskProMP
+from kobo.common import messages as m
+from kobo.common.bus import Bus
+from kobo.common.promp.task import TaskProMP
+from kobo.services.adaptation.adapter import MODES, AdaptedPlan, Adapter, Mode, Prediction
+from kobo.services.adaptation.config import AdaptationConfig
 
 __all__ = ["AdaptationService"]
 

@@ -2,7 +2,7 @@
 
 Notation (thesis section 3.2.1): ``N`` basis functions, task space ``D = 3``; the stacked
 weights ``w`` have shape ``(3 N,)`` with the block of axis ``d`` at ``w[d*N:(d+1)*N]``
-(``common.promp.regression``), so a point of the trajectory at phase ``z`` is
+(``kobo.common.promp.regression``), so a point of the trajectory at phase ``z`` is
 ``y(z) = [phi(z) w_x, phi(z) w_y, phi(z) w_z]`` with ``phi(z)`` shape ``(N,)``.
 
 Problem (eq. 3.1), with the diagonal of the weight covariance ``Sigma_w``::
@@ -43,7 +43,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy import optimize
 
-from services.adaptation.geometry import closest_points, segment_distance_values, soft_min
+from kobo.services.adaptation.geometry import closest_points, segment_distance_values, soft_min
 
 __all__ = [
     "DeformationProblem",

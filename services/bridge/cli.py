@@ -10,7 +10,7 @@ Examples::
     kobo view --web                                  # web viewer on the live stream
 
 ``view`` never imports the rerun SDK: it spawns the ``rerun`` CLI bundled with it, with
-analytics disabled (:mod:`services.bridge.viewer`).
+analytics disabled (:mod:`kobo.services.bridge.viewer`).
 """
 
 from __future__ import annotations
@@ -24,8 +24,9 @@ from types import FrameType
 import click
 import msgspec
 
-from services.bridge.config import BridgeConfig
-from services.bridge.viewer import (
+from kobo.common.flags import ServiceOptions, service_options
+from kobo.services.bridge.config import BridgeConfig
+from kobo.services.bridge.viewer import (
     LiveViewer,
     ViewerError,
     free_port,
@@ -33,7 +34,6 @@ from services.bridge.viewer import (
     private_env,
     rerun_binary,
 )
-from services.cli.options import ServiceOptions, service_options
 
 __all__ = ["bridge", "view"]
 
@@ -62,9 +62,9 @@ def bridge(
     grpc_port: int | None,
 ) -> None:
     """Log everything on kobo/<cell>/** to a Rerun recording and/or a live viewer."""
-    from common.service import run_service
-    from services.bridge.recording import RecordingError
-    from services.bridge.service import BridgeService
+    from kobo.common.service import run_service
+    from kobo.services.bridge.recording import RecordingError
+    from kobo.services.bridge.service import BridgeService
 
     config = options.load(BridgeConfig, section="bridge")
     flags = {

@@ -18,7 +18,7 @@ Port = Annotated[int, msgspec.Meta(ge=1, le=65535)]
 
 
 class MappingConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """How messages become Rerun entities (see :mod:`services.bridge.mapping`)."""
+    """How messages become Rerun entities (see :mod:`kobo.services.bridge.mapping`)."""
 
     joint_state_rate_hz: RateHz = 50.0  # q<i> scalars + ee point; the sim publishes >= 100 Hz
     wrist_rate_hz: RateHz = 0.0  # wrist points: every sample (150 Hz per subject)

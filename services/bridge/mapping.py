@@ -1,6 +1,6 @@
 """From bus messages to Rerun log calls (transport-free: no zenoh, no recording stream).
 
-:class:`RerunMapper` turns one decoded message (any member of :data:`common.messages.Message`)
+:class:`RerunMapper` turns one decoded message (any member of :data:`kobo.common.messages.Message`)
 into a :class:`LogFrame`: the times to log at and a tuple of ``(entity_path, archetype)``
 entries. The service applies frames to a ``rerun.RecordingStream`` on one thread.
 
@@ -78,7 +78,7 @@ often a stream is logged, measured on the stream's own clock, so a recording doe
 on delivery jitter. Text logs of state changes are never decimated. Skipped messages are
 counted in :attr:`MappingStats.decimated`.
 
-Bad content in a well-typed message (an :class:`~common.messages.NDArray` whose bytes and
+Bad content in a well-typed message (an :class:`~kobo.common.messages.NDArray` whose bytes and
 shape disagree, a trajectory of the wrong width) is counted in :attr:`MappingStats.invalid`
 and yields no frame; the mapper never raises for a decoded message.
 """
@@ -97,9 +97,9 @@ import numpy.typing as npt
 import rerun as rr
 from scipy.spatial.transform import Rotation
 
-from common import messages as m
-from common.keys import Keys
-from services.bridge.config import MappingConfig
+from kobo.common import messages as m
+from kobo.common.keys import Keys
+from kobo.services.bridge.config import MappingConfig
 
 __all__ = [
     "SIM_TIMELINE",

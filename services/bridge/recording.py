@@ -1,7 +1,7 @@
 """The Rerun recording stream of the bridge, and reading recordings back.
 
 :class:`Recorder` owns one ``rerun.RecordingStream`` and its sinks: an ``.rrd`` file and/or a
-gRPC connection to a live viewer (:mod:`services.bridge.viewer`). The file is written to
+gRPC connection to a live viewer (:mod:`kobo.services.bridge.viewer`). The file is written to
 ``<record>.part`` and renamed to ``<record>`` only after the stream has been flushed and
 disconnected, so a file at the recording path is always complete (footer and manifest
 included); a bridge that dies leaves only the ``.part`` file, which :func:`entity_paths` can
@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     import rerun as rr
 
-    from services.bridge.mapping import Entry, LogFrame
+    from kobo.services.bridge.mapping import Entry, LogFrame
 
 __all__ = ["Recorder", "RecordingError", "entity_paths", "partial_path"]
 
@@ -84,7 +84,7 @@ class Recorder:
     ) -> None:
         import rerun as rr
 
-        from services.bridge.mapping import SIM_TIMELINE, WALL_TIMELINE
+        from kobo.services.bridge.mapping import SIM_TIMELINE, WALL_TIMELINE
 
         if record_path is None and grpc_url is None:
             raise ValueError("a Recorder needs a record path, a gRPC url, or both")
@@ -134,7 +134,7 @@ class Recorder:
 
     def log_now(self, wall_time_s: float, entries: tuple[Entry, ...]) -> None:
         """Log entries on the wall timeline only (the bridge's own counters)."""
-        from services.bridge.mapping import LogFrame
+        from kobo.services.bridge.mapping import LogFrame
 
         self.apply(LogFrame(wall_time_s, None, entries))
 

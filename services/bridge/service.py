@@ -3,7 +3,7 @@
 The bridge is the only Kobo process that imports rerun. Wiring:
 
 - one FIFO subscription (:meth:`Bus.queue`, ``queue_size`` deep) on ``kobo/<cell>/**``
-  decoded with the union :data:`common.messages.Message`: payloads of unknown type or that
+  decoded with the union :data:`kobo.common.messages.Message`: payloads of unknown type or that
   fail validation are counted per key by the Bus (``bus.stats.malformed``) and dropped; when
   the bridge falls behind, new messages are dropped and counted (``bridge/queue_dropped``);
 - :meth:`run` drains the queue on one thread through :class:`RerunMapper` (decimation,
@@ -26,12 +26,12 @@ from pathlib import Path
 import rerun as rr
 import structlog
 
-from common import messages as m
-from common.bus import Bus, BusStats, MessageQueue
-from services.bridge.config import BridgeConfig
-from services.bridge.mapping import RerunMapper, static_entries
-from services.bridge.recording import Recorder
-from services.bridge.viewer import LiveViewer
+from kobo.common import messages as m
+from kobo.common.bus import Bus, BusStats, MessageQueue
+from kobo.services.bridge.config import BridgeConfig
+from kobo.services.bridge.mapping import RerunMapper, static_entries
+from kobo.services.bridge.recording import Recorder
+from kobo.services.bridge.viewer import LiveViewer
 
 __all__ = ["BridgeService"]
 

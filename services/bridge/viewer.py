@@ -36,7 +36,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import IO
 
-from common.net import free_port
+from kobo.common.net import free_port
 
 __all__ = [
     "LiveViewer",

@@ -42,7 +42,7 @@ maximum of 30 steps per kitchen episode, 20 evaluation runs per episode and 50 (
 - State-dependent self-confidence (thesis future work, section 4.4): beta(s) = min(1, k(s)/K)
   with k(s) the number of consecutive Q-updates in s that left argmax Q(s, .) unchanged,
   K = 5, and 0 until two actions of s have been tried (see
-  :class:`services.learner.mintrl.MintConfig`). K = 5 was picked from K in {3, 5, 10} on
+  :class:`kobo.services.learner.mintrl.MintConfig`). K = 5 was picked from K in {3, 5, 10} on
   sorting with wrong box advice (``benchmarks/rl_tasks.py``).
 - Episodes-to-threshold is the first episode whose evaluation reaches the threshold; its
   median is over the seeds that reach it (the thesis excludes the others) and the seeds that

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from services.cli.options import ServiceOptions, bus_config_from, bus_flags, service_options
+from kobo.common.flags import ServiceOptions, bus_config_from, bus_flags, service_options
 
 __all__ = ["learner", "rl", "teach"]
 
@@ -17,9 +17,9 @@ __all__ = ["learner", "rl", "teach"]
 @service_options
 def learner(options: ServiceOptions) -> None:
     """Run MINT-RL episodes live: proposals out, teacher input in, the Panda moves."""
-    from common.service import run_service
-    from services.learner.config import LearnerConfig
-    from services.learner.service import LearnerService
+    from kobo.common.service import run_service
+    from kobo.services.learner.config import LearnerConfig
+    from kobo.services.learner.service import LearnerService
 
     config = options.load(LearnerConfig, section="learner")
     try:
@@ -79,11 +79,11 @@ def bench(
     plot: Path | None,
 ) -> None:
     """Learning curve and episodes to 80 % (kitchen) / 100 % (sorting) of the max reward."""
-    from services.learner.choices import params_for
-    from services.learner.evaluation import Experiment, run_experiment
-    from services.learner.mintrl import Confidence
-    from services.learner.oracles import Oracle, parse_oracle
-    from services.learner.tasks import make_task
+    from kobo.services.learner.choices import params_for
+    from kobo.services.learner.evaluation import Experiment, run_experiment
+    from kobo.services.learner.mintrl import Confidence
+    from kobo.services.learner.oracles import Oracle, parse_oracle
+    from kobo.services.learner.tasks import make_task
 
     params = params_for(task)
     try:
@@ -109,7 +109,7 @@ def bench(
 
     result = run_experiment(experiment, progress)
     if plot is not None:
-        from services.learner.plots import plot_panels
+        from kobo.services.learner.plots import plot_panels
 
         label = "+".join(str(s) for s in specs) or "none"
         plot_panels([(f"{task}, confidence {confidence}", [(label, result)])], plot)
@@ -143,8 +143,8 @@ def bench(
 )
 def teach(port: int, ui_mode: str, **kwargs: object) -> None:
     """Serve the web teacher console on http://127.0.0.1:PORT (touch friendly)."""
-    from common.logs import configure_logging
-    from services.learner.console.app import serve
+    from kobo.common.logs import configure_logging
+    from kobo.services.learner.console.app import serve
 
     configure_logging(kwargs.pop("log_format"), kwargs.pop("log_level"))  # type: ignore[arg-type]
     bus = bus_config_from(kwargs)

@@ -21,11 +21,11 @@ import numpy as np
 import numpy.typing as npt
 from threadpoolctl import threadpool_limits
 
-from services.learner.choices import TaskParams, params_for
-from services.learner.mintrl import NO_INPUT, Confidence, MintBatch, MintConfig
-from services.learner.mintrl.core import combined_reward
-from services.learner.oracles import Oracle, OracleSpec
-from services.learner.tasks import ONGOING, TabularTask, make_task
+from kobo.services.learner.choices import TaskParams, params_for
+from kobo.services.learner.mintrl import NO_INPUT, Confidence, MintBatch, MintConfig
+from kobo.services.learner.mintrl.core import combined_reward
+from kobo.services.learner.oracles import Oracle, OracleSpec
+from kobo.services.learner.tasks import ONGOING, TabularTask, make_task
 
 __all__ = [
     "Experiment",

@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from common import messages as m
-from services.learner.tasks import kitchen, sorting
+from kobo.common import messages as m
+from kobo.services.learner.tasks import kitchen, sorting
 
 __all__ = ["PLACES_M", "motion_for", "place_of"]
 

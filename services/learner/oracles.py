@@ -29,8 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from services.learner.mintrl import NO_INPUT, REJECT, random_true
-from services.learner.tasks.base import NONE, TabularTask
+from kobo.services.learner.mintrl import NO_INPUT, REJECT, random_true
+from kobo.services.learner.tasks.base import NONE, TabularTask
 
 __all__ = ["KINDS", "Oracle", "OracleSpec", "parse_oracle"]
 

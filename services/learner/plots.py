@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.learner.evaluation import ExperimentResult
+from kobo.services.learner.evaluation import ExperimentResult
 
 __all__ = ["plot_panels"]
 

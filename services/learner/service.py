@@ -3,7 +3,7 @@
 Wiring only: decode teacher input, drive :class:`~.session.LiveLearner` through Alg. 2,
 publish what happens, move the simulated Panda, persist the tables.
 
-Keys (see :mod:`common.keys`):
+Keys (see :mod:`kobo.common.keys`):
 
 - publishes ``learner/proposal`` (RLProposal: state, a_pi, Q, A, beta, why, deadline; and the
   robot's questions), ``learner/decision`` (RLDecision), ``learner/feedback_window``,
@@ -30,15 +30,15 @@ from pathlib import Path
 import msgspec
 import structlog
 
-from common import messages as m
-from common.bus import Bus
-from services.learner.choices import params_for
-from services.learner.config import LearnerConfig
-from services.learner.mintrl import Confidence, MintConfig
-from services.learner.motions import motion_for
-from services.learner.session import BadInputError, Ended, LiveLearner, Phase, Proposal
-from services.learner.store import load_learner, save_learner
-from services.learner.tasks import make_task
+from kobo.common import messages as m
+from kobo.common.bus import Bus
+from kobo.services.learner.choices import params_for
+from kobo.services.learner.config import LearnerConfig
+from kobo.services.learner.mintrl import Confidence, MintConfig
+from kobo.services.learner.motions import motion_for
+from kobo.services.learner.session import BadInputError, Ended, LiveLearner, Phase, Proposal
+from kobo.services.learner.store import load_learner, save_learner
+from kobo.services.learner.tasks import make_task
 
 __all__ = ["LearnerService"]
 

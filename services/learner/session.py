@@ -20,10 +20,10 @@ from enum import StrEnum
 
 import numpy as np
 
-from services.learner.choices import TaskParams
-from services.learner.mintrl import NO_INPUT, REJECT, MintBatch, MintConfig, Why
-from services.learner.mintrl.core import WHY_TEXT, combined_reward
-from services.learner.tasks import FAILURE, ONGOING, SUCCESS, TabularTask
+from kobo.services.learner.choices import TaskParams
+from kobo.services.learner.mintrl import NO_INPUT, REJECT, MintBatch, MintConfig, Why
+from kobo.services.learner.mintrl.core import WHY_TEXT, combined_reward
+from kobo.services.learner.tasks import FAILURE, ONGOING, SUCCESS, TabularTask
 
 __all__ = ["BadInputError", "Decision", "Ended", "LiveLearner", "Phase", "Proposal", "Question"]
 

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.persist import atomic_write_bytes
-from services.learner.mintrl import MintBatch, MintConfig
+from kobo.common.persist import atomic_write_bytes
+from kobo.services.learner.mintrl import MintBatch, MintConfig
 
 __all__ = ["load_learner", "save_learner"]
 

@@ -24,25 +24,25 @@ import click
 import msgspec
 import numpy as np
 
-from common.keys import Keys
-from common.persist import atomic_write_text
-from services.cli.options import ServiceOptions, service_options
-from services.mocap.config import InjectConfig
-from services.mocap.scenarios.motion import RATE_HZ
-from services.mocap.scenarios.pickplace import LAYOUT, visits_of
-from services.mocap.scenarios.salad import (
+from kobo.common.flags import ServiceOptions, service_options
+from kobo.common.formats import StreamFormatError, write_demonstration, write_stream
+from kobo.common.keys import Keys
+from kobo.common.persist import atomic_write_text
+from kobo.scenarios.motion import RATE_HZ
+from kobo.scenarios.pickplace import LAYOUT, visits_of
+from kobo.scenarios.salad import (
     calibration_stream,
     salad_demonstrations,
     salad_subjects,
 )
-from services.mocap.sources import (
+from kobo.services.mocap.config import InjectConfig
+from kobo.services.mocap.sources import (
     SCENARIOS,
     file_samples,
     profile_generator,
     scenario_sampled,
     scenario_samples,
 )
-from services.mocap.streams import StreamFormatError, write_demonstration, write_stream
 
 __all__ = ["generate", "inject"]
 
@@ -74,8 +74,8 @@ def inject(
     duration: float | None,
 ) -> None:
     """Publish a wrist stream (FILE.csv, or --scenario) on kobo/<cell>/mocap/<subject>/wrist."""
-    from common.service import run_service
-    from services.mocap.service import InjectorService
+    from kobo.common.service import run_service
+    from kobo.services.mocap.service import InjectorService
 
     config = options.load(InjectConfig, section="inject")
     given: dict[str, Any] = {
@@ -172,7 +172,7 @@ def generate_salad(out: Path, subjects: int, per_skill: int, seed: int, noise_st
 def generate_pickplace(out: Path, duration: float, seed: int, noise_std_m: float) -> None:
     """A pick-and-place wrist stream plus FILE.json with true goals and visits."""
     _positive("--duration", duration)
-    from services.mocap.scenarios.pickplace import pickplace_stream
+    from kobo.scenarios.pickplace import pickplace_stream
 
     scenario = pickplace_stream(seed, duration, noise_std_m=noise_std_m)
     write_stream(out, scenario.sampled.stream)

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from services.mocap.streams import WristStream
+from kobo.common.formats import WristStream
 
 __all__ = [
     "Pacer",

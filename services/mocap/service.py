@@ -1,6 +1,6 @@
 """The injector service: paced wrist samples -> WristPose on ``kobo/<cell>/mocap/<subject>/wrist``.
 
-Thin wiring around :mod:`services.mocap.injector`: the pacing (no drops, bounded-rate
+Thin wiring around :mod:`kobo.services.mocap.injector`: the pacing (no drops, bounded-rate
 catch-up after stalls) is pure code; this file only encodes and publishes. Publishing is
 express and by default best-effort (``Bus.publish(reliable=False)``: under congestion zenoh
 drops a sample instead of blocking the pacer), the backpressure a 150 Hz stream wants;
@@ -20,10 +20,10 @@ from collections.abc import Iterable
 
 import structlog
 
-from common import messages as m
-from common.bus import Bus
-from services.mocap.config import InjectConfig
-from services.mocap.injector import Pacer, ReplayStats, Sample, replay
+from kobo.common import messages as m
+from kobo.common.bus import Bus
+from kobo.services.mocap.config import InjectConfig
+from kobo.services.mocap.injector import Pacer, ReplayStats, Sample, replay
 
 __all__ = ["InjectorService"]
 

@@ -5,7 +5,7 @@ goal biases) of :func:`salad_profile`: ``subject<K>`` with seed S is the same pe
 ``subject<K>`` of ``kobo generate salad --seed S`` (so a library learned from generated
 demonstrations can be tried on that person's live stream); any other name gets its own
 person drawn from (seed, name). ``pickplace`` runs the task of thesis fig. 3.5 with the
-layout of :mod:`services.mocap.scenarios.pickplace`.
+layout of :mod:`kobo.scenarios.pickplace`.
 """
 
 from __future__ import annotations
@@ -19,17 +19,17 @@ from pathlib import Path
 
 import numpy as np
 
-from services.mocap.injector import Sample, chunk_samples, looped, stream_samples
-from services.mocap.scenarios.motion import (
+from kobo.common.formats import WristStream, read_stream
+from kobo.scenarios.motion import (
     RATE_HZ,
     MarkerNoise,
     Piece,
     SampledStream,
     StreamSampler,
 )
-from services.mocap.scenarios.pickplace import PickPlaceHuman
-from services.mocap.scenarios.salad import SubjectProfile, salad_segments, salad_subjects
-from services.mocap.streams import WristStream, read_stream
+from kobo.scenarios.pickplace import PickPlaceHuman
+from kobo.scenarios.salad import SubjectProfile, salad_segments, salad_subjects
+from kobo.services.mocap.injector import Sample, chunk_samples, looped, stream_samples
 
 __all__ = [
     "SCENARIOS",

@@ -3,7 +3,7 @@
 In-process API (pure, no transport; one :class:`Perception` per tracked subject)::
 
     import numpy as np
-    from services.perception import Perception, TrackerConfig
+    from kobo.services.perception import Perception, TrackerConfig
 
     p = Perception(TrackerConfig(seed=1))          # defaults: 150 Hz wrist, 1 cm noise
     p.seed_goals(goals_m)                          # optional: known goals (K, 3), skip learning
@@ -30,7 +30,7 @@ Costs on this 2-core VM (``benchmarks/perception_throughput.py``): ``update`` ~1
 per subject and call it from one thread. Seeding goals with ``seed_goals(goals_m,
 transitions=P)`` skips learning (benchmarks); learning continues from there.
 
-Over the bus (``services.perception.service``), per subject ``<s>``: ``GoalModel`` on
+Over the bus (``kobo.services.perception.service``), per subject ``<s>``: ``GoalModel`` on
 ``keys.goals(s)``, ``GoalBelief`` on ``keys.belief(s)``, ``HumanPrediction`` on
 ``keys.prediction(s)`` with ``particles_m`` (M, S, 3) and absolute ``times_s`` (S,).
 
@@ -41,9 +41,9 @@ Modules: :mod:`.zero_velocity` (smoothed velocity, stops), :mod:`.goals` (increm
 
 from __future__ import annotations
 
-from services.perception.config import PerceptionServiceConfig, TrackerConfig
-from services.perception.goals import GoalSnapshot
-from services.perception.tracker import (
+from kobo.services.perception.config import PerceptionServiceConfig, TrackerConfig
+from kobo.services.perception.goals import GoalSnapshot
+from kobo.services.perception.tracker import (
     Perception,
     PerceptionState,
     PerceptionStats,

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from services.cli.options import ServiceOptions, service_options
+from kobo.common.flags import ServiceOptions, service_options
 
 __all__ = ["perception"]
 
@@ -21,9 +21,9 @@ def perception() -> None:
 @service_options
 def serve(options: ServiceOptions) -> None:
     """Run the perception service on the bus."""
-    from common.service import run_service
-    from services.perception.config import PerceptionServiceConfig
-    from services.perception.service import PerceptionService
+    from kobo.common.service import run_service
+    from kobo.services.perception.config import PerceptionServiceConfig
+    from kobo.services.perception.service import PerceptionService
 
     config = options.load(PerceptionServiceConfig, section="perception")
     raise SystemExit(run_service(PerceptionService(config), options.bus))
@@ -41,10 +41,10 @@ def serve(options: ServiceOptions) -> None:
 @click.option("--set", "overrides", multiple=True, help="Override a tracker field: key=value.")
 def goals(stream_path: Path, as_json: bool, overrides: tuple[str, ...]) -> None:
     """Learn motion goals from a recorded wrist stream and print them."""
-    from common.config import ConfigError, load_config
-    from services.mocap.streams import StreamFormatError, read_stream
-    from services.perception.config import TrackerConfig
-    from services.perception.tracker import Perception
+    from kobo.common.config import ConfigError, load_config
+    from kobo.common.formats import StreamFormatError, read_stream
+    from kobo.services.perception.config import TrackerConfig
+    from kobo.services.perception.tracker import Perception
 
     try:
         config = load_config(TrackerConfig, None, overrides)

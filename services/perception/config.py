@@ -88,7 +88,7 @@ class PredictionConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
 
 
 class TrackerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Everything one subject's :class:`services.perception.Perception` needs."""
+    """Everything one subject's :class:`kobo.services.perception.Perception` needs."""
 
     gate: GateConfig = GateConfig()
     zero_velocity: ZeroVelocityConfig = ZeroVelocityConfig()

@@ -32,7 +32,7 @@ For each new point:
   ``lifetime_points`` further points is deleted.
 
 Every component has a stable integer id (never reused) so beliefs and transition counts
-survive additions and deletions. Gaussians are :class:`common.gaussian.Gaussian`.
+survive additions and deletions. Gaussians are :class:`kobo.common.gaussian.Gaussian`.
 """
 
 from __future__ import annotations
@@ -44,8 +44,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy import special
 
-from common.gaussian import Gaussian
-from services.perception.config import GoalModelConfig
+from kobo.common.gaussian import Gaussian
+from kobo.services.perception.config import GoalModelConfig
 
 __all__ = ["GoalSnapshot", "GoalUpdate", "IncrementalGoalModel"]
 

@@ -1,6 +1,6 @@
 """Perception service: wrist poses in; goal model, goal belief and predictions out.
 
-Wiring only (the algorithms are in :mod:`services.perception.tracker` and its parts)::
+Wiring only (the algorithms are in :mod:`kobo.services.perception.tracker` and its parts)::
 
     kobo/<cell>/mocap/*/wrist                 WristPose       in, newest wins per subject
     kobo/<cell>/perception/<s>/goals          GoalModel       on change (and on first sight)
@@ -28,11 +28,11 @@ from typing import Any
 import structlog
 from threadpoolctl import threadpool_limits
 
-from common import messages as m
-from common.bus import Bus, LatestPerKey
-from common.keys import subject_of
-from services.perception.config import PerceptionServiceConfig
-from services.perception.tracker import Perception, StateError, Update
+from kobo.common import messages as m
+from kobo.common.bus import Bus, LatestPerKey
+from kobo.common.keys import subject_of
+from kobo.services.perception.config import PerceptionServiceConfig
+from kobo.services.perception.tracker import Perception, StateError, Update
 
 __all__ = ["PerceptionService"]
 

@@ -9,9 +9,9 @@ This composes the pure pieces of thesis section 3.2.3 for one tracked wrist:
    goal model, not the belief. A marker that really moved (it stays where it jumped to)
    is let through once the bound has grown with the gap; the velocity window then
    restarts, as after any gap longer than ``gap_reset_s``.
-2. **Velocity / zero-velocity points** (:mod:`services.perception.zero_velocity`).
-3. **Goal GMM** (eq. 3.9-3.11, :mod:`services.perception.goals`) on each new point.
-4. **Goal history and transitions** (eq. 3.14-3.15, :mod:`services.perception.transitions`):
+2. **Velocity / zero-velocity points** (:mod:`kobo.services.perception.zero_velocity`).
+3. **Goal GMM** (eq. 3.9-3.11, :mod:`kobo.services.perception.goals`) on each new point.
+4. **Goal history and transitions** (eq. 3.14-3.15, :mod:`kobo.services.perception.transitions`):
    the goal of each stop is the component that explains its point best; a stop at a goal
    other than the last one is a transition. On arrival the belief is reset to the
    transition row (the belief is then about the *next* goal). Belief prior and particles
@@ -19,7 +19,7 @@ This composes the pure pieces of thesis section 3.2.3 for one tracked wrist:
    over the other goals): a transition never seen has :math:`P = 0`, and a zero prior
    would lock the belief on a wrong goal for the whole reach.
 5. **Belief** (eq. 3.12-3.13) every accepted moving frame, and **particles** on demand
-   (:mod:`services.perception.belief`).
+   (:mod:`kobo.services.perception.belief`).
 
 The learned part (GMM, transitions, reach speed, mean stay) round-trips through
 :class:`PerceptionState` (msgpack, no pickle); :meth:`Perception.save` writes it atomically.
@@ -37,13 +37,13 @@ import msgspec
 import numpy as np
 import numpy.typing as npt
 
-from common.messages import NDArray
-from common.persist import atomic_write_bytes
-from services.perception.belief import belief_update, predict_particles
-from services.perception.config import TrackerConfig
-from services.perception.goals import GoalSnapshot, IncrementalGoalModel
-from services.perception.transitions import TransitionModel
-from services.perception.zero_velocity import VelocityEstimator, ZeroVelocityDetector
+from kobo.common.messages import NDArray
+from kobo.common.persist import atomic_write_bytes
+from kobo.services.perception.belief import belief_update, predict_particles
+from kobo.services.perception.config import TrackerConfig
+from kobo.services.perception.goals import GoalSnapshot, IncrementalGoalModel
+from kobo.services.perception.transitions import TransitionModel
+from kobo.services.perception.zero_velocity import VelocityEstimator, ZeroVelocityDetector
 
 __all__ = [
     "Perception",

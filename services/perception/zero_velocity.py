@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from services.perception.config import ZeroVelocityConfig
+from kobo.services.perception.config import ZeroVelocityConfig
 
 __all__ = ["StopEvent", "VelocityEstimate", "VelocityEstimator", "ZeroVelocityDetector"]
 

@@ -2,13 +2,13 @@
 
 Two ways to drive it:
 
-* over the bus: ``kobo sim`` (:mod:`services.sim.service`) takes
-  :data:`~common.messages.SimCommand` on ``kobo/<cell>/sim/command`` and publishes
-  :class:`~common.messages.JointState` at ``publish_rate_hz`` on sim time with catch-up;
+* over the bus: ``kobo sim`` (:mod:`kobo.services.sim.service`) takes
+  :data:`~kobo.common.messages.SimCommand` on ``kobo/<cell>/sim/command`` and publishes
+  :class:`~kobo.common.messages.JointState` at ``publish_rate_hz`` on sim time with catch-up;
 * in-process, without any transport (benchmarks, the RL learner, tests)::
 
-      from common import messages as m
-      from services.sim import PandaSim, SimConfig
+      from kobo.common import messages as m
+      from kobo.services.sim import PandaSim, SimConfig
 
       sim = PandaSim(SimConfig())                 # at rest in the home pose, sim time 0
       done = sim.command(m.TaskTarget(position_m=(0.5, 0.2, 0.3), command_id=1))
@@ -25,7 +25,7 @@ Two ways to drive it:
   ``TaskTrajectory``, ``SimStop``); trajectory times are relative to the sim time at which
   the command is given; a bad command raises :class:`InvalidCommandError` (a ValueError).
   A :class:`PandaSim` is single-threaded and runs as fast as the CPU allows; pace it
-  against the wall clock with :class:`~services.sim.pacing.Pacer` if needed.
+  against the wall clock with :class:`~kobo.services.sim.pacing.Pacer` if needed.
 
 Modules: ``limits`` (Franka limits, clipping), ``model`` (MJCF loading, forward kinematics),
 ``ik`` (damped least squares on ``mj_jacSite``), ``motion`` (ruckig reference, PCHIP paths),
@@ -44,20 +44,20 @@ from typing import TYPE_CHECKING, Any
 __all__ = ["PANDA_LIMITS", "InvalidCommandError", "PandaSim", "SimConfig"]
 
 if TYPE_CHECKING:
-    from services.sim.config import SimConfig
-    from services.sim.limits import PANDA_LIMITS
-    from services.sim.robot import InvalidCommandError, PandaSim
+    from kobo.services.sim.config import SimConfig
+    from kobo.services.sim.limits import PANDA_LIMITS
+    from kobo.services.sim.robot import InvalidCommandError, PandaSim
 
 _LAZY = {
-    "PandaSim": "services.sim.robot",
-    "InvalidCommandError": "services.sim.robot",
-    "SimConfig": "services.sim.config",
-    "PANDA_LIMITS": "services.sim.limits",
+    "PandaSim": "kobo.services.sim.robot",
+    "InvalidCommandError": "kobo.services.sim.robot",
+    "SimConfig": "kobo.services.sim.config",
+    "PANDA_LIMITS": "kobo.services.sim.limits",
 }
 
 
 def __getattr__(name: str) -> Any:
-    # Lazy, so that importing services.sim.cli (for `kobo --help`) does not load MuJoCo.
+    # Lazy, so that importing kobo.services.sim.cli (for `kobo --help`) does not load MuJoCo.
     if name in _LAZY:
         import importlib
 

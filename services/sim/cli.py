@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import click
 
-from common.service import run_service
-from services.cli.options import ServiceOptions, service_options
+from kobo.common.flags import ServiceOptions, service_options
+from kobo.common.service import run_service
 
 
 @click.command()
@@ -13,11 +13,11 @@ from services.cli.options import ServiceOptions, service_options
 def sim(options: ServiceOptions) -> None:
     """Run the MuJoCo Panda: commands on kobo/<cell>/sim/command, joint states out.
 
-    Config fields are those of services.sim.config.SimConfig (TOML table [sim] of
+    Config fields are those of kobo.services.sim.config.SimConfig (TOML table [sim] of
     --config), e.g. --set publish_rate_hz=250 or --set limits.velocity_scale=0.5.
     """
-    from services.sim.config import SimConfig
-    from services.sim.service import SimService
+    from kobo.services.sim.config import SimConfig
+    from kobo.services.sim.service import SimService
 
     config = options.load(SimConfig, section="sim")
     raise SystemExit(run_service(SimService(config), options.bus))

@@ -6,7 +6,7 @@ from typing import Annotated
 
 import msgspec
 
-from services.sim.limits import HOME_RAD, PANDA_LIMITS, JointLimits
+from kobo.services.sim.limits import HOME_RAD, PANDA_LIMITS, JointLimits
 
 __all__ = ["LimitsConfig", "SimConfig"]
 

@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from services.sim.limits import N_JOINTS
+from kobo.services.sim.limits import N_JOINTS
 
 __all__ = ["EE_SITE", "Kinematics", "Pose", "load_model"]
 
@@ -25,7 +25,7 @@ FloatArray = npt.NDArray[np.float64]
 
 def load_model(timestep_s: float = 0.001) -> mujoco.MjModel:
     """The packaged Panda model with the physics step set to ``timestep_s``."""
-    xml = resources.files("services.sim").joinpath("panda.xml").read_text(encoding="utf-8")
+    xml = resources.files("kobo.services.sim").joinpath("panda.xml").read_text(encoding="utf-8")
     try:
         model = mujoco.MjModel.from_xml_string(xml)
     except ValueError as exc:  # mujoco reports XML/compile errors as ValueError

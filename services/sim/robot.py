@@ -1,12 +1,12 @@
 """The simulated Panda: MuJoCo physics, ruckig references, joint control, commands.
 
 Notation (shapes in brackets): joint positions ``q`` (7,) [rad], measured by the physics;
-the ruckig reference ``r = (q_r, q̇_r, q̈_r)`` (7,) each (see :mod:`services.sim.motion`);
+the ruckig reference ``r = (q_r, q̇_r, q̈_r)`` (7,) each (see :mod:`kobo.services.sim.motion`);
 the physics step ``Δt`` (``physics_dt_s``, 1 ms). One :meth:`PandaSim.step`:
 
 1. the active motion gives a target state: a clipped joint target, the PCHIP path of a
-   joint trajectory one cycle ahead (``τ + Δt``, see :mod:`~services.sim.motion`), or the
-   DLS-IK solution of a task path there (:mod:`~services.sim.ik`); a streamed trajectory
+   joint trajectory one cycle ahead (``τ + Δt``, see :mod:`~kobo.services.sim.motion`), or the
+   DLS-IK solution of a task path there (:mod:`~kobo.services.sim.ik`); a streamed trajectory
    that went stale (no newer command within ``stale_after_s``) switches to braking;
 2. ruckig advances ``r`` by ``Δt`` toward the target, within v/a/j limits; ``q_r`` is
    clipped to the position limits as a last guard (counted) before it reaches the physics;
@@ -31,12 +31,12 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from common import messages as m
-from services.sim.config import SimConfig
-from services.sim.ik import DampedLeastSquaresIK, IKResult, IKSettings
-from services.sim.limits import N_JOINTS, JointLimits
-from services.sim.model import Kinematics, Pose, load_model
-from services.sim.motion import (
+from kobo.common import messages as m
+from kobo.services.sim.config import SimConfig
+from kobo.services.sim.ik import DampedLeastSquaresIK, IKResult, IKSettings
+from kobo.services.sim.limits import N_JOINTS, JointLimits
+from kobo.services.sim.model import Kinematics, Pose, load_model
+from kobo.services.sim.motion import (
     OrientationPath,
     ReferenceGenerationError,
     ReferenceGenerator,
@@ -179,7 +179,7 @@ class PandaSim:
         return self._fk.pose(q_rad)
 
     def state(self, stamp_s: float | None = None) -> m.JointState:
-        """The current :class:`~common.messages.JointState` (``stamp_s`` defaults to now)."""
+        """The current :class:`~kobo.common.messages.JointState` (``stamp_s`` defaults to now)."""
         pose = self.ee_pose()
         p, quat = pose.position_m, pose.orientation_wxyz
         return m.JointState(

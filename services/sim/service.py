@@ -1,10 +1,11 @@
 """Bus wiring of the simulated Panda: commands in, joint states / executed commands out.
 
-Keys (see :mod:`common.keys`): subscribes ``sim/command`` (:data:`~common.messages.SimCommand`;
+Keys (see :mod:`kobo.common.keys`): subscribes ``sim/command``
+(:data:`~kobo.common.messages.SimCommand`;
 malformed or wrongly typed payloads are counted and logged by the Bus and dropped),
-publishes ``sim/joint_state`` (:class:`~common.messages.JointState`, ``publish_rate_hz``,
+publishes ``sim/joint_state`` (:class:`~kobo.common.messages.JointState`, ``publish_rate_hz``,
 newest wins / dropped under congestion) and ``sim/executed``
-(:class:`~common.messages.ExecutedCommand`, one per accepted command), and serves
+(:class:`~kobo.common.messages.ExecutedCommand`, one per accepted command), and serves
 ``sim/status`` (``SimStatusRequest`` → ``SimStatus``; ``SimReset`` → ``SimStatus`` after
 the reset).
 
@@ -27,11 +28,11 @@ import msgspec
 import structlog
 from threadpoolctl import threadpool_limits
 
-from common import messages as m
-from common.bus import Bus
-from services.sim.config import SimConfig
-from services.sim.pacing import Pacer
-from services.sim.robot import InvalidCommandError, PandaSim
+from kobo.common import messages as m
+from kobo.common.bus import Bus
+from kobo.services.sim.config import SimConfig
+from kobo.services.sim.pacing import Pacer
+from kobo.services.sim.robot import InvalidCommandError, PandaSim
 
 __all__ = ["SimService"]
 

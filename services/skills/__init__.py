@@ -2,7 +2,7 @@
 
 Modules (all pure except ``service.py``):
 
-- ``config``: :class:`~services.skills.config.LibraryConfig` (hyperparameters of Algorithm 1,
+- ``config``: :class:`~kobo.services.skills.config.LibraryConfig` (hyperparameters of Algorithm 1,
   with the mapping of T_nov / T_merge to chi-square tests) and the service config.
 - ``normalize``: personal workspace from a calibration recording, eq. (2.15).
 - ``mixture``: Algorithm 1 (eq. 2.5-2.12) on stacked weights.

@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy import special
 
-from common.gaussian import Gaussian
+from kobo.common.gaussian import Gaussian
 
 __all__ = ["Mixture", "batch_em", "kl_mixtures", "labeled_ml", "mixture_logpdf"]
 

@@ -22,10 +22,10 @@ import click
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from common.config import ConfigError, load_config
-from services.cli.options import ServiceOptions, service_options
-from services.skills.config import LibraryConfig, SkillsConfig
-from services.skills.demos import (
+from kobo.common.config import ConfigError, load_config
+from kobo.common.flags import ServiceOptions, service_options
+from kobo.services.skills.config import LibraryConfig, SkillsConfig
+from kobo.services.skills.demos import (
     CALIBRATION_FILE,
     DemoData,
     DemonstrationError,
@@ -35,8 +35,8 @@ from services.skills.demos import (
     read_calibration,
     read_demo,
 )
-from services.skills.library import LibraryError, SkillLibrary
-from services.skills.normalize import Workspace
+from kobo.services.skills.library import LibraryError, SkillLibrary
+from kobo.services.skills.normalize import Workspace
 
 __all__ = ["skills"]
 
@@ -52,8 +52,8 @@ def skills() -> None:
 @service_options
 def serve(options: ServiceOptions) -> None:
     """Run the skills service on the bus."""
-    from common.service import run_service
-    from services.skills.service import SkillsService
+    from kobo.common.service import run_service
+    from kobo.services.skills.service import SkillsService
 
     config = options.load(SkillsConfig, section="skills")
     try:
@@ -187,7 +187,7 @@ def evaluate_command(
     overrides: tuple[str, ...],
 ) -> None:
     """Learn on TRAIN (labels unseen), classify TEST (Table 2.1 form)."""
-    from services.skills.evaluation import evaluate
+    from kobo.services.skills.evaluation import evaluate
 
     if not 0.0 < observe <= 1.0:
         raise click.UsageError(f"--observe must be in (0, 1], got {observe}")

@@ -5,7 +5,8 @@ work on the generated salad data and on LASA letters (both normalised to ``[0, 1
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 
-Mapping of the thesis' thresholds to dimension-aware tests (see :mod:`services.skills.mixture`):
+Mapping of the thesis' thresholds to dimension-aware tests
+(see :mod:`kobo.services.skills.mixture`):
 
 - ``T_nov`` ("p(w|k) < T_nov for all k", Algorithm 1): a raw density is useless at 24-80 D
   (it flags ~100 % of inliers). For a Gaussian component the density is a monotone function

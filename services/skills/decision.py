@@ -26,7 +26,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy import linalg, special
 
-from common.promp import InteractionProMP, ProMP, RBFBasis
+from kobo.common.promp import InteractionProMP, ProMP, RBFBasis
 
 __all__ = [
     "Decision",
@@ -121,7 +121,7 @@ def posterior_mean(
 ) -> Array:
     """Mean of eq. (2.14) only, ``(Q,)``: :math:`\\mu + \\Sigma H^T S^{-1}(o - H\\mu)`.
 
-    The same as :func:`common.gaussian.condition_linear` without forming the posterior
+    The same as :func:`kobo.common.gaussian.condition_linear` without forming the posterior
     covariance (the response is the posterior mean); ``H`` is never built densely.
     """
     n = expert.basis.n_basis

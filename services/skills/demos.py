@@ -8,7 +8,7 @@ labels are the names of the sub-directories (``DIR/<label>/*.csv``); learning ne
 them. Every problem raises :class:`DemonstrationError` whose message is one line naming the
 file and, where it applies, the row (1-based line number, the header is line 1). The table
 checks (header, field counts, numbers, increasing ``t``, at least 2 rows) are
-:func:`common.csvtable.read_table`'s, re-raised here in this module's wording; unlike the
+:func:`kobo.common.csvtable.read_table`'s, re-raised here in this module's wording; unlike the
 mocap reader, comment and blank lines are not skipped.
 """
 
@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from common import messages as m
-from common.csvtable import CsvTable, CsvTableError, Problem, read_table
+from kobo.common import messages as m
+from kobo.common.csvtable import CsvTable, CsvTableError, Problem, read_table
 
 __all__ = [
     "CALIBRATION_FILE",
@@ -77,7 +77,7 @@ class DemoData:
             raise DemonstrationError(f"{self.demo_id}: positions must be finite")
 
 
-# This module's wording of the table errors (common.csvtable's checks); callers match on it.
+# This module's wording of the table errors (kobo.common.csvtable's checks); callers match on it.
 _WORDING = {
     Problem.NO_FILE: "cannot read ({strerror})",
     Problem.UNREADABLE: "cannot read ({strerror})",
@@ -171,7 +171,7 @@ def demo_files(root: Path | str) -> Iterable[Path]:
 
 
 def from_message(msg: m.Demonstration) -> DemoData:
-    """A bus :class:`~common.messages.Demonstration` as :class:`DemoData` (validated)."""
+    """A bus :class:`~kobo.common.messages.Demonstration` as :class:`DemoData` (validated)."""
     try:
         times = np.array(msg.times_s.to_numpy(), dtype=np.float64)
         human = np.array(msg.human.to_numpy(), dtype=np.float64)

@@ -20,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from common.promp import phase_from_times
-from services.skills.config import LibraryConfig
-from services.skills.demos import DemoData
-from services.skills.library import SkillLibrary
-from services.skills.normalize import Workspace
+from kobo.common.promp import phase_from_times
+from kobo.services.skills.config import LibraryConfig
+from kobo.services.skills.demos import DemoData
+from kobo.services.skills.library import SkillLibrary
+from kobo.services.skills.normalize import Workspace
 
 __all__ = ["component_labels", "evaluate", "observe_prefix"]
 

@@ -1,6 +1,6 @@
 """The skill library: normalisation -> weights -> incremental mixture -> run-time decisions.
 
-A :class:`SkillLibrary` owns a :class:`~services.skills.mixture.IncrementalMixture`, the
+A :class:`SkillLibrary` owns a :class:`~kobo.services.skills.mixture.IncrementalMixture`, the
 personal workspaces per subject (eq. 2.15) and the column names fixed by its first
 demonstration. Pipeline of one demonstration (Algorithm 1): normalise the human part
 (eq. 2.15; robot joints stay in radians), assign phases (time fraction, or arc-length
@@ -8,7 +8,7 @@ fraction for the equidistant spatial re-sampling of 2.3.1), ridge-regress the st
 weights :math:`\\bar w = [w_h; w_r]` (eq. 2.3-2.4), learn.
 
 Persistence: msgspec MessagePack of :class:`LibraryFile` (arrays as raw bytes, never
-pickle), written atomically with :func:`common.persist.atomic_write_bytes`.
+pickle), written atomically with :func:`kobo.common.persist.atomic_write_bytes`.
 """
 
 from __future__ import annotations
@@ -21,14 +21,14 @@ import msgspec
 import numpy as np
 import numpy.typing as npt
 
-from common.messages import NDArray
-from common.persist import atomic_write_bytes
-from common.promp import ProMP, RBFBasis, arclength_progress, phase_from_times, ridge_weights
-from services.skills.config import LibraryConfig
-from services.skills.decision import Decision, GateCache, decide
-from services.skills.demos import DemoData, DemonstrationError
-from services.skills.mixture import IncrementalMixture, LearnResult
-from services.skills.normalize import Workspace, normalise
+from kobo.common.messages import NDArray
+from kobo.common.persist import atomic_write_bytes
+from kobo.common.promp import ProMP, RBFBasis, arclength_progress, phase_from_times, ridge_weights
+from kobo.services.skills.config import LibraryConfig
+from kobo.services.skills.decision import Decision, GateCache, decide
+from kobo.services.skills.demos import DemoData, DemonstrationError
+from kobo.services.skills.mixture import IncrementalMixture, LearnResult
+from kobo.services.skills.normalize import Workspace, normalise
 
 __all__ = ["LibraryError", "LibraryFile", "SkillLibrary"]
 

@@ -12,7 +12,7 @@ leading block of the expert's. The covariance used for densities is
 - E-step, eq. (2.5), in log space: :math:`\\log\\lambda_{kn} = \\log\\alpha_k +
   \\log\\mathcal{N}(w^h_n|\\mu^g_k,\\Sigma^g_k) - \\mathrm{logsumexp}_j(\\cdot)`.
 - Novelty (Algorithm 1, "p(w|k) < T_nov for all k"): dimension-aware, the squared
-  Mahalanobis distance against the chi-square quantile, see :mod:`services.skills.config`.
+  Mahalanobis distance against the chi-square quantile, see :mod:`kobo.services.skills.config`.
   A novel demonstration starts a component with :math:`\\Sigma_{init}` (eq. 2.9).
 - M-step, eq. (2.6)-(2.8), with the fast shift :math:`\\tilde\\gamma_k = \\gamma_k +
   e^{-s_k}\\lambda_{kn}`; components with :math:`\\lambda_{kn} < 10^{-12}` only age (their
@@ -37,8 +37,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy import special
 
-from common.gaussian import Gaussian, psd_floor, robust_cholesky
-from services.skills.config import LibraryConfig
+from kobo.common.gaussian import Gaussian, psd_floor, robust_cholesky
+from kobo.services.skills.config import LibraryConfig
 
 __all__ = ["Component", "IncrementalMixture", "LearnResult"]
 

@@ -5,7 +5,7 @@ Wiring only (the math lives in the pure modules beside this file):
 - ``keys.demonstrations`` (FIFO) -> append to the demonstration log -> learn (Algorithm 1)
   -> save the library atomically. An invalid demonstration is counted and dropped.
 - ``keys.skills_library`` queryable: ``LibraryRequest`` -> ``LibrarySummary``.
-- ``keys.wrist_any`` -> per-subject :class:`~services.skills.segment.MotionSegmenter`; while
+- ``keys.wrist_any`` -> per-subject :class:`~kobo.services.skills.segment.MotionSegmenter`; while
   a motion unfolds, ``SkillActivation`` on ``keys.activation(subject)`` ("observing" first,
   then "skill"/"unknown" every ``decide_every_samples`` samples, "done" at the end); when a
   skill is recognised (or the recognised skill changes), the conditioned robot trajectory
@@ -30,13 +30,13 @@ import msgspec
 import structlog
 from threadpoolctl import threadpool_limits
 
-from common import messages as m
-from common.bus import Bus
-from common.keys import subject_of
-from common.persist import append_record, read_records
-from services.skills.config import SkillsConfig
-from services.skills.decision import Decision
-from services.skills.demos import (
+from kobo.common import messages as m
+from kobo.common.bus import Bus
+from kobo.common.keys import subject_of
+from kobo.common.persist import append_record, read_records
+from kobo.services.skills.config import SkillsConfig
+from kobo.services.skills.decision import Decision
+from kobo.services.skills.demos import (
     DemoData,
     demo_files,
     find_calibrations,
@@ -45,9 +45,9 @@ from services.skills.demos import (
     read_demo,
     to_message,
 )
-from services.skills.library import SkillLibrary
-from services.skills.normalize import Workspace
-from services.skills.segment import MotionSegmenter
+from kobo.services.skills.library import SkillLibrary
+from kobo.services.skills.normalize import Workspace
+from kobo.services.skills.segment import MotionSegmenter
 
 __all__ = ["SkillsService"]
 

@@ -8,8 +8,8 @@ import msgspec
 import numpy as np
 import pytest
 
-from common.bus import Bus, BusConfig, BusError, open_session
-from common.messages import (
+from kobo.common.bus import Bus, BusConfig, BusError, open_session
+from kobo.common.messages import (
     JointTarget,
     JointTrajectory,
     LibraryRequest,
@@ -19,8 +19,8 @@ from common.messages import (
     decode,
     encode,
 )
-from common.service import ServiceBase
-from common.testing import client_bus, running, wait_alive, wait_for_subscriber, wait_until
+from kobo.common.service import ServiceBase
+from kobo.common.testing import client_bus, running, wait_alive, wait_for_subscriber, wait_until
 
 
 def pose(seq: int) -> WristPose:

@@ -8,7 +8,7 @@ from typing import Annotated
 import msgspec
 import pytest
 
-from common.config import ConfigError, load_config, parse_override
+from kobo.common.config import ConfigError, load_config, parse_override
 
 
 class Watchdog(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from common.csvtable import CsvTableError, Problem, read_table
+from kobo.common.csvtable import CsvTableError, Problem, read_table
 
 
 def _error(tmp_path: Path, content: str | bytes, **options: Any) -> CsvTableError:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from common.gaussian import (
+from kobo.common.gaussian import (
     Gaussian,
     NotPositiveDefiniteError,
     condition_linear,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import zenoh
 
-from common.keys import Keys, subject_of
+from kobo.common.keys import Keys, subject_of
 
 
 def test_the_keys_other_tools_rely_on() -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.messages import NDArray
+from kobo.common.messages import NDArray
 
 
 def test_round_trip_keeps_values_dtype_and_shape() -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from common.persist import append_record, atomic_write_bytes, read_records
+from kobo.common.persist import append_record, atomic_write_bytes, read_records
 
 
 def test_atomic_write_replaces_and_leaves_no_temporary(tmp_path: Path) -> None:

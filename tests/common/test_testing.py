@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from common.bus import Bus
-from common.service import ServiceBase
-from common.testing import running
+from kobo.common.bus import Bus
+from kobo.common.service import ServiceBase
+from kobo.common.testing import running
 
 
 class FailsToStart(ServiceBase):

@@ -4,7 +4,7 @@ The console is a bus client. It subscribes to the learner's proposal, decision, 
 window, episode and input-error keys and relays each message as JSON (msgspec builtins,
 with its ``type`` tag) to every open browser over server-sent events (``GET /events``).
 The page posts teacher input to ``POST /api/input``; the console validates the body and
-publishes a :class:`~common.messages.TeacherInput` on ``learner/input``. It binds to
+publishes a :class:`~kobo.common.messages.TeacherInput` on ``learner/input``. It binds to
 127.0.0.1 only.
 """
 
@@ -23,9 +23,9 @@ from fastapi import FastAPI, HTTPException, Request
 from fastapi.responses import HTMLResponse, StreamingResponse
 from pydantic import BaseModel, Field
 
-from common import messages as m
-from common.bus import Bus, BusConfig, open_session
-from common.keys import Keys
+from kobo.common import messages as m
+from kobo.common.bus import Bus, BusConfig, open_session
+from kobo.common.keys import Keys
 
 __all__ = ["ConsoleHub", "InputBody", "create_app", "serve"]
 
@@ -46,7 +46,7 @@ def _offer(q: asyncio.Queue[str], frame: str) -> None:
 
 
 class InputBody(BaseModel):
-    """What the page posts; mirrors :class:`~common.messages.TeacherInput`."""
+    """What the page posts; mirrors :class:`~kobo.common.messages.TeacherInput`."""
 
     kind: Literal["suggest", "reject", "dont_know", "feedback", "accept", "refuse", "modify_state"]
     episode: int = Field(ge=0)
@@ -113,7 +113,9 @@ class ConsoleHub:
 
 
 def _page() -> str:
-    return resources.files("services.learner.console").joinpath("index.html").read_text("utf-8")
+    return (
+        resources.files("kobo.services.learner.console").joinpath("index.html").read_text("utf-8")
+    )
 
 
 def create_app(hub: ConsoleHub, mode: str = "A") -> FastAPI:

@@ -15,7 +15,7 @@ is pure: no zenoh, no bus.
 
 from __future__ import annotations
 
-from services.learner.mintrl.core import (
+from kobo.services.learner.mintrl.core import (
     NO_INPUT,
     REJECT,
     Confidence,

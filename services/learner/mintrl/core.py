@@ -73,7 +73,7 @@ WHY_TEXT = {
 
 @dataclass(frozen=True, slots=True)
 class MintConfig:
-    """Learner parameters; see :mod:`services.learner.choices` for the values used.
+    """Learner parameters; see :mod:`kobo.services.learner.choices` for the values used.
 
     ``state_window`` ``K`` defines the state-dependent self-confidence (thesis section 4.4,
     future work: "consider the convergence of the Q-function in different regions of the

@@ -4,14 +4,14 @@
 - :mod:`.sorting` -- weight sorting (12 states, 6 actions, reward +-10).
 
 Both are :class:`~.base.TabularTask` tables, so a step is an index lookup and many learners
-run in lockstep (see :mod:`services.learner.evaluation`).
+run in lockstep (see :mod:`kobo.services.learner.evaluation`).
 """
 
 from __future__ import annotations
 
-from services.learner.tasks.base import FAILURE, NONE, ONGOING, SUCCESS, TabularTask
-from services.learner.tasks.kitchen import make_kitchen
-from services.learner.tasks.sorting import make_sorting
+from kobo.services.learner.tasks.base import FAILURE, NONE, ONGOING, SUCCESS, TabularTask
+from kobo.services.learner.tasks.kitchen import make_kitchen
+from kobo.services.learner.tasks.sorting import make_sorting
 
 __all__ = [
     "FAILURE",

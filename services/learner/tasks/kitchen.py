@@ -10,7 +10,7 @@ GRASP-CHOCOLATE, POUR, PUT-DOWN. Success (+100): the bowl holds sugar and lemon 
 Failure (-100): pouring away from the bowl (onto the floor) or pouring chocolate. An
 episode starts with the arm AT-HOME, an empty bowl, and every object on the shelf or close
 to the bowl with at least one at each place (6 placements). Open choices: see
-:mod:`services.learner.choices`.
+:mod:`kobo.services.learner.choices`.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ import itertools
 
 import numpy as np
 
-from services.learner.choices import KITCHEN
-from services.learner.tasks.base import FAILURE, NONE, ONGOING, SUCCESS, TabularTask
+from kobo.services.learner.choices import KITCHEN
+from kobo.services.learner.tasks.base import FAILURE, NONE, ONGOING, SUCCESS, TabularTask
 
 __all__ = [
     "ACTIONS",

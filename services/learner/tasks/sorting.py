@@ -6,7 +6,7 @@ GO-TO-HOME, GO-TO-OBJECT, GO-TO-BOX1, GO-TO-BOX2, PICK-UP, DROP. The object's we
 hidden context (C = 2: LOW, HIGH, equally likely) that the robot measures on PICK-UP; its
 colour (orange or blue) is drawn independently, so colour says nothing about the box.
 Success (+10): a LOW object dropped in box 1 or a HIGH one in box 2. Failure (-10): dropped
-in the other box or away from a box. Open choices: see :mod:`services.learner.choices`.
+in the other box or away from a box. Open choices: see :mod:`kobo.services.learner.choices`.
 
 A person sees only the colour. Their rule ``r`` is "orange goes to box r+1, blue to the
 other", so for an object of colour ``c`` (0 orange, 1 blue) they believe in box
@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.learner.choices import SORTING
-from services.learner.tasks.base import FAILURE, NONE, SUCCESS, TabularTask
+from kobo.services.learner.choices import SORTING
+from kobo.services.learner.tasks.base import FAILURE, NONE, SUCCESS, TabularTask
 
 __all__ = ["ACTIONS", "COLOURS", "POSITIONS", "WEIGHTS", "make_sorting"]
 

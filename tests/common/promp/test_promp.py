@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.gaussian import Gaussian, condition_on_dims
-from common.promp import (
+from kobo.common.gaussian import Gaussian, condition_on_dims
+from kobo.common.promp import (
     InteractionProMP,
     ProMP,
     RBFBasis,
@@ -117,7 +117,7 @@ def test_phase_from_times_rejects_unsorted() -> None:
 
 
 def test_public_surface_is_what_the_docstring_says() -> None:
-    import common.promp as pkg
+    import kobo.common.promp as pkg
 
     for name in pkg.__all__:
         assert getattr(pkg, name) is not None

@@ -7,7 +7,9 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from services.adaptation.adapter import (
+from kobo.common.promp.task import TaskProMP
+from kobo.scenarios.refill import refill_demonstrations
+from kobo.services.adaptation.adapter import (
     AdaptedPlan,
     Adapter,
     AdapterConfig,
@@ -17,8 +19,6 @@ from services.adaptation.adapter import (
     supported_particles,
     timed_distances,
 )
-from services.adaptation.demos import refill_demonstrations
-from services.adaptation.promp_task import TaskProMP
 
 START = np.array([0.30, -0.50, 0.10])
 GOAL = np.array([0.60, 0.00, 0.10])

@@ -7,7 +7,7 @@ import json
 import pytest
 from click.testing import CliRunner
 
-from services.adaptation.cli import bench_sharedspace
+from kobo.services.adaptation.cli import bench_sharedspace
 
 FIGURES = (
     "min_distance_m",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.adaptation.geometry import segment_distances, soft_min
+from kobo.services.adaptation.geometry import segment_distances, soft_min
 
 
 def test_distances_match_dense_sampling_of_the_segment() -> None:

@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import messages as m
-from common.testing import client_bus, running, wait_for_subscriber, wait_until
-from services.adaptation.config import AdaptationConfig
-from services.adaptation.service import AdaptationService
-from services.perception.config import PerceptionServiceConfig
-from services.perception.service import PerceptionService
+from kobo.common import messages as m
+from kobo.common.testing import client_bus, running, wait_for_subscriber, wait_until
+from kobo.services.adaptation.config import AdaptationConfig
+from kobo.services.adaptation.service import AdaptationService
+from kobo.services.perception.config import PerceptionServiceConfig
+from kobo.services.perception.service import PerceptionService
 
 START = np.array([0.30, 0.55, 0.10])
 GOAL = np.array([0.50, -0.25, 0.10])

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.promp.basis import RBFBasis
-from services.adaptation.demos import refill_demonstrations
-from services.adaptation.geometry import segment_distances
-from services.adaptation.promp_task import TaskProMP
-from services.adaptation.spatial import (
+from kobo.common.promp.basis import RBFBasis
+from kobo.common.promp.task import TaskProMP
+from kobo.scenarios.refill import refill_demonstrations
+from kobo.services.adaptation.geometry import segment_distances
+from kobo.services.adaptation.spatial import (
     DeformationProblem,
     constraint_values,
     deform,

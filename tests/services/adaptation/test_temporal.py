@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from services.adaptation.temporal import (
+from kobo.services.adaptation.temporal import (
     TemporalConfig,
     TemporalScaler,
     collision_phase,

@@ -11,13 +11,13 @@ from pathlib import Path
 import rerun as rr
 from click.testing import CliRunner
 
-from common.testing import client_bus, wait_alive
-from services.bridge.cli import bridge, view
-from services.bridge.mapping import LogFrame
-from services.bridge.recording import Recorder, entity_paths
-from services.bridge.viewer import free_port
+from kobo.common.testing import client_bus, wait_alive
+from kobo.services.bridge.cli import bridge, view
+from kobo.services.bridge.mapping import LogFrame
+from kobo.services.bridge.recording import Recorder, entity_paths
+from kobo.services.bridge.viewer import free_port
 
-KOBO = [sys.executable, "-c", "from services.cli.main import main; main()"]
+KOBO = [sys.executable, "-c", "from kobo.cli.main import main; main()"]
 
 
 def test_bridge_without_sink_is_a_usage_error() -> None:

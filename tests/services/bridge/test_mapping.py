@@ -9,10 +9,10 @@ import msgspec
 import numpy as np
 import pytest
 
-from common import messages as m
-from common.keys import Keys
-from services.bridge.config import MappingConfig
-from services.bridge.mapping import LogFrame, RerunMapper, ellipsoid_axes
+from kobo.common import messages as m
+from kobo.common.keys import Keys
+from kobo.services.bridge.config import MappingConfig
+from kobo.services.bridge.mapping import LogFrame, RerunMapper, ellipsoid_axes
 
 KEYS = Keys()
 NOW_S = 1_800_000_000.0  # an epoch stamp (2027)
@@ -292,6 +292,6 @@ def test_package_import_does_not_import_rerun() -> None:
     import subprocess
     import sys
 
-    code = "import sys, services.bridge; print('rerun' in sys.modules)"
+    code = "import sys, kobo.services.bridge; print('rerun' in sys.modules)"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.stdout.strip() == "False", result.stderr

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import rerun as rr
 
-from services.bridge.mapping import SIM_TIMELINE, WALL_TIMELINE, LogFrame, static_entries
-from services.bridge.recording import Recorder, RecordingError, entity_paths, partial_path
+from kobo.services.bridge.mapping import SIM_TIMELINE, WALL_TIMELINE, LogFrame, static_entries
+from kobo.services.bridge.recording import Recorder, RecordingError, entity_paths, partial_path
 
 NOW_S = 1_800_000_000.0
 

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from common import messages as m
-from common.testing import client_bus, running, wait_for_subscriber, wait_until
-from services.bridge.config import BridgeConfig
-from services.bridge.mapping import SIM_TIMELINE, WALL_TIMELINE
-from services.bridge.recording import RecordingError, entity_paths, partial_path
-from services.bridge.service import BridgeService
-from services.bridge.viewer import free_port, private_env, rerun_binary
+from kobo.common import messages as m
+from kobo.common.testing import client_bus, running, wait_for_subscriber, wait_until
+from kobo.services.bridge.config import BridgeConfig
+from kobo.services.bridge.mapping import SIM_TIMELINE, WALL_TIMELINE
+from kobo.services.bridge.recording import RecordingError, entity_paths, partial_path
+from kobo.services.bridge.service import BridgeService
+from kobo.services.bridge.viewer import free_port, private_env, rerun_binary
 
 NOW_S = 1_800_000_000.0
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from services.bridge.viewer import LiveViewer, ViewerError, free_port, private_env, web_url
+from kobo.services.bridge.viewer import LiveViewer, ViewerError, free_port, private_env, web_url
 
 
 def listening_addresses(port: int) -> set[str]:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from click.testing import CliRunner
 
-from services.cli.main import cli
+from kobo.cli.main import cli
 
 
 def test_rl_bench_json_progress_and_plot(tmp_path: Path) -> None:

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.learner.evaluation import Experiment, ExperimentResult, run_experiment
-from services.learner.mintrl import Confidence
-from services.learner.oracles import parse_oracle
+from kobo.services.learner.evaluation import Experiment, ExperimentResult, run_experiment
+from kobo.services.learner.mintrl import Confidence
+from kobo.services.learner.oracles import parse_oracle
 
 
 def run(

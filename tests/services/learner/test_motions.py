@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from common import messages as m
-from services.learner.motions import PLACES_M, POUR_RAD, motion_for, place_of
-from services.learner.tasks import kitchen as k
-from services.learner.tasks import sorting as so
+from kobo.common import messages as m
+from kobo.services.learner.motions import PLACES_M, POUR_RAD, motion_for, place_of
+from kobo.services.learner.tasks import kitchen as k
+from kobo.services.learner.tasks import sorting as so
 
 HOME_Q = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
 

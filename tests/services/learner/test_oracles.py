@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.learner.mintrl import NO_INPUT, REJECT
-from services.learner.oracles import Oracle, OracleSpec, parse_oracle
-from services.learner.tasks import kitchen as k
-from services.learner.tasks import make_task
-from services.learner.tasks import sorting as so
+from kobo.services.learner.mintrl import NO_INPUT, REJECT
+from kobo.services.learner.oracles import Oracle, OracleSpec, parse_oracle
+from kobo.services.learner.tasks import kitchen as k
+from kobo.services.learner.tasks import make_task
+from kobo.services.learner.tasks import sorting as so
 
 
 def test_parse() -> None:

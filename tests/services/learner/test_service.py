@@ -8,12 +8,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from common import messages as m
-from common.bus import Bus
-from common.testing import client_bus, running, wait_for_subscriber, wait_until
-from services.learner.config import LearnerConfig
-from services.learner.motions import PLACES_M
-from services.learner.service import LearnerService
+from kobo.common import messages as m
+from kobo.common.bus import Bus
+from kobo.common.testing import client_bus, running, wait_for_subscriber, wait_until
+from kobo.services.learner.config import LearnerConfig
+from kobo.services.learner.motions import PLACES_M
+from kobo.services.learner.service import LearnerService
 
 TIMEOUT_S = 10.0
 
@@ -184,8 +184,8 @@ def test_each_action_moves_the_panda_unless_headless(router: str, tmp_path: Path
 @pytest.mark.slow
 def test_executed_actions_move_the_simulated_panda(router: str, tmp_path: Path) -> None:
     """Real MuJoCo sim: GO-TO-OBJECT, PICK-UP, GO-TO-BOX1 end where :data:`PLACES_M` says."""
-    from services.sim.config import SimConfig
-    from services.sim.service import SimService
+    from kobo.services.sim.config import SimConfig
+    from kobo.services.sim.service import SimService
 
     with running(SimService(SimConfig()), router), client_bus(router) as bus:
         assert wait_for_subscriber(bus, bus.keys.sim_command)

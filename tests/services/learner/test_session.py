@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.learner.choices import KITCHEN, SORTING
-from services.learner.mintrl import Confidence, MintConfig
-from services.learner.session import BadInputError, LiveLearner, Phase
-from services.learner.store import load_learner, save_learner
-from services.learner.tasks import make_task
-from services.learner.tasks import sorting as so
+from kobo.services.learner.choices import KITCHEN, SORTING
+from kobo.services.learner.mintrl import Confidence, MintConfig
+from kobo.services.learner.session import BadInputError, LiveLearner, Phase
+from kobo.services.learner.store import load_learner, save_learner
+from kobo.services.learner.tasks import make_task
+from kobo.services.learner.tasks import sorting as so
 
 
 def sorting(confidence: Confidence = Confidence.OFF, seed: int = 0) -> LiveLearner:
@@ -134,7 +134,7 @@ def test_episode_ends_and_state_modification() -> None:
 def test_kitchen_subgoal_reward_is_added() -> None:
     task = make_task("kitchen")
     live = LiveLearner(task, KITCHEN, MintConfig(gamma=0.9), subgoals=True, seed=1)
-    from services.learner.tasks import kitchen as k
+    from kobo.services.learner.tasks import kitchen as k
 
     live.start_episode(k.encode(k.BOWL, (k.IN_ARM, k.ON_SHELF, k.ON_SHELF), (0, 0, 0)))
     live.propose()

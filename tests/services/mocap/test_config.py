@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from common.config import ConfigError, load_config
-from services.mocap.config import InjectConfig
+from kobo.common.config import ConfigError, load_config
+from kobo.services.mocap.config import InjectConfig
 
 
 def test_overrides_set_fields() -> None:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.mocap.injector import (
+from kobo.common.formats import WristStream
+from kobo.services.mocap.injector import (
     Pacer,
     Sample,
     chunk_samples,
@@ -13,7 +14,6 @@ from services.mocap.injector import (
     replay,
     stream_samples,
 )
-from services.mocap.streams import WristStream
 
 DT = 1 / 150.0
 

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from common import messages as m
-from common.testing import client_bus, running, wait_alive, wait_until
-from services.mocap.config import InjectConfig
-from services.mocap.injector import stream_samples
-from services.mocap.service import InjectorService
-from services.mocap.sources import scenario_stream
+from kobo.common import messages as m
+from kobo.common.testing import client_bus, running, wait_alive, wait_until
+from kobo.services.mocap.config import InjectConfig
+from kobo.services.mocap.injector import stream_samples
+from kobo.services.mocap.service import InjectorService
+from kobo.services.mocap.sources import scenario_stream
 
 
 def test_injected_stream_delivers_every_sample_in_order(router: str) -> None:

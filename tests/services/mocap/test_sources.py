@@ -9,16 +9,16 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from services.mocap.cli import generate, inject
-from services.mocap.scenarios.pickplace import pickplace_stream
-from services.mocap.sources import (
+from kobo.common.formats import read_demonstration, read_stream
+from kobo.scenarios.pickplace import pickplace_stream
+from kobo.services.mocap.cli import generate, inject
+from kobo.services.mocap.sources import (
     file_samples,
     salad_profile,
     scenario_samples,
     scenario_stream,
     take,
 )
-from services.mocap.streams import read_demonstration, read_stream
 
 
 @pytest.mark.parametrize("scenario", ["salad", "pickplace"])

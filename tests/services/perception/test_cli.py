@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 from click.testing import CliRunner
 
-from services.mocap.scenarios.pickplace import pickplace_stream
-from services.mocap.streams import write_stream
-from services.perception.cli import perception
+from kobo.common.formats import write_stream
+from kobo.scenarios.pickplace import pickplace_stream
+from kobo.services.perception.cli import perception
 
 
 def test_goals_learned_from_a_recorded_stream(tmp_path: Path) -> None:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.perception.config import GoalModelConfig
-from services.perception.goals import IncrementalGoalModel
+from kobo.services.perception.config import GoalModelConfig
+from kobo.services.perception.goals import IncrementalGoalModel
 
 
 def test_first_point_creates_a_goal_with_sigma_init() -> None:

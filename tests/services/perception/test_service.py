@@ -6,12 +6,12 @@ from pathlib import Path
 
 import numpy as np
 
-from common.bus import Bus
-from common.messages import GoalBelief, GoalModel, HumanPrediction, WristPose
-from common.testing import client_bus, running, wait_for_subscriber, wait_until
-from services.mocap.scenarios.pickplace import LAYOUT
-from services.perception.config import PerceptionServiceConfig
-from services.perception.service import PerceptionService
+from kobo.common.bus import Bus
+from kobo.common.messages import GoalBelief, GoalModel, HumanPrediction, WristPose
+from kobo.common.testing import client_bus, running, wait_for_subscriber, wait_until
+from kobo.scenarios.pickplace import LAYOUT
+from kobo.services.perception.config import PerceptionServiceConfig
+from kobo.services.perception.service import PerceptionService
 
 from .synthetic import reach_and_stop
 

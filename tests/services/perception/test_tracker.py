@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from services.mocap.scenarios.pickplace import LAYOUT, pickplace_stream
-from services.perception import Perception, StateError, TrackerConfig
-from services.perception.belief import _belief_scalar, _belief_vectorised, belief_update
+from kobo.scenarios.pickplace import LAYOUT, pickplace_stream
+from kobo.services.perception import Perception, StateError, TrackerConfig
+from kobo.services.perception.belief import _belief_scalar, _belief_vectorised, belief_update
 
 from .synthetic import reach_and_stop
 

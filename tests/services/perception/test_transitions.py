@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.perception.transitions import TransitionModel
+from kobo.services.perception.transitions import TransitionModel
 
 
 def test_counts_then_decay_match_a_hand_computation() -> None:

@@ -5,8 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.perception.config import ZeroVelocityConfig
-from services.perception.zero_velocity import StopEvent, VelocityEstimator, ZeroVelocityDetector
+from kobo.services.perception.config import ZeroVelocityConfig
+from kobo.services.perception.zero_velocity import (
+    StopEvent,
+    VelocityEstimator,
+    ZeroVelocityDetector,
+)
 
 from .synthetic import reach_and_stop
 

@@ -3,9 +3,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.config import ConfigError, load_config
-from services.sim.config import SimConfig
-from services.sim.limits import PANDA_LIMITS
+from kobo.common.config import ConfigError, load_config
+from kobo.services.sim.config import SimConfig
+from kobo.services.sim.limits import PANDA_LIMITS
 
 
 def test_defaults_are_frankas_limits_at_1khz_and_200hz() -> None:

@@ -3,8 +3,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.sim.limits import HOME_RAD, PANDA_LIMITS
-from services.sim.motion import ReferenceGenerator, SampledPath
+from kobo.services.sim.limits import HOME_RAD, PANDA_LIMITS
+from kobo.services.sim.motion import ReferenceGenerator, SampledPath
 
 DT = 0.001
 TOL = 1e-9

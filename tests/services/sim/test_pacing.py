@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.sim.pacing import Pacer
+from kobo.services.sim.pacing import Pacer
 
 DT = 0.001
 

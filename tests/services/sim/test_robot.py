@@ -3,10 +3,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common import messages as m
-from services.sim.limits import HOME_RAD, PANDA_LIMITS
-from services.sim.motion import ReferenceGenerationError
-from services.sim.robot import InvalidCommandError, PandaSim
+from kobo.common import messages as m
+from kobo.services.sim.limits import HOME_RAD, PANDA_LIMITS
+from kobo.services.sim.motion import ReferenceGenerationError
+from kobo.services.sim.robot import InvalidCommandError, PandaSim
 
 # The physics tracks the jerk-limited reference through a PD law: measured velocities may
 # exceed the reference's (which is within the limits by construction) by the tracking error.

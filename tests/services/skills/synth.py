@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.skills.demos import DemoData
+from kobo.services.skills.demos import DemoData
 
 GOALS_M = {
     "board": (0.45, -0.25, 0.05),

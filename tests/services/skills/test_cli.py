@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from services.skills.cli import skills
+from kobo.services.skills.cli import skills
 
 from .synth import GOALS_M, calibration, make_demo, write_csv
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.gaussian import Gaussian, condition_linear
-from common.promp import ProMP, RBFBasis, stack_observation
-from services.skills.decision import (
+from kobo.common.gaussian import Gaussian, condition_linear
+from kobo.common.promp import ProMP, RBFBasis, stack_observation
+from kobo.services.skills.decision import (
     GateCache,
     decide,
     posterior_mean,

@@ -7,7 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.skills.demos import DemonstrationError, labeled_demos, read_calibration, read_demo
+from kobo.services.skills.demos import (
+    DemonstrationError,
+    labeled_demos,
+    read_calibration,
+    read_demo,
+)
 
 GOOD = "t,h_x,h_y,r_q1\n0.0,1,2,3\n0.1,1.5,2.5,3.5\n0.2,2,3,4\n"
 

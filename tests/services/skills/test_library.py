@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.skills.config import LibraryConfig
-from services.skills.evaluation import component_labels, evaluate, observe_prefix
-from services.skills.library import LibraryError, SkillLibrary
-from services.skills.normalize import Workspace
+from kobo.services.skills.config import LibraryConfig
+from kobo.services.skills.evaluation import component_labels, evaluate, observe_prefix
+from kobo.services.skills.library import LibraryError, SkillLibrary
+from kobo.services.skills.normalize import Workspace
 
 from .synth import GOALS_M, calibration, make_demo
 

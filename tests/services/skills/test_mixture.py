@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.skills.config import LibraryConfig
-from services.skills.mixture import IncrementalMixture
+from kobo.services.skills.config import LibraryConfig
+from kobo.services.skills.mixture import IncrementalMixture
 
 
 def _mixture(**kw: float) -> IncrementalMixture:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.skills.normalize import Workspace, normalise
+from kobo.services.skills.normalize import Workspace, normalise
 
 
 def test_workspace_from_half_circles_is_exact() -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.skills.segment import MotionSegmenter
+from kobo.services.skills.segment import MotionSegmenter
 
 
 def test_finds_each_motion_under_marker_noise() -> None:

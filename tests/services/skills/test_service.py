@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import messages as m
-from common.bus import Bus, Latest
-from common.config import ConfigError, load_config
-from common.testing import client_bus, running, wait_for_subscriber, wait_until
-from services.skills.config import SkillsConfig
-from services.skills.demos import to_message
-from services.skills.service import SkillsService
+from kobo.common import messages as m
+from kobo.common.bus import Bus, Latest
+from kobo.common.config import ConfigError, load_config
+from kobo.common.testing import client_bus, running, wait_for_subscriber, wait_until
+from kobo.services.skills.config import SkillsConfig
+from kobo.services.skills.demos import to_message
+from kobo.services.skills.service import SkillsService
 
 from .synth import GOALS_M, calibration, make_demo
 
@@ -117,7 +117,7 @@ def test_learn_persist_recognise_restart(router: str, tmp_path: Path) -> None:
 
 
 def test_logged_but_unsaved_demonstrations_are_replayed(router: str, tmp_path: Path) -> None:
-    from common.persist import append_record
+    from kobo.common.persist import append_record
 
     cfg = _config(tmp_path)
     rng = np.random.default_rng(5)
@@ -147,7 +147,7 @@ def test_only_the_configured_subjects_are_served(tmp_path: Path) -> None:
 def test_replay_counts_each_rejected_record_once(tmp_path: Path) -> None:
     # A logged demonstration that cannot be learned is consumed exactly once, so that the
     # library's log position stays equal to the number of log records.
-    from common.persist import append_record, read_records
+    from kobo.common.persist import append_record, read_records
 
     cfg = _config(tmp_path)
     rng = np.random.default_rng(6)

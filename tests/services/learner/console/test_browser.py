@@ -13,10 +13,10 @@ from pathlib import Path
 import httpx
 import pytest
 
-from common.testing import client_bus, running, wait_until
-from services.learner.config import LearnerConfig
-from services.learner.console.app import ConsoleHub, create_app
-from services.learner.service import LearnerService
+from kobo.common.testing import client_bus, running, wait_until
+from kobo.services.learner.config import LearnerConfig
+from kobo.services.learner.console.app import ConsoleHub, create_app
+from kobo.services.learner.service import LearnerService
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = [

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.learner.mintrl import NO_INPUT, REJECT, Confidence, MintBatch, MintConfig, Why
-from services.learner.mintrl.core import combined_reward
+from kobo.services.learner.mintrl import NO_INPUT, REJECT, Confidence, MintBatch, MintConfig, Why
+from kobo.services.learner.mintrl.core import combined_reward
 
 I = np.asarray
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.learner.tasks import FAILURE, ONGOING, SUCCESS, make_task
-from services.learner.tasks import kitchen as k
-from services.learner.tasks import sorting as so
+from kobo.services.learner.tasks import FAILURE, ONGOING, SUCCESS, make_task
+from kobo.services.learner.tasks import kitchen as k
+from kobo.services.learner.tasks import sorting as so
 
 
 def test_state_and_action_counts() -> None:

@@ -7,8 +7,8 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from services.adaptation.human import ReactiveHuman, point_segment_distance
-from services.mocap.scenarios.pickplace import LAYOUT
+from kobo.scenarios.pickplace import LAYOUT
+from kobo.scenarios.reactive import ReactiveHuman, point_segment_distance
 
 FAR = np.array([0.0, -0.8, 0.5])  # a robot far from everything
 

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.adaptation.demos import RefillDemoConfig, refill_demonstrations
-from services.adaptation.promp_task import TaskProMP, load_promps, save_promps
+from kobo.common.promp.task import TaskProMP, load_promps, save_promps
+from kobo.scenarios.refill import RefillDemoConfig, refill_demonstrations
 
 START = np.array([0.30, -0.50, 0.10])
 GOAL = np.array([0.60, 0.00, 0.10])

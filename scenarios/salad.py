@@ -46,7 +46,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from services.mocap.scenarios.motion import (
+from kobo.common.formats import Demonstration, WristStream
+from kobo.scenarios.motion import (
     RATE_HZ,
     MarkerNoise,
     Piece,
@@ -55,7 +56,6 @@ from services.mocap.scenarios.motion import (
     StreamSampler,
     min_jerk,
 )
-from services.mocap.streams import Demonstration, WristStream
 
 __all__ = [
     "DEFAULT_START_M",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.mocap.scenarios import salad
+from kobo.scenarios import salad
 
 
 def test_reproducible_by_seed() -> None:

@@ -9,8 +9,8 @@ from types import FrameType
 import click
 import structlog
 
-from common.bus import DEFAULT_ENDPOINT, BusConfig, open_session
-from common.logs import LogFormat, configure_logging
+from kobo.common.bus import DEFAULT_ENDPOINT, BusConfig, open_session
+from kobo.common.logs import LogFormat, configure_logging
 
 
 def serve_router(listen: tuple[str, ...], stop: threading.Event) -> None:

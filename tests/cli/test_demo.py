@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from common.testing import free_endpoint
-from services.bridge import entity_paths
+from kobo.common.testing import free_endpoint
+from kobo.services.bridge import entity_paths
 
 KOBO = str(Path(sys.executable).parent / "kobo")
 

@@ -35,7 +35,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.signal import lfilter
 
-from services.mocap.streams import WristStream
+from kobo.common.formats import WristStream
 
 __all__ = [
     "RATE_HZ",

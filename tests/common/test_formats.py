@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.mocap.streams import (
+from kobo.common.formats import (
     Demonstration,
     StreamFormatError,
     WristStream,

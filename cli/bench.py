@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import click
 
-from services.cli.main import LazyGroup
+from kobo.cli.main import LazyGroup
 
 BENCHES: dict[str, tuple[str, str]] = {
     "sharedspace": (
-        "services.adaptation.cli:bench_sharedspace",
+        "kobo.services.adaptation.cli:bench_sharedspace",
         "Shared-workspace pick-and-place in the sim (thesis fig. 3.5).",
     ),
 }

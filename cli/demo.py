@@ -2,10 +2,10 @@
 
 The demo process opens the router in-process, prepares what the services learn from
 (generated salad demonstrations of one subject), starts every available service of
-:mod:`services.graph` as a child process (own process group, log file each) and waits for
+:mod:`kobo.services.graph` as a child process (own process group, log file each) and waits for
 their liveliness tokens. Then it runs its phases for ``--duration`` seconds in all: the
 salad stream of that subject (skills recognise it, the sim moves to the handover), and the
-shared-workspace pick-and-place of another person while :class:`~services.cli.refill.
+shared-workspace pick-and-place of another person while :class:`~kobo.cli.refill.
 RefillDriver` asks the adaptation service for refills. Finally it stops everything in
 reverse order and checks the recording. It prints a short summary and exits 0 only when
 every service stayed up and the recording holds the wrist stream and the joint state.
@@ -28,19 +28,19 @@ from typing import IO
 import click
 import structlog
 
-from common.bus import DEFAULT_ENDPOINT, Bus, BusConfig, BusError, open_session
-from common.keys import Keys
-from common.logs import configure_logging
-from common.messages import (
+from kobo.cli.supervise import injector_node, kobo_executable, node_command
+from kobo.common.bus import DEFAULT_ENDPOINT, Bus, BusConfig, BusError, open_session
+from kobo.common.keys import Keys
+from kobo.common.logs import configure_logging
+from kobo.common.messages import (
     AdaptedTrajectory,
     EpisodeResult,
     RLDecision,
     RobotTrajectory,
     SkillActivation,
 )
-from common.net import free_port
-from services.cli.supervise import injector_node, kobo_executable, node_command
-from services.graph import Node, nodes
+from kobo.common.net import free_port
+from kobo.services.graph import Node, nodes
 
 __all__ = ["demo"]
 
@@ -107,7 +107,7 @@ def run_phase(
     children.append(child)
     driver = None
     if phase == "pickplace":
-        from services.cli.refill import RefillDriver
+        from kobo.cli.refill import RefillDriver
 
         driver = RefillDriver(bus, plan.seed)
         driver.start()
@@ -356,7 +356,7 @@ class Activity:
 def summarise(
     traffic: Traffic, activity: Activity, codes: dict[str, int], record: Path, elapsed_s: float
 ) -> None:
-    from services.bridge import entity_paths
+    from kobo.services.bridge import entity_paths
 
     failed = {name: code for name, code in codes.items() if code not in (0, -signal.SIGTERM)}
     click.echo(f"\nKobo demo: {elapsed_s:.1f} s, services stopped cleanly: {not failed}")

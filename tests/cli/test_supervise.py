@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from common.testing import free_endpoint
-from services.cli.supervise import injector_node, render_config
-from services.graph import GRAPH, nodes
+from kobo.cli.supervise import injector_node, render_config
+from kobo.common.testing import free_endpoint
+from kobo.services.graph import GRAPH, nodes
 
 KOBO = str(Path(sys.executable).parent / "kobo")
 

@@ -1,15 +1,15 @@
 """The shared-workspace task of thesis fig. 3.5, in-process on sim time (kobo bench sharedspace).
 
-Pieces: the MuJoCo Panda (:class:`services.sim.PandaSim`, followed through IK), the
+Pieces: the MuJoCo Panda (:class:`kobo.services.sim.PandaSim`, followed through IK), the
 reactive simulated person (:mod:`.human`), the goal-directed predictor
-(:class:`services.perception.Perception`, M particles x S steps) and the adaptation
+(:class:`kobo.services.perception.Perception`, M particles x S steps) and the adaptation
 (:mod:`.adapter`). Everything runs on one simulated clock, as fast as the CPU allows.
 
 Protocol (thesis 3.3.1):
 
 1. Warm-up without the robot (the thesis' first mode): the predictor learns the goals and
    transition probabilities from ``warmup_s`` of the person doing the task alone
-   (generated with marker noise, :func:`services.mocap.scenarios.pickplace.pickplace_stream`).
+   (generated with marker noise, :func:`kobo.scenarios.pickplace.pickplace_stream`).
 2. The robot learns the task-space ProMPs F->E and E->F from generated demonstrations
    (:mod:`.demos`), moves to F, and then refills E from F for ``duration_s``: F->E, grasp
    time at E (a piece delivered), E->F, grasp time at F, and again.
@@ -17,7 +17,7 @@ Protocol (thesis 3.3.1):
    the noisy wrist sample goes to the predictor, and the distance between the person's
    true wrist and the robot's end effector (TCP) is recorded; every ``replan_every_frames``
    frames the predictor rolls its particles and the adapter replans; the plan goes to the
-   sim as a :class:`~common.messages.TaskTrajectory`.
+   sim as a :class:`~kobo.common.messages.TaskTrajectory`.
 
 Figures (:class:`SharedSpaceResult`): ``min_distance_m`` (wrist to TCP), ``time_below_margin_s``
 (distance below ``margin_m``), ``collisions`` (entries into distance < ``collision_m``),
@@ -35,17 +35,17 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from common import messages as m
-from services.adaptation.adapter import Adapter, AdapterConfig, Mode, Prediction
-from services.adaptation.demos import RefillDemoConfig, refill_demonstrations
-from services.adaptation.human import ReactiveHuman
-from services.adaptation.promp_task import TaskProMP
-from services.adaptation.spatial import DeformationProblem
-from services.mocap.scenarios.motion import RATE_HZ, MarkerNoise
-from services.mocap.scenarios.pickplace import LAYOUT, PickPlaceLayout, pickplace_stream
+from kobo.common import messages as m
+from kobo.common.promp.task import TaskProMP
+from kobo.scenarios.motion import RATE_HZ, MarkerNoise
+from kobo.scenarios.pickplace import LAYOUT, PickPlaceLayout, pickplace_stream
+from kobo.scenarios.reactive import ReactiveHuman
+from kobo.scenarios.refill import RefillDemoConfig, refill_demonstrations
+from kobo.services.adaptation.adapter import Adapter, AdapterConfig, Mode, Prediction
+from kobo.services.adaptation.spatial import DeformationProblem
 
 if TYPE_CHECKING:
-    from services.perception import Perception
+    from kobo.services.perception import Perception
 
 __all__ = ["SharedSpaceConfig", "SharedSpaceResult", "learn_refill_promps", "run_sharedspace"]
 
@@ -143,8 +143,8 @@ def run_sharedspace(
     ``problem_sink`` receives every spatial-deformation problem (eq. 3.1) of the run.
     """
     # Heavy imports here: the CLI module stays light for `kobo --help`.
-    from services.perception import Perception, TrackerConfig
-    from services.sim import PandaSim, SimConfig
+    from kobo.services.perception import Perception, TrackerConfig
+    from kobo.services.sim import PandaSim, SimConfig
 
     rng = np.random.default_rng(config.seed)
     human_rng, noise_rng, demo_rng = rng.spawn(3)

@@ -7,7 +7,7 @@ person and streams it to the sim. The next plan goes out once the adaptation ser
 reports (``adaptation/mode`` status) that the previous one is finished.
 
 This is task sequencing glue for ``kobo demo``, not an algorithm: the ProMPs come from
-:func:`services.adaptation.sharedspace.learn_refill_promps`.
+:func:`kobo.bench.sharedspace.learn_refill_promps`.
 """
 
 from __future__ import annotations
@@ -18,10 +18,10 @@ import time
 import numpy as np
 import structlog
 
-from common.bus import Bus, BusError
-from common.messages import AdaptationModeRequest, AdaptationStatus, NDArray, RobotTrajectory
-from services.adaptation.sharedspace import learn_refill_promps
-from services.mocap.scenarios.pickplace import LAYOUT
+from kobo.bench.sharedspace import learn_refill_promps
+from kobo.common.bus import Bus, BusError
+from kobo.common.messages import AdaptationModeRequest, AdaptationStatus, NDArray, RobotTrajectory
+from kobo.scenarios.pickplace import LAYOUT
 
 __all__ = ["RefillDriver"]
 

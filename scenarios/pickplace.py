@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from services.mocap.scenarios.motion import (
+from kobo.scenarios.motion import (
     RATE_HZ,
     MarkerNoise,
     SampledStream,

@@ -2,7 +2,7 @@
 
 The person sits at A, takes parts from D and E in free order, assembles them at B and
 delivers to C (task logic and reach/dwell motions from
-:class:`services.mocap.scenarios.pickplace.PickPlaceHuman`). Reactive rule, checked
+:class:`kobo.scenarios.pickplace.PickPlaceHuman`). Reactive rule, checked
 whenever the person is about to start a reach: if the robot's end effector is within
 ``block_radius_m`` of the straight reach from the wrist to the target (the robot "blocks
 the next reach"), the person waits ``wait_step_s`` and checks again; the waiting time is
@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from services.mocap.scenarios.motion import Segment
-from services.mocap.scenarios.pickplace import LAYOUT, PickPlaceHuman, PickPlaceLayout
+from kobo.scenarios.motion import Segment
+from kobo.scenarios.pickplace import LAYOUT, PickPlaceHuman, PickPlaceLayout
 
 __all__ = ["HumanStats", "ReactiveHuman", "point_segment_distance"]
 

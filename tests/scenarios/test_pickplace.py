@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.mocap.scenarios.motion import Segment
-from services.mocap.scenarios.pickplace import GOALS, LAYOUT, PickPlaceHuman, pickplace_stream
+from kobo.scenarios.motion import Segment
+from kobo.scenarios.pickplace import GOALS, LAYOUT, PickPlaceHuman, pickplace_stream
 
 
 def test_reproducible_by_seed() -> None:

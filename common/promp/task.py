@@ -1,6 +1,6 @@
 """Task-space ProMPs of the robot's refill motions (thesis 3.3.1, fig. 3.6 top row).
 
-Notation: phase ``z`` in [0, 1]; ``N`` normalised RBFs ``phi(z)`` (``common.promp``); a
+Notation: phase ``z`` in [0, 1]; ``N`` normalised RBFs ``phi(z)`` (``kobo.common.promp``); a
 demonstration ``k`` with ``T_k`` samples of the end-effector position ``tau_k`` shape
 ``(T_k, 3)`` gets the stacked ridge weights ``w_k`` shape ``(3 N,)`` (eq. 1.3, 2.3-2.4,
 block of axis ``d`` at ``w[d*N:(d+1)*N]``). The weight distribution is
@@ -9,7 +9,7 @@ that is what is kept (plus the demonstrations' weights, the warm starts of eq. 3
 Orientation is kept fixed during adaptation, as in the thesis.
 
 Persistence: :meth:`TaskProMP.to_bytes` / :meth:`TaskProMP.from_bytes` (msgspec JSON),
-written with ``common.persist.atomic_write_bytes``.
+written with ``kobo.common.persist.atomic_write_bytes``.
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ import msgspec
 import numpy as np
 import numpy.typing as npt
 
-from common.persist import atomic_write_bytes
-from common.promp.basis import RBFBasis, phase_from_times
-from common.promp.regression import ridge_weights
+from kobo.common.persist import atomic_write_bytes
+from kobo.common.promp.basis import RBFBasis, phase_from_times
+from kobo.common.promp.regression import ridge_weights
 
 __all__ = ["TaskProMP", "load_promps", "save_promps"]
 

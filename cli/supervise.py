@@ -27,11 +27,11 @@ from pathlib import Path
 
 import click
 
-from common.bus import DEFAULT_ENDPOINT, Bus, BusConfig, BusError, open_session
-from common.keys import Keys
-from common.logs import configure_logging
-from services.bridge.viewer import grpc_url, web_url
-from services.graph import Node, nodes
+from kobo.common.bus import DEFAULT_ENDPOINT, Bus, BusConfig, BusError, open_session
+from kobo.common.keys import Keys
+from kobo.common.logs import configure_logging
+from kobo.services.bridge.viewer import grpc_url, web_url
+from kobo.services.graph import Node, nodes
 
 __all__ = ["down", "render_config", "status", "up"]
 
@@ -56,7 +56,7 @@ def node_command(node: Node, endpoint: str, cell: str, extra: Sequence[str] = ()
 
 def injector_node(scenario: str, subject: str, seed: int) -> Node:
     args = ("inject", "--scenario", scenario, "--subject", subject, "--seed", str(seed), "--loop")
-    return Node(f"inject-{subject}", args, 90, "services.mocap.service")
+    return Node(f"inject-{subject}", args, 90, "kobo.services.mocap.service")
 
 
 def _literal(value: object) -> str:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.mocap.scenarios.motion import MarkerNoise, Segment, StreamSampler, min_jerk
+from kobo.scenarios.motion import MarkerNoise, Segment, StreamSampler, min_jerk
 
 
 def test_min_jerk_profile() -> None:

@@ -22,9 +22,9 @@ from typing import Any, TypeVar
 
 import click
 
-from common.bus import DEFAULT_ENDPOINT, BusConfig
-from common.config import ConfigError, load_config
-from common.logs import LogFormat, configure_logging
+from kobo.common.bus import DEFAULT_ENDPOINT, BusConfig
+from kobo.common.config import ConfigError, load_config
+from kobo.common.logs import LogFormat, configure_logging
 
 __all__ = ["ServiceOptions", "bus_flags", "service_options"]
 

@@ -18,7 +18,7 @@ File formats (UTF-8 CSV with one header row, ``#`` comment lines and blank lines
 Every file check raises :class:`StreamFormatError`, whose message is one line naming the
 file and the 1-based line number of the offending row (the header is line 1 when there are
 no comments): missing or duplicate columns, wrong column count, a non-number or NaN/inf,
-non-increasing time, an empty file. The table checks are :func:`common.csvtable.read_table`'s,
+non-increasing time, an empty file. The table checks are :func:`kobo.common.csvtable.read_table`'s,
 re-raised as :class:`StreamFormatError` at this module's boundary; the column checks are here.
 """
 
@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from common.csvtable import CsvTable, CsvTableError, Problem, read_table
-from common.persist import atomic_write_text
+from kobo.common.csvtable import CsvTable, CsvTableError, Problem, read_table
+from kobo.common.persist import atomic_write_text
 
 __all__ = [
     "POSITION_COLUMNS",
@@ -184,7 +184,7 @@ class Demonstration:
 # --- CSV reading -------------------------------------------------------------------------
 
 
-# Wording of the table errors these files have always had (common.csvtable's default, but
+# Wording of the table errors these files have always had (kobo.common.csvtable's default, but
 # for an empty field): callers and users match on it.
 _WORDING = {Problem.EMPTY_VALUE: "column {column!r} is not a number: ''"}
 

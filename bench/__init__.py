@@ -1,0 +1,1 @@
+"""Task benchmarks behind ``kobo bench``: harnesses that run several layers together."""
