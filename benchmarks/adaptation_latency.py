@@ -135,11 +135,11 @@ def measure(on_prediction: bool, seconds: float, in_process: bool) -> tuple[np.n
         services(endpoint, state_dir, on_prediction),
         client_bus(endpoint, service="sim-stand-in") as bus,
     ):
-        bus.subscribe(bus.keys.adapted_trajectory, m.AdaptedTrajectory, on_adapted)
-        bus.subscribe(bus.keys.sim_command, m.TaskTrajectory, on_command)
+        bus.subscribe(bus.keys.adapted_trajectory, on_adapted)
+        bus.subscribe(bus.keys.sim_command, on_command)
         wait_for_subscriber(bus, bus.keys.wrist("alice"))
         wait_for_subscriber(bus, bus.keys.adaptation_plan)
-        bus.publish(bus.keys.adaptation_plan, _plan(1, seconds + 30.0), reliable=True)
+        bus.publish(bus.keys.adaptation_plan, _plan(1, seconds + 30.0))
         rng = np.random.default_rng(0)
         wrist = START + 0.4 * (GOAL - START) + np.array([0.0, 0.1, 0.05])
         period = 1.0 / 150.0

@@ -41,6 +41,7 @@ import numpy.typing as npt
 from threadpoolctl import threadpool_limits
 
 from kobo.common.bus import Bus, BusConfig, open_session
+from kobo.common.keys import EVENT
 from kobo.common.messages import GoalBelief, WristPose
 from kobo.common.testing import free_endpoint, in_process_router, wait_for_subscriber, wait_until
 from kobo.scenarios.pickplace import pickplace_stream
@@ -290,7 +291,7 @@ def through_service(streams: list[tuple[Array, Array]], duration_s: float) -> di
             if not up.wait(30.0):
                 raise RuntimeError("perception service did not come up")
             for name in subjects:
-                bus.subscribe(bus.keys.belief(name), GoalBelief, on_belief)
+                bus.subscribe(bus.keys.belief(name), on_belief)
             keys = [bus.keys.wrist(name) for name in subjects]
             for key in keys:
                 assert wait_for_subscriber(bus, key)
@@ -304,7 +305,7 @@ def through_service(streams: list[tuple[Array, Array]], duration_s: float) -> di
                     stamp_s=stamp,
                     position_m=(float(x0[0]), float(x0[1]), float(x0[2])),
                 )
-                bus.publish(key, pose, reliable=True)
+                bus.publish(key.with_delivery(EVENT), pose)  # warm-up: every one must arrive
             wait_until(lambda: received[0] >= len(subjects), timeout_s=10.0)
             with lock:
                 received[0] = 0

@@ -320,11 +320,11 @@ class Activity:
         self.min_predicted_distance_m = float("inf")
         self.modes: set[str] = set()
         self.refills = (0, 0)
-        bus.subscribe(bus.keys.adapted_trajectory, AdaptedTrajectory, self._on_adapted)
-        bus.subscribe(bus.keys.activation_any, SkillActivation, self._on_activation)
-        bus.subscribe(bus.keys.robot_trajectory, RobotTrajectory, self._on_trajectory)
-        bus.subscribe(bus.keys.learner_decision, RLDecision, self._on_decision)
-        bus.subscribe(bus.keys.learner_episode, EpisodeResult, self._on_episode)
+        bus.subscribe(bus.keys.adapted_trajectory, self._on_adapted)
+        bus.subscribe(bus.keys.activation_any, self._on_activation)
+        bus.subscribe(bus.keys.robot_trajectory, self._on_trajectory)
+        bus.subscribe(bus.keys.learner_decision, self._on_decision)
+        bus.subscribe(bus.keys.learner_episode, self._on_episode)
 
     def _on_activation(self, message: SkillActivation, _key: str) -> None:
         with self.lock:

@@ -65,7 +65,6 @@ class RefillDriver:
             return self._bus.query(
                 self._bus.keys.adaptation_mode,
                 AdaptationModeRequest(),
-                AdaptationStatus,
                 timeout_s=1.0,
             )
         except BusError as exc:
@@ -80,7 +79,6 @@ class RefillDriver:
             self._bus.publish(
                 self._bus.keys.adaptation_plan,
                 self._plan(legs[self.plans_sent % 2], plan_id),
-                reliable=True,
             )
             self.plans_sent += 1
             started = False

@@ -16,8 +16,11 @@ Every received payload is decoded into its msgspec type; a decode or validation 
 counted in :attr:`Bus.stats`, logged (rate-limited) with the key, and dropped. Exceptions
 raised in callbacks are caught, counted and logged: zenoh would swallow them silently.
 
-Message types may be one Struct or a union of tagged Structs (e.g. ``SimCommand``); a
-union's callback receives whichever member arrived.
+Every call takes a :class:`~kobo.common.keys.Topic` (or
+:class:`~kobo.common.keys.Queryable`) from :class:`~kobo.common.keys.Keys`: the message type
+and the delivery (reliability, congestion control, express, priority) come from its
+declaration, and mypy checks what is published against it. A topic's type may be a union of
+tagged Structs (e.g. ``SimCommand``); a callback receives whichever member arrived.
 
 Errors: :class:`BusError` (no router reachable, query failed or timed out).
 """
@@ -30,14 +33,13 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
-from types import UnionType
-from typing import Any, Generic, Literal, TypeVar, overload
+from typing import Any, Generic, Literal, TypeVar, cast
 
 import msgspec
 import structlog
 import zenoh
 
-from kobo.common.keys import Keys
+from kobo.common.keys import Delivery, Keys, Queryable, Topic
 from kobo.common.messages import decode, encode
 
 __all__ = [
@@ -55,7 +57,8 @@ __all__ = [
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 T = TypeVar("T")
-R = TypeVar("R")
+S = TypeVar("S", bound=msgspec.Struct)
+R = TypeVar("R", bound=msgspec.Struct)
 Mode = Literal["client", "peer", "router"]
 _log = structlog.get_logger(__name__)
 
@@ -114,6 +117,30 @@ def open_session(config: BusConfig) -> Iterator[zenoh.Session]:
         yield session
     finally:
         session.close()  # type: ignore[no-untyped-call]  # zenoh's stub lacks annotations
+
+
+_PRIORITY = {
+    "real_time": zenoh.Priority.REAL_TIME,
+    "interactive_high": zenoh.Priority.INTERACTIVE_HIGH,
+    "interactive_low": zenoh.Priority.INTERACTIVE_LOW,
+    "data_high": zenoh.Priority.DATA_HIGH,
+    "data": zenoh.Priority.DATA,
+    "data_low": zenoh.Priority.DATA_LOW,
+}
+
+
+def _qos(delivery: Delivery) -> dict[str, Any]:
+    """zenoh publisher options for a declared delivery."""
+    return {
+        "reliability": zenoh.Reliability.RELIABLE
+        if delivery.reliable
+        else zenoh.Reliability.BEST_EFFORT,
+        "congestion_control": zenoh.CongestionControl.BLOCK
+        if delivery.block
+        else zenoh.CongestionControl.DROP,
+        "express": delivery.express,
+        "priority": _PRIORITY[delivery.priority],
+    }
 
 
 @dataclass
@@ -230,36 +257,31 @@ class Bus:
         self.keys = keys or Keys()
         self.stats = BusStats()
         self._log = _log.bind(service=service)
-        self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}
+        self._publishers: dict[tuple[str, Delivery], zenoh.Publisher] = {}
         self._lock = threading.Lock()
         self._declared: list[Any] = []  # keeps subscribers/queryables/tokens alive
         self._last_warning: dict[str, float] = {}
 
     # --- publishing -------------------------------------------------------------------------
-    def publish(self, key: str, message: msgspec.Struct, *, reliable: bool = False) -> None:
-        """Encode and put ``message`` on ``key``.
+    def publish(self, topic: Topic[S], message: S) -> None:
+        """Encode ``message`` and put it on ``topic`` with the topic's declared delivery."""
+        self._publisher(topic).put(encode(message))
+        self.stats.published[topic.key] += 1
 
-        ``reliable=False`` (streams) drops under congestion instead of blocking the caller;
-        ``reliable=True`` (demonstrations, teacher input, commands) blocks instead.
-        """
-        publisher = self._publisher(key, reliable)
-        publisher.put(encode(message))
-        self.stats.published[key] += 1
-
-    def publish_raw(self, key: str, payload: bytes) -> None:
+    def publish_raw(self, topic: Topic[Any], payload: bytes) -> None:
         """Put raw bytes (for tools and tests that must send what a codec would refuse)."""
-        self._publisher(key, True).put(payload)
-        self.stats.published[key] += 1
+        self._publisher(topic).put(payload)
+        self.stats.published[topic.key] += 1
 
     def wait_for_subscriber(
-        self, key: str, timeout_s: float, stop: threading.Event | None = None
+        self, topic: Topic[Any], timeout_s: float, stop: threading.Event | None = None
     ) -> bool:
-        """True once some subscriber matches ``key`` (zenoh's matching status).
+        """True once some subscriber matches ``topic`` (zenoh's matching status).
 
         A route to a fresh session takes a moment to form; waiting for the match keeps the
-        first messages published on ``key`` from going nowhere.
+        first messages published on ``topic`` from going nowhere.
         """
-        publisher = self.session.declare_publisher(key)
+        publisher = self.session.declare_publisher(topic.key)
         try:
             deadline = time.monotonic() + timeout_s
             while time.monotonic() < deadline and not (stop is not None and stop.is_set()):
@@ -272,17 +294,14 @@ class Bus:
         finally:
             publisher.undeclare()  # type: ignore[no-untyped-call]
 
-    def _publisher(self, key: str, reliable: bool) -> zenoh.Publisher:
+    def _publisher(self, topic: Topic[Any]) -> zenoh.Publisher:
+        if topic.is_pattern:
+            raise ValueError(f"cannot publish on the pattern {topic.key!r}")
         with self._lock:
-            publisher = self._publishers.get((key, reliable))
+            publisher = self._publishers.get((topic.key, topic.delivery))
             if publisher is None:
-                congestion = (
-                    zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
-                )
-                publisher = self.session.declare_publisher(
-                    key, congestion_control=congestion, express=not reliable
-                )
-                self._publishers[(key, reliable)] = publisher
+                publisher = self.session.declare_publisher(topic.key, **_qos(topic.delivery))
+                self._publishers[(topic.key, topic.delivery)] = publisher
             return publisher
 
     # --- subscribing ------------------------------------------------------------------------
@@ -321,29 +340,10 @@ class Bus:
 
         return handle
 
-    @overload
     def subscribe(
         self,
-        key: str,
-        message_type: type[T],
+        topic: Topic[T],
         on_message: Callable[[T, str], None],
-        *,
-        on_malformed: Callable[[str, Exception], None] | None = None,
-    ) -> None: ...
-    @overload
-    def subscribe(
-        self,
-        key: str,
-        message_type: UnionType,
-        on_message: Callable[[Any, str], None],
-        *,
-        on_malformed: Callable[[str, Exception], None] | None = None,
-    ) -> None: ...
-    def subscribe(
-        self,
-        key: str,
-        message_type: Any,
-        on_message: Callable[[Any, str], None],
         *,
         on_malformed: Callable[[str, Exception], None] | None = None,
     ) -> None:
@@ -352,49 +352,32 @@ class Bus:
         A payload that does not decode is counted and logged; ``on_malformed(key, error)``
         is told too, for services that answer bad input (e.g. with an error message).
         """
-        handler = self._handler(message_type, on_message, on_malformed)
-        self._declared.append(self.session.declare_subscriber(key, handler))
+        handler = self._handler(topic.message_type, on_message, on_malformed)
+        self._declared.append(self.session.declare_subscriber(topic.key, handler))
 
-    @overload
-    def latest(self, key: str, message_type: type[T]) -> Latest[T]: ...
-    @overload
-    def latest(self, key: str, message_type: UnionType) -> Latest[Any]: ...
-    def latest(self, key: str, message_type: Any) -> Latest[Any]:
-        slot: Latest[Any] = Latest()
-        self.subscribe(key, message_type, slot._put)
+    def latest(self, topic: Topic[T]) -> Latest[T]:
+        """Newest-wins slot of ``topic``."""
+        slot: Latest[T] = Latest()
+        self.subscribe(topic, slot._put)
         return slot
 
-    @overload
-    def latest_per_key(self, key: str, message_type: type[T]) -> LatestPerKey[T]: ...
-    @overload
-    def latest_per_key(self, key: str, message_type: UnionType) -> LatestPerKey[Any]: ...
-    def latest_per_key(self, key: str, message_type: Any) -> LatestPerKey[Any]:
-        slots: LatestPerKey[Any] = LatestPerKey()
-        self.subscribe(key, message_type, slots._put)
+    def latest_per_key(self, topic: Topic[T]) -> LatestPerKey[T]:
+        """Newest wins per key (``topic`` is usually a pattern, e.g. every subject's wrist)."""
+        slots: LatestPerKey[T] = LatestPerKey()
+        self.subscribe(topic, slots._put)
         return slots
 
-    @overload
-    def queue(self, key: str, message_type: type[T], maxsize: int = 1000) -> MessageQueue[T]: ...
-    @overload
-    def queue(
-        self, key: str, message_type: UnionType, maxsize: int = 1000
-    ) -> MessageQueue[Any]: ...
-    def queue(self, key: str, message_type: Any, maxsize: int = 1000) -> MessageQueue[Any]:
-        fifo: MessageQueue[Any] = MessageQueue(maxsize)
-        self.subscribe(key, message_type, fifo._put)
+    def queue(self, topic: Topic[T], maxsize: int = 1000) -> MessageQueue[T]:
+        """Bounded FIFO of ``topic``; a message arriving when full is dropped and counted."""
+        fifo: MessageQueue[T] = MessageQueue(maxsize)
+        self.subscribe(topic, fifo._put)
         return fifo
 
     # --- queries ----------------------------------------------------------------------------
-    @overload
-    def serve(
-        self, key: str, request_type: type[T], handler: Callable[[T], msgspec.Struct]
-    ) -> None: ...
-    @overload
-    def serve(
-        self, key: str, request_type: UnionType, handler: Callable[[Any], msgspec.Struct]
-    ) -> None: ...
-    def serve(self, key: str, request_type: Any, handler: Callable[[Any], msgspec.Struct]) -> None:
-        """Answer queries on ``key``; bad requests get an error reply, never a crash."""
+    def serve(self, queryable: Queryable[T, R], handler: Callable[[T], R]) -> None:
+        """Answer queries on ``queryable``; bad requests get an error reply, never a crash."""
+        key = queryable.key
+        request_type = queryable.spec.request
 
         def handle(query: zenoh.Query) -> None:
             payload = query.payload
@@ -415,15 +398,14 @@ class Bus:
 
         self._declared.append(self.session.declare_queryable(key, handle))
 
-    def query(
-        self, key: str, request: msgspec.Struct, response_type: type[R], *, timeout_s: float = 2.0
-    ) -> R:
-        """Ask the queryable on ``key`` and decode the first answer."""
+    def query(self, queryable: Queryable[S, R], request: S, *, timeout_s: float = 2.0) -> R:
+        """Ask ``queryable`` and decode the first answer."""
+        key = queryable.key
         replies = self.session.get(key, payload=encode(request), timeout=timeout_s)
         for reply in replies:
             if reply.ok is not None:
                 try:
-                    return decode(reply.ok.payload.to_bytes(), response_type)
+                    return cast(R, decode(reply.ok.payload.to_bytes(), queryable.spec.reply))
                 except (msgspec.DecodeError, msgspec.ValidationError) as exc:
                     raise BusError(f"{key}: malformed reply: {exc}") from exc
             if reply.err is not None:
@@ -484,8 +466,9 @@ class Bus:
                     raise BusError(reason)
             return set(seen)
 
-    def subscribe_raw(self, key: str, on_payload: Callable[[str, bytes], None]) -> None:
+    def subscribe_raw(self, topic: Topic[Any], on_payload: Callable[[str, bytes], None]) -> None:
         """``on_payload(key, payload)`` for every sample, undecoded (counters, recorders)."""
+        key = topic.key
 
         def handle(sample: zenoh.Sample) -> None:
             key_seen = str(sample.key_expr)

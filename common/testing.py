@@ -18,10 +18,10 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from kobo.common.bus import Bus, BusConfig, open_session
-from kobo.common.keys import Keys
+from kobo.common.keys import Keys, Topic
 from kobo.common.net import free_endpoint
 from kobo.common.service import Service
 
@@ -118,6 +118,6 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float = 5.0, poll_s: fl
     return predicate()
 
 
-def wait_for_subscriber(bus: Bus, key: str, timeout_s: float = 5.0) -> bool:
+def wait_for_subscriber(bus: Bus, topic: Topic[Any], timeout_s: float = 5.0) -> bool:
     """True once some subscriber matches ``key``, so a message published next is not lost."""
-    return bus.wait_for_subscriber(key, timeout_s)
+    return bus.wait_for_subscriber(topic, timeout_s)

@@ -80,11 +80,11 @@ class AdaptationService:
     def start(self, bus: Bus) -> None:
         self._bus = bus
         keys = bus.keys
-        bus.subscribe(keys.adaptation_plan, m.RobotTrajectory, self._on_plan)
-        bus.subscribe(keys.robot_trajectory, m.RobotTrajectory, self._on_plan)
-        bus.subscribe(keys.prediction_any, m.HumanPrediction, self._on_prediction)
-        bus.subscribe(keys.sim_joint_state, m.JointState, self._on_joint_state)
-        bus.serve(keys.adaptation_mode, m.AdaptationModeRequest, self._on_mode)
+        bus.subscribe(keys.adaptation_plan, self._on_plan)
+        bus.subscribe(keys.robot_trajectory, self._on_plan)
+        bus.subscribe(keys.prediction_any, self._on_prediction)
+        bus.subscribe(keys.sim_joint_state, self._on_joint_state)
+        bus.serve(keys.adaptation_mode, self._on_mode)
 
     def _on_plan(self, plan: m.RobotTrajectory, key: str) -> None:
         if plan.space != "task":
@@ -166,7 +166,7 @@ class AdaptationService:
                 self.replan_failures += 1
                 _log.exception("adaptation.replan_failed", failures=self.replan_failures)
                 if self._bus is not None:
-                    self._bus.publish(self._bus.keys.sim_command, m.SimStop(), reliable=True)
+                    self._bus.publish(self._bus.keys.sim_command, m.SimStop())
             last = time.monotonic()
 
     def _take_plan(self) -> None:

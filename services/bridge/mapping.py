@@ -518,7 +518,7 @@ class RerunMapper:
         return LogFrame(wall_s, None, tuple(entries)) if entries else None
 
     def _robot_trajectory(self, msg: m.RobotTrajectory, key: str, received_s: float) -> LogFrame:
-        base = "adaptation/plan" if key == self.keys.adaptation_plan else "robot/trajectory"
+        base = "adaptation/plan" if key == self.keys.adaptation_plan.key else "robot/trajectory"
         times = _array(msg.times_s, 1)
         positions = _array(msg.positions, 2)
         if positions.shape[0] != times.size:

@@ -87,8 +87,10 @@ class BridgeService:
             grpc_url=None if self.viewer is None else self.viewer.grpc_url,
         )
         self.recorder.log_static(static_entries())
-        self._queue = bus.queue(bus.keys.everything, m.Message, maxsize=config.queue_size)
-        self._log.info("bridge.started", record=config.record_path or None, key=bus.keys.everything)
+        self._queue = bus.queue(bus.keys.everything, maxsize=config.queue_size)
+        self._log.info(
+            "bridge.started", record=config.record_path or None, key=bus.keys.everything.key
+        )
 
     def run(self, stop: threading.Event) -> None:
         queue = self._queue

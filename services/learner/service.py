@@ -25,6 +25,7 @@ import collections
 import queue
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import msgspec
@@ -83,10 +84,9 @@ class LearnerService:
     # --- service protocol ----------------------------------------------------------------
     def start(self, bus: Bus) -> None:
         self.bus = bus
-        self.joint_state = bus.latest(bus.keys.sim_joint_state, m.JointState)
+        self.joint_state = bus.latest(bus.keys.sim_joint_state)
         bus.subscribe(
             bus.keys.learner_input,
-            m.TeacherInput,
             self._on_input,
             on_malformed=lambda _key, exc: self._error(f"malformed teacher input: {exc}"),
         )
@@ -120,7 +120,6 @@ class LearnerService:
                 episode=message.episode if message else -1,
                 step=message.step if message else -1,
             ),
-            reliable=True,
         )
 
     def _wait(
@@ -128,11 +127,11 @@ class LearnerService:
         kinds: tuple[str, ...],
         deadline_s: float,
         stop: threading.Event,
-        announce: tuple[str, msgspec.Struct] | None = None,
+        announce: Callable[[], None] | None = None,
     ) -> m.TeacherInput | None:
         """The first valid input of ``kinds`` for the open window before the deadline.
 
-        ``announce`` (key, message) is published now and every ``repeat_s`` while waiting.
+        ``announce()`` publishes now and every ``repeat_s`` while waiting.
         """
         window = (self.live.episode, self.live.step)
         next_announce = 0.0
@@ -142,7 +141,7 @@ class LearnerService:
             if remaining <= 0:
                 return None
             if announce is not None and now >= next_announce:
-                self.bus.publish(announce[0], announce[1], reliable=True)
+                announce()
                 next_announce = now + self.config.repeat_s
             try:
                 message = self.inputs.get(timeout=min(remaining, _POLL_S))
@@ -186,8 +185,13 @@ class LearnerService:
         live, cfg, keys = self.live, self.config, self.bus.keys
         proposal = live.propose()
         deadline = time.time() + cfg.advice_window_s
-        announce = (keys.learner_proposal, self._proposal(proposal, deadline))
-        advice = self._wait(("suggest", "reject", "dont_know"), deadline, stop, announce)
+        offer = self._proposal(proposal, deadline)
+        advice = self._wait(
+            ("suggest", "reject", "dont_know"),
+            deadline,
+            stop,
+            lambda: self.bus.publish(keys.learner_proposal, offer),
+        )
         if stop.is_set():
             return
         kind = advice.kind if advice is not None else "none"
@@ -205,7 +209,12 @@ class LearnerService:
                 suggested_action=question.suggested,
                 robot_actions=question.robot_actions,
             )
-            reply = self._wait(("accept", "refuse"), deadline, stop, (keys.learner_proposal, asked))
+            reply = self._wait(
+                ("accept", "refuse"),
+                deadline,
+                stop,
+                lambda: self.bus.publish(keys.learner_proposal, asked),
+            )
             accept = reply is not None and reply.kind == "accept"
             try:
                 live.answer(accept, reply.action if reply is not None and accept else -1)
@@ -229,7 +238,6 @@ class LearnerService:
                 stamp_s=time.time(),
                 robot_message=decision.robot_message,
             ),
-            reliable=True,
         )
         feedback = 0
         if decision.action >= 0:
@@ -256,10 +264,15 @@ class LearnerService:
             deadline_s=deadline,
             action_name=self.task.action_names[action],
         )
-        message = self._wait(("feedback",), deadline, stop, (keys.learner_feedback_window, window))
+        message = self._wait(
+            ("feedback",),
+            deadline,
+            stop,
+            lambda: self.bus.publish(keys.learner_feedback_window, window),
+        )
         feedback = message.feedback if message is not None else 0
         closed = msgspec.structs.replace(window, open=False, feedback=feedback)
-        self.bus.publish(keys.learner_feedback_window, closed, reliable=True)
+        self.bus.publish(keys.learner_feedback_window, closed)
         return feedback
 
     def _episode(self, ended: Ended) -> None:
@@ -272,7 +285,7 @@ class LearnerService:
             confidence=ended.confidence,
             stamp_s=time.time(),
         )
-        self.bus.publish(self.bus.keys.learner_episode, result, reliable=True)
+        self.bus.publish(self.bus.keys.learner_episode, result)
         _log.info("learner.episode", episode=ended.episode, outcome=ended.outcome)
 
     def _move(self, action_name: str, state: int, stop: threading.Event) -> None:
@@ -289,7 +302,7 @@ class LearnerService:
         if command is None:
             _log.warning("learner.no_motion", action=action_name, reason="no joint state yet")
             return
-        self.bus.publish(self.bus.keys.sim_command, command, reliable=True)
+        self.bus.publish(self.bus.keys.sim_command, command)
         deadline = time.monotonic() + self.config.motion_timeout_s
         while not stop.is_set() and time.monotonic() < deadline:
             state_msg = self.joint_state.wait(_POLL_S)

@@ -1,8 +1,8 @@
 """The injector service: paced wrist samples -> WristPose on ``kobo/<cell>/mocap/<subject>/wrist``.
 
 Thin wiring around :mod:`kobo.services.mocap.injector`: the pacing (no drops, bounded-rate
-catch-up after stalls) is pure code; this file only encodes and publishes. Publishing is
-express and by default best-effort (``Bus.publish(reliable=False)``: under congestion zenoh
+catch-up after stalls) is pure code; this file only encodes and publishes. Publishing uses
+the wrist topic's declared stream delivery (express, best effort: under congestion zenoh
 drops a sample instead of blocking the pacer), the backpressure a 150 Hz stream wants;
 consumers read it newest-wins (``Bus.latest`` / ``latest_per_key``), and ``seq``
 (0, 1, 2, ...) reveals drops. ``block_on_congestion = true`` blocks instead (no transport
@@ -22,6 +22,7 @@ import structlog
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus
+from kobo.common.keys import EVENT, Topic
 from kobo.services.mocap.config import InjectConfig
 from kobo.services.mocap.injector import Pacer, ReplayStats, Sample, replay
 
@@ -38,33 +39,35 @@ class InjectorService:
         self.name = f"inject-{config.subject}"
         self._samples = samples
         self._bus: Bus | None = None
-        self._key = ""
+        self._topic: Topic[m.WristPose] | None = None
         self.stats = ReplayStats()
         self.finished = threading.Event()  # set when run() returns (stream ended or stopped)
 
     def start(self, bus: Bus) -> None:
         self._bus = bus
-        self._key = bus.keys.wrist(self.config.subject)
+        topic = bus.keys.wrist(self.config.subject)
+        # The declared stream delivery drops under congestion; a replay that must not lose a
+        # sample blocks the pacer instead (it catches up after the wait).
+        self._topic = topic.with_delivery(EVENT) if self.config.block_on_congestion else topic
 
     def _wait_for_listener(self, bus: Bus, stop: threading.Event) -> None:
         # A subscriber's route reaches a fresh client session shortly after it connects;
         # waiting (bounded) for a match keeps the first samples from going nowhere.
-        if self.config.wait_subscriber_s <= 0:
+        if self.config.wait_subscriber_s <= 0 or self._topic is None:
             return
-        bus.wait_for_subscriber(self._key, self.config.wait_subscriber_s, stop)
+        bus.wait_for_subscriber(self._topic, self.config.wait_subscriber_s, stop)
 
     def run(self, stop: threading.Event) -> None:
         bus = self._bus
-        if bus is None:
+        topic = self._topic
+        if bus is None or topic is None:
             raise RuntimeError("InjectorService.run before start")
         try:
             self._wait_for_listener(bus, stop)
             subject = self.config.subject
-            key = self._key
             # Stamps: the scheduled monotonic time on the wall clock (see injector.py).
             wall_minus_mono = time.time() - time.monotonic()
             seq = 0
-            reliable = self.config.block_on_congestion
 
             def emit(sample: Sample, due_s: float) -> None:
                 nonlocal seq
@@ -75,7 +78,7 @@ class InjectorService:
                     orientation_wxyz=sample.quat_wxyz,
                     seq=seq,
                 )
-                bus.publish(key, pose, reliable=reliable)
+                bus.publish(topic, pose)
                 seq += 1
 
             pacer = Pacer(
@@ -84,7 +87,7 @@ class InjectorService:
                 catchup_factor=self.config.catchup_factor,
             )
             self.stats = pacer.stats
-            _log.info("inject.start", subject=subject, key=key, speed=self.config.speed)
+            _log.info("inject.start", subject=subject, key=topic.key, speed=self.config.speed)
             replay(self._samples, pacer, clock=time.monotonic, wait=stop.wait, emit=emit)
             _log.info(
                 "inject.end",

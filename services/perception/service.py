@@ -77,7 +77,7 @@ class PerceptionService:
             except ValueError:
                 continue
             self._subject(name)
-        self._frames = bus.latest_per_key(bus.keys.wrist_any, m.WristPose)
+        self._frames = bus.latest_per_key(bus.keys.wrist_any)
 
     def run(self, stop: threading.Event) -> None:
         assert self._frames is not None, "start() first"
@@ -191,8 +191,7 @@ class PerceptionService:
                 covariances_m2=m.NDArray.of(goals.covariances_m2),
                 supports=m.NDArray.of(goals.supports),
                 goal_ids=goals.ids,
-            ),
-            reliable=True,  # rare and stateful: a consumer must not miss one
+            ),  # rare and stateful: a consumer must not miss one
         )
 
     def _publish_belief(self, name: str, update: Update) -> None:

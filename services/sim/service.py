@@ -87,8 +87,8 @@ class SimService:
     # --- bus side (zenoh threads) ------------------------------------------------------------
     def start(self, bus: Bus) -> None:
         self._bus = bus
-        bus.subscribe(bus.keys.sim_command, m.SimCommand, self._on_command)
-        bus.serve(bus.keys.sim_status, StatusRequest, self._on_status)
+        bus.subscribe(bus.keys.sim_command, self._on_command)
+        bus.serve(bus.keys.sim_status, self._on_status)
 
     def _on_command(self, command: m.SimCommand, _key: str) -> None:
         self._commands.put(command)
@@ -108,7 +108,7 @@ class SimService:
         with self._status_lock:
             status = self._status
         malformed = (
-            0 if self._bus is None else self._bus.stats.malformed[self._bus.keys.sim_command]
+            0 if self._bus is None else self._bus.stats.malformed[self._bus.keys.sim_command.key]
         )
         return msgspec.structs.replace(
             status, commands_malformed=malformed, sim_time_dropped_s=self.pacer.dropped_s

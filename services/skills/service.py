@@ -81,9 +81,9 @@ class SkillsService:
     def start(self, bus: Bus) -> None:
         self._bus = bus
         self._load()
-        self._demos = bus.queue(bus.keys.demonstrations, m.Demonstration, maxsize=1000)
-        bus.subscribe(bus.keys.wrist_any, m.WristPose, self._on_wrist)
-        bus.serve(bus.keys.skills_library, m.LibraryRequest, self._summary)
+        self._demos = bus.queue(bus.keys.demonstrations, maxsize=1000)
+        bus.subscribe(bus.keys.wrist_any, self._on_wrist)
+        bus.serve(bus.keys.skills_library, self._summary)
 
     def run(self, stop: threading.Event) -> None:
         with threadpool_limits(1):  # small matrices: one BLAS thread (DESIGN.md)
@@ -243,7 +243,6 @@ class SkillsService:
                     state="observing",
                     observed_samples=1,
                 ),
-                reliable=True,
             )
             return
         elapsed = float(event.times_s[-1] - event.times_s[0])
@@ -272,8 +271,7 @@ class SkillsService:
                 responsibilities=responsibilities,
                 phase=decision.phase_end,
                 observed_samples=int(event.times_s.size),
-            ),
-            reliable=True,  # ~10 Hz; consumers act on state changes, which must not drop
+            ),  # ~10 Hz; consumers act on state changes, which must not drop
         )
         if (
             event.kind == "update"
@@ -302,7 +300,6 @@ class SkillsService:
                 subject=subject,
                 plan_id=self._plan_id,
             ),
-            reliable=True,
         )
         if self.config.command_sim:
             # The rest of the response from where the motion is now (times from reception).
@@ -319,7 +316,6 @@ class SkillsService:
                     stale_after_s=self.config.trajectory_stale_after_s,
                     command_id=self._plan_id,
                 ),
-                reliable=True,
             )
         _log.info(
             "skills.response",

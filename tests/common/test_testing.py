@@ -16,7 +16,7 @@ class FailsToStart(ServiceBase):
         self.closed = 0
 
     def start(self, bus: Bus) -> None:
-        bus.subscribe(bus.keys.sim_events, object, lambda _m, _k: None)
+        bus.subscribe(bus.keys.sim_events, lambda _m, _k: None)
         raise RuntimeError("no state file")
 
     def close(self) -> None:

@@ -66,14 +66,11 @@ class ConsoleHub:
         self._clients: list[tuple[asyncio.AbstractEventLoop, asyncio.Queue[str]]] = []
         self.latest: dict[str, dict[str, Any]] = {}
         keys = bus.keys
-        for key, kind, typ in (
-            (keys.learner_proposal, "proposal", m.RLProposal),
-            (keys.learner_decision, "decision", m.RLDecision),
-            (keys.learner_feedback_window, "feedback_window", m.FeedbackWindow),
-            (keys.learner_episode, "episode", m.EpisodeResult),
-            (keys.learner_input_error, "input_error", m.InputError),
-        ):
-            bus.subscribe(key, typ, self._relay(kind))
+        bus.subscribe(keys.learner_proposal, self._relay("proposal"))
+        bus.subscribe(keys.learner_decision, self._relay("decision"))
+        bus.subscribe(keys.learner_feedback_window, self._relay("feedback_window"))
+        bus.subscribe(keys.learner_episode, self._relay("episode"))
+        bus.subscribe(keys.learner_input_error, self._relay("input_error"))
 
     def _relay(self, kind: str) -> Any:
         def on_message(message: msgspec.Struct, _key: str) -> None:
@@ -108,7 +105,7 @@ class ConsoleHub:
 
     def send(self, body: InputBody) -> m.TeacherInput:
         message = m.TeacherInput(**body.model_dump())
-        self.bus.publish(self.bus.keys.learner_input, message, reliable=True)
+        self.bus.publish(self.bus.keys.learner_input, message)
         return message
 
 

@@ -23,6 +23,9 @@ from kobo.services.adaptation.adapter import (
 START = np.array([0.30, -0.50, 0.10])
 GOAL = np.array([0.60, 0.00, 0.10])
 HUMAN = np.array([0.95, 0.00, 0.10])
+# The solver's wall-time budget makes a replan's outcome depend on how busy the machine is;
+# these behaviour tests give it none (the budget is a benchmark's concern).
+UNTIMED = AdapterConfig(max_solve_ms=1e6)
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +63,7 @@ def test_adaptive_modes_keep_away_from_a_person_on_the_path(promp: TaskProMP, mo
         return mid if 0.3 < t < 3.0 else np.array([1.2, 0.5, 0.1])
 
     _, unadapted, _ = _drive(Adapter(promp, AdapterConfig(), "none", 0.0), centre_at, 10.0)
-    t, closest, plans = _drive(Adapter(promp, AdapterConfig(), mode, 0.0), centre_at, 10.0)
+    t, closest, plans = _drive(Adapter(promp, UNTIMED, mode, 0.0), centre_at, 10.0)
     assert unadapted < 0.1
     assert closest > 0.15
     assert plans[-1].done
@@ -75,14 +78,14 @@ def test_spatial_falls_back_to_stop_and_combined_to_temporal(promp: TaskProMP) -
     def on_goal(_: float) -> np.ndarray:
         return GOAL
 
-    _, closest, spatial = _drive(Adapter(promp, AdapterConfig(), "spatial", 0.0), on_goal, 6.0)
+    _, closest, spatial = _drive(Adapter(promp, UNTIMED, "spatial", 0.0), on_goal, 6.0)
     stops = [p for p in spatial if p.fallback == "stop"]
     assert stops and all(not p.feasible for p in stops)
     assert spatial[-1].fallback == "stop" and spatial[-1].phase_velocity == 0.0
     assert not spatial[-1].done and closest > AdapterConfig().eps_o_m
     held = spatial[-1].positions_m
     np.testing.assert_allclose(held, np.repeat(held[:1], held.shape[0], axis=0))  # bounded
-    _, closest, combined = _drive(Adapter(promp, AdapterConfig(), "combined", 0.0), on_goal, 6.0)
+    _, closest, combined = _drive(Adapter(promp, UNTIMED, "combined", 0.0), on_goal, 6.0)
     assert any(p.fallback == "temporal" for p in combined)
     assert closest > AdapterConfig().stop_distance_m - 0.05
     assert not combined[-1].done

@@ -57,12 +57,12 @@ def test_injected_stream_gives_predictions_and_an_adapted_plan(router: str, tmp_
         running(adaptation, router),
         client_bus(router) as bus,
     ):
-        bus.subscribe(bus.keys.adapted_trajectory, m.AdaptedTrajectory, on_adapted)
-        bus.subscribe(bus.keys.sim_command, m.SimCommand, on_command)
-        bus.subscribe(bus.keys.prediction_any, m.HumanPrediction, lambda *_: predicted.set())
+        bus.subscribe(bus.keys.adapted_trajectory, on_adapted)
+        bus.subscribe(bus.keys.sim_command, on_command)
+        bus.subscribe(bus.keys.prediction_any, lambda *_: predicted.set())
         assert wait_for_subscriber(bus, bus.keys.wrist("alice"))
         assert wait_for_subscriber(bus, bus.keys.adaptation_plan)
-        status = bus.query(bus.keys.adaptation_mode, m.AdaptationModeRequest(), m.AdaptationStatus)
+        status = bus.query(bus.keys.adaptation_mode, m.AdaptationModeRequest())
         assert status.mode == "spatial" and status.active_plan_id == -1
         rng = np.random.default_rng(0)
         t0 = 1000.0
@@ -76,14 +76,12 @@ def test_injected_stream_gives_predictions_and_an_adapted_plan(router: str, tmp_
             )
             bus.publish(bus.keys.wrist("alice"), pose)
             if predicted.is_set() and status.plans_received == 0:
-                bus.publish(bus.keys.adaptation_plan, _straight_plan(7), reliable=True)
+                bus.publish(bus.keys.adaptation_plan, _straight_plan(7))
                 status = m.AdaptationStatus(mode="spatial", plans_received=1)
             if got_adapted.wait(1.0 / 150.0):
                 break
         assert got_adapted.is_set(), "no adapted plan based on predictions"
-        status = bus.query(
-            bus.keys.adaptation_mode, m.AdaptationModeRequest(mode="temporal"), m.AdaptationStatus
-        )
+        status = bus.query(bus.keys.adaptation_mode, m.AdaptationModeRequest(mode="temporal"))
         assert status.mode == "temporal" and status.plans_received == 1 and status.replans > 0
 
     final = [a for a in adapted if np.isfinite(a.min_predicted_distance_m)][-1]
@@ -113,14 +111,12 @@ def test_joint_space_plans_are_rejected(router: str) -> None:
             times_s=m.NDArray.of([0.0, 1.0]),
             positions=m.NDArray.of(np.zeros((2, 7))),
         )
-        bus.publish(bus.keys.adaptation_plan, joint, reliable=True)
+        bus.publish(bus.keys.adaptation_plan, joint)
         task = _straight_plan(3)
-        bus.publish(bus.keys.adaptation_plan, task, reliable=True)
+        bus.publish(bus.keys.adaptation_plan, task)
         status = None
         for _ in range(200):
-            status = bus.query(
-                bus.keys.adaptation_mode, m.AdaptationModeRequest(), m.AdaptationStatus
-            )
+            status = bus.query(bus.keys.adaptation_mode, m.AdaptationModeRequest())
             if status.plans_received == 1 and service.plans_rejected == 1:
                 break
         assert status is not None and status.plans_received == 1
@@ -136,9 +132,9 @@ def test_a_replan_that_raises_stops_the_robot_and_the_service_lives_on(
         raise RuntimeError("solver blew up")
 
     with running(adaptation, router), client_bus(router) as bus:
-        stops = bus.latest(bus.keys.sim_command, m.SimStop)
+        stops = bus.latest(bus.keys.sim_command)
         assert wait_for_subscriber(bus, bus.keys.adaptation_plan)
         monkeypatch.setattr(adaptation, "step", explode)
-        bus.publish(bus.keys.adaptation_plan, _straight_plan(7), reliable=True)
+        bus.publish(bus.keys.adaptation_plan, _straight_plan(7))
         assert stops.wait(5.0) is not None
         assert wait_until(lambda: adaptation.replan_failures >= 2)

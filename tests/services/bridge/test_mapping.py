@@ -53,7 +53,7 @@ def joint_state(i: int, rate_hz: float = 200.0) -> m.JointState:
 
 def test_wrist_point_and_trail_keep_the_last_n_samples() -> None:
     mapper = RerunMapper(MappingConfig(trail_length=5, trail_rate_hz=0.0))
-    frames = [mapper.map(wrist(i), KEYS.wrist("alice"), NOW_S) for i in range(12)]
+    frames = [mapper.map(wrist(i), KEYS.wrist("alice").key, NOW_S) for i in range(12)]
     last = frames[-1]
     assert paths(last) == ["mocap/alice/wrist", "mocap/alice/trail"]
     assert values(entry(last, "mocap/alice/wrist").positions) == [pytest.approx([0.1, 0.2, 0.011])]
@@ -68,16 +68,16 @@ def test_wrist_point_and_trail_keep_the_last_n_samples() -> None:
 def test_subjects_have_separate_trails() -> None:
     mapper = RerunMapper(MappingConfig(trail_rate_hz=0.0))
     for i in range(3):
-        mapper.map(wrist(i, "alice"), KEYS.wrist("alice"), NOW_S)
-    frame = mapper.map(wrist(10, "bob"), KEYS.wrist("bob"), NOW_S)
-    frame = mapper.map(wrist(11, "bob"), KEYS.wrist("bob"), NOW_S)
+        mapper.map(wrist(i, "alice"), KEYS.wrist("alice").key, NOW_S)
+    frame = mapper.map(wrist(10, "bob"), KEYS.wrist("bob").key, NOW_S)
+    frame = mapper.map(wrist(11, "bob"), KEYS.wrist("bob").key, NOW_S)
     (strip,) = values(entry(frame, "mocap/bob/trail").strips)
     assert len(strip) == 2
 
 
 def test_joint_state_is_decimated_on_sim_time() -> None:
     mapper = RerunMapper(MappingConfig(joint_state_rate_hz=50.0))
-    frames = [mapper.map(joint_state(i), KEYS.sim_joint_state, NOW_S) for i in range(200)]
+    frames = [mapper.map(joint_state(i), KEYS.sim_joint_state.key, NOW_S) for i in range(200)]
     logged = [f for f in frames if f is not None and "robot/joint_state/q1" in paths(f)]
     assert len(logged) == 50  # 1 s of 200 Hz kept at 50 Hz: every 4th sample
     assert [f.sim_time_s for f in logged[:3]] == pytest.approx([0.0, 0.02, 0.04])
@@ -90,27 +90,27 @@ def test_joint_state_is_decimated_on_sim_time() -> None:
 
 def test_joint_state_every_sample_when_rate_is_zero_and_mode_logged_on_change() -> None:
     mapper = RerunMapper(MappingConfig(joint_state_rate_hz=0.0))
-    frames = [mapper.map(joint_state(i), KEYS.sim_joint_state, NOW_S) for i in range(10)]
+    frames = [mapper.map(joint_state(i), KEYS.sim_joint_state.key, NOW_S) for i in range(10)]
     assert all(f is not None and "robot/joint_state/q1" in paths(f) for f in frames)
     modes = [f for f in frames if f is not None and "robot/mode" in paths(f)]
     assert len(modes) == 1
     braking = msgspec.structs.replace(joint_state(10), mode="braking")
-    frame = mapper.map(braking, KEYS.sim_joint_state, NOW_S)
+    frame = mapper.map(braking, KEYS.sim_joint_state.key, NOW_S)
     assert values(entry(frame, "robot/mode").text) == ["mode: braking"]
 
 
 def test_decimation_restarts_when_sim_time_goes_back() -> None:
     mapper = RerunMapper(MappingConfig(joint_state_rate_hz=10.0))
-    kept = [mapper.map(joint_state(i), KEYS.sim_joint_state, NOW_S) for i in (0, 10, 20)]
+    kept = [mapper.map(joint_state(i), KEYS.sim_joint_state.key, NOW_S) for i in (0, 10, 20)]
     assert [f is not None for f in kept] == [True, False, True]  # 0.0, 0.05, 0.1 s
-    reset = mapper.map(joint_state(0), KEYS.sim_joint_state, NOW_S)  # sim reset to 0
+    reset = mapper.map(joint_state(0), KEYS.sim_joint_state.key, NOW_S)  # sim reset to 0
     assert reset is not None and "robot/joint_state/q1" in paths(reset)
 
 
 def test_relative_stamps_fall_back_to_receive_time() -> None:
     mapper = RerunMapper()
     relative = m.WristPose(subject="alice", stamp_s=3.5, position_m=(0.0, 0.0, 0.0))
-    frame = mapper.map(relative, KEYS.wrist("alice"), NOW_S + 7.0)
+    frame = mapper.map(relative, KEYS.wrist("alice").key, NOW_S + 7.0)
     assert frame is not None and frame.wall_time_s == NOW_S + 7.0
 
 
@@ -125,7 +125,7 @@ def test_goal_model_points_and_ellipsoids() -> None:
         supports=m.NDArray.of([3.0, 4.0]),
         goal_ids=(7, 9),
     )
-    frame = RerunMapper(MappingConfig(goal_sigma=2.0)).map(message, KEYS.goals("alice"), NOW_S)
+    frame = RerunMapper(MappingConfig(goal_sigma=2.0)).map(message, KEYS.goals("alice").key, NOW_S)
     goals = entry(frame, "perception/alice/goals")
     assert values(goals.positions) == [pytest.approx(list(p)) for p in means]
     assert values(goals.labels) == ["goal 7", "goal 9"]
@@ -152,10 +152,12 @@ def test_belief_scalars_per_goal_id_and_index_fallback() -> None:
     with_ids = m.GoalBelief(
         subject="bob", stamp_s=NOW_S, probabilities=m.NDArray.of([0.25, 0.75]), goal_ids=(4, 2)
     )
-    frame = mapper.map(with_ids, KEYS.belief("bob"), NOW_S)
+    frame = mapper.map(with_ids, KEYS.belief("bob").key, NOW_S)
     assert values(entry(frame, "perception/bob/belief/2").scalars) == [0.75]
     without_ids = m.GoalBelief(subject="bob", stamp_s=NOW_S, probabilities=m.NDArray.of([1.0]))
-    assert "perception/bob/belief/0" in paths(mapper.map(without_ids, KEYS.belief("bob"), NOW_S))
+    assert "perception/bob/belief/0" in paths(
+        mapper.map(without_ids, KEYS.belief("bob").key, NOW_S)
+    )
 
 
 def test_prediction_points_are_capped() -> None:
@@ -167,7 +169,7 @@ def test_prediction_points_are_capped() -> None:
         particles_m=m.NDArray.of(particles),
     )
     mapper = RerunMapper(MappingConfig(max_prediction_points=500))
-    frame = mapper.map(message, KEYS.prediction("alice"), NOW_S)
+    frame = mapper.map(message, KEYS.prediction("alice").key, NOW_S)
     assert 0 < len(values(entry(frame, "perception/alice/prediction").positions)) <= 500
     (mean,) = values(entry(frame, "perception/alice/prediction/mean").strips)
     np.testing.assert_allclose(mean, particles.mean(axis=0), rtol=1e-6, atol=1e-6)
@@ -186,12 +188,12 @@ def test_activation_text_on_change_and_responsibilities() -> None:
             phase=0.4,
         )
 
-    first = mapper.map(activation("skill", 1), KEYS.activation("alice"), NOW_S)
+    first = mapper.map(activation("skill", 1), KEYS.activation("alice").key, NOW_S)
     assert values(entry(first, "skills/alice/activation").text) == ["skill: skill 1"]
     assert values(entry(first, "skills/alice/activation/responsibility/1").scalars) == [0.8]
-    again = mapper.map(activation("skill", 1), KEYS.activation("alice"), NOW_S)
+    again = mapper.map(activation("skill", 1), KEYS.activation("alice").key, NOW_S)
     assert "skills/alice/activation" not in paths(again)
-    unknown = mapper.map(activation("unknown", -1), KEYS.activation("alice"), NOW_S)
+    unknown = mapper.map(activation("unknown", -1), KEYS.activation("alice").key, NOW_S)
     assert values(entry(unknown, "skills/alice/activation").level) == ["WARN"]
 
 
@@ -204,9 +206,9 @@ def test_robot_trajectory_path_depends_on_key_and_space() -> None:
     joint = m.RobotTrajectory(
         source="skills", space="joint", times_s=times, positions=m.NDArray.of(np.zeros((5, 7)))
     )
-    assert paths(mapper.map(task, KEYS.robot_trajectory, NOW_S)) == ["robot/trajectory"]
-    assert paths(mapper.map(task, KEYS.adaptation_plan, NOW_S)) == ["adaptation/plan"]
-    curves = entry(mapper.map(joint, KEYS.robot_trajectory, NOW_S), "robot/trajectory/joints")
+    assert paths(mapper.map(task, KEYS.robot_trajectory.key, NOW_S)) == ["robot/trajectory"]
+    assert paths(mapper.map(task, KEYS.adaptation_plan.key, NOW_S)) == ["adaptation/plan"]
+    curves = entry(mapper.map(joint, KEYS.robot_trajectory.key, NOW_S), "robot/trajectory/joints")
     assert len(values(curves.strips)) == 7
 
 
@@ -220,7 +222,7 @@ def test_adapted_trajectory_and_fallback_warning() -> None:
         feasible=False,
         fallback="stop",
     )
-    frame = RerunMapper().map(message, KEYS.adapted_trajectory, NOW_S)
+    frame = RerunMapper().map(message, KEYS.adapted_trajectory.key, NOW_S)
     assert values(entry(frame, "adaptation/phase_velocity").scalars) == [0.5]
     assert "adaptation/min_predicted_distance_m" not in paths(frame)  # inf is not plotted
     assert values(entry(frame, "adaptation/fallback").level) == ["WARN"]
@@ -229,12 +231,12 @@ def test_adapted_trajectory_and_fallback_warning() -> None:
 def test_task_event_and_learner_text() -> None:
     mapper = RerunMapper()
     event = m.TaskEvent(name="delivered", stamp_s=NOW_S, source="sim", detail={"piece": "3"})
-    text = values(entry(mapper.map(event, KEYS.sim_events, NOW_S), "task/events").text)
+    text = values(entry(mapper.map(event, KEYS.sim_events.key, NOW_S), "task/events").text)
     assert text == ["delivered [sim] piece=3"]
     decision = m.RLDecision(
         episode=1, step=2, state=3, action=1, action_name="grasp", source="human", reason="told"
     )
-    frame = mapper.map(decision, KEYS.learner_decision, NOW_S)
+    frame = mapper.map(decision, KEYS.learner_decision.key, NOW_S)
     assert "grasp by human" in values(entry(frame, "learner/decision").text)[0]
     assert frame is not None and frame.wall_time_s == NOW_S  # no stamp: receive time
 
@@ -243,19 +245,19 @@ def test_bad_array_content_is_counted_not_raised() -> None:
     bad = m.NDArray(data=b"\x00" * 7, dtype="<f8", shape=(2, 3))
     message = m.GoalBelief(subject="alice", stamp_s=NOW_S, probabilities=bad)
     mapper = RerunMapper()
-    assert mapper.map(message, KEYS.belief("alice"), NOW_S) is None
+    assert mapper.map(message, KEYS.belief("alice").key, NOW_S) is None
     wide = m.AdaptedTrajectory(
         stamp_s=NOW_S,
         mode="none",
         times_s=m.NDArray.of([0.0, 1.0]),
         positions_m=m.NDArray.of(np.zeros((2, 4))),
     )
-    assert mapper.map(wide, KEYS.adapted_trajectory, NOW_S) is None
+    assert mapper.map(wide, KEYS.adapted_trajectory.key, NOW_S) is None
     # An unknown dtype string (numpy raises TypeError) must not escape either: it would
     # end the bridge's drain loop.
     garbage = m.NDArray(data=b"\x00" * 8, dtype="zz", shape=(1,))
     command = m.JointTrajectory(times_s=garbage, positions_rad=m.NDArray.of(np.zeros((1, 7))))
-    assert mapper.map(command, KEYS.sim_command, NOW_S) is None
+    assert mapper.map(command, KEYS.sim_command.key, NOW_S) is None
     assert mapper.stats.invalid == {
         "goal_belief@1": 1,
         "adapted_trajectory@1": 1,
@@ -265,7 +267,7 @@ def test_bad_array_content_is_counted_not_raised() -> None:
 
 def test_requests_are_ignored_and_counted() -> None:
     mapper = RerunMapper()
-    assert mapper.map(m.SimStatusRequest(), KEYS.sim_status, NOW_S) is None
+    assert mapper.map(m.SimStatusRequest(), KEYS.sim_status.key, NOW_S) is None
     assert mapper.stats.ignored["sim_status_request@1"] == 1
 
 
@@ -278,8 +280,8 @@ def test_every_message_type_except_requests_is_mapped() -> None:
 
 def test_styling_of_high_rate_entities_is_sent_once_as_static() -> None:
     mapper = RerunMapper()
-    first = mapper.map(wrist(0), KEYS.wrist("alice"), NOW_S)
-    second = mapper.map(wrist(1), KEYS.wrist("alice"), NOW_S)
+    first = mapper.map(wrist(0), KEYS.wrist("alice").key, NOW_S)
+    second = mapper.map(wrist(1), KEYS.wrist("alice").key, NOW_S)
     assert first is not None and second is not None
     assert [path for path, _ in first.static] == ["mocap/alice/wrist", "mocap/alice/trail"]
     assert second.static == ()

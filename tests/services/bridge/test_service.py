@@ -12,6 +12,7 @@ import pytest
 import rerun as rr
 
 from kobo.common import messages as m
+from kobo.common.keys import EVENT
 from kobo.common.testing import client_bus, running, wait_for_subscriber, wait_until
 from kobo.services.bridge.config import BridgeConfig
 from kobo.services.bridge.mapping import SIM_TIMELINE, WALL_TIMELINE
@@ -34,7 +35,7 @@ def test_bus_messages_are_recorded(router: str, tmp_path: Path) -> None:
                 pose = m.WristPose(
                     subject=subject, stamp_s=NOW_S + i / 150, position_m=(0.1, 0.2, 0.3), seq=i
                 )
-                bus.publish(keys.wrist(subject), pose, reliable=True)
+                bus.publish(keys.wrist(subject).with_delivery(EVENT), pose)  # count every one
                 published += 1
         for i in range(80):
             state = m.JointState(
@@ -43,13 +44,13 @@ def test_bus_messages_are_recorded(router: str, tmp_path: Path) -> None:
                 position_rad=(0.0,) * 7,
                 velocity_rad_s=(0.0,) * 7,
             )
-            bus.publish(keys.sim_joint_state, state, reliable=True)
+            bus.publish(keys.sim_joint_state.with_delivery(EVENT), state)
             published += 1
         belief = m.GoalBelief(
             subject="alice", stamp_s=NOW_S, probabilities=m.NDArray.of(np.array([0.4, 0.6]))
         )
-        bus.publish(keys.belief("alice"), belief, reliable=True)
-        bus.publish(keys.sim_events, m.TaskEvent(name="grasp", stamp_s=NOW_S), reliable=True)
+        bus.publish(keys.belief("alice").with_delivery(EVENT), belief)
+        bus.publish(keys.sim_events, m.TaskEvent(name="grasp", stamp_s=NOW_S))
         published += 2
         bus.publish_raw(keys.sim_command, b"\xff garbage")
         bus.publish_raw(keys.sim_events, b'{"type": "no_such_message@1"}')
@@ -60,7 +61,7 @@ def test_bus_messages_are_recorded(router: str, tmp_path: Path) -> None:
             timeout_s=10.0,
         )
         malformed = dict(stats.malformed)
-    assert malformed == {keys.sim_command: 1, keys.sim_events: 1}
+    assert malformed == {keys.sim_command.key: 1, keys.sim_events.key: 1}
     assert record.is_file() and not partial_path(record).exists()
     found = entity_paths(record)
     expected = {
@@ -109,7 +110,7 @@ def test_live_viewer_gets_the_stream(router: str, tmp_path: Path) -> None:
             assert page.status == 200
         assert wait_for_subscriber(bus, bus.keys.wrist("carol"))
         pose = m.WristPose(subject="carol", stamp_s=NOW_S, position_m=(0.0, 0.1, 0.2))
-        bus.publish(bus.keys.wrist("carol"), pose, reliable=True)
+        bus.publish(bus.keys.wrist("carol").with_delivery(EVENT), pose)
         assert wait_until(lambda: bridge.processed >= 1, timeout_s=10.0)
         # A second client of the viewer's gRPC proxy (which buffers for late viewers)
         # saves what it was sent.

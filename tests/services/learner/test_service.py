@@ -47,14 +47,14 @@ def next_open(q: Any, seen: set[tuple[int, int, str]], kind: str) -> Any:
 
 
 def send(bus: Bus, **kw: object) -> None:
-    bus.publish(bus.keys.learner_input, m.TeacherInput(**kw), reliable=True)  # type: ignore[arg-type]
+    bus.publish(bus.keys.learner_input, m.TeacherInput(**kw))  # type: ignore[arg-type]
 
 
 def test_scripted_teacher_decisions_follow_eq_4_1(router: str, tmp_path: Path) -> None:
     with client_bus(router) as bus:
-        proposals = bus.queue(bus.keys.learner_proposal, m.RLProposal)
-        decisions = bus.queue(bus.keys.learner_decision, m.RLDecision)
-        windows = bus.queue(bus.keys.learner_feedback_window, m.FeedbackWindow)
+        proposals = bus.queue(bus.keys.learner_proposal)
+        decisions = bus.queue(bus.keys.learner_decision)
+        windows = bus.queue(bus.keys.learner_feedback_window)
         service = LearnerService(config(tmp_path))
         seen: set[tuple[int, int, str]] = set()
         seen_windows: set[tuple[int, int, str]] = set()
@@ -97,9 +97,9 @@ def test_scripted_teacher_decisions_follow_eq_4_1(router: str, tmp_path: Path) -
 
 def test_bad_input_is_answered_and_changes_nothing(router: str, tmp_path: Path) -> None:
     with client_bus(router) as bus:
-        proposals = bus.queue(bus.keys.learner_proposal, m.RLProposal)
-        errors = bus.queue(bus.keys.learner_input_error, m.InputError)
-        decisions = bus.queue(bus.keys.learner_decision, m.RLDecision)
+        proposals = bus.queue(bus.keys.learner_proposal)
+        errors = bus.queue(bus.keys.learner_input_error)
+        decisions = bus.queue(bus.keys.learner_decision)
         service = LearnerService(config(tmp_path, state_path=""))
         with running(service, router):
             got = proposals.get(TIMEOUT_S)
@@ -127,7 +127,7 @@ def test_bad_input_is_answered_and_changes_nothing(router: str, tmp_path: Path) 
             after = service.live.learner.to_arrays()
             for name in ("q", "advice"):
                 assert np.array_equal(before[name], after[name])
-            assert service.bus.stats.malformed[bus.keys.learner_input] == 1
+            assert service.bus.stats.malformed[bus.keys.learner_input.key] == 1
             # the window is still open: valid input is still taken
             send(bus, kind="dont_know", episode=ep, step=st)
             d = decisions.get(TIMEOUT_S)
@@ -136,8 +136,8 @@ def test_bad_input_is_answered_and_changes_nothing(router: str, tmp_path: Path) 
 
 def test_robot_questions_wrong_advice_on_the_bus(router: str, tmp_path: Path) -> None:
     with client_bus(router) as bus:
-        proposals = bus.queue(bus.keys.learner_proposal, m.RLProposal)
-        decisions = bus.queue(bus.keys.learner_decision, m.RLDecision)
+        proposals = bus.queue(bus.keys.learner_proposal)
+        decisions = bus.queue(bus.keys.learner_decision)
         service = LearnerService(
             config(tmp_path, state_path="", confidence="heuristic", feedback_window_s=0.0)
         )
@@ -161,8 +161,8 @@ def test_robot_questions_wrong_advice_on_the_bus(router: str, tmp_path: Path) ->
 
 def test_each_action_moves_the_panda_unless_headless(router: str, tmp_path: Path) -> None:
     with client_bus(router) as bus:
-        proposals = bus.queue(bus.keys.learner_proposal, m.RLProposal)
-        commands: Any = bus.queue(bus.keys.sim_command, m.SimCommand)
+        proposals = bus.queue(bus.keys.learner_proposal)
+        commands: Any = bus.queue(bus.keys.sim_command)
         service = LearnerService(
             config(
                 tmp_path, state_path="", headless=False, feedback_window_s=0.0, motion_timeout_s=0.2
@@ -189,10 +189,10 @@ def test_executed_actions_move_the_simulated_panda(router: str, tmp_path: Path) 
 
     with running(SimService(SimConfig()), router), client_bus(router) as bus:
         assert wait_for_subscriber(bus, bus.keys.sim_command)
-        proposals = bus.queue(bus.keys.learner_proposal, m.RLProposal)
-        decisions = bus.queue(bus.keys.learner_decision, m.RLDecision)
-        executed = bus.queue(bus.keys.sim_executed, m.ExecutedCommand)
-        joints = bus.latest(bus.keys.sim_joint_state, m.JointState)
+        proposals = bus.queue(bus.keys.learner_proposal)
+        decisions = bus.queue(bus.keys.learner_decision)
+        executed = bus.queue(bus.keys.sim_executed)
+        joints = bus.latest(bus.keys.sim_joint_state)
         service = LearnerService(
             config(tmp_path, state_path="", headless=False, feedback_window_s=0.0)
         )

@@ -21,8 +21,8 @@ def test_injected_stream_delivers_every_sample_in_order(router: str) -> None:
     )
     service = InjectorService(config, stream_samples(stream))
     with client_bus(router) as bus:
-        fifo = bus.queue(bus.keys.wrist("carol"), m.WristPose, maxsize=10_000)
-        newest = bus.latest(bus.keys.wrist_any, m.WristPose)
+        fifo = bus.queue(bus.keys.wrist("carol"), maxsize=10_000)
+        newest = bus.latest(bus.keys.wrist_any)
         with running(service, router):
             assert wait_alive(bus, "inject-carol")
             assert service.finished.wait(20.0)

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from kobo.common.bus import Bus
-from kobo.common.messages import GoalBelief, GoalModel, HumanPrediction, WristPose
+from kobo.common.keys import EVENT
+from kobo.common.messages import GoalBelief, WristPose
 from kobo.common.testing import client_bus, running, wait_for_subscriber, wait_until
 from kobo.scenarios.pickplace import LAYOUT
 from kobo.services.perception.config import PerceptionServiceConfig
@@ -24,12 +25,12 @@ def pose(t: float, x: np.ndarray, subject: str = "alice") -> WristPose:
 
 def handshake(bus: Bus, subject: str, t0: float, x: np.ndarray) -> float:
     """Publish rest samples before ``t0`` until a belief comes back (routes are up)."""
-    key = bus.keys.wrist(subject)
+    key = bus.keys.wrist(subject).with_delivery(EVENT)  # a replay that loses nothing
     assert wait_for_subscriber(bus, key)
-    beliefs = bus.latest(bus.keys.belief(subject), GoalBelief)
+    beliefs = bus.latest(bus.keys.belief(subject))
     for i in range(100):
         t = t0 - 1.0 + 0.001 * i
-        bus.publish(key, pose(t, x, subject), reliable=True)
+        bus.publish(key, pose(t, x, subject))
         if beliefs.wait(0.1) is not None:
             return t
     raise AssertionError("the perception service never answered")
@@ -39,14 +40,14 @@ def test_injected_stream_gives_goals_belief_and_predictions(router: str, tmp_pat
     cfg = PerceptionServiceConfig(state_dir=str(tmp_path), prediction_rate_hz=20.0)
     times, noisy, _ = reach_and_stop(WAYPOINTS, noise_m=0.01, seed=2)
     with running(PerceptionService(cfg), router) as svc, client_bus(router) as bus:
-        goals = bus.queue(bus.keys.goals("alice"), GoalModel)
-        beliefs = bus.queue(bus.keys.belief("alice"), GoalBelief, maxsize=10_000)
-        predictions = bus.queue(bus.keys.prediction("alice"), HumanPrediction, maxsize=10_000)
+        goals = bus.queue(bus.keys.goals("alice"))
+        beliefs = bus.queue(bus.keys.belief("alice"), maxsize=10_000)
+        predictions = bus.queue(bus.keys.prediction("alice"), maxsize=10_000)
         handshake(bus, "alice", float(times[0]), noisy[0])
-        key = bus.keys.wrist("alice")
+        key = bus.keys.wrist("alice").with_delivery(EVENT)
         last: GoalBelief | None = None
         for t, x in zip(times, noisy, strict=True):
-            bus.publish(key, pose(float(t), x), reliable=True)
+            bus.publish(key, pose(float(t), x))
             while last is None or last.stamp_s < t:  # paced: one frame in flight
                 item = beliefs.get(5.0)
                 assert item is not None, f"no belief for t={t}"
@@ -55,14 +56,14 @@ def test_injected_stream_gives_goals_belief_and_predictions(router: str, tmp_pat
         # (one at a time: newest wins would be free to drop a bad frame behind a good one)
         stats = svc.stats()["subjects"]["alice"]
         bad_t = float(times[-1])
-        bus.publish(key, pose(bad_t + 0.001, np.array([np.nan, 0.0, 0.0])), reliable=True)
+        bus.publish(key, pose(bad_t + 0.001, np.array([np.nan, 0.0, 0.0])))
         assert wait_until(lambda: stats.rejected_nan == 1)
-        bus.publish(key, pose(bad_t + 0.002, noisy[-1] + 2.0), reliable=True)
+        bus.publish(key, pose(bad_t + 0.002, noisy[-1] + 2.0))
         assert wait_until(lambda: stats.rejected_teleport == 1)
         bus.publish_raw(key, b"\x00not msgpack")
         assert svc.bus is not None
-        assert wait_until(lambda: svc.bus is not None and svc.bus.stats.malformed[key] == 1)
-        bus.publish(key, pose(bad_t + 0.003, noisy[-1]), reliable=True)
+        assert wait_until(lambda: svc.bus is not None and svc.bus.stats.malformed[key.key] == 1)
+        bus.publish(key, pose(bad_t + 0.003, noisy[-1]))
         item = beliefs.get(5.0)
         assert item is not None and item[0].stamp_s == bad_t + 0.003
         assert stats.rejected_stale == 0
@@ -96,7 +97,7 @@ def test_injected_stream_gives_goals_belief_and_predictions(router: str, tmp_pat
     # closed: the learned model was persisted; a new service reloads and announces it
     assert (tmp_path / "alice.perception.msgpack").exists()
     with running(PerceptionService(cfg), router), client_bus(router) as bus:
-        goals = bus.queue(bus.keys.goals("alice"), GoalModel)
+        goals = bus.queue(bus.keys.goals("alice"))
         handshake(bus, "alice", float(times[-1]) + 10.0, noisy[-1])
         got = goals.get(5.0)
         assert got is not None
@@ -115,7 +116,9 @@ def test_bursts_are_dropped_newest_wins_and_counted(router: str, tmp_path: Path)
         before = svc.processed_frames + svc.dropped_frames
         for t, x in zip(times, noisy, strict=True):
             for subject in ("bob", "carol"):
-                bus.publish(bus.keys.wrist(subject), pose(float(t), x, subject), reliable=True)
+                bus.publish(
+                    bus.keys.wrist(subject).with_delivery(EVENT), pose(float(t), x, subject)
+                )
         sent = 2 * len(times)
         assert wait_until(lambda: svc.processed_frames + svc.dropped_frames - before == sent)
         assert set(svc.subjects()) == {"bob", "carol", "dave"}

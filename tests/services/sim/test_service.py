@@ -42,14 +42,14 @@ def _collect_until(
 
 
 def _status(bus: Bus) -> m.SimStatus:
-    return bus.query(bus.keys.sim_status, m.SimStatusRequest(), m.SimStatus, timeout_s=2.0)
+    return bus.query(bus.keys.sim_status, m.SimStatusRequest(), timeout_s=2.0)
 
 
 def test_sim_reaches_a_joint_target_within_the_panda_limits(router: str) -> None:
     target = (1.4, -0.2, -0.6, -1.6, 0.8, 2.2, 0.0)
     with sim_and_client(router) as (_, bus):
-        states = bus.queue(bus.keys.sim_joint_state, m.JointState, maxsize=100_000)
-        executed = bus.queue(bus.keys.sim_executed, m.ExecutedCommand)
+        states = bus.queue(bus.keys.sim_joint_state, maxsize=100_000)
+        executed = bus.queue(bus.keys.sim_executed)
         bus.publish(bus.keys.sim_command, m.JointTarget(position_rad=target, command_id=11))
         reply = executed.get(TIMEOUT_S)
         assert reply is not None
@@ -84,7 +84,7 @@ def test_watchdog_brakes_when_a_streamed_trajectory_goes_stale(router: str) -> N
         command_id=21,
     )
     with sim_and_client(router) as (_, bus):
-        states = bus.queue(bus.keys.sim_joint_state, m.JointState, maxsize=100_000)
+        states = bus.queue(bus.keys.sim_joint_state, maxsize=100_000)
         bus.publish(bus.keys.sim_command, command)  # ... and nothing after it
         seen = _collect_until(states, lambda s: s.command_id == 21 and s.mode == "braking")
         seen += _collect_until(states, lambda s: s.mode == "idle")
@@ -102,7 +102,7 @@ def test_garbage_and_wrong_types_are_counted_while_joint_states_keep_flowing(
     router: str,
 ) -> None:
     with sim_and_client(router) as (service, bus):
-        latest = bus.latest(bus.keys.sim_joint_state, m.JointState)
+        latest = bus.latest(bus.keys.sim_joint_state)
         assert latest.wait(TIMEOUT_S) is not None
         bus.publish_raw(bus.keys.sim_command, b"\xc1 not messagepack at all")
         bus.publish(
@@ -114,7 +114,7 @@ def test_garbage_and_wrong_types_are_counted_while_joint_states_keep_flowing(
         after = latest.wait(TIMEOUT_S)
         assert before is not None and after is not None and after.sim_time_s > before.sim_time_s
         # and valid commands still work
-        executed = bus.queue(bus.keys.sim_executed, m.ExecutedCommand)
+        executed = bus.queue(bus.keys.sim_executed)
         bus.publish(bus.keys.sim_command, m.SimStop(command_id=31))
         reply = executed.get(TIMEOUT_S)
         assert reply is not None and reply[0].command_id == 31
@@ -129,8 +129,8 @@ def test_out_of_limit_target_is_clipped_reported_and_never_reaches_the_physics(
     target = list(HOME_RAD)
     target[5] = 4.5  # joint 6 max is 3.7525
     with sim_and_client(router) as (_, bus):
-        states = bus.queue(bus.keys.sim_joint_state, m.JointState, maxsize=100_000)
-        executed = bus.queue(bus.keys.sim_executed, m.ExecutedCommand)
+        states = bus.queue(bus.keys.sim_joint_state, maxsize=100_000)
+        executed = bus.queue(bus.keys.sim_executed)
         bus.publish(bus.keys.sim_command, m.JointTarget(position_rad=tuple(target), command_id=41))
         reply = executed.get(TIMEOUT_S)
         assert reply is not None
@@ -145,10 +145,10 @@ def test_out_of_limit_target_is_clipped_reported_and_never_reaches_the_physics(
 
 def test_status_and_reset_queries(router: str) -> None:
     with sim_and_client(router) as (_, bus):
-        executed = bus.queue(bus.keys.sim_executed, m.ExecutedCommand)
+        executed = bus.queue(bus.keys.sim_executed)
         bus.publish(bus.keys.sim_command, m.JointTarget(position_rad=(0.5, *HOME_RAD[1:])))
         assert executed.get(TIMEOUT_S) is not None
-        status = bus.query(bus.keys.sim_status, m.SimReset(), m.SimStatus, timeout_s=2.0)
+        status = bus.query(bus.keys.sim_status, m.SimReset(), timeout_s=2.0)
         assert status.mode == "idle"
         np.testing.assert_allclose(status.position_rad, HOME_RAD)
         assert status.commands_accepted == 1
@@ -160,7 +160,7 @@ def test_reset_to_a_malformed_position_gets_an_error_reply_and_the_sim_carries_o
 ) -> None:
     with sim_and_client(router) as (_, bus):
         with pytest.raises(BusError, match="7 finite numbers"):
-            bus.query(bus.keys.sim_status, m.SimReset(position_rad=(0.0,) * 3), m.SimStatus)
+            bus.query(bus.keys.sim_status, m.SimReset(position_rad=(0.0,) * 3))
         assert _status(bus).mode == "idle"
 
 
@@ -173,7 +173,7 @@ def test_a_stall_is_caught_up_with_capped_steps_and_the_excess_dropped(router: s
     config = SimConfig(max_lag_s=0.05, max_catchup_steps_per_tick=10)
     service = SimService(config, clock=clock)
     with running(service, router), client_bus(router) as bus:
-        latest = bus.latest(bus.keys.sim_joint_state, m.JointState)
+        latest = bus.latest(bus.keys.sim_joint_state)
         assert latest.wait(TIMEOUT_S) is not None
         dropped_before = _status(bus).sim_time_dropped_s  # real stalls of this VM count too
         offset[0] = 0.145  # the loop wakes up 145 ms later than it expected

@@ -11,6 +11,7 @@ import pytest
 from kobo.common import messages as m
 from kobo.common.bus import Bus, Latest
 from kobo.common.config import ConfigError, load_config
+from kobo.common.keys import EVENT
 from kobo.common.testing import client_bus, running, wait_for_subscriber, wait_until
 from kobo.services.skills.config import SkillsConfig
 from kobo.services.skills.demos import to_message
@@ -41,9 +42,7 @@ def _config(tmp_path: Path) -> SkillsConfig:
 
 
 def _summary(bus: Bus, timeout_s: float = 2.0) -> m.LibrarySummary:
-    return bus.query(
-        bus.keys.skills_library, m.LibraryRequest(), m.LibrarySummary, timeout_s=timeout_s
-    )
+    return bus.query(bus.keys.skills_library, m.LibraryRequest(), timeout_s=timeout_s)
 
 
 def test_learn_persist_recognise_restart(router: str, tmp_path: Path) -> None:
@@ -59,15 +58,15 @@ def test_learn_persist_recognise_restart(router: str, tmp_path: Path) -> None:
         bus.publish_raw(bus.keys.demonstrations, b"\x93garbage")  # malformed: counted, dropped
         odd = make_demo("bowl", rng, with_robot=False, demo_id="odd")
         for d in demos:
-            bus.publish(bus.keys.demonstrations, to_message(d), reliable=True)
-        bus.publish(bus.keys.demonstrations, to_message(odd), reliable=True)  # wrong columns
+            bus.publish(bus.keys.demonstrations, to_message(d))
+        bus.publish(bus.keys.demonstrations, to_message(odd))  # wrong columns
         assert wait_until(lambda: svc.rejected == 1, timeout_s=20.0)
         summary = _summary(bus)
         assert summary.demonstrations == len(demos)
         assert summary.components >= len(LABELS)
         assert Path(cfg.library_path).exists() and Path(cfg.demo_log_path).exists()
         assert svc._bus is not None
-        assert svc._bus.stats.malformed[bus.keys.demonstrations] == 1
+        assert svc._bus.stats.malformed[bus.keys.demonstrations.key] == 1
 
         activations: list[m.SkillActivation] = []
         done = threading.Event()
@@ -77,9 +76,9 @@ def test_learn_persist_recognise_restart(router: str, tmp_path: Path) -> None:
             if msg.state == "done":
                 done.set()
 
-        bus.subscribe(bus.keys.activation("s1"), m.SkillActivation, on_activation)
-        trajectory = bus.latest(bus.keys.robot_trajectory, m.RobotTrajectory)
-        command: Latest[m.JointTrajectory] = bus.latest(bus.keys.sim_command, m.JointTrajectory)
+        bus.subscribe(bus.keys.activation("s1"), on_activation)
+        trajectory = bus.latest(bus.keys.robot_trajectory)
+        command: Latest[m.JointTrajectory] = bus.latest(bus.keys.sim_command)
         assert wait_for_subscriber(bus, bus.keys.wrist("s1"))
         motion = make_demo("tomato", rng, noise_m=0.002, rate_hz=60.0)
         rest_before = np.repeat(motion.human[:1], 30, axis=0)
@@ -87,14 +86,13 @@ def test_learn_persist_recognise_restart(router: str, tmp_path: Path) -> None:
         path = np.concatenate([rest_before, motion.human, rest_after])
         for i, p in enumerate(path):
             bus.publish(
-                bus.keys.wrist("s1"),
+                bus.keys.wrist("s1").with_delivery(EVENT),  # faster than real time: lose nothing
                 m.WristPose(
                     subject="s1",
                     stamp_s=100.0 + i / 60.0,
                     position_m=(float(p[0]), float(p[1]), float(p[2])),
                     seq=i,
                 ),
-                reliable=True,
             )
         got = trajectory.wait(10.0)
         assert got is not None and got.space == "joint" and got.source == "skills"
