@@ -28,6 +28,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from kobo.common.config import load_config
+from kobo.common.formats import Demonstration
 from kobo.scenarios.salad import (
     SKILLS,
     calibration_stream,
@@ -35,7 +36,6 @@ from kobo.scenarios.salad import (
     salad_subjects,
 )
 from kobo.services.skills.config import LibraryConfig
-from kobo.services.skills.demos import DemoData
 from kobo.services.skills.evaluation import evaluate
 from kobo.services.skills.library import SkillLibrary
 from kobo.services.skills.normalize import Workspace
@@ -52,7 +52,7 @@ def generate(n_subjects: int, per_skill: int, seed: int):  # type: ignore[no-unt
         demos = [
             (
                 ld.label,
-                DemoData(
+                Demonstration(
                     demo_id=f"{profile.name}/{ld.label}/{ld.index}",
                     times_s=np.asarray(ld.demo.times_s),
                     human=np.asarray(ld.demo.human),
@@ -72,7 +72,7 @@ def generate(n_subjects: int, per_skill: int, seed: int):  # type: ignore[no-unt
 def r2(subjects, trials: int, observe: float, config: LibraryConfig):  # type: ignore[no-untyped-def]
     rows = {}
     for name, (demos, ws) in subjects.items():
-        by_label: dict[str, list[tuple[str, DemoData]]] = {}
+        by_label: dict[str, list[tuple[str, Demonstration]]] = {}
         for label, d in demos:
             by_label.setdefault(label, []).append((label, d))
         counts: dict[str, Counter[str]] = {s: Counter() for s in SKILLS}

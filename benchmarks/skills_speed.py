@@ -137,13 +137,13 @@ def bench_decision(repeats: int) -> list[tuple[str, float, float]]:
 
 def salad_weights(n: int) -> np.ndarray:
     """Stacked weights (n, 80) of generated salad demonstrations of one subject."""
+    from kobo.common.formats import Demonstration
     from kobo.scenarios.salad import (
         SKILLS,
         calibration_stream,
         salad_demonstrations,
         salad_subjects,
     )
-    from kobo.services.skills.demos import DemoData
     from kobo.services.skills.library import SkillLibrary
     from kobo.services.skills.normalize import Workspace
 
@@ -160,7 +160,7 @@ def salad_weights(n: int) -> np.ndarray:
     out = []
     for i in order:
         d = labeled[int(i)].demo
-        demo = DemoData(
+        demo = Demonstration(
             "x",
             np.asarray(d.times_s),
             np.asarray(d.human),

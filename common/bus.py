@@ -39,6 +39,7 @@ import msgspec
 import structlog
 import zenoh
 
+from kobo.common.errors import KoboError
 from kobo.common.keys import Delivery, Keys, Queryable, Topic
 from kobo.common.messages import decode, encode
 
@@ -63,7 +64,7 @@ Mode = Literal["client", "peer", "router"]
 _log = structlog.get_logger(__name__)
 
 
-class BusError(RuntimeError):
+class BusError(KoboError, RuntimeError):
     """The bus could not do what was asked (no router, failed or timed-out query)."""
 
 

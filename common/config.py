@@ -17,12 +17,14 @@ from typing import Any, TypeVar
 
 import msgspec
 
+from kobo.common.errors import KoboError
+
 __all__ = ["ConfigError", "load_config", "parse_override", "to_toml_dict"]
 
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
+class ConfigError(KoboError, ValueError):
     """A configuration file or override that cannot be used (message is one line)."""
 
 

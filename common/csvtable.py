@@ -1,10 +1,10 @@
 """Numeric CSV tables with a header row, read with one-line errors naming file and row (pure).
 
 The low-level reader behind the wrist-stream and demonstration files
-(:mod:`kobo.common.formats`, :mod:`kobo.services.skills.demos`): it knows nothing of the
-columns' meaning. A table is a header row of unique, non-empty column names, then N rows of
-C numbers each, parsed as the matrix ``values`` of shape (N, C), float64. Checked here, in
-file order, stopping at the first problem:
+(:mod:`kobo.common.formats`): it knows nothing of the columns' meaning. A table is a header
+row of unique, non-empty column names, then N rows of C numbers each, parsed as the matrix
+``values`` of shape (N, C), float64. Checked here, in file order, stopping at the first
+problem:
 
 * the file exists, can be read and is UTF-8;
 * there is a header row; its names are non-empty and unique;
@@ -20,9 +20,8 @@ field span lines), so the header is row 1 when no comment precedes it.
 
 Every problem raises :class:`CsvTableError`, whose message is one line
 ``FILE: row N: what is wrong`` (``FILE: what is wrong`` where no row applies). It also
-carries the problem as data (:class:`Problem` and its ``facts``), so a caller that promised
-its own wording can render the same problem in it (:meth:`CsvTableError.render`) and raise
-its own exception type at its boundary.
+carries the problem as data (:class:`Problem` and its ``facts``) for callers that decide on
+the kind of problem.
 """
 
 from __future__ import annotations
@@ -38,13 +37,15 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from kobo.common.errors import KoboError
+
 __all__ = ["CsvTable", "CsvTableError", "Problem", "read_table"]
 
 FloatArray = npt.NDArray[np.float64]
 
 
 class Problem(StrEnum):
-    """What is wrong with a table; the facts each problem carries are listed in DEFAULT_WORDING."""
+    """What is wrong with a table; the facts each problem carries are listed in WORDING."""
 
     NO_FILE = "no_file"
     UNREADABLE = "unreadable"
@@ -64,7 +65,7 @@ class Problem(StrEnum):
 
 # str.format templates over an error's facts. Names are shown with repr so that a message
 # stays on one line whatever a (quoted) header cell contains.
-DEFAULT_WORDING: Mapping[Problem, str] = {
+WORDING: Mapping[Problem, str] = {
     Problem.NO_FILE: "no such file",  # error, strerror
     Problem.UNREADABLE: "cannot read: {error}",  # error, strerror
     Problem.NOT_UTF8: "cannot read: {error}",  # error
@@ -82,7 +83,7 @@ DEFAULT_WORDING: Mapping[Problem, str] = {
 }
 
 
-class CsvTableError(ValueError):
+class CsvTableError(KoboError, ValueError):
     """A table file that cannot be used; ``str()`` is one line ``FILE: row N: ...``.
 
     Attributes:
@@ -101,9 +102,9 @@ class CsvTableError(ValueError):
         self.facts: Mapping[str, object] = dict(facts)
         super().__init__(self.render())
 
-    def render(self, wording: Mapping[Problem, str] | None = None) -> str:
-        """The one-line message, with ``wording[problem]`` instead of the default if given."""
-        template = (wording or {}).get(self.problem, DEFAULT_WORDING[self.problem])
+    def render(self) -> str:
+        """The one-line message."""
+        template = WORDING[self.problem]
         where = f"{self.path}: " if self.line is None else f"{self.path}: row {self.line}: "
         return where + template.format(**self.facts)
 

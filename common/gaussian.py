@@ -32,6 +32,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy import linalg
 
+from kobo.common.errors import KoboError
+
 __all__ = [
     "Gaussian",
     "NotPositiveDefiniteError",
@@ -46,7 +48,7 @@ Array = npt.NDArray[np.float64]
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
-class NotPositiveDefiniteError(ValueError):
+class NotPositiveDefiniteError(KoboError, ValueError):
     """A covariance matrix is not (numerically) positive definite."""
 
 

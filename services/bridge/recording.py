@@ -22,6 +22,8 @@ import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from kobo.common.errors import KoboError
+
 if TYPE_CHECKING:
     import rerun as rr
 
@@ -30,7 +32,7 @@ if TYPE_CHECKING:
 __all__ = ["Recorder", "RecordingError", "entity_paths", "partial_path"]
 
 
-class RecordingError(RuntimeError):
+class RecordingError(KoboError, RuntimeError):
     """A recording could not be written or read (message names the file)."""
 
 

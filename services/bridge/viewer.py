@@ -36,6 +36,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import IO
 
+from kobo.common.errors import KoboError
 from kobo.common.net import free_port
 
 __all__ = [
@@ -49,7 +50,7 @@ __all__ = [
 ]
 
 
-class ViewerError(RuntimeError):
+class ViewerError(KoboError, RuntimeError):
     """The rerun viewer process could not be started (message is one line)."""
 
 

@@ -20,6 +20,7 @@ from enum import StrEnum
 
 import numpy as np
 
+from kobo.common.errors import KoboError
 from kobo.services.learner.choices import TaskParams
 from kobo.services.learner.mintrl import NO_INPUT, REJECT, MintBatch, MintConfig, Why
 from kobo.services.learner.mintrl.core import WHY_TEXT, combined_reward
@@ -28,7 +29,7 @@ from kobo.services.learner.tasks import FAILURE, ONGOING, SUCCESS, TabularTask
 __all__ = ["BadInputError", "Decision", "Ended", "LiveLearner", "Phase", "Proposal", "Question"]
 
 
-class BadInputError(ValueError):
+class BadInputError(KoboError, ValueError):
     """Teacher input that cannot be taken; the message says why (Q and A unchanged)."""
 
 

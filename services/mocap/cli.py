@@ -25,7 +25,7 @@ import msgspec
 import numpy as np
 
 from kobo.common.flags import ServiceOptions, service_options
-from kobo.common.formats import StreamFormatError, write_demonstration, write_stream
+from kobo.common.formats import FormatError, write_demonstration, write_stream
 from kobo.common.keys import Keys
 from kobo.common.persist import atomic_write_text
 from kobo.scenarios.motion import RATE_HZ
@@ -102,7 +102,7 @@ def inject(
     if file is not None:
         try:
             samples = file_samples(file, loop=config.loop)
-        except StreamFormatError as exc:
+        except FormatError as exc:
             raise click.ClickException(str(exc)) from exc
     else:
         samples = scenario_samples(

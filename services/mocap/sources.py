@@ -46,7 +46,7 @@ SCENARIOS = ("salad", "pickplace")
 
 
 def file_samples(path: Path | str, *, loop: bool = False) -> Iterator[Sample]:
-    """Samples of a wrist-stream CSV (raises StreamFormatError on a bad file)."""
+    """Samples of a wrist-stream CSV (raises FormatError on a bad file)."""
     stream = read_stream(path)
     return looped(stream) if loop else stream_samples(stream)
 

@@ -42,7 +42,7 @@ def serve(options: ServiceOptions) -> None:
 def goals(stream_path: Path, as_json: bool, overrides: tuple[str, ...]) -> None:
     """Learn motion goals from a recorded wrist stream and print them."""
     from kobo.common.config import ConfigError, load_config
-    from kobo.common.formats import StreamFormatError, read_stream
+    from kobo.common.formats import FormatError, read_stream
     from kobo.services.perception.config import TrackerConfig
     from kobo.services.perception.tracker import Perception
 
@@ -54,7 +54,7 @@ def goals(stream_path: Path, as_json: bool, overrides: tuple[str, ...]) -> None:
         raise click.UsageError(f"--stream {stream_path}: no such file")
     try:
         stream = read_stream(stream_path)
-    except StreamFormatError as exc:
+    except FormatError as exc:
         raise click.ClickException(str(exc)) from exc
     tracker = Perception(config)
     for t, x in zip(stream.times_s.tolist(), stream.positions_m, strict=True):

@@ -37,6 +37,7 @@ import msgspec
 import numpy as np
 import numpy.typing as npt
 
+from kobo.common.errors import KoboError
 from kobo.common.messages import NDArray
 from kobo.common.persist import atomic_write_bytes
 from kobo.services.perception.belief import belief_update, predict_particles
@@ -58,7 +59,7 @@ Array = npt.NDArray[np.float64]
 Vec3 = tuple[float, float, float]
 
 
-class StateError(ValueError):
+class StateError(KoboError, ValueError):
     """A persisted perception state that cannot be loaded (one-line message)."""
 
 

@@ -41,6 +41,7 @@ from ruckig import (
 )
 from scipy.interpolate import PchipInterpolator
 
+from kobo.common.errors import KoboError
 from kobo.services.sim.limits import N_JOINTS, JointLimits
 
 __all__ = [
@@ -56,7 +57,7 @@ FloatArray = npt.NDArray[np.float64]
 _TINY = 1e-9  # rad/s, rad/s²: below this a reference rate is round-off
 
 
-class ReferenceGenerationError(RuntimeError):
+class ReferenceGenerationError(KoboError, RuntimeError):
     """ruckig refused every fallback target (should not happen with clipped inputs)."""
 
 

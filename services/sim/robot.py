@@ -32,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from kobo.common import messages as m
+from kobo.common.errors import KoboError
 from kobo.services.sim.config import SimConfig
 from kobo.services.sim.ik import DampedLeastSquaresIK, IKResult, IKSettings
 from kobo.services.sim.limits import N_JOINTS, JointLimits
@@ -50,7 +51,7 @@ Mode = Literal["idle", "joint", "task", "braking"]
 _ROUND_OFF_RAD = 1e-9
 
 
-class InvalidCommandError(ValueError):
+class InvalidCommandError(KoboError, ValueError):
     """A command that cannot be executed (wrong shape, non-finite, bad times); one line."""
 
 

@@ -24,17 +24,16 @@ from threadpoolctl import threadpool_limits
 
 from kobo.common.config import ConfigError, load_config
 from kobo.common.flags import ServiceOptions, service_options
-from kobo.services.skills.config import LibraryConfig, SkillsConfig
-from kobo.services.skills.demos import (
+from kobo.common.formats import (
     CALIBRATION_FILE,
-    DemoData,
-    DemonstrationError,
-    demo_files,
+    Demonstration,
+    FormatError,
     find_calibrations,
-    labeled_demos,
+    labeled_demonstrations,
     read_calibration,
-    read_demo,
+    read_dataset,
 )
+from kobo.services.skills.config import LibraryConfig, SkillsConfig
 from kobo.services.skills.library import LibraryError, SkillLibrary
 from kobo.services.skills.normalize import Workspace
 
@@ -59,7 +58,7 @@ def serve(options: ServiceOptions) -> None:
     try:
         service = SkillsService(config)
         raise SystemExit(run_service(service, options.bus))
-    except (LibraryError, DemonstrationError) as exc:
+    except (LibraryError, FormatError) as exc:
         raise click.ClickException(str(exc)) from exc
 
 
@@ -74,7 +73,7 @@ def _workspace(points: np.ndarray, config: LibraryConfig) -> Workspace:
     return Workspace.from_recording(points, z_range_fraction=config.z_range_fraction)
 
 
-def _bounding_workspace(demos: list[DemoData], config: LibraryConfig) -> Workspace:
+def _bounding_workspace(demos: list[Demonstration], config: LibraryConfig) -> Workspace:
     points = np.concatenate([d.human for d in demos])
     return Workspace(tuple(points.min(axis=0)), tuple(points.max(axis=0)))
 
@@ -116,10 +115,7 @@ def learn(
         for folder, path in calibrations.items():
             _, points = read_calibration(path)
             lib.set_workspace(folder.name, _workspace(points, lib.config))
-        demos = []
-        for f in demo_files(directory):
-            subject = next((d.name for d in calibrations if d in f.parents), "")
-            demos.append(read_demo(f, subject=subject, demo_id=str(f.relative_to(directory))))
+        demos = read_dataset(directory)
         if not demos:
             raise click.ClickException(f"{directory}: no demonstration CSVs found")
         if not calibrations and lib.workspace_for("") is None:
@@ -129,7 +125,7 @@ def learn(
             for d in demos:
                 kinds[lib.learn(d).kind] += 1
         lib.save(library_path)
-    except (DemonstrationError, LibraryError, ValueError) as exc:
+    except (FormatError, LibraryError, ValueError) as exc:
         raise click.ClickException(str(exc)) from exc
     click.echo(
         f"learned {len(demos)} demonstrations ({kinds['new']} new components, "
@@ -202,15 +198,15 @@ def evaluate_command(
                 subjects[name] = name
             else:
                 subjects[name] = ""
-        train = labeled_demos(train_dir, subject=subjects["train"])
-        test = labeled_demos(test_dir, subject=subjects["test"])
+        train = labeled_demonstrations(train_dir, subject=subjects["train"])
+        test = labeled_demonstrations(test_dir, subject=subjects["test"])
         if "" in subjects.values():
             workspaces[""] = _bounding_workspace([d for _, d in train], config)
         with threadpool_limits(1):
             result = evaluate(
                 train, test, config, observe=observe, seed=seed, workspaces=workspaces
             )
-    except (DemonstrationError, LibraryError, ValueError) as exc:
+    except (FormatError, LibraryError, ValueError) as exc:
         raise click.ClickException(str(exc)) from exc
     if as_json:
         click.echo(json.dumps(result))

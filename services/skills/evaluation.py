@@ -20,16 +20,16 @@ from typing import Any
 
 import numpy as np
 
+from kobo.common.formats import Demonstration
 from kobo.common.promp import phase_from_times
 from kobo.services.skills.config import LibraryConfig
-from kobo.services.skills.demos import DemoData
 from kobo.services.skills.library import SkillLibrary
 from kobo.services.skills.normalize import Workspace
 
 __all__ = ["component_labels", "evaluate", "observe_prefix"]
 
 
-def observe_prefix(demo: DemoData, fraction: float) -> tuple[np.ndarray, np.ndarray]:
+def observe_prefix(demo: Demonstration, fraction: float) -> tuple[np.ndarray, np.ndarray]:
     """The first ``fraction`` of the samples (at least 2): times ``(n,)`` and human ``(n, Dh)``."""
     n = max(2, math.ceil(fraction * demo.times_s.size))
     return demo.times_s[:n], demo.human[:n]
@@ -47,8 +47,8 @@ def component_labels(library: SkillLibrary, labels_by_demo: dict[str, str]) -> d
 
 
 def evaluate(
-    train: Sequence[tuple[str, DemoData]],
-    test: Sequence[tuple[str, DemoData]],
+    train: Sequence[tuple[str, Demonstration]],
+    test: Sequence[tuple[str, Demonstration]],
     config: LibraryConfig | None = None,
     *,
     observe: float = 1.0,

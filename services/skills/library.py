@@ -21,12 +21,13 @@ import msgspec
 import numpy as np
 import numpy.typing as npt
 
+from kobo.common.errors import KoboError
+from kobo.common.formats import Demonstration
 from kobo.common.messages import NDArray
 from kobo.common.persist import atomic_write_bytes
 from kobo.common.promp import ProMP, RBFBasis, arclength_progress, phase_from_times, ridge_weights
 from kobo.services.skills.config import LibraryConfig
 from kobo.services.skills.decision import Decision, GateCache, decide
-from kobo.services.skills.demos import DemoData, DemonstrationError
 from kobo.services.skills.mixture import IncrementalMixture, LearnResult
 from kobo.services.skills.normalize import Workspace, normalise
 
@@ -36,7 +37,7 @@ Array = npt.NDArray[np.float64]
 FORMAT = "kobo-skill-library@1"
 
 
-class LibraryError(ValueError):
+class LibraryError(KoboError, ValueError):
     """A library file that cannot be read, or data that does not fit the library."""
 
 
@@ -120,7 +121,7 @@ class SkillLibrary:
             return arclength_progress(human_norm, self.config.arclength_min_step_nu)
         return phase_from_times(times_s)
 
-    def weights_of(self, demo: DemoData) -> Array:
+    def weights_of(self, demo: Demonstration) -> Array:
         """Stacked weights :math:`[w_h; w_r]` ``(Q,)`` of a complete demonstration."""
         self.check_columns(demo)
         human = self.normalise_human(demo.human, demo.subject)
@@ -134,18 +135,18 @@ class SkillLibrary:
         w_r = ridge_weights(phi_r, demo.robot, self.config.ridge)
         return np.concatenate([w_h, w_r])
 
-    def check_columns(self, demo: DemoData) -> None:
-        """Raise :class:`DemonstrationError` when ``demo`` does not fit the library's columns."""
+    def check_columns(self, demo: Demonstration) -> None:
+        """Raise :class:`LibraryError` when ``demo`` does not fit the library's columns."""
         if self.mixture is None and not self.human_columns:
             return
         if demo.human_columns != self.human_columns or demo.robot_columns != self.robot_columns:
-            raise DemonstrationError(
+            raise LibraryError(
                 f"{demo.demo_id}: columns h_{demo.human_columns} r_{demo.robot_columns} do not "
                 f"match the library's h_{self.human_columns} r_{self.robot_columns}"
             )
 
     # --- learning ------------------------------------------------------------------------
-    def learn(self, demo: DemoData) -> LearnResult:
+    def learn(self, demo: Demonstration) -> LearnResult:
         """Algorithm 1 for one demonstration (labels are never seen)."""
         if self.mixture is None:
             self.human_columns = demo.human_columns
@@ -320,6 +321,6 @@ class SkillLibrary:
         ]
 
 
-def learn_all(library: SkillLibrary, demos: Sequence[DemoData]) -> list[LearnResult]:
+def learn_all(library: SkillLibrary, demos: Sequence[Demonstration]) -> list[LearnResult]:
     """Learn demonstrations in the given order."""
     return [library.learn(d) for d in demos]

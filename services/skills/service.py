@@ -32,19 +32,18 @@ from threadpoolctl import threadpool_limits
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus
+from kobo.common.formats import (
+    Demonstration,
+    find_calibrations,
+    from_message,
+    read_calibration,
+    read_dataset,
+    to_message,
+)
 from kobo.common.keys import subject_of
 from kobo.common.persist import append_record, read_records
 from kobo.services.skills.config import SkillsConfig
 from kobo.services.skills.decision import Decision
-from kobo.services.skills.demos import (
-    DemoData,
-    demo_files,
-    find_calibrations,
-    from_message,
-    read_calibration,
-    read_demo,
-    to_message,
-)
 from kobo.services.skills.library import SkillLibrary
 from kobo.services.skills.normalize import Workspace
 from kobo.services.skills.segment import MotionSegmenter
@@ -140,11 +139,8 @@ class SkillsService:
                 self.rejected += 1
                 _log.warning("skills.replay_rejected", demo=demo.demo_id, error=str(exc))
         if self.library.demonstrations == 0 and self.config.learn_dir:
-            root = Path(self.config.learn_dir)
-            subjects = {d: d.name for d in find_calibrations(root)}
-            for f in demo_files(root):
-                subject = next((s for d, s in subjects.items() if d in f.parents), "")
-                self._learn(read_demo(f, subject=subject, demo_id=str(f.relative_to(root))))
+            for demo in read_dataset(self.config.learn_dir):
+                self._learn(demo)
         _log.info(
             "skills.loaded",
             components=self.library.components,
@@ -152,7 +148,7 @@ class SkillsService:
             replayed=len(pending),
         )
 
-    def _learn(self, demo: DemoData, log: bool = True) -> None:
+    def _learn(self, demo: Demonstration, log: bool = True) -> None:
         if log:  # write-ahead: the demonstration is durable before it changes the model
             append_record(self.config.demo_log_path, m.encode(to_message(demo)))
         with self._lock:
@@ -178,7 +174,7 @@ class SkillsService:
             demo = from_message(msg)
             self.library.check_columns(demo)
             self._learn(demo)
-        except ValueError as exc:  # DemonstrationError, LibraryError, numerical failures
+        except ValueError as exc:  # FormatError, LibraryError, numerical failures
             self.rejected += 1
             _log.warning("skills.demo_rejected", demo=msg.demo_id, error=str(exc))
 

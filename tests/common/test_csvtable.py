@@ -118,13 +118,6 @@ def test_missing_and_unreadable_files(tmp_path: Path) -> None:
     assert info.value.problem is Problem.UNREADABLE
 
 
-def test_render_in_a_callers_wording(tmp_path: Path) -> None:
-    exc = _error(tmp_path, "t,h_x\n0,1\n1\n")
-    wording = {Problem.FIELD_COUNT: "{count} fields but the header has {expected}"}
-    assert exc.render(wording) == f"{exc.path}: row 3: 1 fields but the header has 2"
-    assert exc.render({Problem.NO_ROWS: "other"}) == str(exc)
-
-
 def test_bad_min_rows(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="min_rows"):
         read_table(tmp_path / "a.csv", min_rows=0)

@@ -4,15 +4,21 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
 from kobo.common.formats import (
     Demonstration,
-    StreamFormatError,
+    FormatError,
     WristStream,
+    from_message,
+    labeled_demonstrations,
+    read_calibration,
+    read_dataset,
     read_demonstration,
     read_stream,
+    to_message,
     write_demonstration,
     write_stream,
 )
@@ -113,7 +119,7 @@ def test_arrays_are_copied_and_read_only() -> None:
 def test_bad_stream_files(tmp_path: Path, text: str, fragment: str) -> None:
     path = tmp_path / "bad.csv"
     path.write_text(text)
-    with pytest.raises(StreamFormatError) as info:
+    with pytest.raises(FormatError) as info:
         read_stream(path)
     message = str(info.value)
     assert str(path) in message and fragment in message
@@ -121,31 +127,81 @@ def test_bad_stream_files(tmp_path: Path, text: str, fragment: str) -> None:
 
 
 def test_missing_file(tmp_path: Path) -> None:
-    with pytest.raises(StreamFormatError, match="no such file"):
+    with pytest.raises(FormatError, match="no such file"):
         read_stream(tmp_path / "nope.csv")
 
 
 @pytest.mark.parametrize(
     ("text", "fragment"),
     [
-        ("t,r_q1\n0,1\n", "row 1: no human columns"),
-        ("t,h_x,foo\n0,1,2\n", "row 1: column(s) foo are neither"),
+        ("t,h_x\n0.0,1\n0.1,\n", "row 3: column 'h_x' is empty"),
+        ("t,h_x\n0.0,1\n0.1,nan\n", "row 3: column 'h_x' is nan"),
+        ("t,h_x\n0.0,1\n0.2,2\n0.1,3\n", "row 4: time 0.1 does not increase"),
+        ("t,h_x\n0.0,1\n0.1,2,3\n", "row 3: 3 columns, header has 2"),
+        ("t,h_x\n0.0,1\n0.1,abc\n", "row 3: column 'h_x' is not a number"),
+        ("h_x,h_y\n1,2\n3,4\n", "row 1: missing column 't'"),
+        ("t,r_q1\n0,1\n1,2\n", "row 1: no human columns"),
+        ("t,h_x,foo\n0,1,2\n1,2,3\n", "row 1: column(s) foo are neither"),
         ("t,h_x,r_q1\n0,1,2\n1,1\n", "row 3: 2 columns, header has 3"),
         ("t,h_x,r_q1\n0,1,2\n1,1,inf\n", "row 3: column 'r_q1' is inf"),
+        ("t,h_x\n0,1\n", "1 data row(s), need at least 2"),
+        ("", "empty file"),
     ],
 )
 def test_bad_demonstration_files(tmp_path: Path, text: str, fragment: str) -> None:
     path = tmp_path / "bad.csv"
     path.write_text(text)
-    with pytest.raises(StreamFormatError) as info:
+    with pytest.raises(FormatError) as info:
         read_demonstration(path)
-    assert str(path) in str(info.value) and fragment in str(info.value)
+    message = str(info.value)
+    assert str(path) in message and fragment in message
+    assert "\n" not in message
+
+
+def test_demonstrations_skip_comments_like_streams(tmp_path: Path) -> None:
+    path = tmp_path / "d.csv"
+    path.write_text("# taught by hand\nt,h_x,h_y,r_q1\n\n0.0,1,2,3\n0.1,1.5,2.5,3.5\n")
+    demo = read_demonstration(path, subject="alice")
+    assert demo.human_columns == ("x", "y") and demo.robot_columns == ("q1",)
+    assert demo.demo_id == str(path) and demo.subject == "alice"
+    np.testing.assert_allclose(demo.times_s, [0.0, 0.1])
+
+
+def test_dataset_layout(tmp_path: Path) -> None:
+    good = "t,h_x,h_y,r_q1\n0.0,1,2,3\n0.1,1.5,2.5,3.5\n0.2,2,3,4\n"
+    for label in ("a", "b"):
+        (tmp_path / "s1" / label).mkdir(parents=True)
+        (tmp_path / "s1" / label / "1.csv").write_text(good)
+    (tmp_path / "s1" / "calibration.csv").write_text("t,x,y,z\n0,1,2,3\n1,2,3,4\n")
+    assert [label for label, _ in labeled_demonstrations(tmp_path / "s1")] == ["a", "b"]
+    cols, points = read_calibration(tmp_path / "s1" / "calibration.csv")
+    assert cols == ("x", "y", "z") and points.shape == (2, 3)
+    demos = read_dataset(tmp_path)
+    assert [(d.demo_id, d.subject) for d in demos] == [("s1/a/1.csv", "s1"), ("s1/b/1.csv", "s1")]
+    with pytest.raises(FormatError, match="no DIR/<label>"):
+        labeled_demonstrations(tmp_path / "s1" / "a")
+
+
+def test_messages_round_trip_and_are_validated() -> None:
+    demo = Demonstration(
+        times_s=np.arange(3.0),
+        human=np.zeros((3, 3)),
+        robot=np.ones((3, 7)),
+        robot_columns=tuple(f"q{i}" for i in range(1, 8)),
+        demo_id="d1",
+        subject="bob",
+    )
+    back = from_message(to_message(demo))
+    assert (back.demo_id, back.subject, back.robot_columns) == ("d1", "bob", demo.robot_columns)
+    broken = msgspec.structs.replace(to_message(demo), robot=None)  # columns but no data
+    with pytest.raises(FormatError, match="d1: robot_columns given without robot data"):
+        from_message(broken)
 
 
 def test_bad_arrays() -> None:
-    with pytest.raises(StreamFormatError, match="shape"):
+    with pytest.raises(FormatError, match="shape"):
         WristStream(times_s=np.arange(3.0), positions_m=np.zeros((3, 2)))
-    with pytest.raises(StreamFormatError, match="increase"):
+    with pytest.raises(FormatError, match="increase"):
         WristStream(times_s=np.array([0.0, 0.0]), positions_m=np.zeros((2, 3)))
-    with pytest.raises(StreamFormatError, match="finite"):
+    with pytest.raises(FormatError, match="finite"):
         WristStream(times_s=np.arange(2.0), positions_m=np.full((2, 3), np.nan))

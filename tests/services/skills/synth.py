@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kobo.services.skills.demos import DemoData
+from kobo.common.formats import Demonstration
 
 GOALS_M = {
     "board": (0.45, -0.25, 0.05),
@@ -50,7 +50,7 @@ def make_demo(
     noise_m: float = 0.01,
     with_robot: bool = True,
     demo_id: str = "",
-) -> DemoData:
+) -> Demonstration:
     dur = duration_s if duration_s is not None else float(rng.uniform(1.2, 1.8))
     t = np.arange(0.0, dur, 1.0 / rate_hz)
     z = t / t[-1]
@@ -60,7 +60,7 @@ def make_demo(
     path = REST_M + np.outer(s, goal - REST_M) + np.outer(np.sin(np.pi * s), bump)
     path = path + np.asarray(offset_m) + rng.normal(0, noise_m, path.shape)
     robot = robot_profile(label, s) + rng.normal(0, 0.01, (t.size, 7)) if with_robot else None
-    return DemoData(
+    return Demonstration(
         demo_id=demo_id or f"{subject}/{label}/{rng.integers(1 << 30)}",
         times_s=t,
         human=path,
@@ -80,7 +80,7 @@ def calibration(offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> np.nd
     return out
 
 
-def write_csv(path: Path, demo: DemoData) -> None:
+def write_csv(path: Path, demo: Demonstration) -> None:
     cols = ["t"] + [f"h_{c}" for c in demo.human_columns] + [f"r_{c}" for c in demo.robot_columns]
     data = [demo.times_s[:, None], demo.human]
     if demo.robot is not None:

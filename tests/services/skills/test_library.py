@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -89,9 +90,7 @@ def test_conditioning_beats_prior_on_correlated_robot() -> None:
         d = make_demo("tomato", rng, demo_id=f"t{i}")
         goal_y = d.human[-1, 1]
         robot = d.robot + 6.0 * (goal_y - 0.2) * np.linspace(0, 1, d.times_s.size)[:, None]
-        demos.append(
-            type(d)(d.demo_id, d.times_s, d.human, d.human_columns, robot, d.robot_columns, "s1")
-        )
+        demos.append(dataclasses.replace(d, robot=robot, subject="s1"))
     train, test = demos[:25], demos[25:]
     res = evaluate(
         [("tomato", d) for d in train],

@@ -11,10 +11,10 @@ import pytest
 from kobo.common import messages as m
 from kobo.common.bus import Bus, Latest
 from kobo.common.config import ConfigError, load_config
+from kobo.common.formats import to_message
 from kobo.common.keys import EVENT
 from kobo.common.testing import client_bus, running, wait_for_subscriber, wait_until
 from kobo.services.skills.config import SkillsConfig
-from kobo.services.skills.demos import to_message
 from kobo.services.skills.service import SkillsService
 
 from .synth import GOALS_M, calibration, make_demo
