@@ -1,9 +1,11 @@
 """The shared-workspace task of thesis fig. 3.5, in-process on sim time (kobo bench sharedspace).
 
 Pieces: the MuJoCo Panda (:class:`kobo.services.sim.PandaSim`, followed through IK), the
-reactive simulated person (:mod:`.human`), the goal-directed predictor
-(:class:`kobo.services.perception.Perception`, M particles x S steps) and the adaptation
-(:mod:`.adapter`). Everything runs on one simulated clock, as fast as the CPU allows.
+reactive simulated person (:mod:`kobo.scenarios.reactive`), the goal-directed predictor
+(:class:`kobo.services.perception.Perception`, M particles x S steps), the adaptation
+(:mod:`kobo.services.adaptation.adapter`) and the refill task
+(:class:`kobo.scenarios.refill.RefillTask`). Everything runs on one simulated clock, as fast
+as the CPU allows.
 
 Protocol (thesis 3.3.1):
 
@@ -11,8 +13,9 @@ Protocol (thesis 3.3.1):
    transition probabilities from ``warmup_s`` of the person doing the task alone
    (generated with marker noise, :func:`kobo.scenarios.pickplace.pickplace_stream`).
 2. The robot learns the task-space ProMPs F->E and E->F from generated demonstrations
-   (:mod:`.demos`), moves to F, and then refills E from F for ``duration_s``: F->E, grasp
-   time at E (a piece delivered), E->F, grasp time at F, and again.
+   (:func:`kobo.scenarios.refill.learn_refill_promps`), moves to F, and then refills E
+   from F for ``duration_s``: F->E, grasp time at E (a piece delivered), E->F, grasp time
+   at F, and again.
 3. Every frame (150 Hz) the person moves (waiting when the robot blocks the next reach),
    the noisy wrist sample goes to the predictor, and the distance between the person's
    true wrist and the robot's end effector (TCP) is recorded; every ``replan_every_frames``
@@ -36,18 +39,19 @@ import numpy as np
 import numpy.typing as npt
 
 from kobo.common import messages as m
-from kobo.common.promp.task import TaskProMP
+from kobo.common.messages import AdaptationMode
 from kobo.scenarios.motion import RATE_HZ, MarkerNoise
 from kobo.scenarios.pickplace import LAYOUT, PickPlaceLayout, pickplace_stream
 from kobo.scenarios.reactive import ReactiveHuman
-from kobo.scenarios.refill import RefillDemoConfig, refill_demonstrations
-from kobo.services.adaptation.adapter import Adapter, AdapterConfig, Mode, Prediction
+from kobo.scenarios.refill import RefillTask, learn_refill_promps
+from kobo.services.adaptation.adapter import Adapter, Prediction
+from kobo.services.adaptation.config import AdapterConfig
 from kobo.services.adaptation.spatial import DeformationProblem
 
 if TYPE_CHECKING:
     from kobo.services.perception import Perception
 
-__all__ = ["SharedSpaceConfig", "SharedSpaceResult", "learn_refill_promps", "run_sharedspace"]
+__all__ = ["SharedSpaceConfig", "SharedSpaceResult", "run_sharedspace"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -71,7 +75,7 @@ class SharedSpaceConfig:
         layout: the fig. 3.5 positions.
     """
 
-    mode: Mode = "none"
+    mode: AdaptationMode = "none"
     duration_s: float = 60.0
     seed: int = 0
     warmup_s: float = 60.0
@@ -111,17 +115,6 @@ class SharedSpaceResult:
 
     def as_dict(self) -> dict[str, float | int | str]:
         return asdict(self)
-
-
-def learn_refill_promps(
-    layout: PickPlaceLayout, rng: np.random.Generator, config: RefillDemoConfig | None = None
-) -> dict[str, TaskProMP]:
-    """ProMPs ``"F->E"`` and ``"E->F"`` from generated kinesthetic-style demonstrations."""
-    f, e, a = layout.position("F"), layout.position("E"), layout.position("A")
-    return {
-        "F->E": TaskProMP.fit("F->E", refill_demonstrations(f, e, a, rng, config)),
-        "E->F": TaskProMP.fit("E->F", refill_demonstrations(e, f, a, rng, config)),
-    }
 
 
 def _learn_goals(perception: Perception, config: SharedSpaceConfig) -> None:
@@ -166,14 +159,11 @@ def run_sharedspace(
     n_frames = round(config.duration_s * RATE_HZ)
     noise_block = noise.sample(n_frames)
 
-    order = ["F->E", "E->F"]
-    motion = 0
+    task = RefillTask(grasp_s=config.grasp_s)
     adapter: Adapter | None = Adapter(
-        promps[order[0]], config.adapter, config.mode, 0.0, problem_sink
+        promps[task.leg], config.adapter, config.mode, 0.0, problem_sink
     )
-    dwell_until = -math.inf
     command_id = 1
-    pieces = 0
     robot_idle = 0.0
     below = 0.0
     collisions = 0
@@ -200,11 +190,8 @@ def run_sharedspace(
 
         if adapter is None:  # grasping at a station
             robot_idle += frame_dt
-            if t >= dwell_until:
-                motion = (motion + 1) % 2
-                adapter = Adapter(
-                    promps[order[motion]], config.adapter, config.mode, t, problem_sink
-                )
+            if task.poll(t):
+                adapter = Adapter(promps[task.leg], config.adapter, config.mode, t, problem_sink)
             continue
         if sigma <= 0.0:
             robot_idle += frame_dt
@@ -230,10 +217,8 @@ def run_sharedspace(
         )
         command_id += 1
         if plan.done:
-            if order[motion] == "F->E":
-                pieces += 1  # the part is put into E during the grasp time
+            task.finish_motion(t)
             adapter = None
-            dwell_until = t + config.grasp_s
             end = plan.positions_m[-1]
             sim.command(
                 m.TaskTarget(
@@ -252,7 +237,7 @@ def run_sharedspace(
         min_distance_m=min_distance,
         time_below_margin_s=below,
         collisions=collisions,
-        robot_pieces=pieces,
+        robot_pieces=task.pieces,
         robot_idle_s=robot_idle,
         human_idle_s=human.stats.idle_s,
         replan_ms_p50=float(np.percentile(times, 50)),

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from kobo.common import messages as m
+from kobo.common.config import write_config
 from kobo.common.testing import (
     client_bus,
     in_process_router,
@@ -68,13 +69,21 @@ KOBO = str(Path(sys.executable).with_name("kobo"))
 
 @contextlib.contextmanager
 def _services_as_processes(endpoint: str, state_dir: str, on_prediction: bool) -> Iterator[None]:
+    perception = write_config(
+        Path(state_dir) / "perception.toml",
+        PerceptionServiceConfig(state_dir=state_dir, prediction_rate_hz=10.0),
+        "perception",
+    )
+    adaptation = write_config(
+        Path(state_dir) / "adaptation.toml",
+        AdaptationConfig(mode="spatial", replan_rate_hz=20.0, replan_on_prediction=on_prediction),
+        "adaptation",
+    )
     commands = [
         [KOBO, "perception", "serve", "--connect", endpoint, "--log-level", "warning",
-         "--set", f"state_dir={state_dir!r}".replace("'", '"'),
-         "--set", "prediction_rate_hz=10.0"],
+         "--config", str(perception)],
         [KOBO, "adaptation", "serve", "--connect", endpoint, "--log-level", "warning",
-         "--set", 'mode="spatial"', "--set", "replan_rate_hz=20.0",
-         "--set", f"replan_on_prediction={str(on_prediction).lower()}"],
+         "--config", str(adaptation)],
     ]  # fmt: skip
     procs = [subprocess.Popen(c) for c in commands]
     try:

@@ -25,12 +25,9 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from kobo.bench.sharedspace import (
-    SharedSpaceConfig,
-    learn_refill_promps,
-    run_sharedspace,
-)
+from kobo.bench.sharedspace import SharedSpaceConfig, run_sharedspace
 from kobo.scenarios.pickplace import LAYOUT
+from kobo.scenarios.refill import learn_refill_promps
 from kobo.services.adaptation.spatial import DeformationProblem, deform, obstacle_constraint
 
 M_PARTICLES = 50

@@ -41,11 +41,12 @@ import numpy.typing as npt
 from threadpoolctl import threadpool_limits
 
 from kobo.common.bus import Bus, BusConfig, open_session
+from kobo.common.config import write_config
 from kobo.common.keys import EVENT
 from kobo.common.messages import GoalBelief, WristPose
 from kobo.common.testing import free_endpoint, in_process_router, wait_for_subscriber, wait_until
 from kobo.scenarios.pickplace import pickplace_stream
-from kobo.services.perception import Perception, TrackerConfig
+from kobo.services.perception import Perception, PerceptionServiceConfig, TrackerConfig
 from kobo.services.perception.goals import IncrementalGoalModel
 from kobo.services.perception.transitions import TransitionModel
 
@@ -285,7 +286,12 @@ def through_service(streams: list[tuple[Array, Array]], duration_s: float) -> di
         up = threading.Event()
         bus.watch_alive(lambda name, alive: up.set() if name == "perception" and alive else None)
         command = [str(kobo), "perception", "serve", "--connect", endpoint, "--log-level"]
-        command += ["info", "--set", f"state_dir={state_dir!r}".replace("'", '"')]
+        config = write_config(
+            Path(state_dir) / "perception.toml",
+            PerceptionServiceConfig(state_dir=state_dir),
+            "perception",
+        )
+        command += ["info", "--config", str(config)]
         server = subprocess.Popen(command)
         try:
             if not up.wait(30.0):

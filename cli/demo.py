@@ -14,7 +14,6 @@ every service stayed up and the recording holds the wrist stream and the joint s
 from __future__ import annotations
 
 import collections
-import json
 import os
 import signal
 import subprocess
@@ -26,10 +25,12 @@ from types import FrameType
 from typing import IO
 
 import click
+import msgspec
 import structlog
 
 from kobo.cli.supervise import injector_node, kobo_executable, node_command
 from kobo.common.bus import DEFAULT_ENDPOINT, Bus, BusConfig, BusError, open_session
+from kobo.common.config import write_config
 from kobo.common.keys import Keys
 from kobo.common.logs import configure_logging
 from kobo.common.messages import (
@@ -266,44 +267,61 @@ class DemoPlan:
         return ["salad", "pickplace"] if self.scenario == "both" else [self.scenario]
 
 
-def prepare(node: Node, plan: DemoPlan) -> list[str]:
-    """Per-node flags of the demo; state lives in the run directory, never in runs/ shared."""
+def _generate_salad(plan: DemoPlan, data: Path) -> None:
+    generate = [kobo_executable(), "generate", "salad", "--out", str(data)]
+    generate += ["--subjects", "1", "--per-skill", "6", "--seed", str(plan.seed)]
+    result = subprocess.run(generate, capture_output=True, text=True, timeout=120, check=False)
+    if result.returncode != 0:
+        tail = (result.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise click.ClickException(f"generating salad demonstrations failed: {tail}")
+
+
+def service_config(node: Node, plan: DemoPlan) -> msgspec.Struct | None:
+    """The demo's typed config of ``node`` (None: the service's defaults).
+
+    State lives in the run directory, never in the shared ``runs/``.
+    """
+    from kobo.services.learner.config import LearnerConfig
+    from kobo.services.perception.config import PerceptionServiceConfig
+    from kobo.services.skills.config import SkillsConfig
+
     state = plan.run_dir / "state"
-    if node.name == "bridge":
-        return ["--record", str(plan.record), "--no-serve"]
     if node.name == "skills":
         data = plan.run_dir / "data"
-        generate = [kobo_executable(), "generate", "salad", "--out", str(data)]
-        generate += ["--subjects", "1", "--per-skill", "6", "--seed", str(plan.seed)]
-        result = subprocess.run(generate, capture_output=True, text=True, timeout=120, check=False)
-        if result.returncode != 0:
-            tail = (result.stderr.strip().splitlines() or ["(no output)"])[-1]
-            raise click.ClickException(f"generating salad demonstrations failed: {tail}")
-        return [
-            *("--set", f"learn_dir={json_str(data / plan.salad_subject)}"),
-            *("--set", f"subjects={json.dumps([plan.salad_subject])}"),
-            *("--set", f"calibration_dir={json_str(data)}"),
-            *("--set", f"library_path={json_str(state / 'skills' / 'library.kobo')}"),
-            *("--set", f"demo_log_path={json_str(state / 'skills' / 'demonstrations.log')}"),
-        ]
+        _generate_salad(plan, data)
+        return SkillsConfig(
+            learn_dir=str(data / plan.salad_subject),
+            subjects=(plan.salad_subject,),
+            calibration_dir=str(data),
+            library_path=str(state / "skills" / "library.kobo"),
+            demo_log_path=str(state / "skills" / "demonstrations.log"),
+        )
     if node.name == "perception":
-        return ["--set", f"state_dir={json_str(state / 'perception')}"]
+        return PerceptionServiceConfig(state_dir=str(state / "perception"))
     if node.name == "learner":
         # No teacher in the demo: short windows, so the robot acts on its own and learns.
-        return [
-            *("--set", "headless=true", "--set", "task=sorting"),
-            *("--set", "advice_window_s=0.3", "--set", "question_window_s=0.3"),
-            *("--set", "feedback_window_s=0.2"),
-            *("--set", f"state_path={json_str(state / 'learner' / '{task}.npz')}"),
-        ]
+        return LearnerConfig(
+            headless=True,
+            task="sorting",
+            advice_window_s=0.3,
+            question_window_s=0.3,
+            feedback_window_s=0.2,
+            state_path=str(state / "learner" / "{task}.npz"),
+        )
+    return None
+
+
+def prepare(node: Node, plan: DemoPlan) -> list[str]:
+    """Per-node flags of the demo: its config file (section = node name) and extras."""
+    if node.name == "bridge":
+        return ["--record", str(plan.record), "--no-serve"]
     if node.name == "teach":
         return ["--port", str(plan.teach_port)]
-    return []
-
-
-def json_str(path: Path) -> str:
-    """A path as a TOML string for ``--set`` (quoted, so it is never parsed as a number)."""
-    return json.dumps(str(path))
+    config = service_config(node, plan)
+    if config is None:
+        return []
+    path = write_config(plan.run_dir / "config" / f"{node.name}.toml", config, node.name)
+    return ["--config", str(path)]
 
 
 class Activity:

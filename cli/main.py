@@ -11,26 +11,27 @@ from typing import Any
 
 import click
 
-# command name -> ("module:attribute" of a click.Command, one-line help shown by --help)
-COMMANDS: dict[str, tuple[str, str]] = {
-    "router": ("kobo.cli.router:router", "Run the embedded zenoh router."),
+from kobo.services.graph import GRAPH
+
+# command name -> ("module:attribute" of a click.Command, one-line help shown by --help).
+# The services' commands come from the service graph, the one list of services.
+TOOLS: dict[str, tuple[str, str]] = {
     "up": ("kobo.cli.supervise:up", "Start router and services under supervisord."),
     "down": ("kobo.cli.supervise:down", "Stop everything `kobo up` started."),
     "status": ("kobo.cli.supervise:status", "List live services (liveliness tokens)."),
     "demo": ("kobo.cli.demo:demo", "Run the main job on the embedded default."),
-    "sim": ("kobo.services.sim.cli:sim", "Run the MuJoCo Panda simulator service."),
     "inject": ("kobo.services.mocap.cli:inject", "Inject a wrist stream (CSV or scenario)."),
     "generate": ("kobo.services.mocap.cli:generate", "Write scenario demonstrations and streams."),
-    "bridge": ("kobo.services.bridge.cli:bridge", "Log everything on the bus to Rerun."),
     "view": ("kobo.services.bridge.cli:view", "Open a recording or the live stream in Rerun."),
-    "skills": ("kobo.services.skills.cli:skills", "Skill library: serve, learn, show, eval."),
-    "perception": ("kobo.services.perception.cli:perception", "Goals, belief, prediction."),
-    "adaptation": ("kobo.services.adaptation.cli:adaptation", "Online trajectory adaptation."),
-    "learner": ("kobo.services.learner.cli:learner", "Run the interactive RL learner service."),
     "rl": ("kobo.services.learner.cli:rl", "Interactive RL benchmarks."),
-    "teach": ("kobo.services.learner.cli:teach", "Serve the web teacher console."),
     "bench": ("kobo.cli.bench:bench", "Run a task benchmark and print its figures."),
 }
+COMMANDS: dict[str, tuple[str, str]] = {
+    **{node.args[0]: (node.command, node.summary) for node in GRAPH},
+    **TOOLS,
+}
+
+__all__ = ["COMMANDS", "TOOLS", "LazyGroup", "cli", "main"]
 
 
 class LazyGroup(click.Group):

@@ -27,7 +27,15 @@ from pathlib import Path
 
 import click
 
-from kobo.common.bus import DEFAULT_ENDPOINT, Bus, BusConfig, BusError, open_session
+from kobo.common.bus import (
+    DEFAULT_ENDPOINT,
+    Bus,
+    BusConfig,
+    BusError,
+    open_session,
+    read_zenoh_file,
+)
+from kobo.common.config import ConfigError
 from kobo.common.keys import Keys
 from kobo.common.logs import configure_logging
 from kobo.services.bridge.viewer import grpc_url, web_url
@@ -44,13 +52,21 @@ def kobo_executable() -> str:
     return str(candidate) if candidate.exists() else shutil.which("kobo") or "kobo"
 
 
-def node_command(node: Node, endpoint: str, cell: str, extra: Sequence[str] = ()) -> list[str]:
+def node_command(
+    node: Node,
+    endpoint: str,
+    cell: str,
+    extra: Sequence[str] = (),
+    zenoh_config: Path | None = None,
+) -> list[str]:
     """The command line that runs ``node`` against the router at ``endpoint``."""
     command = [kobo_executable(), *node.args]
     if node.connects:
         command += ["--connect", endpoint, "--cell", cell, "--log-format", "json"]
     else:
         command += ["--listen", endpoint, "--log-format", "json"]
+    if zenoh_config is not None:
+        command += ["--zenoh-config", str(zenoh_config.resolve())]
     return command + list(extra)
 
 
@@ -124,11 +140,16 @@ def _supervisorctl(config_path: Path, *args: str) -> subprocess.CompletedProcess
 
 
 def wait_for_tokens(
-    endpoint: str, cell: str, names: set[str], timeout_s: float
+    endpoint: str, cell: str, names: set[str], timeout_s: float, zenoh_config: Path | None = None
 ) -> tuple[set[str], float]:
     """Connect to the router and wait until every name in ``names`` has a token."""
     started = time.monotonic()
-    config = BusConfig(connect=(endpoint,), cell=cell, connect_timeout_s=timeout_s)
+    config = BusConfig(
+        connect=(endpoint,),
+        cell=cell,
+        connect_timeout_s=timeout_s,
+        zenoh_config=None if zenoh_config is None else str(zenoh_config),
+    )
     with open_session(config) as session:
         bus = Bus(session, service="kobo-cli", keys=Keys(cell))
         seen = bus.wait_for_services(names, timeout_s)
@@ -163,6 +184,12 @@ def wait_for_tokens(
 )
 @click.option("--web-port", default=9090, show_default=True, help="Web viewer port.")
 @click.option("--grpc-port", default=9876, show_default=True, help="Viewer's gRPC port.")
+@click.option(
+    "--zenoh-config",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="A zenoh JSON5 config for the router and every service, merged over Kobo's defaults.",
+)
 @click.option("--foreground", is_flag=True, help="Keep supervisord in the foreground.")
 @click.option("--wait-s", default=30.0, show_default=True, help="Wait this long for tokens.")
 def up(
@@ -177,6 +204,7 @@ def up(
     serve: bool,
     web_port: int,
     grpc_port: int,
+    zenoh_config: Path | None,
     foreground: bool,
     wait_s: float,
 ) -> None:
@@ -198,8 +226,18 @@ def up(
         bridge_flags += ["--serve", "--web-port", str(web_port), "--grpc-port", str(grpc_port)]
     else:
         bridge_flags += ["--no-serve"]
+    if zenoh_config is not None:
+        try:
+            read_zenoh_file(str(zenoh_config))
+        except ConfigError as exc:
+            raise click.UsageError(str(exc)) from exc
     programs = [
-        (node, node_command(node, listen, cell, bridge_flags if node.name == "bridge" else ()))
+        (
+            node,
+            node_command(
+                node, listen, cell, bridge_flags if node.name == "bridge" else (), zenoh_config
+            ),
+        )
         for node in chosen
     ]
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
@@ -210,7 +248,7 @@ def up(
     subprocess.run([str(exe), "-c", str(config_path)], check=True)
     expected = {node.name for node in chosen if node.name != "router"}
     try:
-        seen, elapsed_s = wait_for_tokens(listen, cell, expected, wait_s)
+        seen, elapsed_s = wait_for_tokens(listen, cell, expected, wait_s, zenoh_config)
     except BusError as exc:
         raise click.ClickException(f"router did not come up: {exc}") from exc
     for node in chosen:

@@ -28,17 +28,21 @@ Errors: :class:`BusError` (no router reachable, query failed or timed out).
 from __future__ import annotations
 
 import collections
+import json
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Generic, Literal, TypeVar, cast
 
+import json5
 import msgspec
 import structlog
 import zenoh
 
+from kobo.common.config import ConfigError
 from kobo.common.errors import KoboError
 from kobo.common.keys import Delivery, Keys, Queryable, Topic
 from kobo.common.messages import decode, encode
@@ -53,7 +57,9 @@ __all__ = [
     "LatestPerKey",
     "MessageQueue",
     "open_session",
+    "read_zenoh_file",
     "zenoh_config",
+    "zenoh_settings",
 ]
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -69,48 +75,113 @@ class BusError(KoboError, RuntimeError):
 
 
 class BusConfig(msgspec.Struct, frozen=True, kw_only=True):
-    """How a process joins the bus."""
+    """How a process joins the bus.
 
-    mode: Mode = "client"
-    connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)  # routers to connect to (client/peer)
+    ``mode``, ``connect``, ``listen`` and ``lease_ms`` left unset (None / empty) come from
+    the ``zenoh_config`` file when it has them, else from Kobo's defaults (client mode,
+    ``DEFAULT_ENDPOINT``, a 2 s lease); set, they win over the file.
+    """
+
+    mode: Mode | None = None  # default: the file's, else "client"
+    connect: tuple[str, ...] = ()  # routers to connect to (client/peer); default: DEFAULT_ENDPOINT
     listen: tuple[str, ...] = ()  # endpoints to listen on (router/peer)
     cell: str = "lab"
-    lease_ms: int = 2000  # how fast a hung peer's liveliness tokens vanish
+    lease_ms: int | None = None  # how fast a hung peer's tokens vanish; default 2000
     connect_timeout_s: float = 10.0  # keep retrying the router this long at start
+    zenoh_config: str | None = None  # a zenoh JSON5 config file merged over Kobo's defaults
+
+
+# Kobo's zenoh settings (under a user's --zenoh-config file): no multicast scouting (the
+# embedded router is the rendezvous), no scouting delay, a lease short enough that a hung
+# process's liveliness token goes within ~2 s.
+_DEFAULTS: dict[str, Any] = {
+    "mode": "client",
+    "scouting": {"multicast": {"enabled": False}, "delay": 0},
+    "transport": {"link": {"tx": {"lease": 2000}}},
+}
+
+
+def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with ``over`` merged in, tables recursively, ``over`` winning."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def read_zenoh_file(path: str) -> dict[str, Any]:
+    """The zenoh JSON5 config file at ``path`` as a tree; one-line ConfigError if unusable."""
+    try:
+        tree = json5.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror})") from exc
+    except ValueError as exc:
+        raise ConfigError(f"{path}: invalid JSON5: {exc}") from exc
+    if not isinstance(tree, dict):
+        raise ConfigError(f"{path}: a zenoh config must be an object")
+    return tree
+
+
+def zenoh_settings(config: BusConfig) -> dict[str, Any]:
+    """The whole zenoh configuration tree: Kobo's defaults < the file < ``config``'s fields."""
+    tree = (
+        _merge(_DEFAULTS, read_zenoh_file(config.zenoh_config))
+        if config.zenoh_config
+        else _DEFAULTS
+    )
+    explicit: dict[str, Any] = {}
+    if config.mode is not None:
+        explicit["mode"] = config.mode
+    if config.lease_ms is not None:
+        explicit["transport"] = {"link": {"tx": {"lease": config.lease_ms}}}
+    if config.connect:
+        explicit["connect"] = {"endpoints": list(config.connect)}
+    if config.listen:
+        explicit["listen"] = {"endpoints": list(config.listen)}
+    tree = _merge(tree, explicit)
+    mode = tree["mode"]
+    endpoints = tree.get("connect", {}).get("endpoints")
+    if mode != "router" and not endpoints:
+        tree = _merge(tree, {"connect": {"endpoints": [DEFAULT_ENDPOINT]}})
+    if mode != "router":
+        # Fail fast so that open_session retries with our own timeout and logging.
+        tree = _merge(tree, {"connect": {"timeout_ms": 500, "exit_on_failure": True}})
+    if mode == "router" and not tree.get("listen", {}).get("endpoints"):
+        tree = _merge(tree, {"listen": {"endpoints": [DEFAULT_ENDPOINT]}})
+    return tree
 
 
 def zenoh_config(config: BusConfig) -> zenoh.Config:
-    """A zenoh.Config for ``config``: multicast scouting off, short lease."""
-    z = zenoh.Config()
-    z.insert_json5("mode", msgspec.json.encode(config.mode).decode())
-    z.insert_json5("scouting/multicast/enabled", "false")
-    z.insert_json5("scouting/delay", "0")
-    z.insert_json5("transport/link/tx/lease", str(config.lease_ms))
-    if config.mode != "router" and config.connect:
-        z.insert_json5("connect/endpoints", msgspec.json.encode(list(config.connect)).decode())
-        # Fail fast so that open_session retries with our own timeout and logging.
-        z.insert_json5("connect/timeout_ms", "500")
-        z.insert_json5("connect/exit_on_failure", "true")
-    if config.listen or config.mode == "router":
-        listen = list(config.listen) or [DEFAULT_ENDPOINT]
-        z.insert_json5("listen/endpoints", msgspec.json.encode(listen).decode())
-    return z
+    """A zenoh.Config for ``config`` (see :func:`zenoh_settings`); ConfigError if refused."""
+    settings = zenoh_settings(config)
+    try:
+        return zenoh.Config.from_json5(json.dumps(settings))
+    except zenoh.ZError as exc:
+        where = config.zenoh_config or "the bus settings"
+        raise ConfigError(f"{where}: zenoh refused the configuration: {exc}") from exc
 
 
 @contextmanager
 def open_session(config: BusConfig) -> Iterator[zenoh.Session]:
     """Open a session, retrying until a router answers; always closed on exit."""
+    settings = zenoh_settings(config)
+    zconfig = zenoh_config(config)
+    mode = settings["mode"]
     deadline = time.monotonic() + config.connect_timeout_s
     delay_s = 0.05
     while True:
         try:
-            session = zenoh.open(zenoh_config(config))
+            session = zenoh.open(zconfig)
             break
         except zenoh.ZError as exc:
             # A listener that cannot bind will not bind later: only connecting is retried.
-            if config.mode == "router" or time.monotonic() >= deadline:
-                where = ", ".join(config.connect or config.listen)
-                raise BusError(f"cannot open a {config.mode} session on {where}: {exc}") from exc
+            if mode == "router" or time.monotonic() >= deadline:
+                side = "listen" if mode == "router" else "connect"
+                where = ", ".join(settings.get(side, {}).get("endpoints", []))
+                raise BusError(f"cannot open a {mode} session on {where}: {exc}") from exc
             _log.debug("bus.retry", error=str(exc), delay_s=delay_s)
             time.sleep(delay_s)
             delay_s = min(delay_s * 2, 1.0)

@@ -18,14 +18,31 @@ from typing import Any, TypeVar
 import msgspec
 
 from kobo.common.errors import KoboError
+from kobo.common.persist import atomic_write_bytes
 
-__all__ = ["ConfigError", "load_config", "parse_override", "to_toml_dict"]
+__all__ = ["Config", "ConfigError", "load_config", "parse_override", "to_toml_dict", "write_config"]
 
 T = TypeVar("T")
 
 
 class ConfigError(KoboError, ValueError):
     """A configuration file or override that cannot be used (message is one line)."""
+
+
+class Config(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Base of every typed config: frozen, keyword-only, unknown fields refused, and every
+    field checked against its annotation (``Meta`` constraints, literals) also when the
+    config is built in Python, not only when it is loaded (msgspec checks on decode only).
+
+    Subclasses that add ``__post_init__`` checks call ``super().__post_init__()`` first.
+    """
+
+    def __post_init__(self) -> None:
+        for info in msgspec.structs.fields(type(self)):
+            try:
+                msgspec.convert(getattr(self, info.name), info.type)
+            except msgspec.ValidationError as exc:
+                raise ConfigError(f"{type(self).__name__}.{info.name}: {exc}") from None
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -84,6 +101,18 @@ def load_config(
         return msgspec.convert(tree, config_type, strict=False)
     except msgspec.ValidationError as exc:
         raise ConfigError(f"{source}: {exc}") from exc
+
+
+def write_config(path: Path | str, config: msgspec.Struct, section: str) -> Path:
+    """Write ``config`` as the table ``[section]`` of a TOML file, atomically.
+
+    The file is what ``--config FILE`` reads back: tools that start services (``kobo
+    demo``) build typed configs and hand them over this way, so a renamed field fails
+    where the config is built, not in a child process at run time.
+    """
+    target = Path(path)
+    atomic_write_bytes(target, msgspec.toml.encode({section: config}))
+    return target
 
 
 def to_toml_dict(config: msgspec.Struct) -> dict[str, Any]:

@@ -1,5 +1,9 @@
 """Flags shared by every service command (zenoh-python's example flags plus config).
 
+``--mode/--connect/--listen/--cell`` and ``--zenoh-config FILE`` (a zenoh JSON5 file
+merged over Kobo's defaults: TLS, authentication, transports, a lease ...; the flags win
+over it) give the :class:`~kobo.common.bus.BusConfig`.
+
 Usage::
 
     @click.command()
@@ -22,11 +26,12 @@ from typing import Any, TypeVar
 
 import click
 
-from kobo.common.bus import DEFAULT_ENDPOINT, BusConfig
+from kobo.common.bus import DEFAULT_ENDPOINT, BusConfig, zenoh_config
 from kobo.common.config import ConfigError, load_config
+from kobo.common.keys import Keys
 from kobo.common.logs import LogFormat, configure_logging
 
-__all__ = ["ServiceOptions", "bus_flags", "service_options"]
+__all__ = ["ServiceOptions", "bus_config_from", "bus_flags", "service_options"]
 
 T = TypeVar("T")
 F = TypeVar("F", bound=Callable[..., Any])
@@ -53,9 +58,8 @@ def bus_flags(func: F) -> F:
         click.option(
             "--mode",
             type=click.Choice(["client", "peer", "router"]),
-            default="client",
-            show_default=True,
-            help="zenoh session mode.",
+            default=None,
+            help="zenoh session mode [default: the --zenoh-config file's, else client].",
         ),
         click.option(
             "--connect",
@@ -64,6 +68,12 @@ def bus_flags(func: F) -> F:
             help=f"Router endpoint to connect to (repeatable) [default: {DEFAULT_ENDPOINT}].",
         ),
         click.option("--listen", "-l", multiple=True, help="Endpoint to listen on (repeatable)."),
+        click.option(
+            "--zenoh-config",
+            type=click.Path(exists=True, dir_okay=False),
+            default=None,
+            help="A zenoh JSON5 config merged over Kobo's defaults (flags still win).",
+        ),
         click.option("--cell", default="lab", show_default=True, help="Key prefix kobo/<cell>."),
         click.option(
             "--log-format",
@@ -79,16 +89,20 @@ def bus_flags(func: F) -> F:
 
 
 def bus_config_from(kwargs: dict[str, Any]) -> BusConfig:
-    connect = tuple(kwargs.pop("connect") or (DEFAULT_ENDPOINT,))
+    """The BusConfig of the bus flags (popped from ``kwargs``); one-line usage errors."""
     try:
-        return BusConfig(
+        config = BusConfig(
             mode=kwargs.pop("mode"),
-            connect=connect,
+            connect=tuple(kwargs.pop("connect")),
             listen=tuple(kwargs.pop("listen")),
             cell=kwargs.pop("cell"),
+            zenoh_config=kwargs.pop("zenoh_config"),
         )
-    except ValueError as exc:
+        Keys(config.cell)
+        zenoh_config(config)  # a bad --zenoh-config is a usage error now, not at connect time
+    except (ConfigError, ValueError) as exc:
         raise click.UsageError(str(exc)) from exc
+    return config
 
 
 def service_options(func: Callable[..., Any]) -> Callable[..., Any]:

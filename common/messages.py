@@ -16,17 +16,22 @@ base frame, joint angles radians, quaternions ``(w, x, y, z)``.
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypeVar, get_args
 
 import msgspec
 import numpy as np
 import numpy.typing as npt
 
 __all__ = [
+    "ADAPTATION_MODES",
+    "ActivationState",
+    "AdaptationMode",
     "AdaptationModeRequest",
     "AdaptationStatus",
     "AdaptedTrajectory",
+    "DecisionSource",
     "Demonstration",
+    "EpisodeOutcome",
     "EpisodeResult",
     "ExecutedCommand",
     "FeedbackWindow",
@@ -54,6 +59,7 @@ __all__ = [
     "TaskTarget",
     "TaskTrajectory",
     "TeacherInput",
+    "TeacherInputKind",
     "WristPose",
     "decode",
     "encode",
@@ -62,6 +68,16 @@ __all__ = [
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
+
+# Vocabularies named once; ``typing.get_args`` lists their values (CLI choices, checks).
+AdaptationMode = Literal["none", "spatial", "temporal", "combined"]  # thesis 3.2.1-3.2.2
+ActivationState = Literal["observing", "skill", "unknown", "done"]
+TeacherInputKind = Literal[
+    "suggest", "reject", "dont_know", "feedback", "accept", "refuse", "modify_state"
+]
+DecisionSource = Literal["robot", "human", "robot_questioned", "random"]  # who chose (eq. 4.1)
+EpisodeOutcome = Literal["success", "failure", "max_steps"]
+ADAPTATION_MODES: tuple[AdaptationMode, ...] = get_args(AdaptationMode)
 
 
 class NDArray(msgspec.Struct, frozen=True, kw_only=True, array_like=True):
@@ -262,7 +278,7 @@ class SkillActivation(_Msg, frozen=True, kw_only=True, tag="skill_activation@1")
 
     subject: str
     stamp_s: float
-    state: Literal["observing", "skill", "unknown", "done"]
+    state: ActivationState
     skill_id: int = -1
     responsibilities: NDArray | None = None  # (K,)
     phase: float = 0.0  # estimated phase of the last observed sample, in [0, 1]
@@ -299,7 +315,7 @@ class AdaptedTrajectory(_Msg, frozen=True, kw_only=True, tag="adapted_trajectory
     """The adapted task-space plan sent on to the sim, with how it was obtained."""
 
     stamp_s: float
-    mode: Literal["none", "spatial", "temporal", "combined"]
+    mode: AdaptationMode
     times_s: NDArray  # (T,) relative to stamp_s
     positions_m: NDArray  # (T, 3)
     phase: float = 0.0  # current phase z
@@ -315,13 +331,13 @@ class AdaptedTrajectory(_Msg, frozen=True, kw_only=True, tag="adapted_trajectory
 class AdaptationModeRequest(_Msg, frozen=True, kw_only=True, tag="adaptation_mode_request@1"):
     """Query the adaptation service; with ``mode`` set, switch to it first (run time)."""
 
-    mode: Literal["none", "spatial", "temporal", "combined"] | None = None
+    mode: AdaptationMode | None = None
 
 
 class AdaptationStatus(_Msg, frozen=True, kw_only=True, tag="adaptation_status@1"):
     """Reply of the adaptation queryable: the mode in force and counters."""
 
-    mode: Literal["none", "spatial", "temporal", "combined"]
+    mode: AdaptationMode
     plans_received: int = 0
     replans: int = 0
     infeasible_replans: int = 0
@@ -359,7 +375,7 @@ class RLProposal(_Msg, frozen=True, kw_only=True, tag="rl_proposal@1"):
 class TeacherInput(_Msg, frozen=True, kw_only=True, tag="teacher_input@1"):
     """What a person (or an oracle) tells the learner."""
 
-    kind: Literal["suggest", "reject", "dont_know", "feedback", "accept", "refuse", "modify_state"]
+    kind: TeacherInputKind
     episode: int
     step: int
     action: int = -1  # for suggest; for accept: which of the offered robot_actions (optional)
@@ -385,7 +401,7 @@ class RLDecision(_Msg, frozen=True, kw_only=True, tag="rl_decision@1"):
     state: int
     action: int
     action_name: str
-    source: Literal["robot", "human", "robot_questioned", "random"]
+    source: DecisionSource
     reason: str
     reward: float = 0.0
     next_state: int = -1
@@ -407,7 +423,7 @@ class EpisodeResult(_Msg, frozen=True, kw_only=True, tag="episode_result@1"):
     episode: int
     total_reward: float
     steps: int
-    outcome: Literal["success", "failure", "max_steps"]
+    outcome: EpisodeOutcome
     confidence: float = 0.0
     stamp_s: float = 0.0
 

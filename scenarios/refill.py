@@ -1,6 +1,16 @@
-"""Generated kinesthetic-style demonstrations of the refill motions (thesis 3.3.1, fig. 3.6).
+"""The robot's refill task of the shared workspace (thesis 3.3.1, figs. 3.5-3.6), pure.
 
-A demonstration moves the end effector from ``start_m`` to ``goal_m`` (F -> E or E -> F)
+The robot refills the shared box E from its supply F, over and over: F->E, a grasp time at E
+(a piece delivered), E->F, a grasp time at F, and again. Three pieces, used by the benchmark
+harness (:mod:`kobo.bench.sharedspace`, on sim time) and the bus driver of ``kobo demo``
+(:mod:`kobo.cli.refill`, on wall time) alike:
+
+* :func:`refill_demonstrations` -- generated kinesthetic-style demonstrations of one motion;
+* :func:`learn_refill_promps` -- the task-space ProMPs ``"F->E"`` and ``"E->F"`` from them;
+* :class:`RefillTask` -- the sequence as a state machine: which motion is due, when a grasp
+  ends, how many pieces were delivered.
+
+Demonstrations: one moves the end effector from ``start_m`` to ``goal_m`` (F -> E or E -> F)
 on a minimum-jerk time law, through a lifted via point. Most demonstrations arc straight
 over the table (``direct``); a fraction ``avoid_fraction`` swings away from the human's
 region (``human_m``: the via point is pushed away from it in the horizontal plane and
@@ -10,25 +20,41 @@ repeatable: durations vary by ``duration_jitter``, via points by a few centimetr
 smooth low-frequency wobble of ~3 mm is added. Sampled at ``rate_hz``.
 
 Output: a list of ``(times_s (T,), positions_m (T, 3))``.
+
+State machine (``now_s`` on any clock, non-decreasing)::
+
+    task = RefillTask(grasp_s=0.5)
+    task.leg                    # "F->E": the motion to execute now
+    task.finish_motion(now_s)   # the motion arrived: grasp until now_s + grasp_s
+    task.poll(now_s)            # True once the grasp is over and the next motion is due
+    task.pieces, task.grasping
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["RefillDemoConfig", "minimum_jerk", "refill_demonstrations"]
+from kobo.common.promp.task import TaskProMP
+from kobo.scenarios.motion import min_jerk
+from kobo.scenarios.pickplace import PickPlaceLayout
+
+__all__ = [
+    "LEGS",
+    "Leg",
+    "RefillDemoConfig",
+    "RefillTask",
+    "learn_refill_promps",
+    "refill_demonstrations",
+]
 
 FloatArray = npt.NDArray[np.float64]
-
-
-def minimum_jerk(s: npt.ArrayLike) -> FloatArray:
-    """Minimum-jerk progress ``10 s^3 - 15 s^4 + 6 s^5`` for ``s`` in [0, 1], same shape."""
-    x = np.clip(np.asarray(s, dtype=np.float64), 0.0, 1.0)
-    out: FloatArray = x**3 * (10.0 - 15.0 * x + 6.0 * x * x)
-    return out
+Leg = Literal["F->E", "E->F"]  # a refill motion
+LEGS: tuple[Leg, Leg] = ("F->E", "E->F")
 
 
 @dataclass(frozen=True)
@@ -100,7 +126,7 @@ def refill_demonstrations(
         duration = cfg.duration_s * float(np.exp(cfg.duration_jitter * rng.standard_normal()))
         n = max(round(duration * cfg.rate_hz) + 1, 3)
         times = np.linspace(0.0, duration, n)
-        s = minimum_jerk(times / duration)
+        s = min_jerk(times / duration)
         via = mid + np.array([0.0, 0.0, cfg.lift_m]) + cfg.via_jitter_m * rng.standard_normal(3)
         if avoid:
             spread = rng.uniform(0.7, 1.3)
@@ -114,3 +140,64 @@ def refill_demonstrations(
         wobble = cfg.wobble_m * envelope * np.sin(2.0 * np.pi * np.outer(s, freq) + phase)
         demos.append((times, path + wobble))
     return demos
+
+
+def learn_refill_promps(
+    layout: PickPlaceLayout, rng: np.random.Generator, config: RefillDemoConfig | None = None
+) -> dict[Leg, TaskProMP]:
+    """ProMPs ``"F->E"`` and ``"E->F"`` from generated kinesthetic-style demonstrations.
+
+    The avoiding demonstrations swing away from the seated person at A.
+    """
+    f, e, a = layout.position("F"), layout.position("E"), layout.position("A")
+    return {
+        "F->E": TaskProMP.fit("F->E", refill_demonstrations(f, e, a, rng, config)),
+        "E->F": TaskProMP.fit("E->F", refill_demonstrations(e, f, a, rng, config)),
+    }
+
+
+@dataclass
+class RefillTask:
+    """F->E, grasp, E->F, grasp, ... (see the module docstring).
+
+    Attributes:
+        grasp_s: time at E and at F between two motions (grasping or releasing a part).
+        motions: motions finished so far; the current leg is ``LEGS[motions % 2]``.
+        pieces: parts delivered into E (one per finished F->E).
+    """
+
+    grasp_s: float = 0.5
+    motions: int = 0
+    pieces: int = 0
+    _grasp_until_s: float = field(default=-math.inf, repr=False)
+    _grasping: bool = field(default=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.grasp_s < 0.0:
+            raise ValueError("grasp_s must be >= 0")
+
+    @property
+    def leg(self) -> Leg:
+        """The motion being executed, or due next while grasping."""
+        return LEGS[self.motions % 2]
+
+    @property
+    def grasping(self) -> bool:
+        return self._grasping
+
+    def finish_motion(self, now_s: float) -> None:
+        """The current motion arrived at ``now_s``: count the piece and start grasping."""
+        if self._grasping:
+            raise RuntimeError("finish_motion while grasping")
+        if self.leg == "F->E":
+            self.pieces += 1  # the part goes into E during the grasp time
+        self.motions += 1
+        self._grasping = True
+        self._grasp_until_s = now_s + self.grasp_s
+
+    def poll(self, now_s: float) -> bool:
+        """True once (at the first call after) the grasp is over: ``leg`` is due now."""
+        if self._grasping and now_s >= self._grasp_until_s:
+            self._grasping = False
+            return True
+        return False

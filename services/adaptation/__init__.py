@@ -3,7 +3,8 @@
 In-process API (pure, no transport)::
 
     import numpy as np
-    from kobo.services.adaptation.adapter import Adapter, AdapterConfig, Prediction
+    from kobo.services.adaptation.adapter import Adapter, Prediction
+    from kobo.services.adaptation.config import AdapterConfig
     from kobo.common.promp.task import TaskProMP
 
     promp = TaskProMP.fit("F->E", demonstrations)      # [(times_s (T,), positions_m (T, 3))]

@@ -35,24 +35,23 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from typing import Literal
+from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 import numpy.typing as npt
 from threadpoolctl import threadpool_limits
 
+from kobo.common.messages import ADAPTATION_MODES, AdaptationMode
 from kobo.common.promp.task import TaskProMP
+from kobo.services.adaptation.config import AdapterConfig
 from kobo.services.adaptation.geometry import segment_distances
 from kobo.services.adaptation.spatial import DeformationProblem, deform
-from kobo.services.adaptation.temporal import TemporalConfig, TemporalScaler, stop_phase
+from kobo.services.adaptation.temporal import TemporalScaler, stop_phase
 
 __all__ = [
-    "MODES",
     "AdaptedPlan",
     "Adapter",
-    "AdapterConfig",
-    "Mode",
     "Prediction",
     "merge_predictions",
     "supported_particles",
@@ -60,8 +59,6 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.float64]
-Mode = Literal["none", "spatial", "temporal", "combined"]
-MODES: tuple[Mode, ...] = ("none", "spatial", "temporal", "combined")
 
 
 @dataclass(frozen=True)
@@ -163,62 +160,6 @@ def merge_predictions(
 
 
 @dataclass(frozen=True)
-class AdapterConfig:
-    """Adaptation parameters (units in names; thesis symbols in the comments).
-
-    Attributes:
-        eps_o_m: ``eps_o``, minimum segment-to-particle distance of the deformation.
-        eps_w_m: square root of ``eps_w``: the largest jump of the current point per replan.
-        stop_distance_m: temporal scaling stops before the path comes this close to a
-            particle.
-        min_height_m: the deformed path stays above this height (the table).
-        goal_tolerance_m: the deformed motion ends within this of the ProMP's goal.
-        soft_min_tau_m: soft-minimum temperature of eq. 3.3.
-        max_iterations: SLSQP iteration limit per replan.
-        max_solve_ms: SLSQP wall-time budget per replan (an unfinished solve is used only
-            when it passes the hard constraint check).
-        grid_points: phases of the rest of the path checked for height / collisions.
-        goal_hold_s: horizon steps later than this after the motion reaches its goal are
-            not constrained (the robot leaves after its grasp).
-        time_window_steps: temporal scaling compares the planned point of step ``s`` with
-            the particles of steps ``s - w .. s + w``.
-        support_radius_m: radius of the particle density filter
-            (:func:`supported_particles`).
-        min_support_fraction: particles with fewer than this fraction of their step's
-            particles within ``support_radius_m`` are ignored (0: constrain every particle,
-            as in the thesis).
-        plan_dt_s: sample spacing of the output plan.
-        plan_horizon_s: length of the output plan.
-        temporal: temporal-scaling parameters (``duration_s`` is taken from the ProMP).
-    """
-
-    eps_o_m: float = 0.20
-    eps_w_m: float = 0.03
-    stop_distance_m: float = 0.22
-    min_height_m: float = 0.03
-    goal_tolerance_m: float = 0.02
-    soft_min_tau_m: float = 0.003
-    max_iterations: int = 40
-    max_solve_ms: float = 8.0
-    grid_points: int = 30
-    goal_hold_s: float = 0.5
-    time_window_steps: int = 3
-    support_radius_m: float = 0.10
-    min_support_fraction: float = 0.05
-    plan_dt_s: float = 0.05
-    plan_horizon_s: float = 2.0
-    temporal: TemporalConfig = field(default_factory=TemporalConfig)
-
-    def __post_init__(self) -> None:
-        if min(self.eps_o_m, self.stop_distance_m) < 0.0 or self.eps_w_m <= 0.0:
-            raise ValueError("eps_o_m, stop_distance_m must be >= 0 and eps_w_m > 0")
-        if self.plan_dt_s <= 0.0 or self.plan_horizon_s < self.plan_dt_s:
-            raise ValueError("need 0 < plan_dt_s <= plan_horizon_s")
-        if self.grid_points < 2 or self.max_iterations < 1:
-            raise ValueError("grid_points must be >= 2 and max_iterations >= 1")
-
-
-@dataclass(frozen=True)
 class AdaptedPlan:
     """One replan's output.
 
@@ -253,19 +194,21 @@ class Adapter:
         self,
         promp: TaskProMP,
         config: AdapterConfig,
-        mode: Mode,
+        mode: AdaptationMode,
         start_s: float,
         problem_sink: Callable[[DeformationProblem], None] | None = None,
     ) -> None:
         """``problem_sink`` receives every eq. 3.1 problem solved (benchmarks record them)."""
-        if mode not in MODES:
-            raise ValueError(f"unknown adaptation mode {mode!r}; expected one of {MODES}")
+        if mode not in ADAPTATION_MODES:
+            raise ValueError(
+                f"unknown adaptation mode {mode!r}; expected one of {ADAPTATION_MODES}"
+            )
         self.promp = promp
         self.config = config
         self._problem_sink = problem_sink
-        self.mode: Mode = mode
+        self.mode: AdaptationMode = mode
         self.w = np.array(promp.mean_w, dtype=np.float64)
-        temporal = TemporalConfig(**{**config.temporal.__dict__, "duration_s": promp.duration_s})
+        temporal = msgspec.structs.replace(config.temporal, duration_s=promp.duration_s)
         self.scaler = TemporalScaler(temporal)
         self._last_s = start_s
         g = np.linspace(0.0, 1.0, config.grid_points)
@@ -280,9 +223,11 @@ class Adapter:
     def done(self) -> bool:
         return self.scaler.state.z >= 1.0 - 1e-9
 
-    def set_mode(self, mode: Mode) -> None:
-        if mode not in MODES:
-            raise ValueError(f"unknown adaptation mode {mode!r}; expected one of {MODES}")
+    def set_mode(self, mode: AdaptationMode) -> None:
+        if mode not in ADAPTATION_MODES:
+            raise ValueError(
+                f"unknown adaptation mode {mode!r}; expected one of {ADAPTATION_MODES}"
+            )
         self.mode = mode
 
     def current_position(self) -> FloatArray:

@@ -1,26 +1,12 @@
-"""``kobo adaptation serve`` and ``kobo bench sharedspace`` (thesis ch. 3 adaptation)."""
+"""``kobo adaptation serve``: the online adaptation service (thesis 3.2.1-3.2.2)."""
 
 from __future__ import annotations
-
-import json
 
 import click
 
 from kobo.common.flags import ServiceOptions, service_options
 
-__all__ = ["adaptation", "bench_sharedspace"]
-
-_MODES = ("none", "spatial", "temporal", "combined")
-_FIGURES = (
-    "min_distance_m",
-    "time_below_margin_s",
-    "collisions",
-    "robot_pieces",
-    "robot_idle_s",
-    "human_idle_s",
-    "replan_ms_p50",
-    "replan_ms_p95",
-)
+__all__ = ["adaptation"]
 
 
 @click.group()
@@ -38,54 +24,3 @@ def serve(options: ServiceOptions) -> None:
 
     config = options.load(AdaptationConfig, section="adaptation")
     raise SystemExit(run_service(AdaptationService(config), options.bus))
-
-
-@click.command("sharedspace")
-@click.option(
-    "--mode",
-    type=click.Choice(_MODES),
-    multiple=True,
-    help="Adaptation mode (repeatable; default: all four side by side).",
-)
-@click.option("--duration", "duration_s", type=click.FloatRange(min=1.0), default=60.0,
-              show_default=True, help="Sim seconds of the robot working.")  # fmt: skip
-@click.option("--seed", type=int, multiple=True, help="Seed (repeatable) [default: 0].")
-@click.option("--warmup", "warmup_s", type=click.FloatRange(min=0.0), default=60.0,
-              show_default=True, help="Seconds of the person alone to learn goals.")  # fmt: skip
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object per run.")
-def bench_sharedspace(
-    mode: tuple[str, ...],
-    duration_s: float,
-    seed: tuple[int, ...],
-    warmup_s: float,
-    as_json: bool,
-) -> None:
-    """Run the shared-workspace task of thesis fig. 3.5 in the sim and print its figures."""
-    from kobo.bench.sharedspace import SharedSpaceConfig, run_sharedspace
-
-    modes = mode or _MODES
-    seeds = seed or (0,)
-    results = []
-    for s in seeds:
-        for mo in modes:
-            config = SharedSpaceConfig(
-                mode=mo,  # type: ignore[arg-type]
-                duration_s=duration_s,
-                seed=s,
-                warmup_s=warmup_s,
-            )
-            result = run_sharedspace(config)
-            results.append(result)
-            if as_json:
-                click.echo(json.dumps(result.as_dict()))
-    if as_json:
-        return
-    header = f"{'mode':<9} {'seed':>4} " + " ".join(f"{name:>19}" for name in _FIGURES)
-    click.echo(header)
-    for r in results:
-        row = r.as_dict()
-        cells = []
-        for name in _FIGURES:
-            value = row[name]
-            cells.append(f"{value:>19.3f}" if isinstance(value, float) else f"{value:>19}")
-        click.echo(f"{r.mode:<9} {r.seed:>4} " + " ".join(cells))

@@ -36,8 +36,9 @@ import structlog
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus
+from kobo.common.messages import ADAPTATION_MODES, AdaptationMode
 from kobo.common.promp.task import TaskProMP
-from kobo.services.adaptation.adapter import MODES, AdaptedPlan, Adapter, Mode, Prediction
+from kobo.services.adaptation.adapter import AdaptedPlan, Adapter, Prediction
 from kobo.services.adaptation.config import AdaptationConfig
 
 __all__ = ["AdaptationService"]
@@ -58,9 +59,9 @@ class AdaptationService:
 
     def __init__(self, config: AdaptationConfig | None = None) -> None:
         self.config = config or AdaptationConfig()
-        self._adapter_config = self.config.adapter()
+        self._adapter_config = self.config.adapter
         self._lock = threading.Lock()
-        self._mode: Mode = self.config.mode
+        self._mode: AdaptationMode = self.config.mode
         self._pending_plan: tuple[m.RobotTrajectory, float] | None = None
         self._predictions: dict[str, _Received] = {}
         self._joint_state: m.JointState | None = None
@@ -113,15 +114,17 @@ class AdaptationService:
         return self.status()
 
     # --- control -----------------------------------------------------------------------
-    def set_mode(self, mode: Mode) -> None:
-        if mode not in MODES:
-            raise ValueError(f"unknown adaptation mode {mode!r}; expected one of {MODES}")
+    def set_mode(self, mode: AdaptationMode) -> None:
+        if mode not in ADAPTATION_MODES:
+            raise ValueError(
+                f"unknown adaptation mode {mode!r}; expected one of {ADAPTATION_MODES}"
+            )
         with self._lock:
             self._mode = mode
         _log.info("adaptation.mode", mode=mode)
 
     @property
-    def mode(self) -> Mode:
+    def mode(self) -> AdaptationMode:
         return self._mode
 
     def status(self) -> m.AdaptationStatus:

@@ -44,9 +44,10 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from kobo.services.adaptation.config import TemporalConfig
+
 __all__ = [
     "LogisticProfile",
-    "TemporalConfig",
     "TemporalScaler",
     "TemporalState",
     "collision_phase",
@@ -114,39 +115,6 @@ class LogisticProfile:
         v = logistic_velocity(x, self.dz0, self.dzN, self.m, self.x_c, self.eps_start)
         out: FloatArray = np.where(np.asarray(x) >= self.x_stop, 0.0, v)
         return out
-
-
-@dataclass(frozen=True)
-class TemporalConfig:
-    """Parameters of the temporal scaling (thesis values where it gives them).
-
-    Attributes:
-        duration_s: nominal duration of the ProMP (``dz_max = 1 / duration_s``).
-        gamma_opt: desired slow-down duration in scaled phase units (of 100).
-        gamma_accel: acceleration duration in scaled phase units at nominal speed.
-        eps_start: ``eps_start`` of eq. 3.4 (thesis: 0.1).
-        eps_stop: ``eps_stop`` of eq. 3.6-3.8 (thesis: 0.1).
-        gamma_min: slow-downs shorter than this are hard stops (scaled phase units).
-        restop_tolerance: a predicted stop phase moving by less than this (scaled phase)
-            keeps the current slow-down instead of re-planning it.
-        clear_hold_s: the path must be clear this long before re-accelerating (hysteresis
-            against stop-and-go on a flickering prediction, thesis 3.3.4).
-    """
-
-    duration_s: float = 4.0
-    gamma_opt: float = 25.0
-    gamma_accel: float = 20.0
-    eps_start: float = 0.1
-    eps_stop: float = 0.1
-    gamma_min: float = 0.5
-    restop_tolerance: float = 2.0
-    clear_hold_s: float = 0.3
-
-    def __post_init__(self) -> None:
-        if self.duration_s <= 0.0 or self.gamma_opt <= 0.0 or self.gamma_accel <= 0.0:
-            raise ValueError("duration_s, gamma_opt and gamma_accel must be positive")
-        if not 0.0 < self.eps_start < 1.0 or not 0.0 < self.eps_stop < 1.0:
-            raise ValueError("eps_start and eps_stop must lie in (0, 1)")
 
 
 @dataclass(frozen=True)

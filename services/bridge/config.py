@@ -11,13 +11,15 @@ from typing import Annotated
 
 import msgspec
 
+from kobo.common.config import Config
+
 __all__ = ["BridgeConfig", "MappingConfig"]
 
 RateHz = Annotated[float, msgspec.Meta(ge=0.0, le=10_000.0)]
 Port = Annotated[int, msgspec.Meta(ge=1, le=65535)]
 
 
-class MappingConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+class MappingConfig(Config, frozen=True, kw_only=True):
     """How messages become Rerun entities (see :mod:`kobo.services.bridge.mapping`)."""
 
     joint_state_rate_hz: RateHz = 50.0  # q<i> scalars + ee point; the sim publishes >= 100 Hz
@@ -32,7 +34,7 @@ class MappingConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     goal_sigma: Annotated[float, msgspec.Meta(gt=0.0)] = 2.0  # ellipsoid half-axes in std devs
 
 
-class BridgeConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+class BridgeConfig(Config, frozen=True, kw_only=True):
     """Where the bridge writes and serves."""
 
     record_path: str = ""  # .rrd to write ("" = no file)

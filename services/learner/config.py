@@ -6,12 +6,14 @@ from typing import Annotated, Literal
 
 import msgspec
 
+from kobo.common.config import Config
+
 __all__ = ["LearnerConfig"]
 
 Seconds = Annotated[float, msgspec.Meta(ge=0.0)]
 
 
-class LearnerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+class LearnerConfig(Config, frozen=True, kw_only=True):
     task: Literal["kitchen", "sorting"] = "kitchen"
     confidence: Literal["off", "heuristic", "state"] = "off"
     subgoals: bool = False  # the teacher's subgoal rewards of the task (eq. 4.3-4.6)

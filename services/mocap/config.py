@@ -6,13 +6,15 @@ from typing import Annotated, Literal
 
 import msgspec
 
+from kobo.common.config import Config
+
 __all__ = ["InjectConfig"]
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
 
 
-class InjectConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+class InjectConfig(Config, frozen=True, kw_only=True):
     """How one subject's wrist stream is replayed onto the bus."""
 
     subject: str = "alice"  # key chunk of kobo/<cell>/mocap/<subject>/wrist

@@ -12,6 +12,8 @@ from typing import Annotated
 
 import msgspec
 
+from kobo.common.config import Config
+
 __all__ = [
     "BeliefConfig",
     "GateConfig",
@@ -29,7 +31,7 @@ Fraction = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 PositiveInt = Annotated[int, msgspec.Meta(ge=1)]
 
 
-class GateConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+class GateConfig(Config, frozen=True, kw_only=True):
     """Rejection of physically impossible wrist samples (NaN, teleports, time going back)."""
 
     max_speed_m_s: Positive = 5.0  # no human wrist moves faster than this
@@ -37,7 +39,7 @@ class GateConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     gap_reset_s: Positive = 0.5  # after a gap this long the velocity window restarts
 
 
-class ZeroVelocityConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+class ZeroVelocityConfig(Config, frozen=True, kw_only=True):
     """Zero-velocity point detection: speed below a threshold for a minimum time."""
 
     window_s: Positive = 0.25  # sliding least-squares window of the velocity estimate
@@ -47,11 +49,12 @@ class ZeroVelocityConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
     min_duration_s: Positive = 0.3  # a stop this long yields one zero-velocity point
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.exit_speed_m_s < self.speed_threshold_m_s:
             raise ValueError("exit_speed_m_s must be >= speed_threshold_m_s")
 
 
-class GoalModelConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+class GoalModelConfig(Config, frozen=True, kw_only=True):
     """Incremental GMM over zero-velocity points (eq. 3.9-3.11)."""
 
     init_std_m: Positive = 0.04  # Sigma_init = init_std_m^2 I of a new goal (eq. 3.11)
@@ -62,7 +65,7 @@ class GoalModelConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
     max_goals: PositiveInt = 32  # hard bound on K
 
 
-class BeliefConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+class BeliefConfig(Config, frozen=True, kw_only=True):
     """Belief over the current goal (eq. 3.12-3.13) and goal transitions (eq. 3.14-3.15)."""
 
     diffusion_m2_s: Positive = 2.4e-3  # sigma_k^2 = D dt of eq. 3.13 (4 mm per frame at 150 Hz)
@@ -73,7 +76,7 @@ class BeliefConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     capture_radius_m: NonNegative = 0.05  # near a goal only moving away from it counts
 
 
-class PredictionConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+class PredictionConfig(Config, frozen=True, kw_only=True):
     """M particles rolled S steps ahead towards sampled goals."""
 
     particles: PositiveInt = 50  # M
@@ -87,7 +90,7 @@ class PredictionConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     position_noise_m: NonNegative = 0.004  # random-walk noise per step
 
 
-class TrackerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+class TrackerConfig(Config, frozen=True, kw_only=True):
     """Everything one subject's :class:`kobo.services.perception.Perception` needs."""
 
     gate: GateConfig = GateConfig()
@@ -98,9 +101,7 @@ class TrackerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     seed: int = 0  # of the particle sampler
 
 
-class PerceptionServiceConfig(
-    msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True
-):
+class PerceptionServiceConfig(Config, frozen=True, kw_only=True):
     """The perception service: per subject wrist in; goals, belief, prediction out."""
 
     tracker: TrackerConfig = TrackerConfig()

@@ -7,6 +7,8 @@ import click
 from kobo.common.flags import ServiceOptions, service_options
 from kobo.common.service import run_service
 
+__all__ = ["sim"]
+
 
 @click.command()
 @service_options

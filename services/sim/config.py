@@ -6,6 +6,7 @@ from typing import Annotated
 
 import msgspec
 
+from kobo.common.config import Config
 from kobo.services.sim.limits import HOME_RAD, PANDA_LIMITS, JointLimits
 
 __all__ = ["LimitsConfig", "SimConfig"]
@@ -15,7 +16,7 @@ Fraction = Annotated[float, msgspec.Meta(gt=0.0, le=1.0)]
 _L = PANDA_LIMITS
 
 
-class LimitsConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+class LimitsConfig(Config, frozen=True, kw_only=True):
     """Franka's published joint limits (libfranka), each 7 values."""
 
     position_min_rad: Seven = _L.position_min_rad
@@ -43,7 +44,7 @@ class LimitsConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
         return base.scaled(self.velocity_scale, self.acceleration_scale, self.jerk_scale)
 
 
-class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+class SimConfig(Config, frozen=True, kw_only=True):
     """The sim service: physics, control, IK, watchdog, pacing and publishing."""
 
     physics_dt_s: Annotated[float, msgspec.Meta(gt=0.0, le=0.01)] = 0.001  # 1 kHz

@@ -25,13 +25,15 @@ from typing import Annotated, Literal
 
 import msgspec
 
+from kobo.common.config import Config
+
 __all__ = ["LibraryConfig", "SkillsConfig"]
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 Probability = Annotated[float, msgspec.Meta(gt=0.0, lt=1.0)]
 
 
-class LibraryConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+class LibraryConfig(Config, frozen=True, kw_only=True):
     """Hyperparameters of the incremental mixture of Interaction ProMPs (Algorithm 1)."""
 
     # --- representation (eq. 1.1-1.3, 2.3-2.4) --------------------------------------------
@@ -72,7 +74,7 @@ class LibraryConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     trajectory_samples: Annotated[int, msgspec.Meta(ge=2)] = 50  # robot trajectory length
 
 
-class SkillsConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+class SkillsConfig(Config, frozen=True, kw_only=True):
     """The skills service (``kobo skills serve``)."""
 
     library_path: str = "runs/skills/library.kobo"  # persisted library (msgpack, atomic)
@@ -100,6 +102,7 @@ class SkillsConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     library: LibraryConfig = msgspec.field(default_factory=LibraryConfig)
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         lower, upper = self.default_workspace_lower_m, self.default_workspace_upper_m
         if len(lower) != len(upper):
             raise ValueError("default_workspace_lower_m and _upper_m must have equal length")

@@ -15,13 +15,12 @@ import json
 import threading
 from collections.abc import AsyncIterator
 from importlib import resources
-from typing import Any, Literal
+from typing import Annotated, Any
 
 import msgspec
 import structlog
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.responses import HTMLResponse, StreamingResponse
-from pydantic import BaseModel, Field
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus, BusConfig, open_session
@@ -45,16 +44,20 @@ def _offer(q: asyncio.Queue[str], frame: str) -> None:
     q.put_nowait(frame)
 
 
-class InputBody(BaseModel):
-    """What the page posts; mirrors :class:`~kobo.common.messages.TeacherInput`."""
+Count = Annotated[int, msgspec.Meta(ge=0)]
 
-    kind: Literal["suggest", "reject", "dont_know", "feedback", "accept", "refuse", "modify_state"]
-    episode: int = Field(ge=0)
-    step: int = Field(ge=0)
+
+class InputBody(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """What the page posts (JSON): the fields of a :class:`~kobo.common.messages.TeacherInput`
+    a person sets, checked where they enter."""
+
+    kind: m.TeacherInputKind
+    episode: Count
+    step: Count
     action: int = -1
-    feedback: int = Field(default=0, ge=-1, le=1)
+    feedback: Annotated[int, msgspec.Meta(ge=-1, le=1)] = 0
     state: int = -1
-    teacher: str = "console"
+    teacher: Annotated[str, msgspec.Meta(max_length=64)] = "console"
 
 
 class ConsoleHub:
@@ -104,7 +107,7 @@ class ConsoleHub:
             self._clients = [(loop, c) for loop, c in self._clients if c is not q]
 
     def send(self, body: InputBody) -> m.TeacherInput:
-        message = m.TeacherInput(**body.model_dump())
+        message = m.TeacherInput(**msgspec.structs.asdict(body))
         self.bus.publish(self.bus.keys.learner_input, message)
         return message
 
@@ -146,7 +149,11 @@ def create_app(hub: ConsoleHub, mode: str = "A") -> FastAPI:
         )
 
     @app.post("/api/input")
-    def post_input(body: InputBody) -> dict[str, Any]:
+    async def post_input(request: Request) -> dict[str, Any]:
+        try:
+            body = msgspec.json.decode(await request.body(), type=InputBody)
+        except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+            raise HTTPException(status_code=422, detail=str(exc)) from exc
         if body.kind == "suggest" and body.action < 0:
             raise HTTPException(status_code=422, detail="suggest needs an action id")
         message = hub.send(body)

@@ -7,18 +7,18 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
+from kobo.common.messages import AdaptationMode
 from kobo.common.promp.task import TaskProMP
 from kobo.scenarios.refill import refill_demonstrations
 from kobo.services.adaptation.adapter import (
     AdaptedPlan,
     Adapter,
-    AdapterConfig,
-    Mode,
     Prediction,
     merge_predictions,
     supported_particles,
     timed_distances,
 )
+from kobo.services.adaptation.config import AdapterConfig
 
 START = np.array([0.30, -0.50, 0.10])
 GOAL = np.array([0.60, 0.00, 0.10])
@@ -56,7 +56,9 @@ def _drive(
 
 
 @pytest.mark.parametrize("mode", ["spatial", "temporal", "combined"])
-def test_adaptive_modes_keep_away_from_a_person_on_the_path(promp: TaskProMP, mode: Mode) -> None:
+def test_adaptive_modes_keep_away_from_a_person_on_the_path(
+    promp: TaskProMP, mode: AdaptationMode
+) -> None:
     mid = promp.positions([0.5])[0]
 
     def centre_at(t: float) -> np.ndarray:

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from kobo.services.adaptation.config import TemporalConfig
 from kobo.services.adaptation.temporal import (
-    TemporalConfig,
     TemporalScaler,
     collision_phase,
     logistic_velocity,

@@ -7,7 +7,7 @@ import json
 import pytest
 from click.testing import CliRunner
 
-from kobo.services.adaptation.cli import bench_sharedspace
+from kobo.cli.bench import sharedspace
 
 FIGURES = (
     "min_distance_m",
@@ -24,7 +24,7 @@ FIGURES = (
 @pytest.mark.slow
 def test_bench_prints_every_figure_as_json() -> None:
     result = CliRunner().invoke(
-        bench_sharedspace,
+        sharedspace,
         ["--mode", "spatial", "--duration", "4", "--warmup", "0", "--seed", "3", "--json"],
     )
     assert result.exit_code == 0, result.output
@@ -36,6 +36,6 @@ def test_bench_prints_every_figure_as_json() -> None:
 
 
 def test_bad_mode_is_a_usage_error() -> None:
-    result = CliRunner().invoke(bench_sharedspace, ["--mode", "sideways"])
+    result = CliRunner().invoke(sharedspace, ["--mode", "sideways"])
     assert result.exit_code == 2
     assert "sideways" in result.output
