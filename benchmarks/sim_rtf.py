@@ -24,9 +24,9 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from kobo.common import messages as m
+from kobo.common.panda.limits import HOME_RAD
+from kobo.common.panda.model import load_model
 from kobo.services.sim.config import SimConfig
-from kobo.services.sim.limits import HOME_RAD
-from kobo.services.sim.model import load_model
 from kobo.services.sim.robot import PandaSim
 
 TICK_STEPS = 5  # physics steps per 200 Hz tick

@@ -18,13 +18,13 @@ start to the jittered goal, with a per-skill via offset (an arc over the table; 
 first dips forward-down, pushing on the table, then rises backwards) and per-demonstration
 duration ``T = T_skill / speed * exp(N(0, 0.1^2))``.
 
-Robot motion: from the home configuration :data:`Q_HOME_RAD` to a skill-specific handover
-configuration that depends linearly (so continuously) on where the human's hand goes,
-``q_h = Q_HANDOVER_RAD[k] + J_k (g - g_ref,k)`` with a fixed sensitivity ``J_k`` (7, 3)
-rad/m and ``g_ref,k`` the goal of the reference subject. This human-robot correlation is
-what Interaction ProMPs learn and what conditioning on a partial human motion (eq. 2.14)
-exploits. The robot starts after a short reaction lag (10 % of the reach), follows
-a minimum-jerk profile with a per-skill joint-space via offset (``dressing`` swings past the
+Robot motion: from the home configuration :data:`~kobo.common.panda.limits.HOME_RAD` to a
+skill-specific handover configuration that depends linearly (so continuously) on where the
+human's hand goes, ``q_h = Q_HANDOVER_RAD[k] + J_k (g - g_ref,k)`` with a fixed sensitivity
+``J_k`` (7, 3) rad/m and ``g_ref,k`` the goal of the reference subject. This human-robot
+correlation is what Interaction ProMPs learn and what conditioning on a partial human motion
+(eq. 2.14) exploits. The robot starts after a short reaction lag (10 % of the reach),
+follows a minimum-jerk profile with a per-skill joint-space via offset (``dressing`` swings past the
 shelf) and a small smooth per-demonstration deviation (kinesthetic teaching is never
 identical), at no more than 40 % of the Panda's velocity limits: when the robot needs longer
 than the reach, the person holds still at the goal until the handover. Everything stays
@@ -47,6 +47,7 @@ import numpy as np
 import numpy.typing as npt
 
 from kobo.common.formats import Demonstration, WristStream
+from kobo.common.panda.limits import HOME_RAD, PANDA_LIMITS
 from kobo.scenarios.motion import (
     RATE_HZ,
     MarkerNoise,
@@ -59,10 +60,7 @@ from kobo.scenarios.motion import (
 
 __all__ = [
     "DEFAULT_START_M",
-    "PANDA_Q_MAX_RAD",
-    "PANDA_Q_MIN_RAD",
     "Q_HANDOVER_RAD",
-    "Q_HOME_RAD",
     "ROBOT_COLUMNS",
     "SKILLS",
     "SKILL_OFFSETS_M",
@@ -110,13 +108,7 @@ _SKILL_DURATION_S: dict[str, float] = {
     "standup": 2.0,
 }
 
-# Panda position limits (rad), from DESIGN.md / libfranka.
-PANDA_Q_MIN_RAD = (-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973)
-PANDA_Q_MAX_RAD = (2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973)
-_Q_MARGIN_RAD = 0.1
-_PANDA_V_MAX = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)  # rad/s
-
-Q_HOME_RAD = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
+_Q_MARGIN_RAD = 0.1  # handovers stay this far inside the Panda's position limits
 Q_HANDOVER_RAD: dict[str, tuple[float, ...]] = {
     "board": (0.35, 0.30, 0.0, -1.90, 0.0, 2.20, 0.785),
     "tomato": (-0.30, 0.45, 0.10, -1.70, 0.0, 2.15, 0.60),
@@ -252,8 +244,8 @@ def handover_configuration(skill: str, goal_m: npt.ArrayLike) -> FloatArray:
 
 
 def _clip_q(q: FloatArray) -> FloatArray:
-    lo = np.asarray(PANDA_Q_MIN_RAD) + _Q_MARGIN_RAD
-    hi = np.asarray(PANDA_Q_MAX_RAD) - _Q_MARGIN_RAD
+    lo = np.asarray(PANDA_LIMITS.position_min_rad) + _Q_MARGIN_RAD
+    hi = np.asarray(PANDA_LIMITS.position_max_rad) - _Q_MARGIN_RAD
     return np.clip(q, lo, hi)
 
 
@@ -288,7 +280,7 @@ def salad_demonstration(
     """
     gen = _rng(rng)
     reach = _human_reach(profile, _check_skill(skill), gen, _jittered_start(profile, gen), 0.0)
-    q0 = np.asarray(Q_HOME_RAD) + gen.normal(0.0, _ROBOT_START_STD_RAD, 7)
+    q0 = np.asarray(HOME_RAD) + gen.normal(0.0, _ROBOT_START_STD_RAD, 7)
     q1 = handover_configuration(skill, reach.end_m) + gen.normal(0.0, _ROBOT_HANDOVER_STD_RAD, 7)
     via = np.asarray(_Q_VIA_RAD[skill]) + gen.normal(0.0, _ROBOT_DEVIATION_STD_RAD, 7)
     # The robot starts after a reaction lag and moves no faster than 40 % of the Panda's
@@ -296,7 +288,9 @@ def salad_demonstration(
     # at the goal until the handover (the demonstration ends when both are done).
     lag_s = _ROBOT_LAG_FRACTION * reach.duration_s
     # Peak speed bound: min-jerk 15/8 |dq| / T plus the bump's max slope 3.08 |via| / T.
-    peak = (1.875 * np.abs(q1 - q0) + 3.08 * np.abs(via)) / (0.4 * np.asarray(_PANDA_V_MAX))
+    peak = (1.875 * np.abs(q1 - q0) + 3.08 * np.abs(via)) / (
+        0.4 * np.asarray(PANDA_LIMITS.velocity_max_rad_s)
+    )
     robot_s = max((1 - _ROBOT_LAG_FRACTION) * reach.duration_s, float(peak.max()))
     n = round((lag_s + robot_s) * rate_hz) + 1
     times = np.arange(n) / rate_hz

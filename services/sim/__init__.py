@@ -44,15 +44,15 @@ from typing import TYPE_CHECKING, Any
 __all__ = ["PANDA_LIMITS", "InvalidCommandError", "PandaSim", "SimConfig"]
 
 if TYPE_CHECKING:
+    from kobo.common.panda.limits import PANDA_LIMITS
     from kobo.services.sim.config import SimConfig
-    from kobo.services.sim.limits import PANDA_LIMITS
     from kobo.services.sim.robot import InvalidCommandError, PandaSim
 
 _LAZY = {
     "PandaSim": "kobo.services.sim.robot",
     "InvalidCommandError": "kobo.services.sim.robot",
     "SimConfig": "kobo.services.sim.config",
-    "PANDA_LIMITS": "kobo.services.sim.limits",
+    "PANDA_LIMITS": "kobo.common.panda.limits",
 }
 
 

@@ -7,7 +7,7 @@ from typing import Annotated
 import msgspec
 
 from kobo.common.config import Config
-from kobo.services.sim.limits import HOME_RAD, PANDA_LIMITS, JointLimits
+from kobo.common.panda.limits import HOME_RAD, PANDA_LIMITS, JointLimits
 
 __all__ = ["LimitsConfig", "SimConfig"]
 

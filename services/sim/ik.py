@@ -23,8 +23,8 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from kobo.services.sim.limits import N_JOINTS, JointLimits
-from kobo.services.sim.model import Kinematics
+from kobo.common.panda.limits import N_JOINTS, JointLimits
+from kobo.common.panda.model import Kinematics
 
 __all__ = ["DampedLeastSquaresIK", "IKResult", "IKSettings", "rotation_error"]
 

@@ -4,7 +4,7 @@ Notation: the reference state ``r = (q_r, q̇_r, q̈_r)``, each (7,), is what th
 controller tracks; it is only ever changed by ruckig, one control cycle ``Δt`` at a time, so
 |q̇_r| <= v_max, |q̈_r| <= a_max and |q⃛_r| <= j_max hold by construction (ruckig's
 time-optimal online trajectory generation, Berscheid & Kröger 2021). ruckig (community)
-ignores position limits: callers clip targets with :class:`~kobo.services.sim.limits.JointLimits`.
+ignores position limits: callers clip targets with :class:`~kobo.common.panda.limits.JointLimits`.
 
 Tracking a timed trajectory (a moving target): every cycle the target handed to ruckig is
 the path's state one cycle ahead, ``s(τ + Δt) = (p, ṗ, p̈)``, with ``τ`` the path time now.
@@ -42,7 +42,7 @@ from ruckig import (
 from scipy.interpolate import PchipInterpolator
 
 from kobo.common.errors import KoboError
-from kobo.services.sim.limits import N_JOINTS, JointLimits
+from kobo.common.panda.limits import N_JOINTS, JointLimits
 
 __all__ = [
     "OrientationPath",

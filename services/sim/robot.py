@@ -33,10 +33,10 @@ import numpy.typing as npt
 
 from kobo.common import messages as m
 from kobo.common.errors import KoboError
+from kobo.common.panda.limits import N_JOINTS, JointLimits
+from kobo.common.panda.model import Kinematics, Pose, load_model
 from kobo.services.sim.config import SimConfig
 from kobo.services.sim.ik import DampedLeastSquaresIK, IKResult, IKSettings
-from kobo.services.sim.limits import N_JOINTS, JointLimits
-from kobo.services.sim.model import Kinematics, Pose, load_model
 from kobo.services.sim.motion import (
     OrientationPath,
     ReferenceGenerationError,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from kobo.common.panda.limits import HOME_RAD, PANDA_LIMITS
 from kobo.scenarios import salad
 
 
@@ -33,15 +34,15 @@ def test_demonstrations_layout_rate_and_columns() -> None:
 
 
 def test_robot_within_panda_limits_smooth_and_from_home() -> None:
-    lo = np.asarray(salad.PANDA_Q_MIN_RAD)
-    hi = np.asarray(salad.PANDA_Q_MAX_RAD)
+    lo = np.asarray(PANDA_LIMITS.position_min_rad)
+    hi = np.asarray(PANDA_LIMITS.position_max_rad)
     v_max = np.array([2.175] * 4 + [2.61] * 3)
     for profile in salad.salad_subjects(8, 3):
         for d in salad.salad_demonstrations(profile, 4, profile.name.__hash__() % 100):
             q = d.demo.robot
             assert q is not None
             assert np.all(q > lo) and np.all(q < hi)
-            np.testing.assert_allclose(q[0], salad.Q_HOME_RAD, atol=0.03)
+            np.testing.assert_allclose(q[0], HOME_RAD, atol=0.03)
             velocity = np.diff(q, axis=0) / np.diff(d.demo.times_s)[:, None]
             assert np.all(np.abs(velocity) < 0.5 * v_max)
             acceleration = np.diff(velocity, axis=0) * 150.0

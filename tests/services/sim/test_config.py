@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from kobo.common.config import ConfigError, load_config
+from kobo.common.panda.limits import PANDA_LIMITS
 from kobo.services.sim.config import SimConfig
-from kobo.services.sim.limits import PANDA_LIMITS
 
 
 def test_defaults_are_frankas_limits_at_1khz_and_200hz() -> None:

@@ -3,9 +3,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from kobo.common.panda.limits import HOME_RAD, PANDA_LIMITS
+from kobo.common.panda.model import Kinematics, load_model
 from kobo.services.sim.ik import DampedLeastSquaresIK, IKSettings, rotation_error
-from kobo.services.sim.limits import HOME_RAD, PANDA_LIMITS
-from kobo.services.sim.model import Kinematics, load_model
 
 
 @pytest.fixture(scope="module")

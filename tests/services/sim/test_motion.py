@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kobo.services.sim.limits import HOME_RAD, PANDA_LIMITS
+from kobo.common.panda.limits import HOME_RAD, PANDA_LIMITS
 from kobo.services.sim.motion import ReferenceGenerator, SampledPath
 
 DT = 0.001

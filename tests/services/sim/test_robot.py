@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from kobo.common import messages as m
-from kobo.services.sim.limits import HOME_RAD, PANDA_LIMITS
+from kobo.common.panda.limits import HOME_RAD, PANDA_LIMITS
 from kobo.services.sim.motion import ReferenceGenerationError
 from kobo.services.sim.robot import InvalidCommandError, PandaSim
 

@@ -12,9 +12,9 @@ import pytest
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus, BusError, MessageQueue
+from kobo.common.panda.limits import HOME_RAD, PANDA_LIMITS
 from kobo.common.testing import client_bus, running, wait_for_subscriber, wait_until
 from kobo.services.sim.config import SimConfig
-from kobo.services.sim.limits import HOME_RAD, PANDA_LIMITS
 from kobo.services.sim.service import SimService
 
 TRACKING_TOLERANCE = 1.02  # measured q̇ may exceed the reference's by the tracking error

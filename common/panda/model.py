@@ -1,6 +1,6 @@
 """Loading the Panda MJCF and forward kinematics on it.
 
-The model ships as package data (``services/sim/panda.xml``). Joint order is ``joint1`` ...
+The model ships as package data (``common/panda/panda.xml``). Joint order is ``joint1`` ...
 ``joint7`` (qpos indices 0..6); the end effector is the site ``tcp`` (Franka Hand TCP,
 0.1034 m beyond the flange). Poses: position ``p`` (3,) [m] in the base frame, orientation
 as a unit quaternion ``(w, x, y, z)`` (4,).
@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from kobo.services.sim.limits import N_JOINTS
+from kobo.common.panda.limits import N_JOINTS
 
 __all__ = ["EE_SITE", "Kinematics", "Pose", "load_model"]
 
@@ -25,11 +25,11 @@ FloatArray = npt.NDArray[np.float64]
 
 def load_model(timestep_s: float = 0.001) -> mujoco.MjModel:
     """The packaged Panda model with the physics step set to ``timestep_s``."""
-    xml = resources.files("kobo.services.sim").joinpath("panda.xml").read_text(encoding="utf-8")
+    xml = resources.files("kobo.common.panda").joinpath("panda.xml").read_text(encoding="utf-8")
     try:
         model = mujoco.MjModel.from_xml_string(xml)
     except ValueError as exc:  # mujoco reports XML/compile errors as ValueError
-        raise RuntimeError(f"services/sim/panda.xml does not compile: {exc}") from exc
+        raise RuntimeError(f"common/panda/panda.xml does not compile: {exc}") from exc
     if model.nq != N_JOINTS or model.nu != N_JOINTS:
         raise RuntimeError(f"panda.xml must have {N_JOINTS} joints and actuators")
     model.opt.timestep = timestep_s

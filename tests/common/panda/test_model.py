@@ -5,8 +5,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from kobo.services.sim.limits import HOME_RAD, PANDA_LIMITS
-from kobo.services.sim.model import Kinematics, load_model
+from kobo.common.panda.limits import HOME_RAD, PANDA_LIMITS
+from kobo.common.panda.model import Kinematics, load_model
 
 # Franka docs (Craig convention): a_{i-1} [m], d_i [m], alpha_{i-1} [rad]
 DH = [

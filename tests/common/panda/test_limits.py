@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kobo.services.sim.limits import HOME_RAD, PANDA_LIMITS, JointLimits
+from kobo.common.panda.limits import HOME_RAD, PANDA_LIMITS, JointLimits
 
 
 def test_clip_position_changes_only_out_of_range_joints_and_reports_them() -> None:
