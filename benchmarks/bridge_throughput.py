@@ -37,7 +37,7 @@ import msgspec
 from threadpoolctl import threadpool_limits
 
 from kobo.common import messages as m
-from kobo.common.keys import Keys
+from kobo.common.keys import Keys, Topic
 from kobo.common.logs import configure_logging
 from kobo.common.testing import (
     client_bus,
@@ -60,13 +60,13 @@ T0_S = 1_800_000_000.0
 
 def stream(duration_s: float) -> list[tuple[bytes, str]]:
     """Encoded (payload, key) pairs of ``duration_s`` seconds of the load, in time order."""
-    return [(payload, key) for _, payload, key in timed_stream(duration_s)]
+    return [(payload, topic.key) for _, payload, topic in timed_stream(duration_s)]
 
 
-def timed_stream(duration_s: float) -> list[tuple[float, bytes, str]]:
-    """(due time from start, payload, key) of ``duration_s`` seconds of the load."""
+def timed_stream(duration_s: float) -> list[tuple[float, bytes, Topic[Any]]]:
+    """(due time from start, payload, topic) of ``duration_s`` seconds of the load."""
     keys = Keys()
-    timed: list[tuple[float, bytes, str]] = []
+    timed: list[tuple[float, bytes, Topic[Any]]] = []
     for k, subject in enumerate(SUBJECTS):
         for i in range(int(duration_s * WRIST_HZ)):
             t = i / WRIST_HZ

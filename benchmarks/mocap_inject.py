@@ -74,7 +74,7 @@ def run(
     rebases = late = 0
     with ExitStack() as stack:
         sub_session = stack.enter_context(open_session(BusConfig(connect=(endpoint,))))
-        subscriber = sub_session.declare_subscriber(Keys().wrist_any, recorder.on_sample)
+        subscriber = sub_session.declare_subscriber(Keys().wrist_any.key, recorder.on_sample)
         stop = threading.Event()
         threads: list[threading.Thread] = []
         services: list[InjectorService] = []

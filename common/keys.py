@@ -283,6 +283,15 @@ ACTIVATION: TopicSpec[m.SkillActivation] = TopicSpec(
     rate="~10 Hz while a motion unfolds",
     backpressure="callback",
 )
+DEMO_REQUEST: TopicSpec[m.DemonstrationRequest] = TopicSpec(
+    "skills/{subject}/demo_request",
+    m.DemonstrationRequest,
+    EVENT,
+    producers="skills",
+    consumers="teacher console, bridge, `kobo skills record`",
+    rate="per unknown motion",
+    backpressure="callback",
+)
 ROBOT_TRAJECTORY: TopicSpec[m.RobotTrajectory] = TopicSpec(
     "skills/robot_trajectory",
     m.RobotTrajectory,
@@ -309,6 +318,15 @@ ADAPTED_TRAJECTORY: TopicSpec[m.AdaptedTrajectory] = TopicSpec(
     consumers="bridge, benchmarks",
     rate="every replan (each prediction, >= 20 Hz)",
     backpressure="newest",
+)
+PLAN_RESULT: TopicSpec[m.PlanResult] = TopicSpec(
+    "adaptation/result",
+    m.PlanResult,
+    EVENT,
+    producers="adaptation",
+    consumers="learner, task drivers, bridge",
+    rate="per plan",
+    backpressure="callback",
 )
 LEARNER_PROPOSAL: TopicSpec[m.RLProposal] = TopicSpec(
     "learner/proposal",
@@ -407,9 +425,11 @@ TOPICS: tuple[TopicSpec[Any], ...] = (
     PREDICTION,
     DEMONSTRATIONS,
     ACTIVATION,
+    DEMO_REQUEST,
     ROBOT_TRAJECTORY,
     ADAPTATION_PLAN,
     ADAPTED_TRAJECTORY,
+    PLAN_RESULT,
     LEARNER_PROPOSAL,
     LEARNER_DECISION,
     LEARNER_FEEDBACK_WINDOW,
@@ -494,6 +514,13 @@ class Keys:
     def activation_any(self) -> Topic[m.SkillActivation]:
         return ACTIVATION.pattern(self.prefix)
 
+    def demo_request(self, subject: str) -> Topic[m.DemonstrationRequest]:
+        return DEMO_REQUEST.bind(self.prefix, subject)
+
+    @property
+    def demo_request_any(self) -> Topic[m.DemonstrationRequest]:
+        return DEMO_REQUEST.pattern(self.prefix)
+
     @property
     def robot_trajectory(self) -> Topic[m.RobotTrajectory]:
         return ROBOT_TRAJECTORY.bind(self.prefix)
@@ -510,6 +537,10 @@ class Keys:
     @property
     def adapted_trajectory(self) -> Topic[m.AdaptedTrajectory]:
         return ADAPTED_TRAJECTORY.bind(self.prefix)
+
+    @property
+    def plan_result(self) -> Topic[m.PlanResult]:
+        return PLAN_RESULT.bind(self.prefix)
 
     @property
     def adaptation_mode(self) -> Queryable[m.AdaptationModeRequest, m.AdaptationStatus]:

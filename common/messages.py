@@ -31,6 +31,7 @@ __all__ = [
     "AdaptedTrajectory",
     "DecisionSource",
     "Demonstration",
+    "DemonstrationRequest",
     "EpisodeOutcome",
     "EpisodeResult",
     "ExecutedCommand",
@@ -46,6 +47,8 @@ __all__ = [
     "LibrarySummary",
     "Message",
     "NDArray",
+    "PlanOutcome",
+    "PlanResult",
     "RLDecision",
     "RLProposal",
     "RobotTrajectory",
@@ -77,6 +80,7 @@ TeacherInputKind = Literal[
 ]
 DecisionSource = Literal["robot", "human", "robot_questioned", "random"]  # who chose (eq. 4.1)
 EpisodeOutcome = Literal["success", "failure", "max_steps"]
+PlanOutcome = Literal["done", "failed", "superseded", "stopped"]
 ADAPTATION_MODES: tuple[AdaptationMode, ...] = get_args(AdaptationMode)
 
 
@@ -125,6 +129,10 @@ class WristPose(_Msg, frozen=True, kw_only=True, tag="wrist_pose@1"):
     position_m: Vec3
     orientation_wxyz: Quat | None = None
     seq: int = 0  # per-subject sample counter (gaps reveal drops)
+    # Optional further markers of the same arm (real mocap with more markers, or generated):
+    # when absent, consumers fit a two-link arm from a fixed shoulder (issue 10).
+    elbow_m: Vec3 | None = None
+    shoulder_m: Vec3 | None = None
 
 
 # --- sim -----------------------------------------------------------------------------------
@@ -156,6 +164,8 @@ class JointTrajectory(_Msg, frozen=True, kw_only=True, tag="joint_trajectory@1")
     positions_rad: NDArray  # (T, 7)
     stale_after_s: NonNegative = 0.0  # brake if no newer command arrives in time; 0: never
     command_id: int = 0
+    plan_id: int = 0  # the robot motion this command executes (0: none)
+    revision: int = 0  # re-conditioned versions of the same plan count up from 0
 
 
 class TaskTarget(_Msg, frozen=True, kw_only=True, tag="task_target@1"):
@@ -193,6 +203,7 @@ class ExecutedCommand(_Msg, frozen=True, kw_only=True, tag="executed_command@1")
     clipped: bool
     detail: str = ""
     sim_time_s: float = 0.0
+    source: str = ""  # the service that sent the command (the control holder)
 
 
 class SimStatusRequest(_Msg, frozen=True, kw_only=True, tag="sim_status_request@1"):
@@ -285,6 +296,17 @@ class SkillActivation(_Msg, frozen=True, kw_only=True, tag="skill_activation@1")
     observed_samples: int = 0
 
 
+class DemonstrationRequest(_Msg, frozen=True, kw_only=True, tag="demonstration_request@1"):
+    """A motion no skill explains ended: "I don't know this one -- show me" (thesis 2.2.3)."""
+
+    subject: str
+    stamp_s: float  # when the request was made
+    motion_start_s: float  # mocap stamps of the unknown motion
+    motion_end_s: float
+    novelty: NDArray | None = None  # (K,) per component, how far the motion lies outside it
+    threshold: float = 0.0  # the novelty threshold it exceeded everywhere
+
+
 class RobotTrajectory(_Msg, frozen=True, kw_only=True, tag="robot_trajectory@1"):
     """A planned robot motion: joint space (Dr = 7) or task space (Dr = 3)."""
 
@@ -296,6 +318,8 @@ class RobotTrajectory(_Msg, frozen=True, kw_only=True, tag="robot_trajectory@1")
     skill_id: int = -1
     subject: str = ""
     plan_id: int = 0
+    revision: int = 0  # re-conditioned versions of the same plan count up from 0
+    skill: str = ""  # name of a learned task-space skill to execute instead of the samples
 
 
 class LibraryRequest(_Msg, frozen=True, kw_only=True, tag="library_request@1"):
@@ -326,6 +350,20 @@ class AdaptedTrajectory(_Msg, frozen=True, kw_only=True, tag="adapted_trajectory
     fallback: str = ""  # "", "temporal", "stop"
     plan_id: int = 0
     prediction_stamp_s: float = 0.0  # stamp_s of the newest HumanPrediction used (0: none)
+    min_separation_m: float = float("inf")  # body-to-body clearance robot / person now
+    protective_distance_m: float = 0.0  # ISO/TS 15066 S_p now (0: not computed)
+    safety: str = ""  # why the robot is slowed or stopped for safety ("" when it is not)
+
+
+class PlanResult(_Msg, frozen=True, kw_only=True, tag="plan_result@1"):
+    """How a plan sent to the adaptation service ended."""
+
+    plan_id: int
+    outcome: PlanOutcome
+    stamp_s: float
+    skill: str = ""
+    reason: str = ""  # e.g. "unknown skill 'pick'", "perception lost", "replaced by plan 12"
+    duration_s: float = 0.0  # from the first command to the end
 
 
 class AdaptationModeRequest(_Msg, frozen=True, kw_only=True, tag="adaptation_mode_request@1"):
@@ -446,10 +484,12 @@ Message = (
     | HumanPrediction
     | Demonstration
     | SkillActivation
+    | DemonstrationRequest
     | RobotTrajectory
     | LibraryRequest
     | LibrarySummary
     | AdaptedTrajectory
+    | PlanResult
     | AdaptationModeRequest
     | AdaptationStatus
     | RLProposal

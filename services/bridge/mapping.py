@@ -275,9 +275,11 @@ class RerunMapper:
             m.HumanPrediction: self._prediction,
             m.Demonstration: self._demonstration,
             m.SkillActivation: self._activation,
+            m.DemonstrationRequest: self._demo_request,
             m.RobotTrajectory: self._robot_trajectory,
             m.LibrarySummary: self._library,
             m.AdaptedTrajectory: self._adapted,
+            m.PlanResult: self._plan_result,
             m.AdaptationStatus: self._adaptation_status,
             m.RLProposal: self._proposal,
             m.TeacherInput: self._teacher_input,
@@ -594,6 +596,21 @@ class RerunMapper:
             text += f" {msg.feedback:+d}"
         text += f" from {msg.teacher}" if msg.teacher else ""
         return LogFrame(received_s, None, (("learner/input", rr.TextLog(text, level="INFO")),))
+
+    def _demo_request(self, msg: m.DemonstrationRequest, _key: str, received_s: float) -> LogFrame:
+        text = (
+            f"I don't know this one -- show me ({msg.subject}, motion "
+            f"{msg.motion_start_s:.2f}-{msg.motion_end_s:.2f} s)"
+        )
+        entry = (f"skills/{msg.subject}/demo_request", rr.TextLog(text, level="WARN"))
+        return LogFrame(_wall(msg.stamp_s, received_s), None, (entry,))
+
+    def _plan_result(self, msg: m.PlanResult, _key: str, received_s: float) -> LogFrame:
+        level = "INFO" if msg.outcome == "done" else "WARN"
+        text = f"plan {msg.plan_id}" + (f" ({msg.skill})" if msg.skill else "")
+        text += f": {msg.outcome}" + (f": {msg.reason}" if msg.reason else "")
+        entry = ("adaptation/result", rr.TextLog(text, level=level))
+        return LogFrame(_wall(msg.stamp_s, received_s), None, (entry,))
 
     def _input_error(self, msg: m.InputError, _key: str, received_s: float) -> LogFrame:
         text = f"episode {msg.episode} step {msg.step}: {msg.message}"
