@@ -20,6 +20,7 @@ Usage: ``.venv/bin/python benchmarks/skills_salad.py [--quick]``; PNG under ``ru
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from collections import Counter
 from pathlib import Path
 
@@ -52,14 +53,8 @@ def generate(n_subjects: int, per_skill: int, seed: int):  # type: ignore[no-unt
         demos = [
             (
                 ld.label,
-                Demonstration(
-                    demo_id=f"{profile.name}/{ld.label}/{ld.index}",
-                    times_s=np.asarray(ld.demo.times_s),
-                    human=np.asarray(ld.demo.human),
-                    human_columns=tuple(ld.demo.human_columns),
-                    robot=np.asarray(ld.demo.robot),
-                    robot_columns=tuple(ld.demo.robot_columns),
-                    subject=profile.name,
+                dataclasses.replace(
+                    ld.demo, demo_id=f"{profile.name}/{ld.label}/{ld.index}", subject=profile.name
                 ),
             )
             for ld in labeled

@@ -17,6 +17,7 @@ Usage: ``.venv/bin/python benchmarks/skills_speed.py [--quick]``. BLAS is pinned
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import time
 
@@ -137,7 +138,6 @@ def bench_decision(repeats: int) -> list[tuple[str, float, float]]:
 
 def salad_weights(n: int) -> np.ndarray:
     """Stacked weights (n, 80) of generated salad demonstrations of one subject."""
-    from kobo.common.formats import Demonstration
     from kobo.scenarios.salad import (
         SKILLS,
         calibration_stream,
@@ -159,16 +159,7 @@ def salad_weights(n: int) -> np.ndarray:
     order = np.random.default_rng(4).permutation(len(labeled))[:n]
     out = []
     for i in order:
-        d = labeled[int(i)].demo
-        demo = Demonstration(
-            "x",
-            np.asarray(d.times_s),
-            np.asarray(d.human),
-            ("x", "y", "z"),
-            np.asarray(d.robot),
-            lib.robot_columns,
-            "s",
-        )
+        demo = dataclasses.replace(labeled[int(i)].demo, demo_id="x", subject="s")
         out.append(lib.weights_of(demo))
     return np.array(out)
 

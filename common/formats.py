@@ -169,7 +169,7 @@ class WristStream:
         return (len(self) - 1) / self.duration_s if len(self) > 1 else 0.0
 
 
-@dataclass(frozen=True, slots=True, eq=False)
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
 class Demonstration:
     """One coupled human-robot demonstration on a common time grid (thesis section 2.2.3).
 
