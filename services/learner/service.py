@@ -231,7 +231,7 @@ class LearnerService:
                 state=decision.state,
                 action=decision.action,
                 action_name=names[decision.action] if decision.action >= 0 else "(rejected)",
-                source=decision.source,  # type: ignore[arg-type]
+                source=decision.source,
                 reason=decision.reason,
                 reward=decision.reward,
                 next_state=decision.next_state,
@@ -281,7 +281,7 @@ class LearnerService:
             episode=ended.episode,
             total_reward=ended.total_reward,
             steps=ended.steps,
-            outcome=ended.outcome,  # type: ignore[arg-type]
+            outcome=ended.outcome,
             confidence=ended.confidence,
             stamp_s=time.time(),
         )

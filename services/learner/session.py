@@ -21,6 +21,7 @@ from enum import StrEnum
 import numpy as np
 
 from kobo.common.errors import KoboError
+from kobo.common.messages import DecisionSource, EpisodeOutcome
 from kobo.services.learner.choices import TaskParams
 from kobo.services.learner.mintrl import NO_INPUT, REJECT, MintBatch, MintConfig, Why
 from kobo.services.learner.mintrl.core import WHY_TEXT, combined_reward
@@ -68,7 +69,7 @@ class Decision:
     step: int
     state: int
     action: int  # -1 when the proposal was rejected (nothing executed)
-    source: str  # robot | human | robot_questioned | random
+    source: DecisionSource
     reason: str
     robot_message: str
     next_state: int
@@ -82,7 +83,7 @@ class Ended:
     episode: int
     total_reward: float
     steps: int
-    outcome: str  # success | failure | max_steps
+    outcome: EpisodeOutcome
     confidence: float
 
 
@@ -235,6 +236,7 @@ class LiveLearner:
         names = self.task.action_names
         a_h, a_pi = self._a_h, self._a_pi
         message = self._question.message if self._question else ""
+        source: DecisionSource
         if a_h == REJECT:
             a, source, reason = -1, "human", f"{names[a_pi]} rejected: nothing executed"
         elif a_h >= 0 and self._question is not None and self._accepted:
@@ -318,7 +320,8 @@ class LiveLearner:
         self.phase = Phase.IDLE
         if d.outcome == ONGOING and self.step < self.params.max_steps:
             return None
-        outcome = {SUCCESS: "success", FAILURE: "failure"}.get(d.outcome, "max_steps")
+        outcomes: dict[int, EpisodeOutcome] = {SUCCESS: "success", FAILURE: "failure"}
+        outcome = outcomes.get(d.outcome, "max_steps")
         ended = Ended(
             episode=self.episode,
             total_reward=self.total_reward,
