@@ -58,6 +58,7 @@ __all__ = [
     "MessageQueue",
     "open_session",
     "read_zenoh_file",
+    "sender_of",
     "zenoh_config",
     "zenoh_settings",
 ]
@@ -68,6 +69,17 @@ S = TypeVar("S", bound=msgspec.Struct)
 R = TypeVar("R", bound=msgspec.Struct)
 Mode = Literal["client", "peer", "router"]
 _log = structlog.get_logger(__name__)
+
+
+def sender_of(sample: zenoh.Sample) -> str:
+    """The ``service`` of the Bus that published ``sample`` ("" when it did not say)."""
+    attachment = sample.attachment
+    if attachment is None:
+        return ""
+    try:
+        return attachment.to_bytes().decode("utf-8", errors="replace")[:64]
+    except Exception:  # a foreign publisher's attachment: the sender is unknown
+        return ""
 
 
 class BusError(KoboError, RuntimeError):
@@ -333,16 +345,19 @@ class Bus:
         self._lock = threading.Lock()
         self._declared: list[Any] = []  # keeps subscribers/queryables/tokens alive
         self._last_warning: dict[str, float] = {}
+        # Every sample names its sender (zenoh attachment), so a receiver that must know who
+        # sent a message (the sim executes only the control holder's commands) can ask.
+        self._sender = service.encode()
 
     # --- publishing -------------------------------------------------------------------------
     def publish(self, topic: Topic[S], message: S) -> None:
         """Encode ``message`` and put it on ``topic`` with the topic's declared delivery."""
-        self._publisher(topic).put(encode(message))
+        self._publisher(topic).put(encode(message), attachment=self._sender)
         self.stats.published[topic.key] += 1
 
     def publish_raw(self, topic: Topic[Any], payload: bytes) -> None:
         """Put raw bytes (for tools and tests that must send what a codec would refuse)."""
-        self._publisher(topic).put(payload)
+        self._publisher(topic).put(payload, attachment=self._sender)
         self.stats.published[topic.key] += 1
 
     def wait_for_subscriber(
@@ -386,8 +401,9 @@ class Bus:
     def _handler(
         self,
         message_type: Any,
-        on_message: Callable[[Any, str], None],
+        on_message: Callable[..., None],
         on_malformed: Callable[[str, Exception], None] | None = None,
+        with_source: bool = False,
     ) -> Callable[[zenoh.Sample], None]:
         def handle(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
@@ -405,7 +421,10 @@ class Bus:
                 return
             self.stats.received[key] += 1
             try:
-                on_message(message, key)
+                if with_source:
+                    on_message(message, key, sender_of(sample))
+                else:
+                    on_message(message, key)
             except Exception as exc:
                 self.stats.callback_errors[key] += 1
                 self._log.exception("bus.callback_failed", key=key, error=str(exc))
@@ -425,6 +444,20 @@ class Bus:
         is told too, for services that answer bad input (e.g. with an error message).
         """
         handler = self._handler(topic.message_type, on_message, on_malformed)
+        self._declared.append(self.session.declare_subscriber(topic.key, handler))
+
+    def subscribe_from(
+        self,
+        topic: Topic[T],
+        on_message: Callable[[T, str, str], None],
+        *,
+        on_malformed: Callable[[str, Exception], None] | None = None,
+    ) -> None:
+        """Like :meth:`subscribe`, and tell the sender: ``on_message(message, key, sender)``.
+
+        ``sender`` is the publishing Bus's ``service`` ("" for a publisher that is not a Bus).
+        """
+        handler = self._handler(topic.message_type, on_message, on_malformed, with_source=True)
         self._declared.append(self.session.declare_subscriber(topic.key, handler))
 
     def latest(self, topic: Topic[T]) -> Latest[T]:

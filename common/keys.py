@@ -229,6 +229,15 @@ SIM_EXECUTED: TopicSpec[m.ExecutedCommand] = TopicSpec(
     rate="per accepted command",
     backpressure="callback",
 )
+SIM_CONTROL: TopicSpec[m.ControlState] = TopicSpec(
+    "sim/control",
+    m.ControlState,
+    EVENT,
+    producers="sim",
+    consumers="bridge, console, control clients",
+    rate="on change, and every 1 s",
+    backpressure="newest",
+)
 SIM_EVENTS: TopicSpec[m.TaskEvent] = TopicSpec(
     "sim/events",
     m.TaskEvent,
@@ -392,12 +401,15 @@ EVERYTHING: TopicSpec[m.Message] = TopicSpec(
     backpressure="FIFO 20 000 drained by one thread; decimated for Rerun",
 )
 
-SIM_STATUS: QueryableSpec[m.SimStatusRequest | m.SimReset, m.SimStatus] = QueryableSpec(
-    "sim/status",
-    m.SimStatusRequest | m.SimReset,
-    m.SimStatus,
-    server="sim",
-    purpose="status counters; `SimReset` resets the robot first",
+SIM_STATUS: QueryableSpec[m.SimStatusRequest | m.SimReset | m.ControlRequest, m.SimStatus] = (
+    QueryableSpec(
+        "sim/status",
+        m.SimStatusRequest | m.SimReset | m.ControlRequest,
+        m.SimStatus,
+        server="sim",
+        purpose="status counters; `SimReset` resets the robot first; `ControlRequest` takes "
+        "or releases control (one holder's commands execute)",
+    )
 )
 SKILLS_LIBRARY: QueryableSpec[m.LibraryRequest, m.LibrarySummary] = QueryableSpec(
     "skills/library",
@@ -419,6 +431,7 @@ TOPICS: tuple[TopicSpec[Any], ...] = (
     JOINT_STATE,
     SIM_COMMAND,
     SIM_EXECUTED,
+    SIM_CONTROL,
     SIM_EVENTS,
     GOALS,
     BELIEF,
@@ -485,7 +498,13 @@ class Keys:
         return SIM_EVENTS.bind(self.prefix)
 
     @property
-    def sim_status(self) -> Queryable[m.SimStatusRequest | m.SimReset, m.SimStatus]:
+    def sim_control(self) -> Topic[m.ControlState]:
+        return SIM_CONTROL.bind(self.prefix)
+
+    @property
+    def sim_status(
+        self,
+    ) -> Queryable[m.SimStatusRequest | m.SimReset | m.ControlRequest, m.SimStatus]:
         return SIM_STATUS.bind(self.prefix)
 
     # --- perception --------------------------------------------------------------------

@@ -29,6 +29,8 @@ __all__ = [
     "AdaptationModeRequest",
     "AdaptationStatus",
     "AdaptedTrajectory",
+    "ControlRequest",
+    "ControlState",
     "DecisionSource",
     "Demonstration",
     "DemonstrationRequest",
@@ -227,6 +229,31 @@ class SimStatus(_Msg, frozen=True, kw_only=True, tag="sim_status@1"):
     position_rad: tuple[float, ...] = ()
     commands_malformed: int = 0  # payloads on the command key that failed to decode
     sim_time_dropped_s: float = 0.0  # backlog given up after stalls (catch-up cap)
+    control_holder: str = ""  # who commands the robot ("": nobody holds control)
+    commands_refused: int = 0  # commands not executed because their sender lacks control
+
+
+class ControlRequest(_Msg, frozen=True, kw_only=True, tag="control_request@1"):
+    """Take (or release) control of the robot: one holder's commands execute at a time.
+
+    Sent to ``sim/status``; the reply is the :class:`SimStatus` after the request, whose
+    ``control_holder`` says whether it was granted. ``force`` takes control from another
+    holder (an operator).
+    """
+
+    holder: str  # the service name of the requester (its Bus's service)
+    take: bool = True  # False: release (only the holder, or ``force``)
+    force: bool = False
+
+
+class ControlState(_Msg, frozen=True, kw_only=True, tag="control_state@1"):
+    """Who commands the robot now, published by the sim on every change (and periodically)."""
+
+    holder: str  # "" when free
+    stamp_s: float
+    sim_time_s: float = 0.0
+    previous: str = ""
+    reason: str = ""  # "taken", "released", "forced", "lease expired", "holder gone"
 
 
 class TaskEvent(_Msg, frozen=True, kw_only=True, tag="task_event@1"):
@@ -478,6 +505,8 @@ Message = (
     | SimStatusRequest
     | SimReset
     | SimStatus
+    | ControlRequest
+    | ControlState
     | TaskEvent
     | GoalModel
     | GoalBelief

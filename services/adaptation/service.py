@@ -36,6 +36,7 @@ import structlog
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus
+from kobo.common.control import SimControl
 from kobo.common.messages import ADAPTATION_MODES, AdaptationMode
 from kobo.common.promp.task import TaskProMP
 from kobo.services.adaptation.adapter import AdaptedPlan, Adapter, Prediction
@@ -80,6 +81,7 @@ class AdaptationService:
     # --- wiring ------------------------------------------------------------------------
     def start(self, bus: Bus) -> None:
         self._bus = bus
+        self._control = SimControl(bus)  # one voice commands the robot
         keys = bus.keys
         bus.subscribe(keys.adaptation_plan, self._on_plan)
         bus.subscribe(keys.robot_trajectory, self._on_plan)
@@ -226,6 +228,7 @@ class AdaptationService:
         newest = max(stamps, default=0.0)
         plan = adapter.replan(now_s, self._current_predictions(now_s))
         self._command_id += 1
+        self._control.take()
         keys = self._bus.keys
         times = m.NDArray.of(plan.times_s)
         positions = m.NDArray.of(plan.positions_m)

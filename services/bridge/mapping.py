@@ -31,7 +31,8 @@ robot (sim)
     ``sim/command`` -- TextLog (DEBUG) -- every SimCommand and SimReset, summarised
     ``sim/command/target`` / ``sim/command/path`` -- Points3D / LineStrips3D -- TaskTarget,
     TaskTrajectory
-    ``sim/executed`` -- TextLog (WARN when clipped) -- ExecutedCommand (+ sim_time)
+    ``sim/executed`` -- TextLog (WARN when clipped) -- ExecutedCommand (+ sim_time, sender)
+    ``sim/control`` -- TextLog -- ControlState: who commands the robot, on change
     ``sim/status/<counter>`` -- Scalars -- SimStatus (real_time_factor, commands_rejected,
     targets_clipped, watchdog_brakes)
     ``task/events`` -- TextLog -- TaskEvent
@@ -69,7 +70,8 @@ learner (thesis ch. 4)
 bridge (its own counters, written by the service every ``stats_period_s``)
     ``bridge/{received,malformed,queue_dropped,backlog}`` -- Scalars
 
-Query requests (``SimStatusRequest``, ``LibraryRequest``, ``AdaptationModeRequest``) are
+Query requests (``SimStatusRequest``, ``ControlRequest``, ``LibraryRequest``,
+``AdaptationModeRequest``) are
 counted as ignored; so is any type added to the union before it is given a mapping here.
 
 Decimation (to keep up with 150 Hz wrist streams per subject and >= 100 Hz joint state
@@ -269,6 +271,7 @@ class RerunMapper:
             m.SimReset: self._sim_command,
             m.ExecutedCommand: self._executed,
             m.SimStatus: self._sim_status,
+            m.ControlState: self._control,
             m.TaskEvent: self._task_event,
             m.GoalModel: self._goal_model,
             m.GoalBelief: self._goal_belief,
@@ -398,11 +401,22 @@ class RerunMapper:
 
     def _executed(self, msg: m.ExecutedCommand, _key: str, received_s: float) -> LogFrame:
         text = f"executed #{msg.command_id} {msg.kind}" + (" (clipped)" if msg.clipped else "")
+        if msg.source:
+            text += f" from {msg.source}"
         if msg.detail:
             text += f": {msg.detail}"
         level = "WARN" if msg.clipped else "INFO"
         sim_s = msg.sim_time_s if msg.sim_time_s > 0.0 else None
         return LogFrame(received_s, sim_s, (("sim/executed", rr.TextLog(text, level=level)),))
+
+    def _control(self, msg: m.ControlState, _key: str, received_s: float) -> LogFrame | None:
+        if not msg.reason:  # the periodic re-announcement: only changes are logged
+            return None
+        text = f"control: {msg.holder or 'free'}"
+        if msg.previous:
+            text += f" (was {msg.previous})"
+        text += f" -- {msg.reason}"
+        return LogFrame(received_s, msg.sim_time_s or None, (("sim/control", rr.TextLog(text)),))
 
     def _sim_status(self, msg: m.SimStatus, _key: str, received_s: float) -> LogFrame:
         entries: tuple[Entry, ...] = (

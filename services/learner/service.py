@@ -33,6 +33,7 @@ import structlog
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus
+from kobo.common.control import SimControl
 from kobo.services.learner.choices import params_for
 from kobo.services.learner.config import LearnerConfig
 from kobo.services.learner.mintrl import Confidence, MintConfig
@@ -85,6 +86,7 @@ class LearnerService:
     def start(self, bus: Bus) -> None:
         self.bus = bus
         self.joint_state = bus.latest(bus.keys.sim_joint_state)
+        self.control = SimControl(bus)
         bus.subscribe(
             bus.keys.learner_input,
             self._on_input,
@@ -302,6 +304,7 @@ class LearnerService:
         if command is None:
             _log.warning("learner.no_motion", action=action_name, reason="no joint state yet")
             return
+        self.control.take()
         self.bus.publish(self.bus.keys.sim_command, command)
         deadline = time.monotonic() + self.config.motion_timeout_s
         while not stop.is_set() and time.monotonic() < deadline:

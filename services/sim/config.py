@@ -73,3 +73,8 @@ class SimConfig(Config, frozen=True, kw_only=True):
     max_catchup_steps_per_tick: Annotated[int, msgspec.Meta(ge=1, le=10000)] = 25
     max_lag_s: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 0.25
     rtf_window_s: Annotated[float, msgspec.Meta(gt=0.0, le=60.0)] = 2.0
+    # control (one holder's commands execute, see kobo.common.control): a holder that has not
+    # commanded for control_lease_s while the robot rests loses control to the next taker
+    control_lease_s: Annotated[float, msgspec.Meta(gt=0.0, le=600.0)] = 2.0
+    # who may command at all (service names); empty: anyone. Stops are obeyed from these.
+    allowed_sources: tuple[str, ...] = ()

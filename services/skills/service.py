@@ -32,6 +32,7 @@ from threadpoolctl import threadpool_limits
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus
+from kobo.common.control import SimControl
 from kobo.common.formats import (
     Demonstration,
     find_calibrations,
@@ -79,6 +80,7 @@ class SkillsService:
     # --- lifecycle ---------------------------------------------------------------------------
     def start(self, bus: Bus) -> None:
         self._bus = bus
+        self._control = SimControl(bus)  # one voice commands the robot
         self._load()
         self._demos = bus.queue(bus.keys.demonstrations, maxsize=1000)
         bus.subscribe(bus.keys.wrist_any, self._on_wrist)
@@ -298,6 +300,7 @@ class SkillsService:
             ),
         )
         if self.config.command_sim:
+            self._control.take()
             # The rest of the response from where the motion is now (times from reception).
             z_now = min(elapsed_s / duration, 1.0)
             keep = d.trajectory_phase >= z_now

@@ -74,6 +74,7 @@ class ConsoleHub:
         bus.subscribe(keys.learner_feedback_window, self._relay("feedback_window"))
         bus.subscribe(keys.learner_episode, self._relay("episode"))
         bus.subscribe(keys.learner_input_error, self._relay("input_error"))
+        bus.subscribe(keys.sim_control, self._relay("control"))  # who commands the robot
 
     def _relay(self, kind: str) -> Any:
         def on_message(message: msgspec.Struct, _key: str) -> None:
@@ -92,7 +93,7 @@ class ConsoleHub:
         q: asyncio.Queue[str] = asyncio.Queue(maxsize=SSE_QUEUE_FRAMES)
         with self._lock:
             self._clients.append((asyncio.get_running_loop(), q))
-            for kind in ("episode", "decision", "proposal", "feedback_window"):
+            for kind in ("episode", "decision", "proposal", "feedback_window", "control"):
                 if kind in self.latest:
                     q.put_nowait(f"event: {kind}\ndata: {json.dumps(self.latest[kind])}\n\n")
         return q

@@ -275,7 +275,12 @@ def test_every_message_type_except_requests_is_mapped() -> None:
     members = set(typing.get_args(m.Message))
     handled = {t for t in members if t in RerunMapper()._handlers}
     # A new message type needs a mapping (or, for a query request, a place in this set).
-    assert members - handled == {m.SimStatusRequest, m.LibraryRequest, m.AdaptationModeRequest}
+    assert members - handled == {
+        m.SimStatusRequest,
+        m.ControlRequest,
+        m.LibraryRequest,
+        m.AdaptationModeRequest,
+    }
 
 
 def test_styling_of_high_rate_entities_is_sent_once_as_static() -> None:

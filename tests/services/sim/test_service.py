@@ -196,4 +196,4 @@ def test_a_reset_drops_the_command_that_was_waiting_before_it() -> None:
     service._resets.put((m.SimReset(), done))
     service._take_resets()  # what the physics loop does first on each tick
     assert done.result(timeout=1.0).mode == "idle"
-    assert service._commands.take() is None
+    assert service._commands.take() == (None, None)
