@@ -25,6 +25,8 @@ TOOLS: dict[str, tuple[str, str]] = {
     "view": ("kobo.services.bridge.cli:view", "Open a recording or the live stream in Rerun."),
     "rl": ("kobo.services.learner.cli:rl", "Interactive RL benchmarks."),
     "bench": ("kobo.cli.bench:bench", "Run a task benchmark and print its figures."),
+    "record": ("kobo.cli.record:record", "Record the whole bus into an MCAP file."),
+    "replay": ("kobo.cli.record:replay", "Republish an MCAP recording with its timing."),
 }
 COMMANDS: dict[str, tuple[str, str]] = {
     **{node.args[0]: (node.command, node.summary) for node in GRAPH},

@@ -190,6 +190,12 @@ def wait_for_tokens(
     default=None,
     help="A zenoh JSON5 config for the router and every service, merged over Kobo's defaults.",
 )
+@click.option(
+    "--mcap",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Also record the whole bus into this MCAP file (kobo record).",
+)
 @click.option("--foreground", is_flag=True, help="Keep supervisord in the foreground.")
 @click.option("--wait-s", default=30.0, show_default=True, help="Wait this long for tokens.")
 def up(
@@ -207,6 +213,7 @@ def up(
     zenoh_config: Path | None,
     foreground: bool,
     wait_s: float,
+    mcap: Path | None = None,
 ) -> None:
     """Start the router and the services under supervisord (restart on crash)."""
     configure_logging("console", "info", service="up")
@@ -221,6 +228,8 @@ def up(
         raise click.UsageError(str(exc)) from exc
     if scenario != "none":
         chosen.append(injector_node(scenario, subject, seed))
+    if mcap is not None:  # first after the router: it sees the services start
+        chosen.append(Node("record", ("record", str(mcap.resolve())), 15, "kobo.cli.record"))
     bridge_flags = ["--record", str((record or run_dir / "kobo.rrd").resolve())]
     if serve:
         bridge_flags += ["--serve", "--web-port", str(web_port), "--grpc-port", str(grpc_port)]

@@ -585,6 +585,21 @@ class Bus:
 
         self._declared.append(self.session.declare_subscriber(key, handle))
 
+    def subscribe_raw_from(
+        self, topic: Topic[Any], on_payload: Callable[[str, bytes, str], None]
+    ) -> None:
+        """``on_payload(key, payload, sender)`` for every sample, undecoded (recorders)."""
+
+        def handle(sample: zenoh.Sample) -> None:
+            key_seen = str(sample.key_expr)
+            try:
+                on_payload(key_seen, sample.payload.to_bytes(), sender_of(sample))
+            except Exception:
+                self.stats.callback_errors[key_seen] += 1
+                self._log.exception("bus.callback_failed", key=key_seen)
+
+        self._declared.append(self.session.declare_subscriber(topic.key, handle))
+
     def alive_services(self, timeout_s: float = 1.0) -> list[str]:
         """Names of the services whose tokens are alive now."""
         names = []
