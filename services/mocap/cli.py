@@ -57,6 +57,7 @@ def _check_subject(subject: str) -> None:
 @click.command()
 @click.argument("file", required=False, type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--subject", help="Subject name (key chunk) [default: alice].")
+@click.option("--marker", help="FILE.c3d: the marker to stream (e.g. RWRA).")
 @click.option("--speed", type=float, help="Replay speed factor [default: 1].")
 @click.option("--loop/--no-loop", default=None, help="Repeat the stream instead of ending.")
 @click.option("--scenario", type=click.Choice(SCENARIOS), help="Stream a built-in scenario.")
@@ -67,13 +68,15 @@ def inject(
     options: ServiceOptions,
     file: Path | None,
     subject: str | None,
+    marker: str | None,
     speed: float | None,
     loop: bool | None,
     scenario: str | None,
     seed: int | None,
     duration: float | None,
 ) -> None:
-    """Publish a wrist stream (FILE.csv, or --scenario) on kobo/<cell>/mocap/<subject>/wrist."""
+    """Publish a wrist stream (FILE.csv, FILE.c3d --marker M, or --scenario) on
+    kobo/<cell>/mocap/<subject>/wrist."""
     from kobo.common.service import run_service
     from kobo.services.mocap.service import InjectorService
 
@@ -99,7 +102,27 @@ def inject(
     _check_subject(config.subject)
     if (file is None) == (not config.scenario):
         raise click.UsageError("give either FILE.csv or --scenario, not both or neither")
-    if file is not None:
+    is_c3d = file is not None and file.suffix.lower() == ".c3d"
+    if marker is not None and not is_c3d:
+        raise click.UsageError("--marker is for C3D files (FILE.c3d)")
+    if is_c3d and file is not None:
+        if marker is None:
+            raise click.UsageError("a C3D file needs --marker NAME (e.g. --marker RWRA)")
+        from kobo.services.mocap.c3d import read_c3d_marker
+        from kobo.services.mocap.injector import looped, stream_samples
+
+        try:
+            found = read_c3d_marker(file, marker, subject)
+        except FormatError as exc:
+            raise click.ClickException(str(exc)) from exc
+        click.echo(
+            f"{file}: marker {found.label} at {found.rate_hz:g} Hz ({found.units} -> m), "
+            f"{found.frames} frames, {found.gaps} gaps dropped",
+            err=True,
+        )
+        stream = found.stream
+        samples = looped(stream) if config.loop else stream_samples(stream)
+    elif file is not None:
         try:
             samples = file_samples(file, loop=config.loop)
         except FormatError as exc:
