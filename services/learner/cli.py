@@ -42,7 +42,15 @@ def rl() -> None:
     multiple=True,
     metavar="KIND[:P]",
     help="Simulated human, repeatable: none, advice:P, reject, feedback:P, subgoals, "
-    "structure, structure-feedback, wrong-advice:P, wrong-feedback:P, refuse:P.",
+    "structure, structure-feedback, wrong-advice:P, wrong-feedback:P, refuse:P, modify:P.",
+)
+@click.option(
+    "--subgoal",
+    "subgoals",
+    multiple=True,
+    metavar="VAR=VALUE[,VAR=VALUE]",
+    help="A subgoal reward the person defines (eq. 4.3-4.4), repeatable, in the state "
+    "variables the console shows, e.g. bowl=SUGAR or holding=yes.",
 )
 @click.option(
     "--confidence",
@@ -70,6 +78,7 @@ def rl() -> None:
 def bench(
     task: str,
     oracles: tuple[str, ...],
+    subgoals: tuple[str, ...],
     confidence: str,
     runs: int | None,
     episodes: int | None,
@@ -83,14 +92,21 @@ def bench(
     from kobo.services.learner.evaluation import Experiment, run_experiment
     from kobo.services.learner.mintrl import Confidence
     from kobo.services.learner.oracles import Oracle, parse_oracle
+    from kobo.services.learner.subgoals import parse_subgoal, subgoal_masks
     from kobo.services.learner.tasks import make_task
 
     params = params_for(task)
+    tables = make_task(task)
     try:
         specs = tuple(parse_oracle(o) for o in oracles)
-        Oracle(list(specs), make_task(task))  # validates the combination
+        Oracle(list(specs), tables)  # validates the combination
+    except ValueError as exc:  # one line, naming the flag
+        raise click.ClickException(f"--oracle: {exc}") from exc
+    try:
+        goals = tuple(tuple(parse_subgoal(g).items()) for g in subgoals)
+        subgoal_masks(tables, [dict(g) for g in goals])
     except ValueError as exc:
-        raise click.BadParameter(str(exc), param_hint="--oracle") from exc
+        raise click.ClickException(f"--subgoal: {exc}") from exc
     experiment = Experiment(
         task=task,
         oracles=specs,
@@ -99,6 +115,7 @@ def bench(
         episodes=episodes or params.default_episodes,
         seed=seed,
         eval_policy=eval_policy,
+        subgoals=goals,
     )
 
     def progress(episode: int, total: int, reward: float) -> None:
@@ -125,6 +142,13 @@ def bench(
     click.echo(
         f"episodes to {params.threshold_fraction:.0%} of max reward: median {summary['median']}"
         f"  q25 {summary['q25']}  q75 {summary['q75']}  never {summary['never']}"
+        f"  ({eval_policy} evaluation)"
+    )
+    other = "q" if eval_policy == "shared" else "shared"
+    also = result.summary(other)
+    click.echo(
+        f"  {other} evaluation: median {also['median']}  q25 {also['q25']}  "
+        f"q75 {also['q75']}  never {also['never']}"
     )
     marks = [e for e in (1, 5, 10, 20, 50, 100, 200, 400) if e <= curve.size]
     click.echo("mean reward after episode: " + "  ".join(f"{e}:{curve[e - 1]:.1f}" for e in marks))

@@ -17,6 +17,10 @@ class LearnerConfig(Config, frozen=True, kw_only=True):
     task: Literal["kitchen", "sorting"] = "kitchen"
     confidence: Literal["off", "heuristic", "state"] = "off"
     subgoals: bool = False  # the teacher's subgoal rewards of the task (eq. 4.3-4.6)
+    # or the teacher's own (eq. 4.3-4.4): state variables -> values as the console shows
+    # them, e.g. [{bowl = "SUGAR"}, {bowl = "LEMON-JUICE"}]; replaces the task's when given
+    subgoal_rewards: tuple[dict[str, str], ...] = ()
+    subgoal_eta: Annotated[float, msgspec.Meta(ge=0.0)] = 10.0  # eta of eq. 4.6 (thesis: 10)
     advice_window_s: Seconds = 10.0  # time to advise on a proposal (thesis: 10 s, Mode B 5 s)
     question_window_s: Seconds = 10.0  # time to answer the robot's question; then: refused
     feedback_window_s: Seconds = 10.0  # time for feedback after execution; 0: no window

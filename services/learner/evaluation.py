@@ -2,8 +2,14 @@
 
 One experiment trains ``N`` seeds in lockstep (one :class:`MintBatch` of ``N`` learners) for
 ``E`` episodes with a simulated human (:mod:`.oracles`); after every episode the policy of
-each seed is evaluated over ``R`` runs (fresh initial states, no human, Alg. 5 with
-epsilon = 0), which gives ``rewards: (N, E)``. The curve is the mean and std over seeds;
+each seed is evaluated over ``R`` runs (fresh initial states, no human) with both policies,
+the shared control of Alg. 5 with epsilon = 0 (``"shared"``) and greedy Q alone (``"q"``),
+which gives ``evaluations[policy]: (N, E)``; ``rewards`` is the one chosen by
+``eval_policy``.
+
+Random streams: training, each evaluation and the people's colour rules draw from separate
+generators spawned from the seed, so the number of evaluation runs or the policy evaluated
+never changes what is trained. The curve is the mean and std over seeds;
 episodes-to-threshold is the first episode whose evaluation reaches
 ``threshold_fraction * max_reward`` (80 % kitchen, 100 % sorting), and its median /
 quartiles are taken over the seeds that reach it (the thesis excludes the others; we count
@@ -13,7 +19,7 @@ them as ``never``).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TypedDict
 
@@ -25,6 +31,7 @@ from kobo.services.learner.choices import TaskParams, params_for
 from kobo.services.learner.mintrl import NO_INPUT, Confidence, MintBatch, MintConfig
 from kobo.services.learner.mintrl.core import combined_reward
 from kobo.services.learner.oracles import Oracle, OracleSpec
+from kobo.services.learner.subgoals import subgoal_masks
 from kobo.services.learner.tasks import ONGOING, TabularTask, make_task
 
 __all__ = [
@@ -38,6 +45,8 @@ __all__ = [
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+POLICIES = ("shared", "q")  # the evaluations every experiment reports
 
 
 class ThresholdSummary(TypedDict):
@@ -59,12 +68,15 @@ class Experiment:
     episodes: int = 400  # E
     seed: int = 0
     eval_policy: str = "shared"  # "shared" (Alg. 5, epsilon = 0) or "q" (greedy Q)
+    # subgoal rewards the person defines (eq. 4.3-4.4), by state variables; replace the
+    # task's own (the ``subgoals`` oracle) when given
+    subgoals: tuple[tuple[tuple[str, str], ...], ...] = ()
 
     def __post_init__(self) -> None:
         params_for(self.task)  # validates the name
         if self.runs < 1 or self.episodes < 1:
             raise ValueError("runs and episodes must be at least 1")
-        if self.eval_policy not in ("shared", "q"):
+        if self.eval_policy not in POLICIES:
             raise ValueError(f"eval_policy {self.eval_policy!r} must be 'shared' or 'q'")
 
 
@@ -76,19 +88,28 @@ class ExperimentResult:
     confidence: FloatArray  # (N, E) mean beta over visited states after each episode
     threshold: float
     seconds: float
+    # every policy evaluated: "shared" and "q" -> (N, E); rewards is evaluations[eval_policy]
+    evaluations: Mapping[str, FloatArray] = field(default_factory=dict)
     episodes_to_threshold: IntArray = field(init=False)  # (N,) -1 = never
 
     def __post_init__(self) -> None:
-        reached = self.rewards >= self.threshold - 1e-9
-        first = np.where(reached.any(axis=1), reached.argmax(axis=1) + 1, -1)
-        object.__setattr__(self, "episodes_to_threshold", first.astype(np.int64))
+        object.__setattr__(self, "episodes_to_threshold", self._first(self.rewards))
 
-    def summary(self) -> ThresholdSummary:
+    def _first(self, rewards: FloatArray) -> IntArray:
+        reached = rewards >= self.threshold - 1e-9
+        first = np.where(reached.any(axis=1), reached.argmax(axis=1) + 1, -1)
+        return first.astype(np.int64)
+
+    def summary(self, policy: str | None = None) -> ThresholdSummary:
         """Median and quartiles over the seeds that reach the threshold, ``never`` the rest,
-        and ``median_all`` with ``never`` counted as infinitely late (None if most never do)."""
-        n = int(self.rewards.shape[0])
-        hit = self.episodes_to_threshold[self.episodes_to_threshold > 0]
-        late = np.where(self.episodes_to_threshold > 0, self.episodes_to_threshold, np.inf)
+        and ``median_all`` with ``never`` counted as infinitely late (None if most never do).
+
+        ``policy`` picks another evaluation than the chosen one ("shared" or "q")."""
+        rewards = self.rewards if policy is None else self.evaluations[policy]
+        first = self.episodes_to_threshold if policy is None else self._first(rewards)
+        n = int(rewards.shape[0])
+        hit = first[first > 0]
+        late = np.where(first > 0, first, np.inf)
         median_all = float(np.median(late))
         out: ThresholdSummary = {
             "median": None,
@@ -120,10 +141,20 @@ class ExperimentResult:
                 "delta_beta": self.params.delta_beta,
                 "i_min": self.params.i_min,
                 "threshold": self.threshold,
+                "subgoals": [dict(g) for g in e.subgoals],
             },
             "episodes_to_threshold": self.summary(),
             "curve": [round(float(x), 4) for x in self.rewards.mean(axis=0)],
             "curve_std": [round(float(x), 4) for x in self.rewards.std(axis=0)],
+            # both evaluations side by side: the shared control of Alg. 5 and greedy Q
+            "evaluations": {
+                policy: {
+                    "episodes_to_threshold": self.summary(policy),
+                    "curve": [round(float(x), 4) for x in rewards.mean(axis=0)],
+                    "curve_std": [round(float(x), 4) for x in rewards.std(axis=0)],
+                }
+                for policy, rewards in self.evaluations.items()
+            },
             "seconds": round(self.seconds, 3),
         }
 
@@ -142,10 +173,13 @@ def train_episode(
     params: TaskParams,
     rule: IntArray,
     rng: np.random.Generator,
+    subgoals: BoolArray | None = None,
 ) -> FloatArray:
     """One training episode of every learner (Alg. 2); returns the MDP rewards ``(N,)``.
 
-    ``rule: (N,)`` is each simulated person's colour rule (see :mod:`.tasks.sorting`).
+    ``rule: (N,)`` is each simulated person's colour rule (see :mod:`.tasks.sorting`);
+    ``subgoals: (I, S)`` the person's subgoal definitions (default: the task's, when the
+    oracle defines subgoals).
     """
     n = learner.n
     s, ctx = _start(task, n, rng)
@@ -153,7 +187,8 @@ def train_episode(
     steps = np.zeros(n, dtype=np.int64)
     total = np.zeros(n)
     active = np.ones(n, dtype=bool)
-    eta = params.eta if oracle.subgoals else 0.0
+    eta = params.eta if oracle.subgoals or subgoals is not None else 0.0
+    masks = subgoals if subgoals is not None else task.subgoal_states
     while active.any():
         idx = np.flatnonzero(active)
         si = s[idx]
@@ -170,11 +205,12 @@ def train_episode(
         f_h = oracle.feedback(si, a, hyp, rng) if oracle.specs else np.zeros_like(si)
         ex = np.flatnonzero(executed)
         if ex.size:
-            r = combined_reward(r_mdp[ex], task.subgoal_states, si[ex], s2[ex], eta)
+            r = combined_reward(r_mdp[ex], masks, si[ex], s2[ex], eta)
             learner.update_q(idx[ex], si[ex], a[ex], r, s2[ex], end[ex])
         learner.update_advice(idx, si, a_pi, a_h, a, np.where(executed, f_h, 0), executed)
         total[idx] += r_mdp
-        s[idx] = s2
+        # Alg. 2 lines 29-32: the next state is the person's s_h where they modified it
+        s[idx] = oracle.modify(si, a, s2, executed, end, rng)
         steps[idx] += 1
         active[idx] = ~end & (steps[idx] < params.max_steps)
     learner.end_episode(np.arange(n))
@@ -225,27 +261,34 @@ def run_experiment(
         delta_beta=params.delta_beta,
         i_min=params.i_min,
     )
-    rng = np.random.default_rng(experiment.seed)
+    masks = (
+        subgoal_masks(task, [dict(g) for g in experiment.subgoals]) if experiment.subgoals else None
+    )
+    # Separate streams: what is evaluated (and how often) never changes what is trained.
+    train_rng, people_rng, *eval_rngs = np.random.default_rng(experiment.seed).spawn(4)
     n, E = experiment.runs, experiment.episodes
     learner = MintBatch(n, task.available, config)
-    rule = rng.integers(2, size=n)
-    rewards = np.zeros((n, E))
+    rule = people_rng.integers(2, size=n)
+    evaluations = {policy: np.zeros((n, E)) for policy in POLICIES}
     confidence = np.zeros((n, E))
     start = time.perf_counter()
+    chosen = evaluations[experiment.eval_policy]
     with threadpool_limits(1):
         for e in range(E):
-            train_episode(learner, task, oracle, params, rule, rng)
-            rewards[:, e] = evaluate(learner, task, params, rng, experiment.eval_policy)
+            train_episode(learner, task, oracle, params, rule, train_rng, masks)
+            for (policy, rewards), rng in zip(evaluations.items(), eval_rngs, strict=True):
+                rewards[:, e] = evaluate(learner, task, params, rng, policy)
             confidence[:, e] = _mean_confidence(learner)
             if progress is not None:
-                progress(e + 1, E, float(rewards[:, e].mean()))
+                progress(e + 1, E, float(chosen[:, e].mean()))
     return ExperimentResult(
         experiment=experiment,
         params=params,
-        rewards=rewards,
+        rewards=chosen,
         confidence=confidence,
         threshold=params.threshold_fraction * task.max_reward,
         seconds=time.perf_counter() - start,
+        evaluations=evaluations,
     )
 
 

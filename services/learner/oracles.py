@@ -15,7 +15,17 @@ An oracle is a list of :class:`OracleSpec` parsed from ``kind[:p]`` strings:
                    (random with respect to the hidden weight)
 ``wrong-feedback:P`` feedback by the colour hypothesis with probability P
 ``refuse:P``       refuse the robot's counter-suggestion with probability P (default: accept)
+``modify:P``       state modification (eq. 4.5): with probability P undo an action the person
+                   knows to be wrong, so the robot faces the same state again (kitchen: a
+                   non-optimal action; sorting: one against the task structure). A step that
+                   ended the episode cannot be undone.
 =================  ===========================================================================
+
+``advice:P`` and ``feedback:P`` are built on the optimal Q*. In sorting the state holds the
+weight the robot measured on PICK-UP, so Q* knows the right box, which no person can (the
+criterion is hidden from them, thesis 4.3.2): they are refused there; ``structure`` /
+``structure-feedback`` (what a person does know) and ``wrong-advice:P`` /
+``wrong-feedback:P`` (their colour hypothesis) are the honest oracles of that task.
 
 Advice of one step comes from the first spec (in the order given, ``reject`` first) that
 has something to say. Arrays are ``(m,)`` over the acting learners; ``hypothesis: (m,)`` is
@@ -39,8 +49,9 @@ BoolArray = npt.NDArray[np.bool_]
 
 ADVICE_KINDS = ("advice", "reject", "structure", "wrong-advice")
 FEEDBACK_KINDS = ("feedback", "structure-feedback", "wrong-feedback")
-KINDS = ("none", *ADVICE_KINDS, *FEEDBACK_KINDS, "subgoals", "refuse")
-WITH_P = ("advice", "feedback", "wrong-advice", "wrong-feedback", "refuse")
+KINDS = ("none", *ADVICE_KINDS, *FEEDBACK_KINDS, "subgoals", "refuse", "modify")
+WITH_P = ("advice", "feedback", "wrong-advice", "wrong-feedback", "refuse", "modify")
+OMNISCIENT_KINDS = ("advice", "feedback")  # built on Q*: they know what the task hides
 HYPOTHESIS_KINDS = ("wrong-advice", "wrong-feedback")
 
 assert NONE == NO_INPUT  # the task tables' "no advice" is eq. 4.1's empty set
@@ -80,14 +91,35 @@ class Oracle:
 
     def __init__(self, specs: list[OracleSpec], task: TabularTask) -> None:
         self.specs = [s for s in specs if s.kind != "none"]
+        hidden = task.hypothesis_advice.shape[0] > 0  # a criterion no person can see
         for spec in self.specs:
-            if spec.kind in HYPOTHESIS_KINDS and task.hypothesis_advice.shape[0] == 0:
+            if spec.kind in HYPOTHESIS_KINDS and not hidden:
                 raise ValueError(f"oracle {spec.kind!r} needs a task with hypotheses (sorting)")
+            if spec.kind in OMNISCIENT_KINDS and hidden:
+                honest = "structure" if spec.kind == "advice" else "structure-feedback"
+                wrong = "wrong-advice:P" if spec.kind == "advice" else "wrong-feedback:P"
+                raise ValueError(
+                    f"oracle {spec} knows the hidden box in {task.name} (built on the optimal "
+                    f"Q, which sees the measured weight; no person can, thesis 4.3.2): use "
+                    f"{honest!r} or {wrong!r}"
+                )
         # rejection of disasters comes first: it is what a person sees coming
         self.specs.sort(key=lambda spec: spec.kind != "reject")
         self.task = task
         self.subgoals = any(s.kind == "subgoals" for s in self.specs)
         self.refuse_p = max((s.p for s in self.specs if s.kind == "refuse"), default=0.0)
+        self.modify_p = max((s.p for s in self.specs if s.kind == "modify"), default=0.0)
+        # What a person knows to be wrong: everything non-optimal where nothing is hidden,
+        # else only steps against the task's structure.
+        if hidden:
+            known = task.structure_advice
+            rows = np.arange(task.state_count)
+            against = np.zeros(task.available.shape, dtype=bool)
+            against[known != NONE] = True
+            against[rows[known != NONE], known[known != NONE]] = False
+            self.known_wrong: BoolArray = against & task.available
+        else:
+            self.known_wrong = np.asarray(task.available & ~task.optimal)
 
     def advice(
         self, s: IntArray, a_pi: IntArray, hypothesis: IntArray, rng: np.random.Generator
@@ -134,6 +166,23 @@ class Oracle:
                 continue
             given |= now
         return f
+
+    def modify(
+        self,
+        s: IntArray,
+        a: IntArray,
+        s_next: IntArray,
+        executed: BoolArray,
+        end: BoolArray,
+        rng: np.random.Generator,
+    ) -> IntArray:
+        """The state after the person's modification (eq. 4.5): ``s_h`` where they undo a
+        known-wrong executed step that did not end the episode, else ``s_next``; ``(m,)``."""
+        if self.modify_p <= 0.0:
+            return s_next
+        undo = executed & ~end & self.known_wrong[s, np.maximum(a, 0)]
+        undo &= rng.random(len(s)) < self.modify_p
+        return np.where(undo, s, s_next)
 
     def accepts(self, m: int, rng: np.random.Generator) -> BoolArray:
         """Whether each person accepts the robot's counter-suggestion (Alg. 2 line 16)."""

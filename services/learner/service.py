@@ -40,6 +40,7 @@ from kobo.services.learner.mintrl import Confidence, MintConfig
 from kobo.services.learner.motions import motion_for
 from kobo.services.learner.session import BadInputError, Ended, LiveLearner, Phase, Proposal
 from kobo.services.learner.store import load_learner, save_learner
+from kobo.services.learner.subgoals import subgoal_masks
 from kobo.services.learner.tasks import make_task
 
 __all__ = ["LearnerService"]
@@ -70,6 +71,10 @@ class LearnerService:
             subgoals=config.subgoals,
             seed=config.seed,
             learner=learner,
+            subgoal_masks=(
+                subgoal_masks(self.task, config.subgoal_rewards) if config.subgoal_rewards else None
+            ),
+            eta=config.subgoal_eta,
         )
         self.inputs: queue.Queue[m.TeacherInput] = queue.Queue(maxsize=1000)
         self.errors = 0

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
+import numpy.typing as npt
 
 from kobo.common.errors import KoboError
 from kobo.common.messages import DecisionSource, EpisodeOutcome
@@ -98,11 +99,16 @@ class LiveLearner:
         *,
         subgoals: bool = False,
         seed: int = 0,
+        subgoal_masks: npt.NDArray[np.bool_] | None = None,
+        eta: float | None = None,
         learner: MintBatch | None = None,
     ) -> None:
         self.task = task
         self.params = params
-        self.subgoals = subgoals
+        # the person's own subgoals (eq. 4.3-4.4) when given, else the task's when switched on
+        self.subgoals = subgoals or subgoal_masks is not None
+        self.subgoal_masks = subgoal_masks if subgoal_masks is not None else task.subgoal_states
+        self.eta = params.eta if eta is None else eta
         self.rng = np.random.default_rng(seed)
         self.learner = learner if learner is not None else MintBatch(1, task.available, config)
         if self.learner.n != 1 or self.learner.available.shape != task.available.shape:
@@ -258,11 +264,11 @@ class LiveLearner:
             s2 = int(task.next_state[self.context, s, a])
             r_mdp = float(task.reward[self.context, s, a])
             outcome = int(task.outcome[self.context, s, a])
-            eta = self.params.eta if self.subgoals else 0.0
+            eta = self.eta if self.subgoals else 0.0
             r = float(
                 combined_reward(
                     np.asarray([r_mdp]),
-                    task.subgoal_states,
+                    self.subgoal_masks,
                     np.asarray([s]),
                     np.asarray([s2]),
                     eta,

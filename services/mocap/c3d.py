@@ -54,7 +54,7 @@ def read_c3d_marker(path: Path | str, marker: str, subject: str | None = None) -
     Raises :class:`FormatError` naming the file for an unreadable file, an unknown or
     ambiguous marker, unknown units or a marker that is never seen.
     """
-    import ezc3d
+    import ezc3d  # type: ignore[import-untyped]
 
     try:
         c3d = ezc3d.c3d(str(path))

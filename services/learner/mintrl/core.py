@@ -122,11 +122,13 @@ def combined_reward(
 ) -> FloatArray:
     """eq. 4.6 ``r = r_mdp + eta r_sg`` with eq. 4.3-4.4 paid on entering a subgoal state.
 
-    ``subgoal: (S,)`` marks the states where some ``r_sg^i = 1`` (the union of the human's
-    subgoal definitions); ``reward_mdp, s, s_next: (m,)``.
+    ``subgoal: (S,)`` marks the states where some ``r_sg^i = 1`` (one subgoal, or the union
+    of the human's definitions); ``(I, S)`` holds one row per subgoal ``i`` and pays
+    ``sum_i r_sg^i`` (eq. 4.4) for those entered; ``reward_mdp, s, s_next: (m,)``.
     """
-    entered = subgoal[s_next] & ~subgoal[s]
-    return np.asarray(reward_mdp, dtype=np.float64) + eta * entered
+    masks = subgoal[None, :] if subgoal.ndim == 1 else subgoal
+    entered = (masks[:, s_next] & ~masks[:, s]).sum(axis=0)
+    return np.asarray(np.asarray(reward_mdp, dtype=np.float64) + eta * entered, np.float64)
 
 
 class MintBatch:

@@ -116,3 +116,20 @@ def test_rejection_has_priority_and_refusal_probability() -> None:
     assert np.mean(accepts) == pytest.approx(0.75, abs=0.02)
     assert Oracle([], task).accepts(10, np.random.default_rng(0)).all()
     assert Oracle([OracleSpec("subgoals")], task).subgoals
+
+
+@pytest.mark.parametrize("spec", ["advice:1.0", "feedback:0.5"])
+def test_omniscient_oracles_are_refused_in_sorting(spec: str) -> None:
+    with pytest.raises(ValueError, match=r"structure.*wrong-"):
+        Oracle([parse_oracle(spec)], make_task("sorting"))
+
+
+def test_rl_bench_refuses_advice_in_sorting_with_one_line() -> None:
+    from click.testing import CliRunner
+
+    from kobo.services.learner.cli import rl
+
+    result = CliRunner().invoke(rl, ["bench", "--task", "sorting", "--oracle", "advice:1.0"])
+    assert result.exit_code == 1
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and "structure" in lines[0] and "wrong-advice" in lines[0]
