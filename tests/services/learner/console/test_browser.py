@@ -150,3 +150,73 @@ def test_console_shows_the_robots_question_with_q_values(router: str) -> None:
         ("feedback", -1, 0, "console-mode-A"),
     ]
     assert service.live.state == 1  # the robot's GO-TO-OBJECT was executed
+
+
+def test_a_person_who_does_nothing_sees_no_error_and_the_learners_numbers(router: str) -> None:
+    """Mode A answers each feedback window once (f_h = 0), however often it is announced."""
+    from playwright.sync_api import sync_playwright
+
+    config = LearnerConfig(
+        task="sorting",
+        headless=True,
+        advice_window_s=0.4,
+        feedback_window_s=5.0,
+        repeat_s=0.02,  # the window is re-announced many times while the answer travels
+        state_path="",
+    )
+    service = LearnerService(config)
+    with running(service, router), console(router, "A") as url, sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(url)
+            page.wait_for_selector("#advice:not(.inactive)", timeout=TIMEOUT_MS)
+            # The page counts as the learner's messages do.
+            latest = httpx.get(url + "api/state", timeout=5.0).json()["proposal"]
+            page.wait_for_function(
+                f"document.getElementById('info').textContent.includes("
+                f"'episode {latest['episode']} · step ')",
+                timeout=TIMEOUT_MS,
+            )
+            # Nobody touches anything for three steps.
+            windows = 3
+            assert wait_until(
+                lambda: sum(i.kind == "feedback" for i in service.accepted) >= windows,
+                timeout_s=30.0,
+            )
+            assert wait_until(lambda: service.live.step >= windows or service.episodes_done > 0)
+            assert service.errors == 0, "the person was shown an input error"
+            assert not page.is_visible("#toast")
+        finally:
+            browser.close()
+    assert all(i.teacher == "console-mode-A" for i in service.accepted if i.kind == "feedback")
+
+
+def test_the_greyed_feedback_panel_shows_no_frozen_countdown(router: str) -> None:
+    from playwright.sync_api import sync_playwright
+
+    config = LearnerConfig(
+        task="sorting",
+        headless=True,
+        advice_window_s=0.3,
+        feedback_window_s=60.0,
+        repeat_s=0.3,
+        state_path="",
+    )
+    service = LearnerService(config)
+    with running(service, router), console(router, "AB") as url, sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        try:
+            page = browser.new_page(viewport={"width": 800, "height": 1280})
+            page.goto(url)
+            page.wait_for_selector("#feedback:not(.inactive)", timeout=TIMEOUT_MS)
+            page.wait_for_function(
+                "document.getElementById('fb-countdown').textContent.endsWith(' s')",
+                timeout=TIMEOUT_MS,
+            )
+            page.click("#fb-good")
+            page.wait_for_selector("#feedback.inactive", timeout=TIMEOUT_MS)
+            assert page.inner_text("#fb-countdown") == "–"
+            assert page.inner_text("#fb-action") == "–"
+        finally:
+            browser.close()
