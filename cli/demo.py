@@ -6,14 +6,22 @@ The demo process opens the router in-process, prepares what the services learn f
 their liveliness tokens. Then it runs its phases for ``--duration`` seconds in all: the
 salad stream of that subject (skills recognise it, the sim moves to the handover), and the
 shared-workspace pick-and-place of another person while :class:`~kobo.cli.refill.
-RefillDriver` asks the adaptation service for refills. Finally it stops everything in
-reverse order and checks the recording. It prints a short summary and exits 0 only when
-every service stayed up and the recording holds the wrist stream and the joint state.
+RefillDriver` asks the adaptation service for refills, and -- with ``--phases assist`` --
+one assistive session: the person works in the shared space while the learner learns the
+sorting task from a simulated teacher at the console (:class:`~kobo.cli.teacher.
+SimulatedTeacher`), every action a learned task-space skill (``kobo generate skills``)
+sent to the adaptation service, which adapts it around the predicted person and commands
+the sim. Finally it stops everything in reverse order and checks the recording. It prints a
+short summary (``--json``: one JSON object) and exits 0 only when every service stayed up
+and the recording holds the wrist stream and the joint state. ``--mcap FILE`` records the
+whole bus (``kobo record``) from the router's own session.
 """
 
 from __future__ import annotations
 
 import collections
+import json
+import math
 import os
 import signal
 import subprocess
@@ -36,9 +44,12 @@ from kobo.common.logs import configure_logging
 from kobo.common.messages import (
     AdaptedTrajectory,
     EpisodeResult,
+    JointState,
+    PlanResult,
     RLDecision,
     RobotTrajectory,
     SkillActivation,
+    WristPose,
 )
 from kobo.common.net import free_port
 from kobo.services.graph import Node, nodes
@@ -101,17 +112,37 @@ def run_phase(
     activity: Activity,
     duration_s: float,
 ) -> None:
-    """Inject one scenario for ``duration_s``; the pick-and-place phase also drives refills."""
+    """Inject one scenario for ``duration_s``; the pick-and-place phase also drives refills,
+    the assist phase runs the learner with skills and a simulated teacher."""
     subject = plan.salad_subject if phase == "salad" else plan.pickplace_subject
-    injector = injector_node(phase, subject, plan.seed)
+    injector = injector_node("salad" if phase == "salad" else "pickplace", subject, plan.seed)
     child = start_child(injector, node_command(injector, listen, cell), log_dir)
     children.append(child)
+    # The phase's time counts from the stream's start: a loaded machine takes seconds to
+    # start a process, and a short phase would otherwise see no stream at all.
+    if injector.name not in bus.wait_for_services({injector.name}, 40.0, lambda: exited(children)):
+        raise click.ClickException(f"{injector.name} is not up after 40 s (logs: {log_dir})")
     driver = None
+    teacher = None
+    learner: Child | None = None
     if phase == "pickplace":
         from kobo.cli.refill import RefillDriver
 
         driver = RefillDriver(bus, plan.seed)
         driver.start()
+    if phase == "assist":
+        from kobo.cli.teacher import SimulatedTeacher
+
+        node = next(n for n in nodes(("learner",), include_router=False) if n.name == "learner")
+        command = node_command(node, listen, cell, prepare(node, plan, assist=True))
+        learner = start_child(node, command, log_dir)
+        children.append(learner)
+        seen = bus.wait_for_services({"learner"}, 40.0, abort=lambda: exited(children))
+        if "learner" not in seen:
+            raise click.ClickException(f"the learner is not up after 40 s (logs: {log_dir})")
+        teacher = SimulatedTeacher(bus, "sorting")
+        teacher.start()
+        activity.assisting = True
     _log.info("demo.phase", phase=phase, subject=subject, duration_s=round(duration_s, 1))
     try:
         deadline = time.monotonic() + duration_s
@@ -125,6 +156,14 @@ def run_phase(
             driver.stop()
             with activity.lock:
                 activity.refills = (driver.plans_sent, driver.plans_finished)
+        if teacher is not None:
+            teacher.stop()
+            activity.assisting = False
+            with activity.lock:
+                activity.assist.teacher_inputs = teacher.inputs
+    if learner is not None:
+        learner.stop()
+        children.remove(learner)
     child.stop()
     children.remove(child)
 
@@ -166,16 +205,34 @@ def exited(children: list[Child]) -> str | None:
     show_default=True,
     help="both: salad skills for the first half, shared-workspace refills for the second.",
 )
+@click.option(
+    "--phases",
+    default=None,
+    metavar="P[,P...]",
+    help="Phases in order, from salad, pickplace, assist [default: as --scenario]; "
+    "assist: the learner learns sorting from a simulated teacher, every action a learned "
+    "skill adapted around the person in the shared space.",
+)
 @click.option("--seed", default=1, show_default=True)
 @click.option("--only", multiple=True, help="Run only these services (sim and bridge always).")
+@click.option(
+    "--mcap",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Also record the whole bus into this MCAP file.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON object.")
 def demo(
     duration: float,
     record: Path | None,
     listen: str,
     cell: str,
     scenario: str,
+    phases: str | None,
     seed: int,
     only: tuple[str, ...],
+    mcap: Path | None,
+    as_json: bool,
 ) -> None:
     """Router + sim + bridge + services + an injected scenario, then a summary."""
     configure_logging("console", "info", service="demo")
@@ -184,18 +241,42 @@ def demo(
     signal.signal(signal.SIGTERM, _terminate)
     if duration <= 0:
         raise click.UsageError("--duration must be positive")
+    chosen = ["salad", "pickplace"] if scenario == "both" else [scenario]
+    if phases is not None:
+        chosen = [p.strip() for p in phases.split(",") if p.strip()]
+        unknown = sorted(set(chosen) - set(PHASES))
+        if unknown or not chosen:
+            raise click.UsageError(
+                f"--phases: unknown phase(s) {', '.join(unknown) or '(none given)'} "
+                f"(expected {', '.join(PHASES)})"
+            )
     run_dir = record.parent if record else Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
     record = record or run_dir / "kobo.rrd"
     log_dir = run_dir / "logs"
     log_dir.mkdir(parents=True, exist_ok=True)
     record.unlink(missing_ok=True)
-    plan = DemoPlan(run_dir, record, scenario, seed, teach_port=free_port())
+    plan = DemoPlan(run_dir, record, scenario, seed, teach_port=free_port(), order=tuple(chosen))
     keys = Keys(cell)
     selected = tuple({*only, "sim", "bridge"}) if only else ()
     try:
         graph = nodes(selected, include_router=False)
     except ValueError as exc:
         raise click.UsageError(str(exc)) from exc
+    if "assist" in plan.phases:
+        # The assist phase starts the learner itself (with skills), and it needs these.
+        graph = [n for n in graph if n.name != "learner"]
+        if "salad" not in plan.phases:
+            graph = [n for n in graph if n.name != "skills"]  # no salad, no salad data
+        names = {n.name for n in graph}
+        needed = {"sim", "perception", "adaptation"} - names
+        if needed and selected:
+            graph = nodes(tuple({*selected, *needed}), include_router=False)
+            graph = [n for n in graph if n.name != "learner"]
+    recorder = None
+    if mcap is not None:
+        from kobo.cli.record import McapRecorder
+
+        recorder = McapRecorder(mcap, cell)
     started = time.monotonic()
     children: list[Child] = []
     codes: dict[str, int] = {}
@@ -205,6 +286,8 @@ def demo(
             # Counted on the router's own session: it sees every sample of the cell once.
             router_bus = Bus(router, service="demo-router", keys=keys)
             router_bus.subscribe_raw(keys.everything, traffic.on_payload)
+            if recorder is not None:
+                recorder.attach(router_bus)
             with open_session(BusConfig(connect=(listen,), cell=cell)) as session:
                 bus = Bus(session, service="demo", keys=keys)
                 activity = Activity(bus)
@@ -245,7 +328,12 @@ def demo(
     finally:
         for child in reversed(children):
             child.stop()
-    summarise(traffic, activity, codes, record, time.monotonic() - started)
+        if recorder is not None:
+            recorder.close()
+    summarise(traffic, activity, codes, record, time.monotonic() - started, mcap, as_json)
+
+
+PHASES = ("salad", "pickplace", "assist")
 
 
 @dataclass(frozen=True)
@@ -257,6 +345,7 @@ class DemoPlan:
     scenario: str
     seed: int
     teach_port: int
+    order: tuple[str, ...] = ()  # the phases in order (empty: from ``scenario``)
 
     # The salad generator's subject<K> is the same person as `inject --subject subject<K>`.
     salad_subject: str = "subject1"
@@ -264,7 +353,13 @@ class DemoPlan:
 
     @property
     def phases(self) -> list[str]:
+        if self.order:
+            return list(self.order)
         return ["salad", "pickplace"] if self.scenario == "both" else [self.scenario]
+
+    @property
+    def skill_library(self) -> Path:
+        return self.run_dir / "state" / "skills" / "sorting-skills.json"
 
 
 def _generate_salad(plan: DemoPlan, data: Path) -> None:
@@ -276,7 +371,17 @@ def _generate_salad(plan: DemoPlan, data: Path) -> None:
         raise click.ClickException(f"generating salad demonstrations failed: {tail}")
 
 
-def service_config(node: Node, plan: DemoPlan) -> msgspec.Struct | None:
+def _write_skills(plan: DemoPlan) -> None:
+    """The sorting skills the learner executes (as ``kobo generate skills`` writes them)."""
+    import numpy as np
+
+    from kobo.common.promp.task import save_promps
+    from kobo.scenarios.robot_tasks import learn_task_skills
+
+    save_promps(plan.skill_library, learn_task_skills("sorting", np.random.default_rng(plan.seed)))
+
+
+def service_config(node: Node, plan: DemoPlan, assist: bool = False) -> msgspec.Struct | None:
     """The demo's typed config of ``node`` (None: the service's defaults).
 
     State lives in the run directory, never in the shared ``runs/``.
@@ -298,6 +403,20 @@ def service_config(node: Node, plan: DemoPlan) -> msgspec.Struct | None:
         )
     if node.name == "perception":
         return PerceptionServiceConfig(state_dir=str(state / "perception"))
+    if node.name == "learner" and assist:
+        # A simulated teacher answers at once; the windows close on its input.
+        _write_skills(plan)
+        return LearnerConfig(
+            task="sorting",
+            motion="skills",
+            skill_library_path=str(plan.skill_library),
+            advice_window_s=2.0,
+            question_window_s=2.0,
+            feedback_window_s=2.0,
+            repeat_s=0.5,
+            plan_timeout_s=20.0,
+            state_path=str(state / "learner" / "{task}-assist.npz"),
+        )
     if node.name == "learner":
         # No teacher in the demo: short windows, so the robot acts on its own and learns.
         return LearnerConfig(
@@ -311,17 +430,50 @@ def service_config(node: Node, plan: DemoPlan) -> msgspec.Struct | None:
     return None
 
 
-def prepare(node: Node, plan: DemoPlan) -> list[str]:
+def prepare(node: Node, plan: DemoPlan, assist: bool = False) -> list[str]:
     """Per-node flags of the demo: its config file (section = node name) and extras."""
     if node.name == "bridge":
         return ["--record", str(plan.record), "--no-serve"]
     if node.name == "teach":
         return ["--port", str(plan.teach_port)]
-    config = service_config(node, plan)
+    config = service_config(node, plan, assist)
     if config is None:
         return []
     path = write_config(plan.run_dir / "config" / f"{node.name}.toml", config, node.name)
     return ["--config", str(path)]
+
+
+@dataclass
+class AssistStats:
+    """The assist phase: skills executed, adapted, episodes, teaching, clearance."""
+
+    skill_executions: int = 0  # learner plans naming a skill
+    adapted_plans: int = 0  # of those, the ones the adaptation service adapted
+    plan_outcomes: collections.Counter[str] = field(default_factory=collections.Counter)
+    episodes: int = 0  # finished learner episodes
+    teacher_inputs: int = 0
+    min_separation_m: float = math.inf  # body-to-body, from the adaptation service
+    min_ee_wrist_m: float = math.inf  # end effector to wrist marker (always measurable)
+    skills: collections.Counter[str] = field(default_factory=collections.Counter)
+
+    def to_json(self) -> dict[str, object]:
+        body = math.isfinite(self.min_separation_m)
+        separation = self.min_separation_m if body else self.min_ee_wrist_m
+        return {
+            "skill_executions": self.skill_executions,
+            "adapted_plans": self.adapted_plans,
+            "plan_outcomes": dict(self.plan_outcomes),
+            "episodes": self.episodes,
+            "teacher_inputs": self.teacher_inputs,
+            "min_separation_m": round(separation, 4) if math.isfinite(separation) else None,
+            # body-to-body clearance when the adaptation service reports it, else the
+            # end effector to the wrist marker
+            "separation": "body" if body else "ee-wrist",
+            "min_ee_wrist_m": round(self.min_ee_wrist_m, 4)
+            if math.isfinite(self.min_ee_wrist_m)
+            else None,
+            "skills": dict(self.skills),
+        }
 
 
 class Activity:
@@ -338,6 +490,15 @@ class Activity:
         self.min_predicted_distance_m = float("inf")
         self.modes: set[str] = set()
         self.refills = (0, 0)
+        self.assist = AssistStats()
+        self.assisting = False
+        self._learner_plans: set[int] = set()
+        self._adapted_plans: set[int] = set()
+        self._wrist: dict[str, tuple[float, float, float]] = {}
+        bus.subscribe(bus.keys.adaptation_plan, self._on_plan)
+        bus.subscribe(bus.keys.plan_result, self._on_plan_result)
+        bus.subscribe(bus.keys.wrist_any, self._on_wrist)
+        bus.subscribe(bus.keys.sim_joint_state, self._on_joint_state)
         bus.subscribe(bus.keys.adapted_trajectory, self._on_adapted)
         bus.subscribe(bus.keys.activation_any, self._on_activation)
         bus.subscribe(bus.keys.robot_trajectory, self._on_trajectory)
@@ -350,8 +511,42 @@ class Activity:
             if message.state == "skill":
                 self.skills_seen.add(message.skill_id)
 
+    def _on_plan(self, message: RobotTrajectory, _key: str) -> None:
+        if message.source != "learner" or not message.skill:
+            return
+        with self.lock:
+            self._learner_plans.add(message.plan_id)
+            self.assist.skill_executions += 1
+            self.assist.skills[message.skill] += 1
+
+    def _on_plan_result(self, message: PlanResult, _key: str) -> None:
+        with self.lock:
+            if message.plan_id in self._learner_plans:
+                self.assist.plan_outcomes[message.outcome] += 1
+
+    def _on_wrist(self, message: WristPose, key: str) -> None:
+        if self.assisting:
+            with self.lock:
+                self._wrist[key] = message.position_m
+
+    def _on_joint_state(self, message: JointState, _key: str) -> None:
+        if not self.assisting:
+            return
+        ee = message.ee_position_m
+        with self.lock:
+            for wrist in self._wrist.values():
+                d = math.dist(ee, wrist)
+                self.assist.min_ee_wrist_m = min(self.assist.min_ee_wrist_m, d)
+
     def _on_adapted(self, message: AdaptedTrajectory, _key: str) -> None:
         with self.lock:
+            if message.plan_id in self._learner_plans:
+                if message.plan_id not in self._adapted_plans:
+                    self._adapted_plans.add(message.plan_id)
+                    self.assist.adapted_plans += 1
+                self.assist.min_separation_m = min(
+                    self.assist.min_separation_m, message.min_separation_m
+                )
             self.adapted += 1
             self.modes.add(message.mode)
             self.min_predicted_distance_m = min(
@@ -369,37 +564,97 @@ class Activity:
     def _on_episode(self, _message: EpisodeResult, _key: str) -> None:
         with self.lock:
             self.episodes += 1
+            if self.assisting:
+                self.assist.episodes += 1
 
 
 def summarise(
-    traffic: Traffic, activity: Activity, codes: dict[str, int], record: Path, elapsed_s: float
+    traffic: Traffic,
+    activity: Activity,
+    codes: dict[str, int],
+    record: Path,
+    elapsed_s: float,
+    mcap: Path | None = None,
+    as_json: bool = False,
 ) -> None:
     from kobo.services.bridge import entity_paths
 
     failed = {name: code for name, code in codes.items() if code not in (0, -signal.SIGTERM)}
-    click.echo(f"\nKobo demo: {elapsed_s:.1f} s, services stopped cleanly: {not failed}")
     with traffic.lock:
         keys_seen = sorted(traffic.counts)
-    for key in keys_seen:
-        click.echo(f"  {key:<48} {traffic.counts[key]:>7} msgs  {traffic.rate_hz(key):7.1f} Hz")
-    with activity.lock:
-        states = ", ".join(f"{k}: {v}" for k, v in sorted(activity.activations.items()))
-        click.echo(
-            f"  skills: activations ({states or 'none'}), skills recognised "
-            f"{sorted(activity.skills_seen)}, robot trajectories {activity.robot_trajectories}"
-        )
-        click.echo(
-            f"  adaptation: {activity.adapted} adapted plans (mode {sorted(activity.modes)}), "
-            f"min predicted distance {activity.min_predicted_distance_m:.3f} m, "
-            f"refill legs sent/finished {activity.refills[0]}/{activity.refills[1]}"
-        )
-        click.echo(f"  learner: {activity.decisions} decisions, {activity.episodes} episodes")
+    rates = {key: traffic.rate_hz(key) for key in keys_seen}
     paths = entity_paths(record) if record.exists() else set()
     wrist = any(p.startswith("mocap/") and p.endswith("/wrist") for p in paths)
     joints = any("joint_state" in p for p in paths)
-    click.echo(
+    channels: dict[str, dict[str, int]] = {}
+    if mcap is not None and mcap.exists():
+        from kobo.cli.record import summary as mcap_summary
+
+        channels = mcap_summary(mcap)
+    with activity.lock:
+        data: dict[str, object] = {
+            "elapsed_s": round(elapsed_s, 1),
+            "services_stopped_cleanly": not failed,
+            "exit_codes": codes,
+            "traffic": {
+                key: {"messages": traffic.counts[key], "rate_hz": round(rates[key], 1)}
+                for key in keys_seen
+            },
+            "skills": {
+                "activations": dict(activity.activations),
+                "recognised": sorted(activity.skills_seen),
+                "robot_trajectories": activity.robot_trajectories,
+            },
+            "adaptation": {
+                "adapted_plans": activity.adapted,
+                "modes": sorted(activity.modes),
+                "min_predicted_distance_m": activity.min_predicted_distance_m
+                if math.isfinite(activity.min_predicted_distance_m)
+                else None,
+                "refills_sent": activity.refills[0],
+                "refills_finished": activity.refills[1],
+            },
+            "learner": {"decisions": activity.decisions, "episodes": activity.episodes},
+            "recording": {
+                "path": str(record),
+                "entities": len(paths),
+                "wrist": wrist,
+                "joint_state": joints,
+            },
+        }
+        if mcap is not None:
+            data["mcap"] = {
+                "path": str(mcap),
+                "channels": {k: sum(v.values()) for k, v in sorted(channels.items())},
+            }
+        if activity.assist.skill_executions or activity.assist.teacher_inputs:
+            data["assist"] = activity.assist.to_json()
+        states = ", ".join(f"{k}: {v}" for k, v in sorted(activity.activations.items()))
+        text = [
+            f"\nKobo demo: {elapsed_s:.1f} s, services stopped cleanly: {not failed}",
+            *(f"  {k:<48} {traffic.counts[k]:>7} msgs  {rates[k]:7.1f} Hz" for k in keys_seen),
+            f"  skills: activations ({states or 'none'}), skills recognised "
+            f"{sorted(activity.skills_seen)}, robot trajectories {activity.robot_trajectories}",
+            f"  adaptation: {activity.adapted} adapted plans (mode {sorted(activity.modes)}), "
+            f"min predicted distance {activity.min_predicted_distance_m:.3f} m, "
+            f"refill legs sent/finished {activity.refills[0]}/{activity.refills[1]}",
+            f"  learner: {activity.decisions} decisions, {activity.episodes} episodes",
+        ]
+        if "assist" in data:
+            a = activity.assist.to_json()
+            text.append(
+                f"  assist: {a['skill_executions']} skill executions, {a['adapted_plans']} "
+                f"adapted, outcomes {a['plan_outcomes']}, {a['episodes']} episodes, "
+                f"{a['teacher_inputs']} teacher inputs, min separation {a['min_separation_m']} m "
+                f"({a['separation']})"
+            )
+    text.append(
         f"  recording {record}: {len(paths)} entities (wrist: {wrist}, joint state: {joints})"
     )
+    if mcap is not None:
+        total = sum(sum(v.values()) for v in channels.values())
+        text.append(f"  mcap {mcap}: {len(channels)} channels, {total} messages")
+    click.echo(json.dumps(data) if as_json else "\n".join(text))
     problems = []
     if failed:
         problems.append(f"exit codes {failed}")

@@ -27,6 +27,11 @@ class LearnerConfig(Config, frozen=True, kw_only=True):
     repeat_s: Annotated[float, msgspec.Meta(gt=0.0)] = 1.0  # re-publish an open window this
     # often, so consoles that join (or a message lost while routes settle) catch up
     headless: bool = False  # True: do not move the simulated Panda (fast)
+    # how actions move the robot: "sim" fixed motions straight to the sim; "skills" learned
+    # task-space skills sent as plans to the adaptation service (adapted around the person)
+    motion: Literal["sim", "skills"] = "sim"
+    skill_library_path: str = ""  # the task's skills (kobo generate skills); motion="skills"
+    plan_timeout_s: Annotated[float, msgspec.Meta(gt=0.0)] = 30.0  # wait for a skill's end
     motion_timeout_s: Annotated[float, msgspec.Meta(gt=0.0)] = 20.0  # wait for the sim
     state_path: str = "runs/learner/{task}.npz"  # Q and A tables; "" keeps them in memory
     seed: int = 0

@@ -8,7 +8,11 @@ Keys (see :mod:`kobo.common.keys`):
 - publishes ``learner/proposal`` (RLProposal: state, a_pi, Q, A, beta, why, deadline; and the
   robot's questions), ``learner/decision`` (RLDecision), ``learner/feedback_window``,
   ``learner/episode`` (EpisodeResult), ``learner/input_error`` (InputError), and one motion
-  per executed action on ``sim/command`` unless ``headless``;
+  per executed action unless ``headless``: with ``motion="sim"`` a fixed command on
+  ``sim/command`` (after taking control), with ``motion="skills"`` a learned task-space
+  skill as a plan on ``adaptation/plan`` (``RobotTrajectory`` naming the skill), waiting
+  for its ``PlanResult`` (``adaptation/plan_result``) before the next step; an action
+  without a learned skill is answered with an InputError and not executed;
 - consumes ``learner/input`` (TeacherInput, FIFO; malformed payloads are answered with an
   InputError and counted in ``bus.stats.malformed``) and ``sim/joint_state`` (newest wins).
 
@@ -32,8 +36,9 @@ import msgspec
 import structlog
 
 from kobo.common import messages as m
-from kobo.common.bus import Bus
+from kobo.common.bus import Bus, BusError
 from kobo.common.control import SimControl
+from kobo.services.learner.actions import MissingSkillError, load_skills, skill_plan
 from kobo.services.learner.choices import params_for
 from kobo.services.learner.config import LearnerConfig
 from kobo.services.learner.mintrl import Confidence, MintConfig
@@ -47,6 +52,8 @@ __all__ = ["LearnerService"]
 
 _log = structlog.get_logger(__name__)
 _POLL_S = 0.05  # granularity at which a waiting window notices ``stop``
+_PLAN_ID_BASE = 5_000_000  # the learner's plan ids (other planners count from 1 and 1000)
+_STATUS_POLL_S = 0.2  # how often a skill's progress is read from the adaptation status
 
 
 class LearnerService:
@@ -86,12 +93,25 @@ class LearnerService:
         self._window: tuple[int, int] | None = None
         self._pending_state = -1
         self._command_id = 0
+        # motion="skills": every action is a learned task-space skill, adapted around people
+        self.skills = (
+            load_skills(config.skill_library_path)
+            if config.motion == "skills" and not config.headless
+            else {}
+        )
+        if config.motion == "skills" and not config.headless and not config.skill_library_path:
+            raise ValueError("motion = 'skills' needs skill_library_path (kobo generate skills)")
+        self._plan_id = _PLAN_ID_BASE
+        self.skill_executions = 0  # plans sent
+        self.skill_outcomes: collections.Counter[str] = collections.Counter()  # done, failed..
+        self.skills_missing = 0
 
     # --- service protocol ----------------------------------------------------------------
     def start(self, bus: Bus) -> None:
         self.bus = bus
         self.joint_state = bus.latest(bus.keys.sim_joint_state)
         self.control = SimControl(bus)
+        self.plan_results = bus.queue(bus.keys.plan_result, maxsize=1000)
         bus.subscribe(
             bus.keys.learner_input,
             self._on_input,
@@ -248,7 +268,9 @@ class LearnerService:
         )
         feedback = 0
         if decision.action >= 0:
-            if not cfg.headless:
+            if not cfg.headless and cfg.motion == "skills":
+                self._execute_skill(names[decision.action], decision.state, stop)
+            elif not cfg.headless:
                 self._move(names[decision.action], decision.state, stop)
             if cfg.feedback_window_s > 0:
                 feedback = self._feedback(decision.action, stop)
@@ -322,6 +344,52 @@ class LearnerService:
                 return
         if not stop.is_set():
             _log.warning("learner.motion_timeout", action=action_name, id=self._command_id)
+
+    def _execute_skill(self, action_name: str, state: int, stop: threading.Event) -> None:
+        """Send the action's skill to the adaptation service; wait for the motion's end."""
+        self._plan_id += 1
+        plan_id = self._plan_id
+        try:
+            plan = skill_plan(
+                self.config.task, action_name, state, self.skills, plan_id, time.time()
+            )
+        except MissingSkillError as exc:
+            self.skills_missing += 1
+            self._error(f"{action_name} not executed: {exc}")
+            return
+        keys = self.bus.keys
+        self.bus.publish(keys.adaptation_plan, plan)
+        self.skill_executions += 1
+        outcome = self._plan_outcome(plan_id, stop)
+        self.skill_outcomes[outcome] += 1
+        log = _log.info if outcome == "done" else _log.warning
+        log("learner.skill", action=action_name, skill=plan.skill, plan=plan_id, outcome=outcome)
+
+    def _plan_outcome(self, plan_id: int, stop: threading.Event) -> str:
+        """How plan ``plan_id`` ended: its PlanResult, or -- from an adaptation service that
+        does not send one -- its end seen in the adaptation status ("done"), or "timeout"."""
+        deadline = time.monotonic() + self.config.plan_timeout_s
+        started = False
+        next_poll = 0.0
+        while not stop.is_set() and time.monotonic() < deadline:
+            item = self.plan_results.get(_POLL_S)
+            if item is not None and item[0].plan_id == plan_id:
+                return item[0].outcome
+            now = time.monotonic()
+            if now < next_poll:
+                continue
+            next_poll = now + _STATUS_POLL_S
+            try:
+                status = self.bus.query(
+                    self.bus.keys.adaptation_mode, m.AdaptationModeRequest(), timeout_s=1.0
+                )
+            except BusError:
+                continue
+            if status.active_plan_id == plan_id:
+                started = True
+            elif started:
+                return "done"
+        return "stopped" if stop.is_set() else "timeout"
 
     def _proposal(self, p: Proposal, deadline_s: float) -> m.RLProposal:
         names = self.task.action_names

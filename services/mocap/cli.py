@@ -259,3 +259,24 @@ def generate_stream(
     }
     atomic_write_text(out.with_suffix(".json"), json.dumps(sidecar, indent=1) + "\n")
     click.echo(f"wrote {len(sampled.stream)} samples to {out}")
+
+
+@generate.command("skills")
+@click.option("--task", type=click.Choice(["sorting", "kitchen"]), required=True)
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--per-skill", default=8, show_default=True, help="Demonstrations per skill.")
+@click.option("--seed", default=0, show_default=True)
+def generate_skills(task: str, out: Path, per_skill: int, seed: int) -> None:
+    """Task-space skills of every learner action (ProMPs from generated demonstrations).
+
+    FILE is the library the adaptation service executes named skills from and the learner
+    plans with (format: kobo.common.promp.task.save_promps).
+    """
+    from kobo.common.promp.task import save_promps
+    from kobo.scenarios.robot_tasks import learn_task_skills
+
+    if per_skill < 2:
+        raise click.UsageError(f"--per-skill must be at least 2, got {per_skill}")
+    promps = learn_task_skills(task, np.random.default_rng(seed), per_skill)
+    save_promps(out, promps)
+    click.echo(f"wrote {len(promps)} {task} skills to {out}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import subprocess
@@ -12,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from kobo.common.testing import free_endpoint
+from kobo.scenarios.robot_tasks import skill_names
 from kobo.services.bridge import entity_paths
 
 KOBO = str(Path(sys.executable).parent / "kobo")
@@ -20,18 +22,51 @@ KOBO = str(Path(sys.executable).parent / "kobo")
 @pytest.mark.slow
 def test_demo_exits_zero_and_records_wrist_and_joint_state(tmp_path: Path) -> None:
     record = tmp_path / "demo" / "kobo.rrd"
-    result = subprocess.run(
-        [KOBO, "demo", "--duration", "6", "--listen", free_endpoint(), "--record", str(record)],
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
+    mcap = tmp_path / "demo" / "bus.mcap"
+    command = [KOBO, "demo", "--duration", "6", "--listen", free_endpoint()]
+    command += ["--record", str(record), "--mcap", str(mcap)]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=180)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "Kobo demo" in result.stdout
     paths = entity_paths(record)
     assert any(p.startswith("mocap/") and p.endswith("/wrist") for p in paths)
     assert any(p.startswith("robot/joint_state") for p in paths)
     assert (record.parent / "logs" / "sim.log").exists()
+    # The whole bus, readable with the plain mcap reader: a channel per key, named by tag.
+    from kobo.cli.record import summary
+
+    channels = summary(mcap)
+    assert channels["kobo/lab/mocap/subject1/wrist"]["wrist_pose@1"] > 0
+    assert channels["kobo/lab/sim/joint_state"]["joint_state@1"] > 0
+    assert channels["kobo/lab/learner/decision"]["rl_decision@1"] > 0
+    assert any(k.startswith("kobo/lab/skills/") and k.endswith("/activation") for k in channels)
+
+
+@pytest.mark.slow
+def test_the_assist_phase_executes_adapted_skills_taught_by_a_simulated_teacher(
+    tmp_path: Path,
+) -> None:
+    """One bounded run of the assistive session (the 60 s figures are in the report)."""
+    record = tmp_path / "demo" / "kobo.rrd"
+    command = [KOBO, "demo", "--phases", "assist", "--duration", "12", "--json"]
+    command += ["--listen", free_endpoint(), "--record", str(record)]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=240)
+    assert result.returncode == 0, result.stdout + result.stderr
+    summary = json.loads(result.stdout)  # one JSON object, nothing else on stdout
+    assist = summary["assist"]
+    assert assist["skill_executions"] >= 1 and assist["teacher_inputs"] > 0
+    # every skill went through the adaptation service (the last may still be on its way)
+    assert assist["adapted_plans"] >= assist["skill_executions"] - 1
+    assert assist["min_separation_m"] is not None and assist["min_separation_m"] > 0
+    assert set(assist["skills"]) <= set(skill_names("sorting"))
+
+
+def test_demo_refuses_unknown_phases() -> None:
+    result = subprocess.run(
+        [KOBO, "demo", "--phases", "salad,dance"], capture_output=True, text=True, timeout=60
+    )
+    assert result.returncode == 2
+    assert "unknown phase(s) dance" in result.stderr
 
 
 def test_demo_refuses_a_bad_duration() -> None:
