@@ -154,6 +154,60 @@ def bench(
     click.echo("mean reward after episode: " + "  ".join(f"{e}:{curve[e - 1]:.1f}" for e in marks))
 
 
+@rl.command()
+@click.option("--task", type=click.Choice(["kitchen", "sorting"]), required=True)
+@click.option("--mode", type=click.Choice(["A", "B", "both"]), default="both", show_default=True)
+@click.option("--subjects", type=click.IntRange(min=1), default=20, show_default=True)
+@click.option("--episodes", type=click.IntRange(min=1), default=None, help="[thesis: 10 / 20]")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--confidence",
+    type=click.Choice(["off", "heuristic", "state"]),
+    default=None,
+    help="[default: heuristic for sorting (thesis 4.3.2), off for the kitchen]",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the per-subject results as JSON.")
+@click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), default=None)
+def study(
+    task: str,
+    mode: str,
+    subjects: int,
+    episodes: int | None,
+    seed: int,
+    confidence: str | None,
+    as_json: bool,
+    plot: Path | None,
+) -> None:
+    """Simulated user study per subject (thesis fig. 4.6 / 4.11): teachers of different
+    engagement, reliability and response time, one curve each."""
+    import numpy as np
+
+    from kobo.services.learner.mintrl import Confidence
+    from kobo.services.learner.study import draw_subjects, plot_study, run_study
+
+    chosen = Confidence(confidence or ("heuristic" if task == "sorting" else "off"))
+    modes = ["A", "B"] if mode == "both" else [mode]
+    people_rng = np.random.default_rng(seed)
+    results = []
+    for mode_name in modes:
+        people = draw_subjects(subjects, mode_name, people_rng)  # type: ignore[arg-type]
+        results.append(
+            (f"{task}, Mode {mode_name}", run_study(task, people, episodes, seed, chosen))
+        )
+    if plot is not None:
+        click.echo(f"wrote {plot_study(results, str(plot))}", err=True)
+    if as_json:
+        click.echo(json.dumps({title: r.to_json() for title, r in results}))
+        return
+    for title, r in results:
+        final = r.rewards[:, -1]
+        click.echo(
+            f"{title}: {len(r.subjects)} subjects, {r.rewards.shape[1]} episodes; reward after "
+            f"the last: median {np.median(final):.1f}  min {final.min():.1f}  max "
+            f"{final.max():.1f}; at the maximum: {int((final >= r.max_reward - 1e-9).sum())}"
+        )
+
+
 @click.command()
 @bus_flags
 @click.option("--port", type=click.IntRange(1, 65535), default=8765, show_default=True)
