@@ -35,7 +35,7 @@ import msgspec
 import structlog
 
 from kobo.common import messages as m
-from kobo.common.bus import Bus, open_session
+from kobo.common.bus import Bus, key_matches, open_session
 from kobo.common.errors import KoboError
 from kobo.common.flags import bus_config_from, bus_flags
 from kobo.common.keys import EVERYTHING, ROOT, TOPICS, Keys, Topic, TopicSpec
@@ -251,10 +251,8 @@ def _matches(declared: str, path: str) -> bool:
 
 
 def _keep(expr: str) -> Callable[[str], bool]:
-    import zenoh
-
-    wanted = zenoh.KeyExpr(expr)
-    return lambda key: bool(wanted.intersects(zenoh.KeyExpr(key)))
+    key_matches(expr, expr)  # a malformed expression fails here, once
+    return lambda key: key_matches(expr, key)
 
 
 def _moved(key: str, cell: str) -> str:
@@ -345,6 +343,7 @@ def record(out: Path, expr: str | None, duration: float | None, **kwargs: Any) -
     configure_logging(kwargs.pop("log_format"), kwargs.pop("log_level"), service="record")
     config = bus_config_from(kwargs)
     stop = threading.Event()
+    _check_keys(Keys(config.cell), expr)
     try:
         recorder = McapRecorder(out, config.cell, expr or "")
     except OSError as exc:
@@ -376,6 +375,7 @@ def replay(file: Path, speed: float, expr: str | None, loop: bool, **kwargs: Any
     configure_logging(kwargs.pop("log_format"), kwargs.pop("log_level"), service="replay")
     config = bus_config_from(kwargs)
     stop = threading.Event()
+    _check_keys(Keys(config.cell), expr)
     errors: list[McapFormatError] = []
     total: dict[str, int] = {}
     with _stop_on_signals(stop), open_session(config) as session:
@@ -390,6 +390,14 @@ def replay(file: Path, speed: float, expr: str | None, loop: bool, **kwargs: Any
     click.echo(f"replayed {sum(total.values())} messages on {len(total)} keys", err=True)
     if errors:
         raise click.ClickException(str(errors[0]))
+
+
+def _check_keys(keys: Keys, expr: str | None) -> None:
+    try:
+        full = key_expression(keys, expr)
+        key_matches(full, full)
+    except ValueError as exc:
+        raise click.UsageError(f"--keys: {str(exc).split(': ')[0]}") from exc
 
 
 @contextlib.contextmanager

@@ -56,6 +56,7 @@ __all__ = [
     "Latest",
     "LatestPerKey",
     "MessageQueue",
+    "key_matches",
     "open_session",
     "read_zenoh_file",
     "sender_of",
@@ -69,6 +70,17 @@ S = TypeVar("S", bound=msgspec.Struct)
 R = TypeVar("R", bound=msgspec.Struct)
 Mode = Literal["client", "peer", "router"]
 _log = structlog.get_logger(__name__)
+
+
+def key_matches(expression: str, key: str) -> bool:
+    """Whether the zenoh key expression ``expression`` (``*``, ``**``) matches ``key``.
+
+    Raises ValueError for a malformed expression.
+    """
+    try:
+        return bool(zenoh.KeyExpr(expression).intersects(zenoh.KeyExpr(key)))
+    except zenoh.ZError as exc:
+        raise ValueError(f"bad key expression {expression!r}: {exc}") from exc
 
 
 def sender_of(sample: zenoh.Sample) -> str:
