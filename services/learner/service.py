@@ -93,6 +93,7 @@ class LearnerService:
         self._window: tuple[int, int] | None = None
         self._pending_state = -1
         self._command_id = 0
+        self._closed_feedback: tuple[int, int] | None = None  # the last feedback window
         # motion="skills": every action is a learned task-space skill, adapted around people
         self.skills = (
             load_skills(config.skill_library_path)
@@ -174,7 +175,16 @@ class LearnerService:
                 message = self.inputs.get(timeout=min(remaining, _POLL_S))
             except queue.Empty:
                 continue
-            if (message.episode, message.step) != window:
+            late_neutral = (
+                message.kind == "feedback"
+                and message.feedback == 0
+                and (message.episode, message.step) == self._closed_feedback
+            )
+            if late_neutral:
+                # "no feedback" for the window that just closed: f_h = 0 was taken anyway
+                # (e.g. an automatic answer that crossed the deadline); nothing to tell.
+                _log.debug("learner.late_neutral_feedback", episode=message.episode)
+            elif (message.episode, message.step) != window:
                 self._error(
                     f"{message.kind} for episode {message.episode} step {message.step} is "
                     f"outside the open window (episode {window[0]} step {window[1]})",
@@ -300,6 +310,7 @@ class LearnerService:
             lambda: self.bus.publish(keys.learner_feedback_window, window),
         )
         feedback = message.feedback if message is not None else 0
+        self._closed_feedback = (window.episode, window.step)
         closed = msgspec.structs.replace(window, open=False, feedback=feedback)
         self.bus.publish(keys.learner_feedback_window, closed)
         return feedback

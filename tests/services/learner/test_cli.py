@@ -31,7 +31,10 @@ def test_rl_bench_table_and_bad_oracle() -> None:
     bad = runner.invoke(
         cli, ["rl", "bench", "--task", "kitchen", "--oracle", "advice:2", "--runs", "2"]
     )
-    assert bad.exit_code == 2 and "probability 2.0 is outside [0, 1]" in bad.stderr
+    assert bad.exit_code == 1 and "probability 2.0 is outside [0, 1]" in bad.stderr
+    assert bad.stderr.strip().splitlines() == [
+        "Error: --oracle: oracle 'advice': probability 2.0 is outside [0, 1]"
+    ]
 
 
 def test_learner_and_teach_help() -> None:

@@ -165,7 +165,17 @@ def test_a_person_who_does_nothing_sees_no_error_and_the_learners_numbers(router
         state_path="",
     )
     service = LearnerService(config)
-    with running(service, router), console(router, "A") as url, sync_playwright() as pw:
+    sent: list[tuple[int, int]] = []  # what the page posted, duplicates included
+    with (
+        running(service, router),
+        client_bus(router, service="listener") as listener,
+        console(router, "A") as url,
+        sync_playwright() as pw,
+    ):
+        listener.subscribe(
+            listener.keys.learner_input,
+            lambda i, _k: sent.append((i.episode, i.step)) if i.kind == "feedback" else None,
+        )
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
@@ -187,6 +197,7 @@ def test_a_person_who_does_nothing_sees_no_error_and_the_learners_numbers(router
             assert wait_until(lambda: service.live.step >= windows or service.episodes_done > 0)
             assert service.errors == 0, "the person was shown an input error"
             assert not page.is_visible("#toast")
+            assert len(sent) == len(set(sent)), f"a window was answered twice: {sent}"
         finally:
             browser.close()
     assert all(i.teacher == "console-mode-A" for i in service.accepted if i.kind == "feedback")
@@ -198,7 +209,7 @@ def test_the_greyed_feedback_panel_shows_no_frozen_countdown(router: str) -> Non
     config = LearnerConfig(
         task="sorting",
         headless=True,
-        advice_window_s=0.3,
+        advice_window_s=60.0,
         feedback_window_s=60.0,
         repeat_s=0.3,
         state_path="",
@@ -209,13 +220,18 @@ def test_the_greyed_feedback_panel_shows_no_frozen_countdown(router: str) -> Non
         try:
             page = browser.new_page(viewport={"width": 800, "height": 1280})
             page.goto(url)
+            page.wait_for_selector("#advice:not(.inactive)", timeout=TIMEOUT_MS)
+            page.click("#dontknow")  # the proposal is executed, then feedback is asked for
             page.wait_for_selector("#feedback:not(.inactive)", timeout=TIMEOUT_MS)
             page.wait_for_function(
                 "document.getElementById('fb-countdown').textContent.endsWith(' s')",
                 timeout=TIMEOUT_MS,
             )
             page.click("#fb-good")
+            # greyed until the next feedback window (the next advice window is long)
             page.wait_for_selector("#feedback.inactive", timeout=TIMEOUT_MS)
+            assert wait_until(lambda: service.live.step >= 1, timeout_s=10.0)
+            assert page.is_visible("#feedback.inactive")  # re-announcements did not revive it
             assert page.inner_text("#fb-countdown") == "–"
             assert page.inner_text("#fb-action") == "–"
         finally:
