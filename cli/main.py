@@ -27,6 +27,8 @@ TOOLS: dict[str, tuple[str, str]] = {
     "bench": ("kobo.cli.bench:bench", "Run a task benchmark and print its figures."),
     "record": ("kobo.cli.record:record", "Record the whole bus into an MCAP file."),
     "replay": ("kobo.cli.record:replay", "Republish an MCAP recording with its timing."),
+    "secure": ("kobo.cli.secure:secure", "Write the secure profile (TLS, users, ACL)."),
+    "colocate": ("kobo.cli.colocate:colocate", "Run several services in one process."),
 }
 COMMANDS: dict[str, tuple[str, str]] = {
     **{node.args[0]: (node.command, node.summary) for node in GRAPH},

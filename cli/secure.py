@@ -59,6 +59,7 @@ from kobo.common.persist import atomic_write_text
 from kobo.services.graph import GRAPH
 
 __all__ = [
+    "DEFAULT_GROUPS",
     "DEFAULT_SECURE_ENDPOINT",
     "HUMANS",
     "PRODUCER_ALIASES",
@@ -66,6 +67,7 @@ __all__ = [
     "SecureProfileError",
     "acl",
     "client_names",
+    "group_name",
     "init_profile",
     "principal_for",
     "publishers",
@@ -75,6 +77,7 @@ __all__ = [
 DEFAULT_SECURE_ENDPOINT = "tls/127.0.0.1:7447"
 ROUTER = "router"
 MOCAP = "mocap"
+RECORDER = "record"  # `kobo record` (and `kobo up --mcap`): watches everything, puts nothing
 HUMANS = ("operator", "observer")
 OPERATOR, OBSERVER = HUMANS
 
@@ -111,19 +114,30 @@ class SecureProfileError(KoboError, ValueError):
     """The secure profile cannot be written or read (one line naming what and where)."""
 
 
-def client_names() -> tuple[str, ...]:
-    """Every client principal: the graph's services, the injectors, operator, observer."""
+# Services that `kobo up --colocate` may run in one process share one session, and so one
+# principal: the union of the members' rights. The profile holds these groups' principals.
+DEFAULT_GROUPS: tuple[tuple[str, ...], ...] = (("perception", "adaptation"),)
+
+
+def group_name(members: Iterable[str]) -> str:
+    """The principal (and supervisord program) of colocated services, in graph order."""
+    order = [n.name for n in GRAPH]
+    chosen = set(members)
+    return "+".join(n for n in order if n in chosen)
+
+
+def client_names(groups: Iterable[Iterable[str]] = DEFAULT_GROUPS) -> tuple[str, ...]:
+    """Every client principal: the graph's services, the injectors, operator, observer,
+    and one per group of colocated services."""
     services = [n.name for n in GRAPH if n.name != ROUTER]
-    return (*services, MOCAP, *HUMANS)
+    return (*services, MOCAP, RECORDER, *HUMANS, *(group_name(g) for g in groups))
 
 
 def principal_for(node_name: str) -> str:
     """The principal a node of ``kobo up`` runs as (``inject-alice`` -> ``mocap``)."""
     if node_name.startswith("inject-"):
         return MOCAP
-    if node_name in client_names():
-        return node_name
-    raise SecureProfileError(f"no principal for node {node_name!r}")
+    return node_name
 
 
 def _producer_words(spec: TopicSpec[Any]) -> list[str]:
@@ -169,9 +183,10 @@ def _rule(rule_id: str, messages: list[str], keys: Iterable[str], flows: list[st
     }
 
 
-def acl() -> dict[str, Any]:
+def acl(groups: Iterable[Iterable[str]] = DEFAULT_GROUPS) -> dict[str, Any]:
     """The router's ``access_control`` block, derived from keys.py (see the module doc)."""
-    names = client_names()
+    members = {group_name(g): group_name(g).split("+") for g in groups}
+    names = client_names(members.values())
     puts: dict[str, set[str]] = {name: set() for name in names}
     for spec in TOPICS:
         if spec is EVERYTHING:
@@ -184,6 +199,11 @@ def acl() -> dict[str, Any]:
     serves: dict[str, set[str]] = {name: set() for name in names}
     for q in QUERYABLES:
         serves[q.server].add(_key(q.path))
+    for group, parts in members.items():
+        for part in parts:
+            puts[group] |= puts[part]
+            serves[group] |= serves[part]
+    commanders |= {g for g, parts in members.items() if commanders & set(parts)}
     all_queryables = {_key(q.path) for q in QUERYABLES}
     # ``**`` never matches the verbatim ``@alive`` chunk: the tokens are named on their own.
     everything = [f"{ROOT}/**", f"{ROOT}/*/@alive/*"]
@@ -213,21 +233,19 @@ def acl() -> dict[str, Any]:
             own.append(f"put-{name}")
         if serves[name]:
             rules.append(
-                _rule(
-                    f"serve-{name}-in", ["declare_queryable", "reply"], serves[name], ["ingress"]
-                )
+                _rule(f"serve-{name}-in", ["declare_queryable", "reply"], serves[name], ["ingress"])
             )
             rules.append(_rule(f"serve-{name}-out", ["query"], serves[name], ["egress"]))
             own += [f"serve-{name}-in", f"serve-{name}-out"]
         if name in commanders:
             own += ["query-in", "query-out"]
         if name != OBSERVER:
-            token = "inject-$*" if name == MOCAP else name
+            tokens = members.get(name, ["inject-$*" if name == MOCAP else name])
             rules.append(
                 _rule(
                     f"alive-{name}",
                     ["liveliness_token"],
-                    [f"{ROOT}/*/@alive/{token}"],
+                    [f"{ROOT}/*/@alive/{token}" for token in tokens],
                     ["ingress"],
                 )
             )
@@ -368,7 +386,7 @@ class SecureProfile:
     def open(cls, directory: Path | str) -> SecureProfile:
         """The profile at ``directory``; SecureProfileError naming what is missing."""
         profile = cls(Path(directory).resolve())
-        needed = [profile.router_config, profile.ca, *map(profile.client_config, client_names())]
+        needed = [profile.router_config, profile.ca, *map(profile.client_config, client_names(()))]
         missing = [p for p in needed if not p.is_file()]
         if missing:
             raise SecureProfileError(
@@ -398,6 +416,7 @@ def init_profile(
     hosts: Iterable[str] = (),
     endpoint: str = DEFAULT_SECURE_ENDPOINT,
     force: bool = False,
+    groups: Iterable[Iterable[str]] = DEFAULT_GROUPS,
 ) -> SecureProfile:
     """Write a complete secure profile to ``directory`` (see the module docstring).
 
@@ -408,7 +427,12 @@ def init_profile(
     root = Path(directory).resolve()
     if (root / "router.json5").exists() and not force:
         raise SecureProfileError(f"{root}: a secure profile exists already (use --force)")
-    acl_block = acl()  # first: an undeclared producer fails before anything is written
+    groups = [tuple(g) for g in groups]
+    known = {n.name for n in GRAPH if n.name != ROUTER}
+    for group in groups:
+        if len(set(group)) < 2 or not set(group) <= known:
+            raise SecureProfileError(f"--colocate {','.join(group)}: name two or more services")
+    acl_block = acl(groups)  # first: an undeclared producer fails before anything is written
     authority = _Authority()
     (root / "private").mkdir(parents=True, exist_ok=True)
     (root / "clients").mkdir(exist_ok=True)
@@ -416,7 +440,8 @@ def init_profile(
     os.chmod(root / "clients", 0o700)
     _write(root / "ca.pem", authority.cert_pem)
     _write(root / "private" / "ca.key.pem", authority.key_pem, private=True)
-    passwords = {name: secrets.token_urlsafe(24) for name in (*client_names(), ROUTER)}
+    clients = client_names(groups)
+    passwords = {name: secrets.token_urlsafe(24) for name in (*clients, ROUTER)}
     _write(
         root / "users.txt",
         "".join(f"{name}:{pw}\n" for name, pw in passwords.items()),
@@ -456,7 +481,7 @@ def init_profile(
     }
     _write(root / "router.json5", _dump(router_tree), private=True)
     _write(root / "acl.json5", _dump({"access_control": acl_block}))
-    for name in client_names():
+    for name in clients:
         cert_path, key_path = _tls_files(root / "clients" / name)
         leaf = authority.issue(name)
         _write(cert_path, leaf.cert_pem)
@@ -501,18 +526,31 @@ def secure() -> None:
     show_default=True,
     help="The router endpoint written into the client configs.",
 )
+@click.option(
+    "--colocate",
+    "groups",
+    multiple=True,
+    default=[",".join(g) for g in DEFAULT_GROUPS],
+    show_default=True,
+    help="Services that `kobo up --colocate` runs in one process: one principal (repeatable).",
+)
 @click.option("--force", is_flag=True, help="Overwrite an existing profile (new keys).")
-def init(directory: Path, hosts: tuple[str, ...], endpoint: str, force: bool) -> None:
+def init(
+    directory: Path, hosts: tuple[str, ...], endpoint: str, groups: tuple[str, ...], force: bool
+) -> None:
     """Write a CA, certificates, users, the router's ACL and client configs to DIRECTORY."""
     if not endpoint.startswith("tls/"):
         raise click.UsageError(f"--endpoint {endpoint!r}: the secure profile listens on tls/")
     try:
-        profile = init_profile(directory, hosts, endpoint, force)
+        profile = init_profile(
+            directory, hosts, endpoint, force, [tuple(g.split(",")) for g in groups if g]
+        )
     except SecureProfileError as exc:
         raise click.ClickException(str(exc)) from exc
     except OSError as exc:
         raise click.ClickException(f"{directory}: cannot write ({exc.strerror})") from exc
     click.echo(f"secure profile in {profile.root}")
     click.echo(f"  router:  {profile.router_config}")
-    click.echo(f"  clients: {profile.root / 'clients'} ({', '.join(client_names())})")
+    names = ", ".join(p.stem for p in sorted((profile.root / "clients").glob("*.json5")))
+    click.echo(f"  clients: {profile.root / 'clients'} ({names})")
     click.echo(f"run it:    kobo up --secure {profile.root}")

@@ -125,6 +125,12 @@ _DEFAULTS: dict[str, Any] = {
 }
 
 
+_MESH_RETRY: dict[str, Any] = {
+    "exit_on_failure": False,
+    "retry": {"period_init_ms": 250, "period_max_ms": 1000},
+}
+
+
 def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
     """``base`` with ``over`` merged in, tables recursively, ``over`` winning."""
     out = dict(base)
@@ -175,6 +181,10 @@ def zenoh_settings(config: BusConfig) -> dict[str, Any]:
         tree = _merge(tree, {"connect": {"timeout_ms": 500, "exit_on_failure": True}})
     if mode == "router" and not tree.get("listen", {}).get("endpoints"):
         tree = _merge(tree, {"listen": {"endpoints": [DEFAULT_ENDPOINT]}})
+    if mode == "router" and endpoints:
+        # Meshed routers: a partner that went away is tried again within a second (zenoh's
+        # default backs off to 4 s); the file may still say otherwise.
+        tree = _merge({"connect": _MESH_RETRY}, tree)
     return tree
 
 

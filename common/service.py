@@ -4,12 +4,18 @@ A service is any object with ``name``, ``start(bus)``, ``run(stop)`` and ``close
 (:class:`Service`). :func:`run_service` owns the process-level concerns so that services
 stay testable: in tests, :func:`kobo.common.testing.running` drives the same object on a thread
 against an in-process router.
+
+:func:`run_services` runs several services in one process (as ROS 2 component containers
+do): one zenoh session shared by all, one :class:`Bus` (and liveliness token) per service,
+each ``run`` on its own thread. A message one of them publishes reaches the others through
+zenoh's session-local delivery: no router hop, no serialisation through a socket.
 """
 
 from __future__ import annotations
 
 import signal
 import threading
+from collections.abc import Sequence
 from types import FrameType
 from typing import Protocol
 
@@ -18,7 +24,7 @@ import structlog
 from kobo.common.bus import Bus, BusConfig, open_session
 from kobo.common.keys import Keys
 
-__all__ = ["Service", "ServiceBase", "run_service"]
+__all__ = ["Service", "ServiceBase", "run_service", "run_services"]
 
 
 class Service(Protocol):
@@ -77,3 +83,65 @@ def run_service(service: Service, bus_config: BusConfig) -> int:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
     return 0
+
+
+def run_services(services: Sequence[Service], bus_config: BusConfig) -> int:
+    """Run ``services`` in this process on one shared session until SIGTERM or SIGINT.
+
+    Each service gets its own :class:`Bus` (its name, counters and liveliness token) and its
+    own thread for ``run``; they start in order and close in reverse. When one ``run``
+    raises, the others are stopped too and the exit code is 1, so that a supervisor
+    restarts the group as a whole (as it would a single service).
+    """
+    names = [service.name for service in services]
+    if len(set(names)) != len(names) or not names:
+        raise ValueError(f"colocated services must be distinct and at least one: {names}")
+    log = structlog.get_logger(__name__).bind(service="+".join(names))
+    stop = threading.Event()
+    failed: list[str] = []
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        log.info("service.signal", signal=signal.Signals(signum).name)
+        stop.set()
+
+    def body(service: Service) -> None:
+        try:
+            service.run(stop)
+        except Exception:
+            failed.append(service.name)
+            log.exception("service.run_failed", failed=service.name)
+        finally:
+            stop.set()  # one member down: the group goes down and is restarted together
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    started: list[tuple[Service, Bus]] = []
+    threads: list[threading.Thread] = []
+    try:
+        with open_session(bus_config) as session:
+            try:
+                for service in services:
+                    bus = Bus(session, service=service.name, keys=Keys(bus_config.cell))
+                    started.append((service, bus))
+                    service.start(bus)
+                for _, bus in started:
+                    bus.declare_alive()
+                log.info("service.ready", services=names, connect=list(bus_config.connect))
+                for service, _ in started:
+                    thread = threading.Thread(
+                        target=body, args=(service,), name=f"{service.name}-run"
+                    )
+                    threads.append(thread)
+                    thread.start()
+                stop.wait()
+            finally:
+                stop.set()
+                for thread in threads:
+                    thread.join()
+                for service, bus in reversed(started):
+                    bus.close()  # first: no callback may change state while it is persisted
+                    service.close()
+                log.info("service.stopped", services=names, failed=failed)
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    return 1 if failed else 0

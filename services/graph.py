@@ -30,6 +30,10 @@ class Node:
     command: str = ""  # "module:attribute" of the click command behind args[0]
     summary: str = ""  # one line for `kobo --help` and the docs
     state: str = "—"  # what survives a restart
+    # For `kobo colocate` (several services in one process): "module:Class" of the service
+    # and of its typed config, built as Class(Config) from the [section] of a TOML file.
+    service: str = ""
+    config: str = ""
 
 
 GRAPH: tuple[Node, ...] = (
@@ -49,6 +53,8 @@ GRAPH: tuple[Node, ...] = (
         "kobo.services.sim.service",
         command="kobo.services.sim.cli:sim",
         summary="Run the MuJoCo Panda simulator service.",
+        service="kobo.services.sim.service:SimService",
+        config="kobo.services.sim.config:SimConfig",
     ),
     # The bridge flushes and completes its recording on SIGTERM (flush_timeout_s 20 s).
     Node(
@@ -69,6 +75,8 @@ GRAPH: tuple[Node, ...] = (
         command="kobo.services.perception.cli:perception",
         summary="Goals, belief, prediction.",
         state="goal model per subject",
+        service="kobo.services.perception.service:PerceptionService",
+        config="kobo.services.perception.config:PerceptionServiceConfig",
     ),
     Node(
         "skills",
@@ -78,6 +86,8 @@ GRAPH: tuple[Node, ...] = (
         command="kobo.services.skills.cli:skills",
         summary="Skill library: serve, learn, show, eval.",
         state="library + write-ahead demonstration log",
+        service="kobo.services.skills.service:SkillsService",
+        config="kobo.services.skills.config:SkillsConfig",
     ),
     Node(
         "adaptation",
@@ -86,6 +96,8 @@ GRAPH: tuple[Node, ...] = (
         "kobo.services.adaptation.service",
         command="kobo.services.adaptation.cli:adaptation",
         summary="Online trajectory adaptation.",
+        service="kobo.services.adaptation.service:AdaptationService",
+        config="kobo.services.adaptation.config:AdaptationConfig",
     ),
     Node(
         "learner",
@@ -95,6 +107,8 @@ GRAPH: tuple[Node, ...] = (
         command="kobo.services.learner.cli:learner",
         summary="Run the interactive RL learner service.",
         state="Q and advice tables",
+        service="kobo.services.learner.service:LearnerService",
+        config="kobo.services.learner.config:LearnerConfig",
     ),
     Node(
         "teach",

@@ -212,6 +212,12 @@ def study(
 @bus_flags
 @click.option("--port", type=click.IntRange(1, 65535), default=8765, show_default=True)
 @click.option(
+    "--token-file",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Read the console's access token from this file [default: a new one, printed].",
+)
+@click.option(
     "--ui-mode",
     type=click.Choice(["A", "B", "AB"]),
     default="A",
@@ -219,11 +225,23 @@ def study(
     help="Initial mode (thesis fig. 4.5): A = suggest / reject / don't know; "
     "B = reject, then feedback; AB = both. Switchable in the page.",
 )
-def teach(port: int, ui_mode: str, **kwargs: object) -> None:
+def teach(port: int, ui_mode: str, token_file: Path | None, **kwargs: object) -> None:
     """Serve the web teacher console on http://127.0.0.1:PORT (touch friendly)."""
+    import secrets
+
     from kobo.common.logs import configure_logging
-    from kobo.services.learner.console.app import serve
+    from kobo.services.learner.console.app import ConsoleError, console_url, serve
 
     configure_logging(kwargs.pop("log_format"), kwargs.pop("log_level"))  # type: ignore[arg-type]
     bus = bus_config_from(kwargs)
-    raise SystemExit(serve(bus, port=port, mode=ui_mode))
+    if token_file is not None:
+        token = token_file.read_text(encoding="utf-8").strip()
+        if not token:
+            raise click.UsageError(f"--token-file {token_file}: empty")
+    else:
+        token = secrets.token_urlsafe(24)
+        click.echo(f"console: {console_url(port, token)}")
+    try:
+        raise SystemExit(serve(bus, port=port, mode=ui_mode, token=token))
+    except ConsoleError as exc:
+        raise click.ClickException(str(exc)) from exc

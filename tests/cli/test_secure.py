@@ -69,7 +69,9 @@ def test_the_acl_denies_by_default_and_only_commanders_put_the_command_keys() ->
         and "ingress" in rules[rule_id]["flows"]
         and command_keys & set(rules[rule_id]["key_exprs"])
     }
-    assert allowed == {"skills", "adaptation", "learner", "operator", "teach"}
+    # the colocated pair holds adaptation's rights: it runs adaptation
+    commanders = {"skills", "adaptation", "learner", "operator", "teach"}
+    assert allowed == commanders | {"perception+adaptation"}
     observer = next(p for p in block["policies"] if p["id"] == "observer")
     assert observer["rules"] == ["watch-in", "watch-out"]
 

@@ -6,12 +6,28 @@ with its ``type`` tag) to every open browser over server-sent events (``GET /eve
 The page posts teacher input to ``POST /api/input``; the console validates the body and
 publishes a :class:`~kobo.common.messages.TeacherInput` on ``learner/input``. It binds to
 127.0.0.1 only.
+
+Security (a page on any other site, or a rebinding DNS name, must not teach the robot):
+
+- **Host**: every request must name the console as ``127.0.0.1``, ``localhost`` or
+  ``[::1]`` (with its port, when it serves one): a DNS-rebinding page reaches the socket
+  under its own name and is refused (403).
+- **Origin**: a request that carries ``Origin`` (every POST a browser sends does) must come
+  from the console itself; ``Sec-Fetch-Site: cross-site`` is refused too (403).
+- **Token**: with a token set (``kobo teach`` and ``kobo up`` always set one and print it in
+  the console URL, ``/?token=...``), every request must carry it: the ``X-Kobo-Token``
+  header, the ``token`` query parameter, or the cookie that opening the URL sets
+  (``HttpOnly``, ``SameSite=Strict``), so the page itself needs no change (401 otherwise).
+
+:func:`serve` binds its port first and declares its liveliness only then.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import secrets
+import socket
 import threading
 from collections.abc import AsyncIterator
 from importlib import resources
@@ -20,16 +36,33 @@ from typing import Annotated, Any
 import msgspec
 import structlog
 from fastapi import FastAPI, HTTPException, Request
-from fastapi.responses import HTMLResponse, StreamingResponse
+from fastapi.responses import HTMLResponse, PlainTextResponse, Response, StreamingResponse
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus, BusConfig, open_session
+from kobo.common.errors import KoboError
 from kobo.common.keys import Keys
 
-__all__ = ["ConsoleHub", "InputBody", "create_app", "serve"]
+__all__ = [
+    "LOOPBACK_NAMES",
+    "ConsoleError",
+    "ConsoleHub",
+    "InputBody",
+    "bind",
+    "console_url",
+    "create_app",
+    "serve",
+]
 
 _log = structlog.get_logger(__name__)
 HOST = "127.0.0.1"
+LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
+TOKEN_HEADER = "x-kobo-token"
+
+
+class ConsoleError(KoboError, RuntimeError):
+    """The console cannot serve (its port is taken, its token file unreadable)."""
 
 
 # A browser that stops reading (tab in the background, flaky Wi-Fi) must not make the
@@ -119,11 +152,91 @@ def _page() -> str:
     )
 
 
-def create_app(hub: ConsoleHub, mode: str = "A") -> FastAPI:
-    """The FastAPI app of the console; ``mode`` is the initial fig. 4.5 mode."""
+def _split_host(value: str) -> tuple[str, str]:
+    """``host[:port]`` -> (host, port); IPv6 stays bracketed (``[::1]:8765``)."""
+    if value.startswith("["):
+        host, _, rest = value.partition("]")
+        return host + "]", rest.removeprefix(":")
+    host, _, port = value.partition(":")
+    return host, port
+
+
+class _Guard:
+    """Host, Origin and token checks on every request (see the module docstring).
+
+    A plain ASGI middleware (not Starlette's BaseHTTPMiddleware): the event stream passes
+    through untouched, and its disconnects still reach the endpoint.
+    """
+
+    def __init__(self, app: ASGIApp, *, token: str | None, port: int | None) -> None:
+        self.app = app
+        self.token = token
+        self.port = port
+        self.cookie = f"kobo_console_{port}" if port is not None else "kobo_console"
+
+    def _ours(self, host_port: str) -> bool:
+        host, port = _split_host(host_port.lower())
+        return host in LOOPBACK_NAMES and (self.port is None or port == str(self.port))
+
+    def _refusal(self, request: Request) -> Response | None:
+        if not self._ours(request.headers.get("host", "")):
+            return PlainTextResponse("forbidden: unknown Host", status_code=403)
+        origin = request.headers.get("origin")
+        if origin is not None and not (
+            origin.startswith("http://") and self._ours(origin.removeprefix("http://"))
+        ):
+            return PlainTextResponse("forbidden: foreign Origin", status_code=403)
+        if request.headers.get("sec-fetch-site") == "cross-site":
+            return PlainTextResponse("forbidden: cross-site request", status_code=403)
+        if self.token is None:
+            return None
+        offered = (
+            request.headers.get(TOKEN_HEADER)
+            or request.query_params.get("token")
+            or request.cookies.get(self.cookie)
+            or ""
+        )
+        if not secrets.compare_digest(offered.encode(), self.token.encode()):
+            return PlainTextResponse(
+                "unauthorized: open the console URL that `kobo up` (or `kobo teach`) printed",
+                status_code=401,
+            )
+        return None
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        request = Request(scope)
+        refusal = self._refusal(request)
+        if refusal is not None:
+            await refusal(scope, receive, send)
+            return
+        if self.token is None or request.cookies.get(self.cookie) == self.token:
+            await self.app(scope, receive, send)
+            return
+        cookie = f"{self.cookie}={self.token}; HttpOnly; SameSite=Strict; Path=/".encode("latin-1")
+
+        async def send_with_cookie(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                message = {**message, "headers": [*message["headers"], (b"set-cookie", cookie)]}
+            await send(message)
+
+        await self.app(scope, receive, send_with_cookie)
+
+
+def create_app(
+    hub: ConsoleHub, mode: str = "A", *, token: str | None = None, port: int | None = None
+) -> FastAPI:
+    """The FastAPI app of the console; ``mode`` is the initial fig. 4.5 mode.
+
+    ``token``: required on every request when set (None: no token, for tests in-process).
+    ``port``: the port the Host and Origin headers must name (None: any port).
+    """
     if mode not in ("A", "B", "AB"):
         raise ValueError(f"mode {mode!r} must be A, B or AB")
     app = FastAPI(title="Kobo teacher console", docs_url=None, redoc_url=None)
+    app.add_middleware(_Guard, token=token, port=port)
     page = _page().replace("__INITIAL_MODE__", mode)
 
     @app.get("/", response_class=HTMLResponse)
@@ -167,18 +280,50 @@ def create_app(hub: ConsoleHub, mode: str = "A") -> FastAPI:
     return app
 
 
-def serve(bus_config: BusConfig, port: int = 8765, mode: str = "A") -> int:
-    """Run the console until interrupted; returns an exit code."""
+def bind(port: int) -> socket.socket:
+    """A listening socket on 127.0.0.1:``port``; ConsoleError (one line) if it is taken."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((HOST, port))
+        sock.listen(128)
+    except OSError as exc:
+        sock.close()
+        raise ConsoleError(f"console cannot listen on {HOST}:{port}: {exc.strerror}") from exc
+    return sock
+
+
+def console_url(port: int, token: str | None) -> str:
+    """What to open in a browser (the token in the query: the page keeps it in a cookie)."""
+    return f"http://{HOST}:{port}/" + (f"?token={token}" if token else "")
+
+
+def serve(bus_config: BusConfig, port: int = 8765, mode: str = "A", token: str = "") -> int:
+    """Run the console until interrupted; returns an exit code.
+
+    The port is bound before the liveliness token is declared: a console whose token is up
+    accepts connections. An empty ``token`` makes a new one (logged in the URL).
+    """
     import uvicorn
 
-    with open_session(bus_config) as session:
-        bus = Bus(session, service="teach", keys=Keys(bus_config.cell))
-        try:
-            hub = ConsoleHub(bus)
-            bus.declare_alive()
-            app = create_app(hub, mode)
-            _log.info("teach.ready", url=f"http://{HOST}:{port}/", mode=mode)
-            uvicorn.run(app, host=HOST, port=port, log_level="warning", timeout_graceful_shutdown=2)
-        finally:
-            bus.close()
+    token = token or secrets.token_urlsafe(24)
+    sock = bind(port)
+    try:
+        with open_session(bus_config) as session:
+            bus = Bus(session, service="teach", keys=Keys(bus_config.cell))
+            try:
+                hub = ConsoleHub(bus)
+                app = create_app(hub, mode, token=token, port=port)
+                server = uvicorn.Server(
+                    uvicorn.Config(
+                        app, log_level="warning", timeout_graceful_shutdown=2, lifespan="off"
+                    )
+                )
+                bus.declare_alive()
+                _log.info("teach.ready", url=console_url(port, token), mode=mode)
+                server.run(sockets=[sock])
+            finally:
+                bus.close()
+    finally:
+        sock.close()
     return 0
