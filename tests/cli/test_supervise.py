@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shlex
 import signal
@@ -12,6 +13,7 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import click
 import pytest
 import zenoh
 
@@ -145,3 +147,97 @@ def test_a_killed_sim_is_restarted_and_its_token_comes_back(kobo_up: tuple[str, 
             before = joint_states["n"]
             assert changed.wait_for(lambda: joint_states["n"] > before + 50, 20)
         print(f"sim token back after {time.monotonic() - gone_at:.2f} s")
+
+
+def test_a_router_port_in_use_fails_in_one_line_and_starts_nothing(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        port = taken.getsockname()[1]
+        run_dir = tmp_path / "up"
+        up = [KOBO, "up", "--listen", f"tcp/127.0.0.1:{port}", "--only", "sim"]
+        result = subprocess.run(
+            [*up, "--run-dir", str(run_dir)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env={**os.environ, "KOBO_STATE_HOME": str(tmp_path / "state")},
+        )
+    assert result.returncode == 1
+    lines = result.stderr.strip().splitlines()
+    assert lines == [
+        f"Error: router cannot listen on tcp/127.0.0.1:{port}: address already in use "
+        "(another stack? `kobo status`)"
+    ]
+    assert "up" not in result.stdout
+    assert not (run_dir / "supervisord.pid").exists()
+
+
+def test_status_and_down_find_the_one_running_stack(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from kobo.cli import supervise
+
+    monkeypatch.setenv("KOBO_STATE_HOME", str(tmp_path / "state"))
+    monkeypatch.chdir(tmp_path)  # no runs/up here
+    with pytest.raises(click.ClickException, match="no stack is up"):
+        supervise.find_stack(None)
+    run_dir = tmp_path / "elsewhere"
+    run_dir.mkdir()
+    (run_dir / "supervisord.pid").write_text(str(os.getpid()))  # a live process
+    entry = supervise._registry_entry(run_dir)
+    entry.parent.mkdir(parents=True)
+    entry.write_text(json.dumps({"run_dir": str(run_dir)}))
+    assert supervise.find_stack(None)[0] == run_dir
+    (run_dir / "supervisord.pid").write_text("999999999")  # gone: forgotten
+    with pytest.raises(click.ClickException, match="no stack is up"):
+        supervise.find_stack(None)
+    assert not entry.exists()
+
+
+def test_down_reports_and_ends_what_outlived_the_stack(tmp_path: Path) -> None:
+    run_dir = tmp_path / "up"
+    (run_dir / "logs").mkdir(parents=True)
+    (run_dir / "supervisord.conf").write_text(render_config(run_dir, []))
+    orphan = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (run_dir / "viewer.pid").write_text(f"{orphan.pid}\n")  # e.g. the bridge's viewer
+        result = subprocess.run(
+            [KOBO, "down", "--run-dir", str(run_dir)], capture_output=True, text=True, timeout=60
+        )
+        assert result.returncode == 1, result.stderr
+        assert f"killed: viewer (pid {orphan.pid})" in result.stdout
+        assert orphan.wait(timeout=10) == -signal.SIGKILL
+    finally:
+        if orphan.poll() is None:
+            orphan.kill()
+            orphan.wait()
+
+
+def test_colocated_services_share_one_process_and_stop_together(router: str) -> None:
+    from kobo.common.testing import client_bus, wait_alive
+
+    proc = subprocess.Popen(
+        [KOBO, "colocate", "perception", "adaptation", "--connect", router],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        with client_bus(router, service="watch") as bus:
+            assert wait_alive(bus, "perception", 60.0)
+            assert wait_alive(bus, "adaptation", 60.0)
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=30) == 0
+        assert proc.stderr is not None
+        proc.stderr.close()
+
+
+def test_colocating_a_service_without_a_factory_is_a_usage_error() -> None:
+    result = subprocess.run(
+        [KOBO, "colocate", "perception", "teach"], capture_output=True, text=True, timeout=60
+    )
+    assert result.returncode == 2
+    assert "cannot colocate teach" in result.stderr
