@@ -1,27 +1,40 @@
-"""End-to-end latency: wrist pose in -> adapted command at the sim, through a real router.
+"""End-to-end latency: wrist pose in -> adapted plan out, through a real router, from outside.
 
-A zenoh router in this process, the perception and the adaptation service as separate
-processes (``kobo perception serve`` / ``kobo adaptation serve``, clients of the router, as
-deployed; ``--in-process`` runs them on threads of this process instead, where they share
-one GIL with the stream publisher) and a stand-in for the sim that subscribes to the
-command key. A 150 Hz wrist stream of a person next to the robot's plan is published with
-``stamp_s`` = wall time of publication; perception predicts at ``prediction_rate_hz``; the
-adaptation replans and publishes the TaskTrajectory to ``sim/command`` and then the
-AdaptedTrajectory carrying the stamp of the newest prediction used (= the wrist sample it
-was rolled from). Latency = arrival of the first AdaptedTrajectory carrying a prediction
-at the sim-side subscriber (it comes after the command it describes) minus the stamp of
-the wrist sample the prediction was rolled from.
+A ``kobo router`` process, the perception and the adaptation service in one of two layouts,
+and this process as the outside world: it publishes a 150 Hz wrist stream of a person next
+to the robot's plan (``stamp_s`` = wall time of publication) and subscribes to what comes
+back. Layouts, measured one after the other in the same run:
 
-Side by side: replanning as soon as a prediction arrives (the default) and the baseline of
-a fixed 20 Hz replan timer. Target: p99 <= 15 ms.
+- ``separate``: ``kobo perception serve`` and ``kobo adaptation serve``, two processes (the
+  baseline: as ``kobo up`` runs them by default);
+- ``colocated``: ``kobo colocate perception adaptation``, one process, one session, a thread
+  each (``kobo up --colocate perception,adaptation``): the prediction reaches the
+  adaptation through zenoh's session-local path.
 
-    .venv/bin/python benchmarks/adaptation_latency.py [--quick]
+Perception predicts at ``prediction_rate_hz``; the adaptation replans as soon as a
+prediction arrives and publishes the TaskTrajectory to ``sim/command``, then the
+AdaptedTrajectory carrying the stamp of the newest prediction it used (= the wrist sample
+that prediction was rolled from). Latency = arrival here of the first AdaptedTrajectory
+carrying a prediction, minus that stamp. Its parts (all clocks are this machine's):
+
+- ``perceive``: the prediction's arrival here minus the wrist stamp (wrist transport,
+  perception's update and roll-out, prediction transport);
+- ``wake``: the replan's start (``AdaptedTrajectory.stamp_s``) minus the prediction's
+  arrival here (the adaptation's queueing and wake-up, the GIL);
+- ``solve``: the replan itself (``solve_time_ms``, the adaptation's own measurement);
+- ``deliver``: the plan's arrival here minus the replan's end (encoding, the command
+  published first, transport).
+
+Target: p99 <= 15 ms in the colocated layout, and no worse than the separate one.
+
+    .venv/bin/python benchmarks/adaptation_latency.py [--quick] [--json]
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import subprocess
 import sys
 import tempfile
@@ -29,25 +42,23 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from kobo.common import messages as m
+from kobo.common.bus import Bus, BusConfig, open_session
 from kobo.common.config import write_config
-from kobo.common.testing import (
-    client_bus,
-    in_process_router,
-    running,
-    wait_alive,
-    wait_for_subscriber,
-)
+from kobo.common.net import free_endpoint
+from kobo.common.testing import client_bus, wait_alive, wait_for_subscriber
 from kobo.services.adaptation.config import AdaptationConfig
-from kobo.services.adaptation.service import AdaptationService
 from kobo.services.perception.config import PerceptionServiceConfig
-from kobo.services.perception.service import PerceptionService
 
+TARGET_P99_MS = 15.0
 START = np.array([0.30, 0.55, 0.10])
 GOAL = np.array([0.50, -0.25, 0.10])
+KOBO = str(Path(sys.executable).with_name("kobo"))
+LAYOUTS = ("separate", "colocated")
 
 
 def _plan(plan_id: int, duration_s: float) -> m.RobotTrajectory:
@@ -64,88 +75,95 @@ def _plan(plan_id: int, duration_s: float) -> m.RobotTrajectory:
     )
 
 
-KOBO = str(Path(sys.executable).with_name("kobo"))
-
-
 @contextlib.contextmanager
-def _services_as_processes(endpoint: str, state_dir: str, on_prediction: bool) -> Iterator[None]:
-    perception = write_config(
-        Path(state_dir) / "perception.toml",
-        PerceptionServiceConfig(state_dir=state_dir, prediction_rate_hz=10.0),
-        "perception",
-    )
-    adaptation = write_config(
-        Path(state_dir) / "adaptation.toml",
-        AdaptationConfig(mode="spatial", replan_rate_hz=20.0, replan_on_prediction=on_prediction),
-        "adaptation",
-    )
-    commands = [
-        [KOBO, "perception", "serve", "--connect", endpoint, "--log-level", "warning",
-         "--config", str(perception)],
-        [KOBO, "adaptation", "serve", "--connect", endpoint, "--log-level", "warning",
-         "--config", str(adaptation)],
-    ]  # fmt: skip
+def _processes(commands: list[list[str]]) -> Iterator[None]:
     procs = [subprocess.Popen(c) for c in commands]
     try:
-        with client_bus(endpoint, service="bench-watch") as bus:
-            for name in ("perception", "adaptation"):
-                if not wait_alive(bus, name, timeout_s=30.0):
-                    raise RuntimeError(f"{name} service did not come up")
         yield
     finally:
-        for proc in procs:
+        for proc in reversed(procs):
             proc.terminate()
-        for proc in procs:
+        for proc in reversed(procs):
             try:
-                proc.wait(timeout=10.0)
+                proc.wait(timeout=15.0)
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
 
 
 @contextlib.contextmanager
-def _services_in_process(endpoint: str, state_dir: str, on_prediction: bool) -> Iterator[None]:
-    perception = PerceptionService(
-        PerceptionServiceConfig(state_dir=state_dir, prediction_rate_hz=10.0)
+def _stack(layout: str, state_dir: Path, duration_s: float) -> Iterator[str]:
+    """Router + services in ``layout``; yields the router's endpoint once all are alive."""
+    endpoint = free_endpoint()
+    perception = write_config(
+        state_dir / "perception.toml",
+        PerceptionServiceConfig(state_dir=str(state_dir / "perception"), prediction_rate_hz=10.0),
+        "perception",
     )
-    adaptation = AdaptationService(
-        AdaptationConfig(mode="spatial", replan_rate_hz=20.0, replan_on_prediction=on_prediction)
+    adaptation = write_config(
+        state_dir / "adaptation.toml",
+        AdaptationConfig(mode="spatial", replan_rate_hz=20.0, replan_on_prediction=True),
+        "adaptation",
     )
-    with running(perception, endpoint), running(adaptation, endpoint):
-        yield
+    flags = ["--connect", endpoint, "--log-level", "warning"]
+    if layout == "separate":
+        services = [
+            [KOBO, "perception", "serve", *flags, "--config", str(perception)],
+            [KOBO, "adaptation", "serve", *flags, "--config", str(adaptation)],
+        ]
+    else:
+        configs = ["--config", f"perception={perception}", "--config", f"adaptation={adaptation}"]
+        services = [[KOBO, "colocate", "perception", "adaptation", *flags, *configs]]
+    router = [KOBO, "router", "--listen", endpoint, "--log-format", "json"]
+    with _processes([router]), _processes(services):
+        # the router process may take a few seconds to start on a loaded machine
+        with open_session(BusConfig(connect=(endpoint,), connect_timeout_s=60.0)) as session:
+            bus = Bus(session, service="bench-watch")
+            for name in ("perception", "adaptation"):
+                if not wait_alive(bus, name, timeout_s=60.0):
+                    raise RuntimeError(f"{name} did not come up ({layout})")
+            bus.close()
+        yield endpoint
 
 
-def measure(on_prediction: bool, seconds: float, in_process: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Latencies (ms) of the first plan reacting to each prediction, and its solve times."""
-    latencies: list[float] = []
+def measure(layout: str, seconds: float) -> dict[str, np.ndarray]:
+    """Per reacting plan: latency and its parts (ms)."""
     lock = threading.Lock()
-    commands = [0]  # TaskTrajectory commands seen at the sim stand-in
-
+    arrivals: dict[float, float] = {}  # prediction stamp -> its arrival here
+    rows: list[tuple[float, float, float, float, float]] = []
     seen: set[float] = set()
-    solves: list[float] = []
+
+    def on_prediction(msg: m.HumanPrediction, _key: str) -> None:
+        with lock:
+            arrivals.setdefault(msg.stamp_s, time.time())
 
     def on_adapted(msg: m.AdaptedTrajectory, _key: str) -> None:
         arrived = time.time()
+        stamp = msg.prediction_stamp_s
         # The first plan that carries a prediction is the one that reacted to it.
-        if msg.prediction_stamp_s > 0.0 and msg.prediction_stamp_s not in seen:
-            with lock:
-                seen.add(msg.prediction_stamp_s)
-                latencies.append((arrived - msg.prediction_stamp_s) * 1e3)
-                solves.append(msg.solve_time_ms)
-
-    def on_command(_msg: m.TaskTrajectory, _key: str) -> None:
         with lock:
-            commands[0] += 1
+            if stamp <= 0.0 or stamp in seen or stamp not in arrivals:
+                return
+            seen.add(stamp)
+            predicted = arrivals[stamp]
+            solve_s = msg.solve_time_ms / 1e3
+            rows.append(
+                (
+                    (arrived - stamp) * 1e3,
+                    (predicted - stamp) * 1e3,
+                    (msg.stamp_s - predicted) * 1e3,
+                    msg.solve_time_ms,
+                    (arrived - msg.stamp_s - solve_s) * 1e3,
+                )
+            )
 
-    services = _services_in_process if in_process else _services_as_processes
     with (
         tempfile.TemporaryDirectory() as state_dir,
-        in_process_router() as endpoint,
-        services(endpoint, state_dir, on_prediction),
-        client_bus(endpoint, service="sim-stand-in") as bus,
+        _stack(layout, Path(state_dir), seconds) as endpoint,
+        client_bus(endpoint, service="bench-outside") as bus,
     ):
+        bus.subscribe(bus.keys.prediction_any, on_prediction)
         bus.subscribe(bus.keys.adapted_trajectory, on_adapted)
-        bus.subscribe(bus.keys.sim_command, on_command)
         wait_for_subscriber(bus, bus.keys.wrist("alice"))
         wait_for_subscriber(bus, bus.keys.adaptation_plan)
         bus.publish(bus.keys.adaptation_plan, _plan(1, seconds + 30.0))
@@ -171,36 +189,78 @@ def measure(on_prediction: bool, seconds: float, in_process: bool) -> tuple[np.n
             # Pacing the injected stream at 150 Hz (not synchronisation).
             time.sleep(max(next_t - time.perf_counter(), 0.0))
     with lock:
-        return np.asarray(latencies), np.asarray(solves)
+        table = np.asarray(rows).reshape(-1, 5)
+    names = ("latency", "perceive", "wake", "solve", "deliver")
+    return {name: table[:, i] for i, name in enumerate(names)}
+
+
+def summary(parts: dict[str, np.ndarray]) -> dict[str, Any]:
+    lat = parts["latency"]
+    if lat.size == 0:
+        return {"plans": 0}
+    out: dict[str, Any] = {"plans": int(lat.size)}
+    for name, values in parts.items():
+        p50, p95, p99 = np.percentile(values, [50, 95, 99])
+        out[name] = {"p50_ms": p50, "p95_ms": p95, "p99_ms": p99, "max_ms": float(values.max())}
+    return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="5 s per variant instead of 30 s")
-    parser.add_argument("--in-process", action="store_true", help="services on threads here")
+    parser.add_argument("--quick", action="store_true", help="8 s per layout instead of 30 s")
+    parser.add_argument("--seconds", type=float, default=None, help="seconds per layout")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--layout", choices=LAYOUTS, action="append", help="only these layouts")
     args = parser.parse_args()
-    seconds = 5.0 if args.quick else 30.0
-    where = "threads of one process" if args.in_process else "separate processes"
-    print(
-        f"wrist pose -> adapted command at the sim, 150 Hz stream, {seconds:.0f} s per "
-        f"variant, services as {where}"
-    )
-    print(
-        f"{'replanning':<22}{'plans':>7}{'p50 ms':>9}{'p95 ms':>9}{'p99 ms':>9}{'max ms':>9}"
-        f"{'solve p50':>11}{'rest p50':>10}{'rest p99':>10}"
-    )
-    for label, on_prediction in (("on each prediction", True), ("fixed 20 Hz timer", False)):
-        lat, solve = measure(on_prediction, seconds, args.in_process)
-        if lat.size == 0:
-            print(f"{label:<22}  (no adapted plan carried a prediction stamp)")
-            continue
-        p50, p95, p99 = np.percentile(lat, [50, 95, 99])
-        rest = lat - solve  # perception, transport, waiting
-        print(
-            f"{label:<22}{lat.size:>7}{p50:>9.2f}{p95:>9.2f}{p99:>9.2f}{lat.max():>9.2f}"
-            f"{np.median(solve):>11.2f}{np.median(rest):>10.2f}{np.percentile(rest, 99):>10.2f}"
+    seconds = args.seconds or (8.0 if args.quick else 30.0)
+    layouts = tuple(args.layout or LAYOUTS)
+    results = {layout: summary(measure(layout, seconds)) for layout in layouts}
+    colocated = results.get("colocated", {})
+    separate = results.get("separate", {})
+    passed = bool(
+        colocated.get("plans")
+        and colocated["latency"]["p99_ms"] <= TARGET_P99_MS
+        and (
+            not separate.get("plans")
+            or colocated["latency"]["p99_ms"] <= separate["latency"]["p99_ms"]
         )
-    print("target: p99 <= 15 ms")
+    )
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "benchmark": "adaptation_latency",
+                    "seconds_per_layout": seconds,
+                    "target": {"colocated_p99_ms": TARGET_P99_MS, "no_worse_than": "separate"},
+                    "layouts": results,
+                    "pass": passed,
+                }
+            )
+        )
+        return
+    print(
+        f"wrist pose -> adapted plan, seen from outside through a router process, 150 Hz "
+        f"stream, predictions at 10 Hz, {seconds:.0f} s per layout"
+    )
+    header = f"{'layout':<11}{'plans':>6}{'p50 ms':>9}{'p95 ms':>9}{'p99 ms':>9}{'max ms':>9}"
+    print(header + "   p50 / p99 ms of: perceive     wake    solve  deliver")
+    for layout, r in results.items():
+        if not r.get("plans"):
+            print(f"{layout:<11}  (no adapted plan carried a prediction stamp)")
+            continue
+        lat = r["latency"]
+        parts = "  ".join(
+            f"{r[p]['p50_ms']:>4.1f}/{r[p]['p99_ms']:<5.1f}"
+            for p in ("perceive", "wake", "solve", "deliver")
+        )
+        print(
+            f"{layout:<11}{r['plans']:>6}{lat['p50_ms']:>9.2f}{lat['p95_ms']:>9.2f}"
+            f"{lat['p99_ms']:>9.2f}{lat['max_ms']:>9.2f}            {parts}"
+        )
+    print(
+        f"target: colocated p99 <= {TARGET_P99_MS:.0f} ms and no worse than separate: "
+        f"{'PASS' if passed else 'FAIL'}"
+    )
 
 
 if __name__ == "__main__":

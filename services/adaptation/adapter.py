@@ -40,8 +40,8 @@ from dataclasses import dataclass
 import msgspec
 import numpy as np
 import numpy.typing as npt
-from threadpoolctl import threadpool_limits
 
+from kobo.common.blas import one_blas_thread
 from kobo.common.messages import ADAPTATION_MODES, AdaptationMode
 from kobo.common.promp.task import TaskProMP
 from kobo.services.adaptation.config import AdapterConfig
@@ -239,7 +239,7 @@ class Adapter:
     def replan(self, now_s: float, predictions: Sequence[Prediction] = ()) -> AdaptedPlan:
         """Advance to ``now_s`` and adapt to ``predictions`` (see the module docstring)."""
         started = time.perf_counter()
-        with threadpool_limits(1):
+        with one_blas_thread():  # threadpool_limits(1) cost more than the replan
             dt = max(now_s - self._last_s, 0.0)
             self._last_s = now_s
             self.scaler.step(dt, now_s)
