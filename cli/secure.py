@@ -16,7 +16,9 @@ access-control list (ACL), with absolute paths so that the files work from any d
 
 Principals: one per service of the graph (``sim``, ``bridge``, ``perception``, ``skills``,
 ``adaptation``, ``learner``, ``teach``), ``mocap`` (the wrist-stream injectors),
-``operator`` (a person with tools: may command) and ``observer`` (may watch only), and
+``operator`` (a person with tools: may command) and ``observer`` (may watch only), one per
+group of services ``kobo up --colocate`` runs in one process (they share a session, so a
+principal: ``perception+adaptation`` by default, the members' rights together), and
 ``router`` (another stack's router, for meshing hosts).
 
 Authentication is two factors per client: the TLS client certificate (mutual TLS) and the

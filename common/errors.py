@@ -18,7 +18,9 @@ everything Kobo means to report. The tree (``docs/architecture.md`` draws it too
     ├── LibraryError              (ValueError)    services.skills: bad library or data
     ├── BadInputError             (ValueError)    services.learner: teacher input refused
     ├── RecordingError            (RuntimeError)  services.bridge: recording unreadable
-    └── ViewerError               (RuntimeError)  services.bridge: viewer did not start
+    ├── ViewerError               (RuntimeError)  services.bridge: viewer did not start
+    ├── ConsoleError              (RuntimeError)  services.learner.console: port taken
+    └── SecureProfileError        (ValueError)    cli.secure: profile incomplete or exists
 
 A CLI command turns any of them into a one-line ``click`` error.
 """

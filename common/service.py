@@ -20,6 +20,7 @@ from types import FrameType
 from typing import Protocol
 
 import structlog
+from threadpoolctl import threadpool_limits
 
 from kobo.common.bus import Bus, BusConfig, open_session
 from kobo.common.keys import Keys
@@ -117,7 +118,10 @@ def run_services(services: Sequence[Service], bus_config: BusConfig) -> int:
     started: list[tuple[Service, Bus]] = []
     threads: list[threading.Thread] = []
     try:
-        with open_session(bus_config) as session:
+        # BLAS's thread pool is the process's: the members' own one-thread limits, entered
+        # and left on different threads, would restore each other's counts. One BLAS thread
+        # for the whole group (every colocatable service pins it anyway).
+        with threadpool_limits(1), open_session(bus_config) as session:
             try:
                 for service in services:
                     bus = Bus(session, service=service.name, keys=Keys(bus_config.cell))
