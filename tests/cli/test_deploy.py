@@ -250,9 +250,13 @@ def test_two_meshed_hosts_share_the_bus_and_survive_a_router_kill(
         robot_args = [*secure, "--only", "sim", "--inject", "pickplace", "--listen", robot_local]
         if netns:
             robot_args += ["--listen", robot_lab]
+        # the perception host runs perception and adaptation colocated (one session, the
+        # pair's own principal in the ACL)
         perception_args = [
             *secure,
-            *("--only", "perception", "--listen", perception_local, "--connect-router", robot_lab),
+            *("--only", "perception", "--only", "adaptation"),
+            *("--colocate", "perception,adaptation"),
+            *("--listen", perception_local, "--connect-router", robot_lab),
         ]
         observer = profile.client_config("observer")
         belief = "kobo/lab/perception/alice/belief"

@@ -241,3 +241,27 @@ def test_colocating_a_service_without_a_factory_is_a_usage_error() -> None:
     )
     assert result.returncode == 2
     assert "cannot colocate teach" in result.stderr
+
+
+def test_up_keeps_every_services_state_under_the_run_dir(tmp_path: Path) -> None:
+    from kobo.cli.supervise import _service_configs
+    from kobo.common.config import load_config
+    from kobo.services.learner.config import LearnerConfig
+    from kobo.services.perception.config import PerceptionServiceConfig
+    from kobo.services.skills.config import SkillsConfig
+
+    run_dir = tmp_path / "up"
+    configs = _service_configs(run_dir, None, None)
+    state = (run_dir / "state").resolve()
+    perception = load_config(PerceptionServiceConfig, configs["perception"], section="perception")
+    skills = load_config(SkillsConfig, configs["skills"], section="skills")
+    learner = load_config(LearnerConfig, configs["learner"], section="learner")
+    for path in (perception.state_dir, skills.library_path, skills.demo_log_path):
+        assert Path(path).is_relative_to(state), path
+    assert Path(learner.state_path).parent == state / "learner"
+    library, demos = tmp_path / "lib.kobo", tmp_path / "demos"
+    demos.mkdir()
+    skills = load_config(
+        SkillsConfig, _service_configs(run_dir, library, demos)["skills"], section="skills"
+    )
+    assert (skills.library_path, skills.learn_dir) == (str(library), str(demos))
