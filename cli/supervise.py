@@ -489,18 +489,19 @@ def _wait_for_router(plan: _Plan, config_path: Path, timeout_s: float) -> str:
     """The router's zid once its ready file appears; ClickException if it exits first."""
     ready = plan.run_dir / "router.ready"
     deadline = time.monotonic() + timeout_s
+    next_check = time.monotonic() + 1.0
     while time.monotonic() < deadline:
         try:
             return str(json.loads(ready.read_text())["zid"])
         except (OSError, ValueError, KeyError):
             pass
-        state = _program_state(config_path, "router")
-        if state in ("BACKOFF", "FATAL", "EXITED"):
-            reason = _last_error(plan.run_dir / "logs" / "router.log")
-            raise click.ClickException(
-                f"router cannot listen on {', '.join(plan.listen)}: {reason}"
-            )
-        time.sleep(0.1)  # polling a file and supervisord, not synchronising threads
+        if time.monotonic() >= next_check:  # supervisorctl is a process: ask once a second
+            next_check += 1.0
+            if _program_state(config_path, "router") in ("BACKOFF", "FATAL", "EXITED"):
+                reason = _last_error(plan.run_dir / "logs" / "router.log")
+                listen = ", ".join(plan.listen)
+                raise click.ClickException(f"router cannot listen on {listen}: {reason}")
+        time.sleep(0.05)  # polling a file and supervisord, not synchronising threads
     raise click.ClickException(f"router did not come up within {timeout_s:.0f} s")
 
 
@@ -760,6 +761,8 @@ def up(
         )
     except (click.ClickException, BusError) as exc:
         _shutdown(config_path, run_dir)
+        with contextlib.suppress(OSError):
+            entry.unlink()
         message = exc.message if isinstance(exc, click.ClickException) else str(exc)
         raise click.ClickException(f"{message} (stopped; logs in {run_dir / 'logs'})") from exc
     for node, _ in plan.programs:

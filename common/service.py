@@ -14,6 +14,7 @@ zenoh's session-local delivery: no router hop, no serialisation through a socket
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 from collections.abc import Sequence
 from types import FrameType
@@ -25,7 +26,7 @@ from threadpoolctl import threadpool_limits
 from kobo.common.bus import Bus, BusConfig, open_session
 from kobo.common.keys import Keys
 
-__all__ = ["Service", "ServiceBase", "run_service", "run_services"]
+__all__ = ["COLOCATED_SWITCH_INTERVAL_S", "Service", "ServiceBase", "run_service", "run_services"]
 
 
 class Service(Protocol):
@@ -86,13 +87,26 @@ def run_service(service: Service, bus_config: BusConfig) -> int:
     return 0
 
 
-def run_services(services: Sequence[Service], bus_config: BusConfig) -> int:
+# How long a thread may hold the GIL while another waits for it. Python's default, 5 ms,
+# is a third of the wrist-to-plan budget: a woken adaptation thread waited behind the
+# perception thread (measured with benchmarks/adaptation_latency.py, colocated, two runs
+# each on a loaded 2-core machine: wake p99 9.9 / 64 ms at 5 ms, 6.0 / 2.6 ms at 0.5 ms;
+# end-to-end p99 102 / 144 ms against 73 / 38 ms).
+COLOCATED_SWITCH_INTERVAL_S = 0.0005
+
+
+def run_services(
+    services: Sequence[Service],
+    bus_config: BusConfig,
+    switch_interval_s: float = COLOCATED_SWITCH_INTERVAL_S,
+) -> int:
     """Run ``services`` in this process on one shared session until SIGTERM or SIGINT.
 
     Each service gets its own :class:`Bus` (its name, counters and liveliness token) and its
     own thread for ``run``; they start in order and close in reverse. When one ``run``
     raises, the others are stopped too and the exit code is 1, so that a supervisor
-    restarts the group as a whole (as it would a single service).
+    restarts the group as a whole (as it would a single service). The GIL is handed over
+    every ``switch_interval_s`` (:data:`COLOCATED_SWITCH_INTERVAL_S`) while the group runs.
     """
     names = [service.name for service in services]
     if len(set(names)) != len(names) or not names:
@@ -115,6 +129,8 @@ def run_services(services: Sequence[Service], bus_config: BusConfig) -> int:
             stop.set()  # one member down: the group goes down and is restarted together
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    previous_interval_s = sys.getswitchinterval()
+    sys.setswitchinterval(switch_interval_s)
     started: list[tuple[Service, Bus]] = []
     threads: list[threading.Thread] = []
     try:
@@ -146,6 +162,7 @@ def run_services(services: Sequence[Service], bus_config: BusConfig) -> int:
                     service.close()
                 log.info("service.stopped", services=names, failed=failed)
     finally:
+        sys.setswitchinterval(previous_interval_s)
         for signum, handler in previous.items():
             signal.signal(signum, handler)
     return 1 if failed else 0

@@ -75,7 +75,7 @@ def raw_open(tree: dict[str, object]) -> zenoh.Session:
     """A plain zenoh client session (not Kobo's code), failing fast."""
     base = {"mode": "client", "scouting": {"multicast": {"enabled": False}}}
     config = {**base, **tree}
-    config["connect"] = {**config["connect"], "timeout_ms": 2000, "exit_on_failure": True}  # type: ignore[dict-item]
+    config["connect"] = {**config["connect"], "timeout_ms": 1000, "exit_on_failure": True}  # type: ignore[dict-item]
     return zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
 
 
