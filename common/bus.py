@@ -12,9 +12,14 @@ Backpressure is a visible choice per subscription:
 - :meth:`Bus.queue` -- FIFO, bounded; when full the new message is dropped and counted
   (demonstrations, teacher input).
 
-Every received payload is decoded into its msgspec type; a decode or validation error is
-counted in :attr:`Bus.stats`, logged (rate-limited) with the key, and dropped. Exceptions
-raised in callbacks are caught, counted and logged: zenoh would swallow them silently.
+Every received payload passes one validation boundary (:func:`decode_sample`, limits in
+:mod:`kobo.common.limits`): a key whose chunks do not match ``CHUNK_PATTERN``, a payload over
+``MAX_PAYLOAD_BYTES``, bytes that do not decode (``RecursionError`` and ``MemoryError``
+included), or a message outside its type's declared limits is counted in :attr:`Bus.stats`,
+logged (at most once a second per subscription) with the key, and dropped before any
+callback sees it. Exceptions raised in callbacks are caught, counted and logged: zenoh would
+swallow them silently. The counters keep at most ``BusStats.max_keys`` keys each, so that
+an outside client inventing keys cannot grow them without bound.
 
 Every call takes a :class:`~kobo.common.keys.Topic` (or
 :class:`~kobo.common.keys.Queryable`) from :class:`~kobo.common.keys.Keys`: the message type
@@ -45,6 +50,7 @@ import zenoh
 from kobo.common.config import ConfigError
 from kobo.common.errors import KoboError
 from kobo.common.keys import Delivery, Keys, Queryable, Topic
+from kobo.common.limits import MAX_PAYLOAD_BYTES, valid_key
 from kobo.common.messages import decode, encode
 
 __all__ = [
@@ -55,7 +61,9 @@ __all__ = [
     "BusStats",
     "Latest",
     "LatestPerKey",
+    "MalformedError",
     "MessageQueue",
+    "decode_sample",
     "key_matches",
     "open_session",
     "read_zenoh_file",
@@ -98,6 +106,31 @@ class BusError(KoboError, RuntimeError):
     """The bus could not do what was asked (no router, failed or timed-out query)."""
 
 
+class MalformedError(KoboError, ValueError):
+    """A received payload failed the validation boundary (one line: what and why)."""
+
+
+def decode_sample(key: str, payload: bytes, message_type: Any) -> Any:
+    """The message in ``payload`` received on ``key``, or :class:`MalformedError`.
+
+    The one validation boundary of everything received: the key's chunks, the payload
+    size, the decode (depth errors and allocation failures included) and the limits every
+    message type declares (:mod:`kobo.common.limits`).
+    """
+    if not valid_key(key):
+        raise MalformedError(f"key {key[:80]!r} has a chunk that is not CHUNK_PATTERN")
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise MalformedError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    try:
+        return decode(payload, message_type)
+    except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as exc:
+        raise MalformedError(str(exc)[:300]) from exc
+    except RecursionError as exc:
+        raise MalformedError("payload nested too deeply") from exc
+    except MemoryError as exc:
+        raise MalformedError("payload needs more memory than there is") from exc
+
+
 class BusConfig(msgspec.Struct, frozen=True, kw_only=True):
     """How a process joins the bus.
 
@@ -117,11 +150,15 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True):
 
 # Kobo's zenoh settings (under a user's --zenoh-config file): no multicast scouting (the
 # embedded router is the rendezvous), no scouting delay, a lease short enough that a hung
-# process's liveliness token goes within ~2 s.
+# process's liveliness token goes within ~2 s, and no message larger than the bus accepts
+# (zenoh drops it at the receiving end of each link: the router never forwards it, and a
+# service never buffers it; measured with zenoh 1.10).
 _DEFAULTS: dict[str, Any] = {
     "mode": "client",
     "scouting": {"multicast": {"enabled": False}, "delay": 0},
-    "transport": {"link": {"tx": {"lease": 2000}}},
+    "transport": {
+        "link": {"tx": {"lease": 2000}, "rx": {"max_message_size": MAX_PAYLOAD_BYTES}},
+    },
 }
 
 
@@ -249,15 +286,32 @@ def _qos(delivery: Delivery) -> dict[str, Any]:
     }
 
 
+OTHER_KEYS = "<other keys>"
+
+
+class KeyCounter(collections.Counter[str]):
+    """A Counter of at most ``max_keys`` keys; counts of further keys go to ``OTHER_KEYS``."""
+
+    def __init__(self, max_keys: int = 1024) -> None:
+        super().__init__()
+        self.max_keys = max_keys
+
+    def __setitem__(self, key: str, value: int) -> None:
+        if key not in self and len(self) >= self.max_keys:
+            value += self.get(OTHER_KEYS, 0)  # a new key's count starts from 0
+            key = OTHER_KEYS
+        super().__setitem__(key, value)
+
+
 @dataclass
 class BusStats:
-    """Counters per key expression."""
+    """Counters per key expression (each bounded, see :class:`KeyCounter`)."""
 
-    received: collections.Counter[str] = field(default_factory=collections.Counter)
-    malformed: collections.Counter[str] = field(default_factory=collections.Counter)
-    callback_errors: collections.Counter[str] = field(default_factory=collections.Counter)
-    dropped: collections.Counter[str] = field(default_factory=collections.Counter)
-    published: collections.Counter[str] = field(default_factory=collections.Counter)
+    received: collections.Counter[str] = field(default_factory=KeyCounter)
+    malformed: collections.Counter[str] = field(default_factory=KeyCounter)
+    callback_errors: collections.Counter[str] = field(default_factory=KeyCounter)
+    dropped: collections.Counter[str] = field(default_factory=KeyCounter)
+    published: collections.Counter[str] = field(default_factory=KeyCounter)
 
     def total_malformed(self) -> int:
         return sum(self.malformed.values())
@@ -414,14 +468,17 @@ class Bus:
             return publisher
 
     # --- subscribing ------------------------------------------------------------------------
-    def _warn(self, event: str, key: str, **fields: Any) -> None:
+    def _warn(self, event: str, key: str, per: str | None = None, **fields: Any) -> None:
+        """Log ``event`` at most once a second per ``per`` (the subscription: bounded)."""
         now = time.monotonic()
-        if now - self._last_warning.get(event + key, -1e9) >= 1.0:
-            self._last_warning[event + key] = now
-            self._log.warning(event, key=key, **fields)
+        slot = event + (key if per is None else per)
+        if now - self._last_warning.get(slot, -1e9) >= 1.0:
+            self._last_warning[slot] = now
+            self._log.warning(event, key=key[:200], **fields)
 
     def _handler(
         self,
+        subscription: str,
         message_type: Any,
         on_message: Callable[..., None],
         on_malformed: Callable[[str, Exception], None] | None = None,
@@ -430,10 +487,16 @@ class Bus:
         def handle(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
             try:
-                message = decode(sample.payload.to_bytes(), message_type)
-            except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as exc:
+                message = decode_sample(key, sample.payload.to_bytes(), message_type)
+            except MalformedError as exc:
                 self.stats.malformed[key] += 1
-                self._warn("bus.malformed", key, error=str(exc), count=self.stats.malformed[key])
+                self._warn(
+                    "bus.malformed",
+                    key,
+                    per=subscription,
+                    error=str(exc),
+                    count=self.stats.total_malformed(),
+                )
                 if on_malformed is not None:
                     try:
                         on_malformed(key, exc)
@@ -465,7 +528,7 @@ class Bus:
         A payload that does not decode is counted and logged; ``on_malformed(key, error)``
         is told too, for services that answer bad input (e.g. with an error message).
         """
-        handler = self._handler(topic.message_type, on_message, on_malformed)
+        handler = self._handler(topic.key, topic.message_type, on_message, on_malformed)
         self._declared.append(self.session.declare_subscriber(topic.key, handler))
 
     def subscribe_from(
@@ -479,7 +542,9 @@ class Bus:
 
         ``sender`` is the publishing Bus's ``service`` ("" for a publisher that is not a Bus).
         """
-        handler = self._handler(topic.message_type, on_message, on_malformed, with_source=True)
+        handler = self._handler(
+            topic.key, topic.message_type, on_message, on_malformed, with_source=True
+        )
         self._declared.append(self.session.declare_subscriber(topic.key, handler))
 
     def latest(self, topic: Topic[T]) -> Latest[T]:
@@ -509,9 +574,10 @@ class Bus:
         def handle(query: zenoh.Query) -> None:
             payload = query.payload
             try:
-                request = decode(payload.to_bytes() if payload is not None else b"", request_type)
+                data = payload.to_bytes() if payload is not None else b""
+                request = decode_sample(key, data, request_type)
                 reply = handler(request)
-            except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as exc:
+            except (MalformedError, ValueError) as exc:
                 self.stats.malformed[key] += 1
                 self._warn("bus.bad_query", key, error=str(exc))
                 query.reply_err(f"bad request: {exc}".encode())
@@ -532,8 +598,9 @@ class Bus:
         for reply in replies:
             if reply.ok is not None:
                 try:
-                    return cast(R, decode(reply.ok.payload.to_bytes(), queryable.spec.reply))
-                except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+                    data = reply.ok.payload.to_bytes()
+                    return cast(R, decode_sample(key, data, queryable.spec.reply))
+                except MalformedError as exc:
                     raise BusError(f"{key}: malformed reply: {exc}") from exc
             if reply.err is not None:
                 raise BusError(f"{key}: {reply.err.payload.to_string()}")

@@ -27,6 +27,7 @@ from dataclasses import dataclass, replace
 from typing import Any, Generic, Literal, TypeVar
 
 from kobo.common import messages as m
+from kobo.common.limits import CHUNK_PATTERN
 
 __all__ = [
     "CHUNK_PATTERN",
@@ -48,7 +49,6 @@ __all__ = [
 ]
 
 ROOT = "kobo"
-CHUNK_PATTERN = r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}"
 _CHUNK = re.compile(CHUNK_PATTERN)
 
 M = TypeVar("M")

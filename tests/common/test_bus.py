@@ -147,5 +147,20 @@ def test_subscribers_can_answer_malformed_input(router: str) -> None:
         wait_for_route(tx, key)
         tx.publish_raw(key, b"\xc1")
         assert answered.wait(5.0)
-        assert told == [f"{key}: DecodeError"]
+        assert told == [f"{key}: MalformedError"]
         assert rx.stats.malformed[key.key] == 1
+
+
+def test_hostile_keys_are_counted_logged_once_and_reach_no_callback(router: str) -> None:
+    got: list[str] = []
+    with client_bus(router, "rx") as rx, client_bus(router, "tx") as tx:
+        rx.subscribe(rx.keys.wrist_any, lambda _m, key: got.append(key))
+        wait_for_route(tx, rx.keys.wrist("alice"))
+        bad = ["a b", "x" * 300, "-x", "a%b"]
+        for subject in bad:
+            tx.session.put(f"kobo/lab/mocap/{subject}/wrist", encode(pose(0)))
+        tx.publish(reliable_wrist(tx), pose(1))
+        assert wait_until(lambda: got == [rx.keys.wrist("alice").key])
+        assert wait_until(lambda: rx.stats.total_malformed() == len(bad))
+        assert sum(rx.stats.received.values()) == 1
+        assert len(rx._last_warning) == 1  # rate-limited per subscription, not per key

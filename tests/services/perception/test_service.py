@@ -56,13 +56,15 @@ def test_injected_stream_gives_goals_belief_and_predictions(router: str, tmp_pat
         # (one at a time: newest wins would be free to drop a bad frame behind a good one)
         stats = svc.stats()["subjects"]["alice"]
         bad_t = float(times[-1])
+        # a NaN never reaches the tracker: the bus refuses it (limits of WristPose)
         bus.publish(key, pose(bad_t + 0.001, np.array([np.nan, 0.0, 0.0])))
-        assert wait_until(lambda: stats.rejected_nan == 1)
+        assert wait_until(lambda: svc.bus is not None and svc.bus.stats.malformed[key.key] == 1)
         bus.publish(key, pose(bad_t + 0.002, noisy[-1] + 2.0))
         assert wait_until(lambda: stats.rejected_teleport == 1)
         bus.publish_raw(key, b"\x00not msgpack")
         assert svc.bus is not None
-        assert wait_until(lambda: svc.bus is not None and svc.bus.stats.malformed[key.key] == 1)
+        assert wait_until(lambda: svc.bus is not None and svc.bus.stats.malformed[key.key] == 2)
+        assert stats.rejected_nan == 0
         bus.publish(key, pose(bad_t + 0.003, noisy[-1]))
         item = beliefs.get(5.0)
         assert item is not None and item[0].stamp_s == bad_t + 0.003
