@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import os
 import tempfile
+import time
 from pathlib import Path
 
-__all__ = ["append_record", "atomic_write_bytes", "atomic_write_text", "read_records"]
+__all__ = ["append_record", "atomic_write_bytes", "atomic_write_text", "move_aside", "read_records"]
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -69,3 +70,21 @@ def read_records(path: Path | str) -> list[bytes]:
         records.append(data[offset + 4 : end])
         offset = end
     return records
+
+
+def move_aside(path: Path | str, reason: str = "corrupt") -> Path:
+    """Rename a damaged state file to ``<name>.<reason>-<UTC time>`` and return the new path.
+
+    A file that cannot be loaded is never overwritten: a person can still inspect or repair
+    it, and the service starts afresh (or rebuilds from its log) beside it.
+    """
+    target = Path(path)
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    aside = target.with_name(f"{target.name}.{reason}-{stamp}")
+    n = 1
+    while aside.exists():
+        aside = target.with_name(f"{target.name}.{reason}-{stamp}-{n}")
+        n += 1
+    os.replace(target, aside)
+    _fsync_dir(target.parent)
+    return aside

@@ -110,4 +110,7 @@ class PerceptionServiceConfig(Config, frozen=True, kw_only=True):
     state_dir: str = "runs/perception"  # goal models persisted here, one file per subject
     persist_interval_s: NonNegative = 1.0  # at most one save per subject this often
     max_subjects: PositiveInt = 64  # frames of further subjects are dropped and counted
+    # a subject without a frame this long makes room for a new one when max_subjects are
+    # tracked (its state is saved first): strangers cannot lock real people out
+    subject_idle_s: Positive = 10.0
     poll_timeout_s: Positive = 0.1  # main-loop wait for fresh frames

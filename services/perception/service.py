@@ -9,18 +9,26 @@ Wiring only (the algorithms are in :mod:`kobo.services.perception.tracker` and i
 
 Backpressure: frames land in a newest-wins slot per subject (:meth:`Bus.latest_per_key`);
 when the loop falls behind, older frames of a subject are overwritten and counted in
-``dropped_frames`` -- never queued without bound. The tracker's gate rejects stale
-(out-of-order), NaN and teleporting samples and counts them per subject. Subjects beyond
-``max_subjects`` are ignored and counted. Each subject's learned state is saved atomically
-(``<state_dir>/<subject>.perception.msgpack``) at most every ``persist_interval_s`` after a
+``dropped_frames`` -- never queued without bound. The bus refuses keys and samples outside
+their limits (a subject chunk that is no ``CHUNK_PATTERN``, a NaN); the tracker's gate
+rejects stale (out-of-order) and teleporting samples and counts them per subject. At most
+``max_subjects`` are tracked: a new subject then takes the place of the one idle longest if
+it has sent nothing for ``subject_idle_s`` (its state saved first), else it is ignored and
+counted. Each subject's learned state is saved atomically
+(``<state_dir>/<stem>.perception.msgpack``, ``stem`` a safe encoding of the subject, see
+:mod:`~kobo.services.perception.names`) at most every ``persist_interval_s`` after a
 change, and on close; every saved subject is reloaded at start and its goal model published
-then and again with the subject's first frame (for consumers that joined later).
+then and again with the subject's first frame (for consumers that joined later). A state
+file that cannot be loaded gets one error line naming it and is moved aside
+(``<file>.corrupt-<time>``), never overwritten; the subject starts afresh. A frame whose
+processing fails is counted and logged (rate-limited) and never stops the loop.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,7 +39,9 @@ from threadpoolctl import threadpool_limits
 from kobo.common import messages as m
 from kobo.common.bus import Bus, LatestPerKey
 from kobo.common.keys import subject_of
+from kobo.common.persist import move_aside
 from kobo.services.perception.config import PerceptionServiceConfig
+from kobo.services.perception.names import file_stem, subject_of_stem
 from kobo.services.perception.tracker import Perception, StateError, Update
 
 __all__ = ["PerceptionService"]
@@ -48,6 +58,7 @@ class _Subject:
     dirty: bool = False
     last_save_s: float = float("-inf")
     announced: bool = False  # goals published since this subject's first frame
+    last_seen_s: float = float("-inf")  # clock of the newest frame (-inf: reloaded, unseen)
 
 
 class PerceptionService:
@@ -55,14 +66,22 @@ class PerceptionService:
 
     name = "perception"
 
-    def __init__(self, config: PerceptionServiceConfig | None = None) -> None:
+    def __init__(
+        self,
+        config: PerceptionServiceConfig | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.config = config or PerceptionServiceConfig()
+        self._clock = clock  # idle time of subjects
         self._subjects: dict[str, _Subject] = {}
         self._lock = threading.Lock()  # guards _subjects for stats() from other threads
         self._frames: LatestPerKey[m.WristPose] | None = None
         self.ignored_subjects = 0
+        self.evicted_subjects = 0
+        self.frame_errors = 0
         self.processed_frames = 0
         self.bus: Bus | None = None
+        self._last_error_log_s = float("-inf")
 
     # --- lifecycle -------------------------------------------------------------------------
     def start(self, bus: Bus) -> None:
@@ -71,10 +90,9 @@ class PerceptionService:
         state_dir = Path(self.config.state_dir)
         state_dir.mkdir(parents=True, exist_ok=True)
         for path in sorted(state_dir.glob(f"*{_SUFFIX}")):
-            name = path.name[: -len(_SUFFIX)]
-            try:
-                bus.keys.goals(name)  # a file name that is no valid subject chunk is skipped
-            except ValueError:
+            name = subject_of_stem(path.name[: -len(_SUFFIX)])
+            if name is None:  # not a name this service wrote: left alone
+                _log.warning("perception.state_file_skipped", path=str(path))
                 continue
             self._subject(name)
         self._frames = bus.latest_per_key(bus.keys.wrist_any)
@@ -85,8 +103,20 @@ class PerceptionService:
             while not stop.is_set():
                 fresh = self._frames.take(self.config.poll_timeout_s)
                 for key, pose in fresh.items():
-                    self._process(key, pose)
+                    try:
+                        self._process(key, pose)
+                    except Exception as exc:  # one bad frame must not stop every subject
+                        self._frame_failed(key, exc)
                 self._persist(force=False)
+
+    def _frame_failed(self, key: str, exc: Exception) -> None:
+        self.frame_errors += 1
+        now = time.monotonic()
+        if now - self._last_error_log_s >= 1.0:
+            self._last_error_log_s = now
+            _log.error(
+                "perception.frame_failed", key=key[:200], error=str(exc), count=self.frame_errors
+            )
 
     def close(self) -> None:
         self._persist(force=True)
@@ -99,6 +129,8 @@ class PerceptionService:
             dropped_frames=self.dropped_frames,
             rejected_frames=rejected,
             ignored_subjects=self.ignored_subjects,
+            evicted_subjects=self.evicted_subjects,
+            frame_errors=self.frame_errors,
         )
 
     # --- observability ---------------------------------------------------------------------
@@ -118,6 +150,8 @@ class PerceptionService:
             "processed_frames": self.processed_frames,
             "dropped_frames": self.dropped_frames,
             "ignored_subjects": self.ignored_subjects,
+            "evicted_subjects": self.evicted_subjects,
+            "frame_errors": self.frame_errors,
             "subjects": per_subject,
         }
 
@@ -126,17 +160,20 @@ class PerceptionService:
         subject = self._subjects.get(name)
         if subject is not None:
             return subject
-        if len(self._subjects) >= self.config.max_subjects:
+        if len(self._subjects) >= self.config.max_subjects and not self._evict_idle():
             self.ignored_subjects += 1
             return None
         tracker = Perception(self.config.tracker)
-        path = Path(self.config.state_dir) / f"{name}{_SUFFIX}"
+        path = Path(self.config.state_dir) / f"{file_stem(name)}{_SUFFIX}"
         if path.exists():
             try:
                 tracker.load(path)
                 _log.info("perception.loaded", subject=name, goals=len(tracker.goal_ids))
             except StateError as exc:
-                _log.warning("perception.state_unusable", subject=name, error=str(exc))
+                # never overwrite what could not be read: move it aside, start afresh
+                aside = move_aside(path)
+                tracker = Perception(self.config.tracker)
+                _log.error("perception.state_corrupt", error=str(exc), moved_to=str(aside))
         subject = _Subject(tracker, path)
         with self._lock:
             self._subjects[name] = subject
@@ -144,12 +181,27 @@ class PerceptionService:
             self._publish_goals(name, subject.tracker, time.time())
         return subject
 
+    def _evict_idle(self) -> bool:
+        """Make room by dropping the subject idle longest, if idle ``subject_idle_s``."""
+        with self._lock:
+            name, idlest = min(self._subjects.items(), key=lambda item: item[1].last_seen_s)
+        if self._clock() - idlest.last_seen_s < self.config.subject_idle_s:
+            return False
+        if idlest.dirty:
+            idlest.tracker.save(idlest.path)  # an OSError keeps it tracked (and logged)
+        with self._lock:
+            del self._subjects[name]
+        self.evicted_subjects += 1
+        _log.info("perception.subject_evicted", subject=name, evicted=self.evicted_subjects)
+        return True
+
     def _process(self, key: str, pose: m.WristPose) -> None:
         assert self.bus is not None
         name = subject_of(key)
         subject = self._subject(name)
         if subject is None:
             return
+        subject.last_seen_s = self._clock()
         tracker = subject.tracker
         if not subject.announced:
             # a consumer that joined after start() learns the reloaded goals now
