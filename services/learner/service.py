@@ -44,7 +44,7 @@ from kobo.services.learner.config import LearnerConfig
 from kobo.services.learner.mintrl import Confidence, MintConfig
 from kobo.services.learner.motions import motion_for
 from kobo.services.learner.session import BadInputError, Ended, LiveLearner, Phase, Proposal
-from kobo.services.learner.store import load_learner, save_learner
+from kobo.services.learner.store import resume_learner, save_learner
 from kobo.services.learner.subgoals import subgoal_masks
 from kobo.services.learner.tasks import make_task
 
@@ -70,7 +70,7 @@ class LearnerService:
             i_min=self.params.i_min,
         )
         self.path = Path(config.state_path.format(task=config.task)) if config.state_path else None
-        learner = load_learner(self.path, config.task, self.mint_config) if self.path else None
+        learner = resume_learner(self.path, config.task, self.mint_config) if self.path else None
         self.live = LiveLearner(
             self.task,
             self.params,

@@ -59,7 +59,9 @@ def test_strangers_filling_the_cap_are_evicted_once_idle(router: str, tmp_path: 
     service = PerceptionService(cfg, clock=lambda: now[0])
     with running(service, router) as svc, client_bus(router) as bus:
         for i in range(cfg.max_subjects):  # one message each: they never come back
-            bus.publish(bus.keys.wrist(f"fake{i}").with_delivery(EVENT), pose(1.0, HERE, f"fake{i}"))
+            bus.publish(
+                bus.keys.wrist(f"fake{i}").with_delivery(EVENT), pose(1.0, HERE, f"fake{i}")
+            )
         assert wait_until(lambda: len(svc.subjects()) == cfg.max_subjects)
         bus.publish(bus.keys.wrist("alice").with_delivery(EVENT), pose(2.0, HERE))
         assert wait_until(lambda: svc.ignored_subjects == 1)  # strangers are not idle yet
@@ -75,10 +77,13 @@ def test_a_corrupt_state_file_is_moved_aside_with_one_error_naming_it(
     damaged = tmp_path / "alice.perception.msgpack"
     damaged.write_bytes(b"\x93\x01not a perception state")
     cfg = PerceptionServiceConfig(state_dir=str(tmp_path), persist_interval_s=0.0)
-    with structlog.testing.capture_logs() as logs:
-        with running(PerceptionService(cfg), router) as svc, client_bus(router) as bus:
-            handshake(bus, "alice", 10.0, HERE)
-            assert "alice" in svc.subjects()
+    with (
+        structlog.testing.capture_logs() as logs,
+        running(PerceptionService(cfg), router) as svc,
+        client_bus(router) as bus,
+    ):
+        handshake(bus, "alice", 10.0, HERE)
+        assert "alice" in svc.subjects()
     errors = [e for e in logs if e["log_level"] == "error"]
     assert [e["event"] for e in errors] == ["perception.state_corrupt"]
     assert str(damaged) in errors[0]["error"] and "\n" not in errors[0]["error"]
