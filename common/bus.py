@@ -252,7 +252,11 @@ def open_session(config: BusConfig) -> Iterator[zenoh.Session]:
             if mode == "router" or time.monotonic() >= deadline:
                 side = "listen" if mode == "router" else "connect"
                 where = ", ".join(settings.get(side, {}).get("endpoints", []))
-                raise BusError(f"cannot open a {mode} session on {where}: {exc}") from exc
+                if mode == "router":
+                    raise BusError(f"cannot open a {mode} session on {where}: {exc}") from exc
+                raise BusError(
+                    f"no router answered at {where} within {config.connect_timeout_s:g} s"
+                ) from exc
             _log.debug("bus.retry", error=str(exc), delay_s=delay_s)
             time.sleep(delay_s)
             delay_s = min(delay_s * 2, 1.0)

@@ -29,7 +29,7 @@ import click
 from kobo.common.bus import DEFAULT_ENDPOINT, BusConfig, zenoh_config
 from kobo.common.config import ConfigError, load_config
 from kobo.common.keys import Keys
-from kobo.common.logs import LogFormat, configure_logging
+from kobo.common.logs import LOG_LEVELS, LogFormat, configure_logging
 
 __all__ = ["ServiceOptions", "bus_config_from", "bus_flags", "service_options"]
 
@@ -81,7 +81,12 @@ def bus_flags(func: F) -> F:
             default="console",
             show_default=True,
         ),
-        click.option("--log-level", default="info", show_default=True),
+        click.option(
+            "--log-level",
+            type=click.Choice(LOG_LEVELS, case_sensitive=False),
+            default="info",
+            show_default=True,
+        ),
     ]
     for decorator in reversed(decorators):
         func = decorator(func)

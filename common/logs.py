@@ -12,18 +12,19 @@ from typing import Literal
 
 import structlog
 
-__all__ = ["LogFormat", "configure_logging"]
+__all__ = ["LOG_LEVELS", "LogFormat", "configure_logging"]
 
 LogFormat = Literal["console", "json"]
+LOG_LEVELS = ("debug", "info", "warning", "error", "critical")  # the --log-level choices
 
 
 def configure_logging(
     log_format: LogFormat = "console", level: str = "info", service: str | None = None
 ) -> None:
     """Route structlog (and stdlib logging) to stderr in the chosen format."""
+    if level.lower() not in LOG_LEVELS:
+        raise ValueError(f"unknown log level {level!r} (expected one of {', '.join(LOG_LEVELS)})")
     numeric_level = logging.getLevelName(level.upper())
-    if not isinstance(numeric_level, int):
-        raise ValueError(f"unknown log level {level!r}")
     shared: list[structlog.types.Processor] = [
         structlog.contextvars.merge_contextvars,
         structlog.processors.add_log_level,

@@ -13,6 +13,7 @@ zenoh's session-local delivery: no router hop, no serialisation through a socket
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import sys
 import threading
@@ -23,7 +24,7 @@ from typing import Protocol
 import structlog
 from threadpoolctl import threadpool_limits
 
-from kobo.common.bus import Bus, BusConfig, open_session
+from kobo.common.bus import Bus, BusConfig, BusError, open_session
 from kobo.common.keys import Keys
 
 __all__ = ["COLOCATED_SWITCH_INTERVAL_S", "Service", "ServiceBase", "run_service", "run_services"]
@@ -68,7 +69,13 @@ def run_service(service: Service, bus_config: BusConfig) -> int:
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
-        with open_session(bus_config) as session:
+        with contextlib.ExitStack() as stack:
+            try:
+                session = stack.enter_context(open_session(bus_config))
+            except BusError as exc:
+                # No router answered (or a listener cannot bind): one line, not a traceback.
+                log.error("service.no_bus", error=" ".join(str(exc).split()))
+                return 1
             bus = Bus(session, service=service.name, keys=Keys(bus_config.cell))
             try:
                 service.start(bus)
