@@ -16,7 +16,8 @@ rejects stale (out-of-order) and teleporting samples and counts them per subject
 it has sent nothing for ``subject_idle_s`` (its state saved first), else it is ignored and
 counted. Each subject's learned state is saved atomically
 (``<state_dir>/<stem>.perception.msgpack``, ``stem`` a safe encoding of the subject, see
-:mod:`~kobo.services.perception.names`) at most every ``persist_interval_s`` after a
+:mod:`~kobo.services.perception.names`) before a changed goal model is published, else at
+most every ``persist_interval_s`` after a
 change, and on close; every saved subject is reloaded at start and its goal model published
 then and again with the subject's first frame (for consumers that joined later). A state
 file that cannot be loaded gets one error line naming it and is moved aside
@@ -213,7 +214,10 @@ class PerceptionService:
         if not update.accepted:
             return
         if update.goals_changed:
+            # learned: durable before it is announced, so a kill right after the GoalModel
+            # went out cannot lose it (the interval only paces the drift of other state)
             subject.dirty = True
+            self._save(name, subject)
             self._publish_goals(name, tracker, update.stamp_s)
         if self.config.publish_belief:
             self._publish_belief(name, update)
@@ -272,10 +276,13 @@ class PerceptionService:
                 continue
             if not force and now - subject.last_save_s < self.config.persist_interval_s:
                 continue
-            try:
-                subject.tracker.save(subject.path)
-            except OSError as exc:
-                _log.error("perception.save_failed", subject=name, error=str(exc))
-                continue
-            subject.dirty = False
-            subject.last_save_s = now
+            self._save(name, subject)
+
+    def _save(self, name: str, subject: _Subject) -> None:
+        try:
+            subject.tracker.save(subject.path)
+        except OSError as exc:
+            _log.error("perception.save_failed", subject=name, error=str(exc))
+            return
+        subject.dirty = False
+        subject.last_save_s = time.monotonic()
