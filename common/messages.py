@@ -259,6 +259,10 @@ class SimStatus(_Msg, frozen=True, kw_only=True, tag="sim_status@1"):
     sim_time_dropped_s: NonNegative = 0.0  # backlog given up after stalls (catch-up cap)
     control_holder: Name = ""  # who commands the robot ("": nobody holds control)
     commands_refused: Count = 0  # commands not executed because their sender lacks control
+    # physics steps whose measured motion exceeded Franka's limits (should stay 0)
+    velocity_violations: Count = 0
+    acceleration_violations: Count = 0
+    position_violations: Count = 0
 
 
 class ControlRequest(_Msg, frozen=True, kw_only=True, tag="control_request@1"):

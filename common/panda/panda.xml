@@ -28,7 +28,9 @@
   <option timestep="0.001" integrator="implicitfast" gravity="0 0 -9.81"/>
 
   <default>
-    <joint axis="0 0 1" armature="0.1" damping="0.5"/>
+    <!-- stiff joint limits (time constant 4 ms at the 1 ms step): a contact pressing a joint
+         against its limit must not push it through (0.65 mrad with MuJoCo's default 20 ms) -->
+    <joint axis="0 0 1" armature="0.1" damping="0.5" solreflimit="0.004 1" solimplimit="0.95 0.99 0.0005"/>
     <geom type="capsule" contype="1" conaffinity="1" rgba="0.92 0.92 0.95 1" condim="3"/>
     <site size="0.01" rgba="1 0.2 0.2 1"/>
   </default>

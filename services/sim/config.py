@@ -31,9 +31,9 @@ class LimitsConfig(Config, frozen=True, kw_only=True):
     jerk_scale: Fraction = 1.0
     position_margin_rad: Annotated[float, msgspec.Meta(ge=0.0, le=0.1)] = 0.0  # clip inside
 
-    def joint_limits(self) -> JointLimits:
-        """The scaled limits the reference generator works within."""
-        base = JointLimits(
+    def hard_limits(self) -> JointLimits:
+        """The limits themselves (unscaled): what the actual motion keeps."""
+        return JointLimits(
             position_min_rad=self.position_min_rad,
             position_max_rad=self.position_max_rad,
             velocity_max_rad_s=self.velocity_max_rad_s,
@@ -41,6 +41,10 @@ class LimitsConfig(Config, frozen=True, kw_only=True):
             jerk_max_rad_s3=self.jerk_max_rad_s3,
             torque_max_nm=self.torque_max_nm,
         )
+
+    def joint_limits(self) -> JointLimits:
+        """The scaled limits the reference generator works within."""
+        base = self.hard_limits()
         return base.scaled(self.velocity_scale, self.acceleration_scale, self.jerk_scale)
 
 
@@ -66,6 +70,9 @@ class SimConfig(Config, frozen=True, kw_only=True):
     ik_nullspace_rate_per_s: Annotated[float, msgspec.Meta(ge=0.0, le=50.0)] = 2.0
     ik_rest_position_rad: Seven = tuple(float(q) for q in HOME_RAD)
     ik_orientation_weight_m_rad: Annotated[float, msgspec.Meta(gt=0.0)] = 0.3
+    # collision reflex: a reference this far from the measured joints means the arm is held
+    # back (tracking errors are ~1e-4 rad in free motion): hold where it is, stop pushing
+    reflex_tracking_error_rad: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.05
     # watchdog: used for trajectory commands that carry stale_after_s == 0 (0: never brake)
     watchdog_stale_after_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
     # pacing on sim time: at most this many physics steps per wall tick, and backlog beyond

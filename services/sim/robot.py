@@ -10,12 +10,32 @@ the physics step ``Δt`` (``physics_dt_s``, 1 ms). One :meth:`PandaSim.step`:
    that went stale (no newer command within ``stale_after_s``) switches to braking;
 2. ruckig advances ``r`` by ``Δt`` toward the target, within v/a/j limits; ``q_r`` is
    clipped to the position limits as a last guard (counted) before it reaches the physics;
-3. computed-torque joint PD (``mj_step1`` → ``mj_step2`` so the law sees the current state)::
+3. computed-torque joint PD (``mj_step1`` → ``mj_step2`` so the law sees the current state),
+   limited so that the *actual* motion keeps Franka's limits, not only the reference
+   (``v̄, ā`` Franka's velocity and acceleration limits, ``q_min, q_max`` the positions)::
 
-       τ = M(q) (q̈_r + ω² (q_r - q) + 2ζω (q̇_r - q̇)) + c(q, q̇) - f_passive(q, q̇)
+       v_d = clip(q̇_r + (ω / 2ζ) (q_r - q), -v_lo, v_hi)           desired velocity
+       v_hi = min(v̄, sqrt(2 ā (q_max - q))),  v_lo likewise to q_min   room to stop
+       u = clip(q̈_r + 2ζω (v_d - q̇), -ā, ā)                          acceleration
+       u = clip(u, (-v_lo - q̇) / Δt, (v_hi - q̇) / Δt)                 next q̇ inside
+       τ = M(q) u + c(q, q̇) - f_passive(q, q̇)
 
-   with ``M`` from ``mj_mulM``, ``c = qfrc_bias`` (Coriolis + gravity) and ``f_passive``
-   (joint damping + gravity compensation of the MJCF), clipped to Franka's torque limits.
+   Unsaturated this is exactly ``q̈_r + ω² (q_r - q) + 2ζω (q̇_r - q̇)``; saturated it moves
+   no joint faster than ``v̄``, no faster toward a position limit than it can stop at with
+   ``ā``, and asks no more than ``ā`` (except to pull a velocity that something else
+   raised, e.g. a contact, back under ``v̄``). ``M`` comes from ``mj_mulM``,
+   ``c = qfrc_bias`` (Coriolis + gravity) and ``f_passive`` (joint damping + gravity
+   compensation of the MJCF); ``τ`` is clipped to Franka's torque limits (the MJCF's
+   ``ctrlrange`` too). Before the law had these limits, a TaskTarget into the table wound
+   up the tracking error against the contact and released it at 3.5x ``v̄`` (joint 4), and
+   ±100 rad targets overshot the position limits by 12.5 mrad. While contacts or joint
+   limits are active the constraint forces are solved with the planned torque first and
+   the excess velocity taken out (up to three passes); when the arm is held back all the
+   same (tracking error above ``reflex_tracking_error_rad``) the sim holds where the arm
+   is, like Franka's collision reflex (``reflex_stops``).
+4. the measured motion is checked against Franka's limits every step: cycles in which a
+   joint's velocity, acceleration or position exceeds them are counted
+   (:class:`SimCounters`, ``SimStatus.*_violations``) and the worst ratios kept.
 
 Commands are applied at the current sim time; trajectory times are relative to it.
 Not thread-safe: one thread owns a :class:`PandaSim`.
@@ -49,6 +69,13 @@ __all__ = ["InvalidCommandError", "Mode", "PandaSim", "SimCounters"]
 FloatArray = npt.NDArray[np.float64]
 Mode = Literal["idle", "joint", "task", "braking"]
 _ROUND_OFF_RAD = 1e-9
+# The law aims this fraction below v̄: the implicit integration of the joint damping makes
+# one step's velocity change differ from u Δt by ~1e-4 relative.
+_VELOCITY_MARGIN = 1e-3
+# Measured excursions smaller than these are round-off, not violations (mrad, 1 %).
+_POSITION_TOLERANCE_RAD = 1e-4
+_RATE_TOLERANCE = 0.01
+_CONSTRAINT_PASSES = 3  # constraint solves per step while contacts or limits are active
 
 
 class InvalidCommandError(KoboError, ValueError):
@@ -64,6 +91,13 @@ class SimCounters:
     watchdog_brakes: int = 0
     ik_failures: int = 0  # tracking cycles whose IK did not reach the tolerance
     reference_errors: int = 0  # cycles where ruckig refused every target (then: brake)
+    # physics steps whose measured motion exceeded Franka's limits (should stay 0)
+    velocity_violations: int = 0
+    acceleration_violations: int = 0  # contacts can cause these: impacts are not commanded
+    position_violations: int = 0
+    reflex_stops: int = 0  # holds because the arm was held back (tracking error too large)
+    max_velocity_ratio: float = 0.0  # worst |q̇| / v̄ over the joints since start
+    max_position_excess_rad: float = 0.0  # worst excursion beyond a position limit
 
 
 @dataclass
@@ -137,6 +171,11 @@ class PandaSim:
         self._kp = omega**2
         self._kd = 2 * c.controller_damping_ratio * omega
         self._tau_max = self.limits.tau_max
+        # Franka's limits (unscaled): what the actual motion must keep, whatever the command
+        self.hard_limits: JointLimits = c.limits.hard_limits()
+        self._v_bar = self.hard_limits.v_max * (1.0 - _VELOCITY_MARGIN)
+        self._a_bar = self.hard_limits.a_max
+        self._v_ratio = self._kp / self._kd  # ω / 2ζ [1/s]: position error -> velocity
         self._q_min = self.limits.q_min + c.limits.position_margin_rad
         self._q_max = self.limits.q_max - c.limits.position_margin_rad
         self._mu = np.zeros(N_JOINTS)
@@ -206,6 +245,9 @@ class PandaSim:
             targets_clipped=c.targets_clipped,
             watchdog_brakes=c.watchdog_brakes,
             position_rad=tuple(self.data.qpos.tolist()),
+            velocity_violations=c.velocity_violations,
+            acceleration_violations=c.acceleration_violations,
+            position_violations=c.position_violations,
         )
 
     # --- control ---------------------------------------------------------------------------
@@ -430,6 +472,12 @@ class PandaSim:
                 self._hold(motion.command_id)
             else:
                 self._motion = _Motion(mode="braking", command_id=motion.command_id, start_s=now)
+        if np.max(np.abs(ref.position - self.data.qpos)) > self.config.reflex_tracking_error_rad:
+            # The arm is held back (a contact: the table, itself): like Franka's collision
+            # reflex, stop pushing -- hold where it is instead of winding up the error.
+            self.counters.reflex_stops += 1
+            ref.reset(self.data.qpos)
+            self._hold(motion.command_id)
         q_r = ref.position
         qd_r = ref.velocity
         outside = (q_r < self._q_min) | (q_r > self._q_max)
@@ -454,11 +502,64 @@ class PandaSim:
     def _control(self, q_r: FloatArray, qd_r: FloatArray, qdd_r: FloatArray) -> None:
         d = self.data
         mujoco.mj_step1(self.model, d)
-        u = qdd_r + self._kp * (q_r - d.qpos) + self._kd * (qd_r - d.qvel)
-        mujoco.mj_mulM(self.model, d, self._mu, u)
-        tau = self._mu + d.qfrc_bias - d.qfrc_passive
-        d.ctrl[:] = np.clip(tau, -self._tau_max, self._tau_max)
+        q, qd = d.qpos, d.qvel
+        a_bar, dt = self._a_bar, self.dt_s
+        v_hi = np.minimum(self._v_bar, self._stop_speed(self._q_max - q))
+        v_lo = np.minimum(self._v_bar, self._stop_speed(q - self._q_min))
+        v_d = np.clip(qd_r + self._v_ratio * (q_r - q), -v_lo, v_hi)
+        u = np.clip(qdd_r + self._kd * (v_d - qd), -a_bar, a_bar)
+        u = np.clip(u, (-v_lo - qd) / dt, (v_hi - qd) / dt)
+        d.ctrl[:] = self._torque(u)
+        for _ in range(_CONSTRAINT_PASSES if d.nefc else 0):
+            # Contacts and joint-limit constraints add forces the law above did not see (an
+            # arm pressed on the table, a link on the base). Solve them with this torque and
+            # take out whatever would carry the next velocity outside the bounds; the
+            # constraint forces answer the change, hence a few passes.
+            mujoco.mj_fwdActuation(self.model, d)
+            mujoco.mj_fwdAcceleration(self.model, d)
+            mujoco.mj_fwdConstraint(self.model, d)
+            qd_next = qd + d.qacc * dt
+            excess = qd_next - np.clip(qd_next, -v_lo, v_hi)
+            if not np.any(excess):
+                break
+            u = u - excess / dt
+            d.ctrl[:] = self._torque(u)
+        qd_before = qd.copy()
         mujoco.mj_step2(self.model, d)
+        self._check_limits(qd_before)
+
+    def _stop_speed(self, room_rad: FloatArray) -> FloatArray:
+        """Fastest speed (7,) from which braking at ā in steps of Δt stops within ``room``.
+
+        n steps of braking from v = n ā Δt cover ā Δt² n (n + 1) / 2, hence
+        v = (ā Δt / 2) (sqrt(1 + 8 room / (ā Δt²)) - 1); the continuous sqrt(2 ā room)
+        would ask for more than ā in the last steps before a limit.
+        """
+        step = self._a_bar * self.dt_s
+        room = np.maximum(room_rad, 0.0)
+        return 0.5 * step * (np.sqrt(1.0 + 8.0 * room / (step * self.dt_s)) - 1.0)
+
+    def _torque(self, u: FloatArray) -> FloatArray:
+        """τ = M(q) u + c(q, q̇) - f_passive, clipped to the torque limits."""
+        d = self.data
+        mujoco.mj_mulM(self.model, d, self._mu, u)
+        tau: FloatArray = self._mu + d.qfrc_bias - d.qfrc_passive
+        return np.clip(tau, -self._tau_max, self._tau_max)
+
+    def _check_limits(self, qd_before: FloatArray) -> None:
+        """Count steps whose measured motion exceeded Franka's limits (see step 4)."""
+        lim, c, d = self.hard_limits, self.counters, self.data
+        v_ratio = float(np.max(np.abs(d.qvel) / lim.v_max))
+        c.max_velocity_ratio = max(c.max_velocity_ratio, v_ratio)
+        if v_ratio > 1.0:
+            c.velocity_violations += 1
+        a = np.abs(d.qvel - qd_before) / self.dt_s
+        if np.any(a > lim.a_max * (1.0 + _RATE_TOLERANCE)):
+            c.acceleration_violations += 1
+        excess = float(np.max(np.maximum(lim.q_min - d.qpos, d.qpos - lim.q_max)))
+        c.max_position_excess_rad = max(c.max_position_excess_rad, excess)
+        if excess > _POSITION_TOLERANCE_RAD:
+            c.position_violations += 1
 
 
 def _ik_detail(result: IKResult) -> str:

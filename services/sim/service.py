@@ -121,6 +121,8 @@ class SimService:
         self._last_refuse_log = -1e9
         self.control = ControlArbiter(self.config.control_lease_s, self.config.allowed_sources)
         self._next_control_s = 0.0
+        self._limits_seen = (0, 0, 0, 0)
+        self._last_limit_log = -1e9
         self._bus: Bus | None = None
 
     # --- bus side (zenoh threads) ------------------------------------------------------------
@@ -197,6 +199,7 @@ class SimService:
                 self.pacer.record(now, sim.sim_time_s)
                 if sim.counters.watchdog_brakes != brakes:
                     _log.warning("sim.watchdog_brake", command_id=sim.command_id)
+                self._report_limits(now)
                 # Status first: whoever saw a published state must find it in the status.
                 self._refresh_status()
                 self.control.set_resting(sim.mode == "idle")
@@ -207,6 +210,27 @@ class SimService:
                     if next_publish < now:  # after a stall: keep the rate, skip the backlog
                         next_publish = now + period_s
                 stop.wait(max(0.0, next_publish - self._clock()))
+
+    def _report_limits(self, now: float) -> None:
+        """Log (at most once a second) when the measured motion broke Franka's limits or the
+        collision reflex held the arm: neither should happen, so each one is worth a line."""
+        c = self.sim.counters
+        seen = (
+            c.velocity_violations,
+            c.acceleration_violations,
+            c.position_violations,
+            c.reflex_stops,
+        )
+        if seen != self._limits_seen and now - self._last_limit_log >= 1.0:
+            self._limits_seen, self._last_limit_log = seen, now
+            _log.warning(
+                "sim.limits",
+                velocity_violations=c.velocity_violations,
+                acceleration_violations=c.acceleration_violations,
+                position_violations=c.position_violations,
+                reflex_stops=c.reflex_stops,
+                max_velocity_ratio=round(c.max_velocity_ratio, 4),
+            )
 
     def _take_resets(self) -> None:
         while True:
