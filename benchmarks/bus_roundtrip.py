@@ -16,6 +16,7 @@ import time
 
 import zenoh
 
+from kobo.bench.report import Report
 from kobo.common.bus import BusConfig, open_session
 from kobo.common.testing import free_endpoint, in_process_router
 
@@ -48,11 +49,13 @@ def pct(values: list[float], q: float) -> float:
     return statistics.quantiles(values, n=100)[int(q) - 1] if len(values) > 1 else float("nan")
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("-n", type=int, default=2000)
+    parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
     args = parser.parse_args()
+    report = Report("bus_roundtrip", json_output=args.json)
     n = 300 if args.quick else args.n
     with in_process_router(free_endpoint()) as endpoint:
         cfg = BusConfig(connect=(endpoint,))
@@ -60,14 +63,20 @@ def main() -> None:
             routed = ping_pong(a, b, n)
         with open_session(cfg) as a:
             local = ping_pong(a, a, n)
-    print(f"bus round trip, 1 KB payload, {n} samples (ms)")
-    print(f"{'path':<40} {'p50':>8} {'p99':>8} {'max':>8}")
+    report.out(f"bus round trip, 1 KB payload, {n} samples (ms)")
+    report.out(f"{'path':<40} {'p50':>8} {'p99':>8} {'max':>8}")
     for name, values in (
         ("client -> router -> client (Kobo)", routed),
         ("same session, local (baseline)", local),
     ):
-        print(f"{name:<40} {pct(values, 50):8.3f} {pct(values, 99):8.3f} {max(values):8.3f}")
+        report.out(f"{name:<40} {pct(values, 50):8.3f} {pct(values, 99):8.3f} {max(values):8.3f}")
+    report.figure("routed_p50_ms", pct(routed, 50))
+    report.figure("routed_p99_ms", pct(routed, 99))
+    report.figure("local_p50_ms", pct(local, 50))
+    # docs/shared DESIGN measured ~0.35 ms median on these machines; 1 ms leaves room for load
+    report.target("routed round trip p50", pct(routed, 50), "<=", 1.0, "ms", "DESIGN ~0.35 ms")
+    return report.finish()
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -27,6 +27,7 @@ from contextlib import ExitStack
 import numpy as np
 import zenoh
 
+from kobo.bench.report import Report
 from kobo.common import messages as m
 from kobo.common.bus import Bus, BusConfig, open_session
 from kobo.common.keys import Keys
@@ -129,12 +130,14 @@ def run(
     }
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="3 s per configuration")
     parser.add_argument("--duration", type=float, default=10.0, help="seconds per configuration")
     parser.add_argument("--subjects", type=int, nargs="+", default=[1, 20])
+    parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
     args = parser.parse_args()
+    report = Report("mocap_inject", json_output=args.json)
     configure_logging("console", "warning")
     duration = 3.0 if args.quick else args.duration
     endpoint = free_endpoint()
@@ -147,20 +150,29 @@ def main() -> None:
                 ("naive sleep", False, False),
             ):
                 rows.append((n, label, run(endpoint, n, duration, paced, block)))
-    print(f"\nmocap injection, nominal {NOMINAL_HZ:.0f} Hz, {duration:.0f} s per row\n")
+    report.out(f"\nmocap injection, nominal {NOMINAL_HZ:.0f} Hz, {duration:.0f} s per row\n")
     header = (
         f"{'subjects':>8}  {'pacing':<13} {'rate mean Hz':>12} {'rate min Hz':>11} "
         f"{'gap std ms':>10} {'p99 |gap-T| ms':>14} {'lost':>5} {'late':>6} {'rebases':>7}"
     )
-    print(header)
-    print("-" * len(header))
+    report.out(header)
+    report.out("-" * len(header))
     for n, label, f in rows:
-        print(
+        report.out(
             f"{n:>8}  {label:<13} {f['rate_mean']:>12.1f} {f['rate_min']:>11.1f} "
             f"{f['jitter_std_ms']:>10.2f} {f['jitter_p99_ms']:>14.2f} {f['lost']:>5.0f} "
             f"{f['late']:>6.0f} {f['rebases']:>7.0f}"
         )
+        report.figure(f"rate_mean_hz[{n} {label}]", f["rate_mean"])
+    for n, label, f in rows:
+        if label == "pacer, drop":
+            report.target(
+                f"{n} subjects paced mean rate", f["rate_mean"], ">=", 0.95 * NOMINAL_HZ, "Hz"
+            )
+        if label == "pacer, block":
+            report.target(f"{n} subjects blocking pacer lost", f["lost"], "==", 0)
+    return report.finish()
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -30,6 +30,7 @@ import numpy.typing as npt
 from sklearn.mixture import GaussianMixture
 from threadpoolctl import threadpool_limits
 
+from kobo.bench.report import Report
 from kobo.scenarios.motion import MarkerNoise, StreamSampler
 from kobo.scenarios.pickplace import GOALS, LAYOUT, PickPlaceHuman
 from kobo.services.perception import Perception, TrackerConfig
@@ -94,12 +95,14 @@ def fmt(values: list[float]) -> str:
     return f"{np.mean(finite):5.1f} +- {np.std(finite):3.1f} (max {max(finite):4.1f})"
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--duration-s", type=float, default=100.0)
+    parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
     args = parser.parse_args()
+    report = Report("perception_goals", json_output=args.json)
     seeds = range(3 if args.quick else args.seeds)
     duration = 40.0 if args.quick else args.duration_s
     unsmoothed = msgspec.structs.replace(
@@ -111,7 +114,7 @@ def main() -> None:
         "batch EM, K by BIC (offline)": batch_em,
         "unsmoothed speed (naive)": ours(unsmoothed),
     }
-    print(
+    report.out(
         f"learned goals vs true goals: pick-and-place, {len(seeds)} seeds x {duration:.0f} s "
         "at 150 Hz, 1 cm marker noise; error [cm] mean +- std (max) over seeds"
     )
@@ -135,18 +138,20 @@ def main() -> None:
                     for g in GOALS:
                         errors[name][g].append(errs[g])
             label = "i.i.d. white 1 cm" if white else "generator (1 cm drift + 2 mm white)"
-            print(f"\nnoise: {label}")
-            print(f"{'goal':<10}" + "".join(f"{name:>34}" for name in methods))
+            report.out(f"\nnoise: {label}")
+            report.out(f"{'goal':<10}" + "".join(f"{name:>34}" for name in methods))
             for g in GOALS:
-                print(f"{'goal ' + g:<10}" + "".join(f"{fmt(errors[n][g]):>34}" for n in methods))
-            print(
+                report.out(
+                    f"{'goal ' + g:<10}" + "".join(f"{fmt(errors[n][g]):>34}" for n in methods)
+                )
+            report.out(
                 f"{'goals K':<10}"
                 + "".join(
                     f"{f'{np.mean(c):.1f} (min {min(c)}, max {max(c)})':>34}"
                     for c in counts.values()
                 )
             )
-            print(
+            report.out(
                 f"{'us/frame':<10}"
                 + "".join(
                     f"{'-' if n.startswith('batch') else f'{1e6 * cost[n] / frames:.1f}':>34}"
@@ -155,9 +160,10 @@ def main() -> None:
             )
             for g in GOALS:
                 worst = max(worst, *errors["ours (online, K unknown)"][g])
-    verdict = "PASS" if worst < 5.0 else "FAIL"
-    print(f"\nR4: worst error of ours over all seeds and goals {worst:.1f} cm (< 5 cm): {verdict}")
+    report.figure("worst_goal_error_cm", worst)
+    report.target("R4 worst goal error of ours (all seeds, goals)", worst, "<", 5.0, "cm")
+    return report.finish()
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

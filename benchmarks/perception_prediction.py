@@ -24,6 +24,7 @@ import numpy as np
 import numpy.typing as npt
 from threadpoolctl import threadpool_limits
 
+from kobo.bench.report import Report
 from kobo.scenarios.motion import Segment
 from kobo.scenarios.pickplace import GOALS, pickplace_stream
 from kobo.services.perception import Perception, TrackerConfig
@@ -102,13 +103,15 @@ def evaluate(seed: int, train_s: float, test_s: float) -> dict[str, list[float]]
     return out
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--train-s", type=float, default=80.0)
     parser.add_argument("--test-s", type=float, default=60.0)
+    parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
     args = parser.parse_args()
+    report = Report("perception_prediction", json_output=args.json)
     seeds = range(2 if args.quick else args.seeds)
     test_s = 20.0 if args.quick else args.test_s
     total: dict[str, list[float]] = {}
@@ -117,34 +120,47 @@ def main() -> None:
             for key, values in evaluate(seed, args.train_s, test_s).items():
                 total.setdefault(key, []).extend(values)
     n_reaches = len(total["ours_right"])
-    print(
+    report.out(
         f"pick-and-place ({', '.join(GOALS)}), trained on {args.train_s:.0f} s, tested on "
         f"{test_s:.0f} s x {len(seeds)} seeds ({n_reaches} reaches), 1 cm marker noise"
     )
-    print(f"\n{'belief on the true goal':<40} {'ours (eq. 3.12-3.15)':>22} {'nearest goal':>14}")
+    report.out(
+        f"\n{'belief on the true goal':<40} {'ours (eq. 3.12-3.15)':>22} {'nearest goal':>14}"
+    )
     for label, key in (("share of reach time right", "right"),):
         a, b = np.mean(total[f"ours_{key}"]), np.mean(total[f"near_{key}"])
-        print(f"{label:<40} {100 * a:21.1f}% {100 * b:13.1f}%")
+        report.out(f"{label:<40} {100 * a:21.1f}% {100 * b:13.1f}%")
     for q in (50, 90):
         a = np.percentile(total["ours_settle"], q)
         b = np.percentile(total["near_settle"], q)
-        print(f"{f'stays right after share of path, p{q}':<40} {100 * a:21.1f}% {100 * b:13.1f}%")
-    print(
+        report.out(
+            f"{f'stays right after share of path, p{q}':<40} {100 * a:21.1f}% {100 * b:13.1f}%"
+        )
+    report.out(
         f"\n{'nearest particle to the true wrist':<40} {'ours (goal-directed)':>22} "
         f"{'const. velocity':>16}"
     )
     for h in HORIZONS_S:
         da, db = np.array(total[f"ours_d{h}"]), np.array(total[f"cv_d{h}"])
-        print(
+        report.out(
             f"{f'h = {h:.2f} s: median / p90 [cm]':<40} "
             f"{100 * np.median(da):10.1f} / {100 * np.percentile(da, 90):5.1f}    "
             f"{100 * np.median(db):8.1f} / {100 * np.percentile(db, 90):5.1f}"
         )
-        print(
+        report.out(
             f"{f'h = {h:.2f} s: within 10 cm':<40} {100 * np.mean(da < 0.1):21.1f}% "
             f"{100 * np.mean(db < 0.1):15.1f}%"
         )
+        report.figure(f"median_error_cm[h={h:.2f}]", 100 * float(np.median(da)))
+    right = 100 * float(np.mean(total["ours_right"]) - np.mean(total["near_right"]))
+    report.figure("belief_right_share_pct", 100 * float(np.mean(total["ours_right"])))
+    # the goal-directed model must beat its baselines in the same run
+    report.target("belief right, ours - nearest goal", right, ">=", 0.0, "points")
+    h = HORIZONS_S[-1]
+    gain = 100 * float(np.median(total[f"cv_d{h}"]) - np.median(total[f"ours_d{h}"]))
+    report.target(f"h = {h:.2f} s median error, const. velocity - ours", gain, ">=", 0.0, "cm")
+    return report.finish()
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

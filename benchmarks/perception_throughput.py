@@ -40,6 +40,7 @@ import numpy as np
 import numpy.typing as npt
 from threadpoolctl import threadpool_limits
 
+from kobo.bench.report import Report
 from kobo.common.bus import Bus, BusConfig, open_session
 from kobo.common.config import write_config
 from kobo.common.keys import EVENT
@@ -360,13 +361,15 @@ def through_service(streams: list[tuple[Array, Array]], duration_s: float) -> di
     }
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--subjects", type=int, default=20)
     parser.add_argument("--duration-s", type=float, default=20.0)
     parser.add_argument("--no-service", action="store_true", help="skip the bus measurement")
+    parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
     args = parser.parse_args()
+    report = Report("perception_throughput", json_output=args.json)
     duration = 6.0 if args.quick else args.duration_s
     paced_s = 2.0 if args.quick else 5.0
     streams = []
@@ -374,7 +377,7 @@ def main() -> None:
         stream = pickplace_stream(100 + i, duration).sampled.stream
         streams.append((stream.times_s, stream.positions_m))
     need = args.subjects * RATE_HZ
-    print(
+    report.out(
         f"perception, {args.subjects} subjects x 150 Hz = {need:.0f} frames/s needed; "
         f"{duration:.0f} s streams; predictions M=50 x S=20 at {PREDICT_HZ:.0f} Hz per subject"
     )
@@ -384,27 +387,34 @@ def main() -> None:
             fps, frame_us, predict_us = capacity(make, streams)
             share, lag = paced(make, streams, paced_s)
             rows.append((name, fps, frame_us, predict_us, share, lag))
-    print(
+    report.out(
         f"{'tracker':<22} {'frames/s':>10} {'x real time':>11} {'frame p50':>10} "
         f"{'frame p99':>10} {'predict p50':>12} {'predict p99':>12} {'paced on-time':>14} "
         f"{'max lag':>9}"
     )
     for name, fps, frame_us, predict_us, share, lag in rows:
-        print(
+        report.out(
             f"{name:<22} {fps:10.0f} {fps / need:11.2f} {pct(frame_us, 50):8.1f}us "
             f"{pct(frame_us, 99):8.1f}us {pct(predict_us, 50):10.1f}us "
             f"{pct(predict_us, 99):10.1f}us {100 * share:13.1f}% {1e3 * max(lag, 0.0):7.1f}ms"
         )
     if not args.no_service:
         r = through_service(streams, paced_s)
-        print(
+        report.out(
             f"\nkobo perception serve (own process) behind the router, {paced_s:.0f} s at 150 Hz:"
             f" offered {r['offered_fps']:.0f} frames/s, processed {r['processed_fps']:.0f}/s "
             f"({100 * r['processed_share']:.1f}%; the rest dropped newest-wins or lost), "
             f"wrist -> belief latency p50 {r['latency_p50_ms']:.2f} ms, "
             f"p99 {r['latency_p99_ms']:.2f} ms (publisher max lag {r['publisher_lag_ms']:.1f} ms)"
         )
+        report.figure("service_processed_share", r["processed_share"])
+        report.figure("service_latency_p99_ms", r["latency_p99_ms"])
+    fps = rows[0][1]
+    report.figure("frames_per_s", fps)
+    # 20 people at 150 Hz must fit on one core with room to spare
+    report.target("vectorised capacity / needed", fps / need, ">=", 1.0, "x real time")
+    return report.finish()
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import zenoh
 
+from kobo.bench.report import Report
+
 BIN = Path(sys.executable).parent
 
 
@@ -32,11 +34,13 @@ def free_port() -> int:
         return int(probe.getsockname()[1])
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--window-s", type=float, default=5.0)
     parser.add_argument("--quick", action="store_true", help="2 s window")
+    parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
     args = parser.parse_args()
+    report = Report("platform_up", json_output=args.json)
     window_s = 2.0 if args.quick else args.window_s
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run_dir = Path(tempfile.mkdtemp(prefix="kobo-up-"))
@@ -92,16 +96,23 @@ def main() -> None:
             flowing = time.monotonic()
     finally:
         subprocess.run([str(BIN / "kobo"), "down", "--run-dir", str(run_dir)], capture_output=True)
-    print(f"kobo up, plain zenoh client on {endpoint}, {window_s:.0f} s window")
-    print(f"{'figure':<36} {'measured':>10} {'target':>10}")
-    print(f"{'wrist poses (Hz)':<36} {rates['wrist']:10.1f} {'>= 140':>10}")
-    print(f"{'joint states (Hz)':<36} {rates['joint']:10.1f} {'>= 100':>10}")
+    report.out(f"kobo up, plain zenoh client on {endpoint}, {window_s:.0f} s window")
+    report.out(f"{'figure':<36} {'measured':>10} {'target':>10}")
+    report.out(f"{'wrist poses (Hz)':<36} {rates['wrist']:10.1f} {'>= 140':>10}")
+    report.out(f"{'joint states (Hz)':<36} {rates['joint']:10.1f} {'>= 100':>10}")
     gone = token.get("delete", float("nan")) - killed
     back = token.get("put", float("nan")) - killed
-    print(f"{'sim token gone after kill (s)':<36} {gone:10.3f}")
-    print(f"{'sim token back after kill (s)':<36} {back:10.2f} {'<= 5':>10}")
-    print(f"{'joint states flowing again (s)':<36} {flowing - killed:10.2f}")
+    report.out(f"{'sim token gone after kill (s)':<36} {gone:10.3f}")
+    report.out(f"{'sim token back after kill (s)':<36} {back:10.2f} {'<= 5':>10}")
+    report.out(f"{'joint states flowing again (s)':<36} {flowing - killed:10.2f}")
+    report.figure("wrist_hz", rates["wrist"])
+    report.figure("joint_hz", rates["joint"])
+    report.target("wrist poses", rates["wrist"], ">=", 140.0, "Hz", "injector 150 Hz")
+    report.target("joint states", rates["joint"], ">=", 100.0, "Hz", "sim >= 100 Hz")
+    report.target("sim token back after kill -9", back, "<=", 5.0, "s")
+    report.target("joint states flowing again", flowing - killed, "<=", 10.0, "s")
+    return report.finish()
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -75,6 +75,7 @@ _VELOCITY_MARGIN = 1e-3
 # Measured excursions smaller than these are round-off, not violations (mrad, 1 %).
 _POSITION_TOLERANCE_RAD = 1e-4
 _RATE_TOLERANCE = 0.01
+_WATCH_SHARE = 0.98  # below this share of every limit a step needs no closer look
 _CONSTRAINT_PASSES = 3  # constraint solves per step while contacts or limits are active
 
 
@@ -173,9 +174,19 @@ class PandaSim:
         self._tau_max = self.limits.tau_max
         # Franka's limits (unscaled): what the actual motion must keep, whatever the command
         self.hard_limits: JointLimits = c.limits.hard_limits()
-        self._v_bar = self.hard_limits.v_max * (1.0 - _VELOCITY_MARGIN)
-        self._a_bar = self.hard_limits.a_max
+        hard = self.hard_limits
+        self._v_bar = hard.v_max * (1.0 - _VELOCITY_MARGIN)
+        self._a_bar = hard.a_max
+        self._neg_a_bar = -hard.a_max
+        self._neg_tau_max = -self._tau_max
         self._v_ratio = self._kp / self._kd  # ω / 2ζ [1/s]: position error -> velocity
+        self._inv_dt = 1.0 / self.dt_s
+        self._brake_half_step = 0.5 * hard.a_max * self.dt_s  # ā Δt / 2
+        self._brake_k = 8.0 / (hard.a_max * self.dt_s**2)  # 8 / (ā Δt²)
+        self._inv_v_max = 1.0 / hard.v_max
+        self._inv_dv_max = 1.0 / (hard.a_max * self.dt_s * (1.0 + _RATE_TOLERANCE))
+        self._hard_q_min, self._hard_q_max = hard.q_min, hard.q_max
+        self._reflex_rad = c.reflex_tracking_error_rad
         self._q_min = self.limits.q_min + c.limits.position_margin_rad
         self._q_max = self.limits.q_max - c.limits.position_margin_rad
         self._mu = np.zeros(N_JOINTS)
@@ -472,7 +483,7 @@ class PandaSim:
                 self._hold(motion.command_id)
             else:
                 self._motion = _Motion(mode="braking", command_id=motion.command_id, start_s=now)
-        if np.max(np.abs(ref.position - self.data.qpos)) > self.config.reflex_tracking_error_rad:
+        if float(np.abs(ref.position - self.data.qpos).max()) > self._reflex_rad:
             # The arm is held back (a contact: the table, itself): like Franka's collision
             # reflex, stop pushing -- hold where it is instead of winding up the error.
             self.counters.reflex_stops += 1
@@ -500,15 +511,17 @@ class PandaSim:
         )
 
     def _control(self, q_r: FloatArray, qd_r: FloatArray, qdd_r: FloatArray) -> None:
+        # ufuncs on precomputed constants only: np.clip's Python wrapper and the limits'
+        # array properties cost more than the law itself at 1 kHz
         d = self.data
         mujoco.mj_step1(self.model, d)
         q, qd = d.qpos, d.qvel
-        a_bar, dt = self._a_bar, self.dt_s
-        v_hi = np.minimum(self._v_bar, self._stop_speed(self._q_max - q))
-        v_lo = np.minimum(self._v_bar, self._stop_speed(q - self._q_min))
-        v_d = np.clip(qd_r + self._v_ratio * (q_r - q), -v_lo, v_hi)
-        u = np.clip(qdd_r + self._kd * (v_d - qd), -a_bar, a_bar)
-        u = np.clip(u, (-v_lo - qd) / dt, (v_hi - qd) / dt)
+        v_hi = self._stop_speed(np.subtract(self._q_max, q))
+        v_lo = self._stop_speed(np.subtract(q, self._q_min))
+        np.negative(v_lo, out=v_lo)  # the lower bound, <= 0
+        v_d = np.minimum(np.maximum(qd_r + self._v_ratio * (q_r - q), v_lo), v_hi)
+        u = np.minimum(np.maximum(qdd_r + self._kd * (v_d - qd), self._neg_a_bar), self._a_bar)
+        u = np.minimum(np.maximum(u, (v_lo - qd) * self._inv_dt), (v_hi - qd) * self._inv_dt)
         d.ctrl[:] = self._torque(u)
         for _ in range(_CONSTRAINT_PASSES if d.nefc else 0):
             # Contacts and joint-limit constraints add forces the law above did not see (an
@@ -518,47 +531,64 @@ class PandaSim:
             mujoco.mj_fwdActuation(self.model, d)
             mujoco.mj_fwdAcceleration(self.model, d)
             mujoco.mj_fwdConstraint(self.model, d)
-            qd_next = qd + d.qacc * dt
-            excess = qd_next - np.clip(qd_next, -v_lo, v_hi)
-            if not np.any(excess):
+            qd_next = qd + d.qacc * self.dt_s
+            excess = qd_next - np.minimum(np.maximum(qd_next, v_lo), v_hi)
+            if not excess.any():
                 break
-            u = u - excess / dt
+            u = u - excess * self._inv_dt
             d.ctrl[:] = self._torque(u)
         qd_before = qd.copy()
         mujoco.mj_step2(self.model, d)
         self._check_limits(qd_before)
 
     def _stop_speed(self, room_rad: FloatArray) -> FloatArray:
-        """Fastest speed (7,) from which braking at ā in steps of Δt stops within ``room``.
+        """Fastest speed (7,), at most v̄, from which braking at ā in steps of Δt stops
+        within ``room`` (a fresh array; ``room`` is overwritten).
 
         n steps of braking from v = n ā Δt cover ā Δt² n (n + 1) / 2, hence
         v = (ā Δt / 2) (sqrt(1 + 8 room / (ā Δt²)) - 1); the continuous sqrt(2 ā room)
         would ask for more than ā in the last steps before a limit.
         """
-        step = self._a_bar * self.dt_s
-        room = np.maximum(room_rad, 0.0)
-        return 0.5 * step * (np.sqrt(1.0 + 8.0 * room / (step * self.dt_s)) - 1.0)
+        room = np.maximum(room_rad, 0.0, out=room_rad)
+        np.multiply(room, self._brake_k, out=room)
+        room += 1.0
+        np.sqrt(room, out=room)
+        room -= 1.0
+        room *= self._brake_half_step
+        return np.minimum(room, self._v_bar, out=room)
 
     def _torque(self, u: FloatArray) -> FloatArray:
         """τ = M(q) u + c(q, q̇) - f_passive, clipped to the torque limits."""
         d = self.data
         mujoco.mj_mulM(self.model, d, self._mu, u)
         tau: FloatArray = self._mu + d.qfrc_bias - d.qfrc_passive
-        return np.clip(tau, -self._tau_max, self._tau_max)
+        return np.minimum(np.maximum(tau, self._neg_tau_max), self._tau_max, out=tau)
 
     def _check_limits(self, qd_before: FloatArray) -> None:
-        """Count steps whose measured motion exceeded Franka's limits (see step 4)."""
-        lim, c, d = self.hard_limits, self.counters, self.data
-        v_ratio = float(np.max(np.abs(d.qvel) / lim.v_max))
+        """Count steps whose measured motion exceeded Franka's limits (see step 4).
+
+        One reduction per step in the common case: each quantity as a share of its limit
+        (velocity, velocity change per step, position excess per tolerance); only a step
+        above ``_WATCH_SHARE`` of a limit is looked at in detail (the worst velocity ratio
+        is thus kept from 0.98 up).
+        """
+        d = self.data
+        v_share = np.multiply(np.abs(d.qvel), self._inv_v_max)
+        share = np.maximum(v_share, np.multiply(np.abs(d.qvel - qd_before), self._inv_dv_max))
+        excess = np.maximum(self._hard_q_min - d.qpos, d.qpos - self._hard_q_max)
+        np.maximum(share, excess * (1.0 / _POSITION_TOLERANCE_RAD), out=share)
+        if float(share.max()) <= _WATCH_SHARE:
+            return
+        c = self.counters
+        v_ratio = float(v_share.max())
         c.max_velocity_ratio = max(c.max_velocity_ratio, v_ratio)
         if v_ratio > 1.0:
             c.velocity_violations += 1
-        a = np.abs(d.qvel - qd_before) / self.dt_s
-        if np.any(a > lim.a_max * (1.0 + _RATE_TOLERANCE)):
+        if float(np.multiply(np.abs(d.qvel - qd_before), self._inv_dv_max).max()) > 1.0:
             c.acceleration_violations += 1
-        excess = float(np.max(np.maximum(lim.q_min - d.qpos, d.qpos - lim.q_max)))
-        c.max_position_excess_rad = max(c.max_position_excess_rad, excess)
-        if excess > _POSITION_TOLERANCE_RAD:
+        worst = float(excess.max())
+        c.max_position_excess_rad = max(c.max_position_excess_rad, worst)
+        if worst > _POSITION_TOLERANCE_RAD:
             c.position_violations += 1
 
 
