@@ -44,10 +44,12 @@ __all__ = [
     "Stack",
     "TeachDurability",
     "Watch",
+    "brake_time_when_adaptation_stalls",
     "kill_and_recover",
     "learn_goal_then_kill",
     "pause_and_resume",
     "probe_for",
+    "start_plan",
     "stream_rate_hz",
     "teach_then_kill",
     "watching",
@@ -67,6 +69,13 @@ class Stack:
     cwd: Path
     services: tuple[str, ...]
     endpoint: str = field(default_factory=free_endpoint)
+    extra: tuple[str, ...] = ()  # more `kobo up` flags (e.g. --inject pickplace)
+    injectors: tuple[str, ...] = ()  # programs those flags add (e.g. inject-alice)
+
+    @property
+    def programs(self) -> tuple[str, ...]:
+        """Every program but the router (all hold a token once up)."""
+        return (*self.services, *self.injectors)
 
     @property
     def run_dir(self) -> Path:
@@ -81,7 +90,7 @@ class Stack:
         self.cwd.mkdir(parents=True, exist_ok=True)
         only = [arg for name in self.services for arg in ("--only", name)]
         command = [_bin("kobo"), "up", "--listen", self.endpoint, "--run-dir", str(self.run_dir)]
-        command += ["--no-serve", "--wait-s", str(wait_s), *only]
+        command += ["--no-serve", "--wait-s", str(wait_s), *only, *self.extra]
         started = time.monotonic()
         result = subprocess.run(command, cwd=self.cwd, capture_output=True, text=True)
         if result.returncode != 0:
@@ -255,7 +264,7 @@ def kill_and_recover(
 ) -> Recovery:
     """kill -9 ``name``; times until its token (every token, for the router) is gone and
     back, and until ``probe`` sees its data again."""
-    names = set(stack.services) - {"router"} if name == "router" else {name}
+    names = set(stack.programs) if name == "router" else {name}
     old = stack.signal(name, signal.SIGKILL)
     t0 = time.monotonic()
     gone = watch.wait(names, False, 10.0)
@@ -320,6 +329,50 @@ def stream_rate_hz(bus: Bus, window_s: float = 2.0) -> dict[str, float]:
     time.sleep(window_s)  # a measurement window, not a synchronisation
     with lock:
         return {key: n / window_s for key, n in sorted(counts.items())}
+
+
+def start_plan(watch: Watch, timeout_s: float = 30.0) -> None:
+    """Hand adaptation a slow task-space plan near the arm, until the sim follows it."""
+    bus = watch.bus
+    states = bus.latest(bus.keys.sim_joint_state)
+    state = states.wait(10.0)
+    if state is None:
+        raise RuntimeError("no joint state")
+    start = np.array(state.ee_position_m)
+    times = np.linspace(0.0, 6.0, 61)
+    path = start + np.outer(np.sin(times / 6.0 * np.pi), [0.0, 0.1, 0.0])
+    plan = m.RobotTrajectory(
+        source="faults",
+        space="task",
+        times_s=m.NDArray.of(times),
+        positions=m.NDArray.of(path),
+        stamp_s=time.time(),
+        plan_id=7001,
+    )
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        bus.publish(bus.keys.adaptation_plan, plan)
+        got = states.wait(1.0)
+        if got is not None and got.mode == "task":
+            return
+    raise RuntimeError("the sim never followed adaptation's plan")
+
+
+def brake_time_when_adaptation_stalls(stack: Stack, watch: Watch) -> float | None:
+    """SIGSTOP adaptation while the sim follows its plan: seconds until the sim brakes
+    (its joint state leaves "task"), None if it never does within 10 s. SIGCONT after."""
+    start_plan(watch)
+    states = watch.bus.latest(watch.bus.keys.sim_joint_state)
+    stack.signal("adaptation", signal.SIGSTOP)
+    t0 = time.monotonic()
+    try:
+        while time.monotonic() - t0 < 10.0:
+            state = states.wait(1.0)
+            if state is not None and state.mode != "task":
+                return time.monotonic() - t0
+        return None
+    finally:
+        stack.signal("adaptation", signal.SIGCONT)
 
 
 # --- learning, then kill -9 at once ------------------------------------------------------------

@@ -11,7 +11,6 @@ import signal
 import time
 from collections.abc import Iterator
 
-import numpy as np
 import pytest
 
 from kobo.bench.faults import (
@@ -21,6 +20,7 @@ from kobo.bench.faults import (
     learn_goal_then_kill,
     pause_and_resume,
     probe_for,
+    start_plan,
     teach_then_kill,
     watching,
 )
@@ -80,32 +80,6 @@ def test_kill_9_right_after_the_learner_learned_from_a_teacher_keeps_q_and_a(
     assert durability.tables_match  # and the restarted learner proposes with those tables
 
 
-def _start_a_plan(watch: Watch) -> None:
-    """Hand adaptation a slow task-space plan near the arm, until the sim follows it."""
-    bus = watch.bus
-    states = bus.latest(bus.keys.sim_joint_state)
-    state = states.wait(10.0)
-    assert state is not None
-    start = np.array(state.ee_position_m)
-    times = np.linspace(0.0, 6.0, 61)
-    path = start + np.outer(np.sin(times / 6.0 * np.pi), [0.0, 0.1, 0.0])
-    plan = m.RobotTrajectory(
-        source="faults",
-        space="task",
-        times_s=m.NDArray.of(times),
-        positions=m.NDArray.of(path),
-        stamp_s=time.time(),
-        plan_id=7001,
-    )
-    deadline = time.monotonic() + 30.0
-    while time.monotonic() < deadline:
-        bus.publish(bus.keys.adaptation_plan, plan)
-        got = states.wait(1.0)
-        if got is not None and got.mode == "task":
-            return
-    raise AssertionError("the sim never followed adaptation's plan")
-
-
 def test_sigstop_tokens_go_within_the_lease_the_sim_brakes_and_all_recover(
     stack: Stack, watch: Watch
 ) -> None:
@@ -114,7 +88,7 @@ def test_sigstop_tokens_go_within_the_lease_the_sim_brakes_and_all_recover(
     stack.signal("learner", signal.SIGSTOP)
     try:
         assert watch.wait({"learner"}, False, 15.0) is not None  # lease 2 s (+ load)
-        _start_a_plan(watch)
+        start_plan(watch)
         before = bus.query(bus.keys.sim_status, m.SimStatusRequest(), timeout_s=5.0)
         brakes: list[int] = []
 
