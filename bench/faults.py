@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from kobo.common import messages as m
@@ -332,9 +333,12 @@ def stream_rate_hz(bus: Bus, window_s: float = 2.0) -> dict[str, float]:
 
 
 def start_plan(watch: Watch, timeout_s: float = 30.0) -> None:
-    """Hand adaptation a slow task-space plan near the arm, until the sim follows it."""
+    """Hand adaptation a slow task-space plan near the arm, until the sim executes the
+    trajectories adaptation streams for it (nothing else may command the sim meanwhile:
+    hang the learner first)."""
     bus = watch.bus
     states = bus.latest(bus.keys.sim_joint_state)
+    executed = bus.queue(bus.keys.sim_executed, maxsize=1000)
     state = states.wait(10.0)
     if state is None:
         raise RuntimeError("no joint state")
@@ -350,29 +354,45 @@ def start_plan(watch: Watch, timeout_s: float = 30.0) -> None:
         plan_id=7001,
     )
     deadline = time.monotonic() + timeout_s
+    streamed = 0
+    bus.publish(bus.keys.adaptation_plan, plan)
     while time.monotonic() < deadline:
-        bus.publish(bus.keys.adaptation_plan, plan)
-        got = states.wait(1.0)
-        if got is not None and got.mode == "task":
+        item = executed.get(1.0)
+        if item is None:
+            bus.publish(
+                bus.keys.adaptation_plan, msgspec.structs.replace(plan, stamp_s=time.time())
+            )
+            continue
+        streamed += item[0].kind == "task_trajectory"
+        if streamed >= 3:  # a stream, not a single command
             return
-    raise RuntimeError("the sim never followed adaptation's plan")
+    raise RuntimeError("the sim never executed adaptation's stream")
 
 
 def brake_time_when_adaptation_stalls(stack: Stack, watch: Watch) -> float | None:
-    """SIGSTOP adaptation while the sim follows its plan: seconds until the sim brakes
-    (its joint state leaves "task"), None if it never does within 10 s. SIGCONT after."""
-    start_plan(watch)
-    states = watch.bus.latest(watch.bus.keys.sim_joint_state)
-    stack.signal("adaptation", signal.SIGSTOP)
-    t0 = time.monotonic()
+    """SIGSTOP adaptation while the sim follows its stream: seconds until the sim's
+    watchdog brakes (the learner hung meanwhile so that it commands nothing); None if it
+    does not within 10 s. SIGCONT after."""
+    bus = watch.bus
+    hold_learner = "learner" in stack.services
+    if hold_learner:
+        stack.signal("learner", signal.SIGSTOP)
     try:
-        while time.monotonic() - t0 < 10.0:
-            state = states.wait(1.0)
-            if state is not None and state.mode != "task":
-                return time.monotonic() - t0
-        return None
+        start_plan(watch)
+        before = bus.query(bus.keys.sim_status, m.SimStatusRequest(), timeout_s=5.0)
+        stack.signal("adaptation", signal.SIGSTOP)
+        t0 = time.monotonic()
+        try:
+            while time.monotonic() - t0 < 10.0:
+                status = bus.query(bus.keys.sim_status, m.SimStatusRequest(), timeout_s=5.0)
+                if status.watchdog_brakes > before.watchdog_brakes:
+                    return time.monotonic() - t0
+            return None
+        finally:
+            stack.signal("adaptation", signal.SIGCONT)
     finally:
-        stack.signal("adaptation", signal.SIGCONT)
+        if hold_learner:
+            stack.signal("learner", signal.SIGCONT)
 
 
 # --- learning, then kill -9 at once ------------------------------------------------------------
