@@ -474,7 +474,6 @@ def teach_then_kill(stack: Stack, watch: Watch, timeout_s: float = 90.0) -> Teac
     bus = watch.bus
     proposals = bus.queue(bus.keys.learner_proposal, maxsize=1000)
     windows = bus.queue(bus.keys.learner_feedback_window, maxsize=1000)
-    path = stack.cwd / "runs" / "learner" / "kitchen.npz"
 
     def next_proposal(after: tuple[int, int] | None) -> m.RLProposal:
         deadline = time.monotonic() + timeout_s
@@ -506,6 +505,11 @@ def teach_then_kill(stack: Stack, watch: Watch, timeout_s: float = 90.0) -> Teac
             break
     following = next_proposal((first.episode, first.step))
     stack.signal("learner", signal.SIGKILL)  # it has learned: it proposes the next step
+    # wherever `kobo up` keeps state (the working directory, or its run dir)
+    found = sorted(stack.cwd.rglob("kitchen.npz"))
+    if not found:
+        raise RuntimeError(f"no learner state below {stack.cwd}")
+    path = found[0]
     saved = path.read_bytes()
     watch.wait({"learner"}, False, 10.0)
     watch.wait({"learner"}, True, timeout_s)
