@@ -384,7 +384,10 @@ def brake_time_when_adaptation_stalls(stack: Stack, watch: Watch) -> float | Non
         t0 = time.monotonic()
         try:
             while time.monotonic() - t0 < 10.0:
-                status = bus.query(bus.keys.sim_status, m.SimStatusRequest(), timeout_s=5.0)
+                try:
+                    status = bus.query(bus.keys.sim_status, m.SimStatusRequest(), timeout_s=5.0)
+                except BusError:  # a loaded machine: ask again
+                    continue
                 if status.watchdog_brakes > before.watchdog_brakes:
                     return time.monotonic() - t0
             return None

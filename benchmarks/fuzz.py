@@ -53,7 +53,8 @@ STRANGE = [
 
 def _pose(rng: np.random.Generator, subject: str = "mallory") -> m.WristPose:
     p = rng.uniform(-0.5, 0.5, 3)
-    return m.WristPose(subject=subject, stamp_s=time.time(), position_m=(p[0], p[1], p[2]))
+    position = (float(p[0]), float(p[1]), float(p[2]))
+    return m.WristPose(subject=subject, stamp_s=time.time(), position_m=position)
 
 
 def _clean(rng: np.random.Generator) -> tuple[str, bytes]:
@@ -84,7 +85,7 @@ def _hostile(rng: np.random.Generator) -> tuple[str, bytes, str]:
     if kind == 0:
         return key, rng.bytes(int(rng.integers(1, 512))), "garbage"
     if kind == 1:  # valid, wrong type for the key
-        other: Any = m.JointTarget(position_rad=tuple(rng.uniform(-100, 100, 7)))
+        other: Any = m.JointTarget(position_rad=tuple(float(q) for q in rng.uniform(-100, 100, 7)))
         return key, m.encode(other), "wrong type"
     if kind == 2:
         base[str(rng.choice(["stamp_s", "position_m"]))] = (

@@ -25,6 +25,7 @@ from kobo.bench.faults import (
     watching,
 )
 from kobo.common import messages as m
+from kobo.common.bus import BusError
 
 SERVICES = ("sim", "perception", "adaptation", "learner")
 pytestmark = pytest.mark.timeout(600)
@@ -95,7 +96,10 @@ def test_sigstop_tokens_go_within_the_lease_the_sim_brakes_and_all_recover(
         def sim_brakes() -> None:
             deadline = time.monotonic() + 15.0
             while time.monotonic() < deadline:
-                status = bus.query(bus.keys.sim_status, m.SimStatusRequest(), timeout_s=5.0)
+                try:
+                    status = bus.query(bus.keys.sim_status, m.SimStatusRequest(), timeout_s=5.0)
+                except BusError:  # a loaded machine: ask again
+                    continue
                 if status.watchdog_brakes > before.watchdog_brakes:
                     brakes.append(status.watchdog_brakes - before.watchdog_brakes)
                     return
