@@ -199,10 +199,11 @@ def main() -> int:
     report.figure("malformed", malformed)
     report.target("restarts", sum(max(0, r) for r in restarts.values()), "==", 0, "", "issue 11")
     report.target("every service alive at the end", float(alive), "==", 1.0)
-    worst = max(growth.values())
+    # the clean phase is the baseline: what a service grows anyway (caches, recording)
+    report.figure("worst_rss_growth_clean_mb", max(clean_growth.values()))
     report.target(
-        "worst RSS growth, hostile - clean phase",
-        worst - max(clean_growth.values()),
+        "worst RSS growth in the hostile phase",
+        max(growth.values()),
         "<=",
         50.0,
         "MB",
