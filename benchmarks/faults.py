@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import tempfile
+import time
 from pathlib import Path
 
 from kobo.bench.faults import (
@@ -29,6 +30,7 @@ from kobo.bench.faults import (
     watching,
 )
 from kobo.bench.report import Report
+from kobo.common import messages as m
 
 SERVICES = ("sim", "bridge", "perception", "skills", "adaptation", "learner", "teach")
 STREAMS = ("sim/joint_state", "mocap/alice/wrist", "perception/alice/prediction")
@@ -43,6 +45,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--pause-s", type=float, default=5.0)
+    parser.add_argument("--settle-s", type=float, default=3.0, help="after the router is back")
     parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
     args = parser.parse_args()
     report = Report("faults", json_output=args.json)
@@ -59,7 +62,7 @@ def main() -> int:
     try:
         with watching(stack) as watch:
             bus = watch.bus
-            before = stream_rate_hz(bus, 3.0)
+            before = stream_rate_hz(bus, 5.0)
             for name in kills:
                 rows.append(kill_and_recover(stack, watch, name, probe_for(name, bus)))
             brake_s = brake_time_when_adaptation_stalls(stack, watch)
@@ -67,9 +70,12 @@ def main() -> int:
                 rows.append(
                     pause_and_resume(stack, watch, name, probe_for(name, bus), args.pause_s)
                 )
+            rtf_before = bus.query(bus.keys.sim_status, m.SimStatusRequest()).real_time_factor
             router = kill_and_recover(stack, watch, "router", probe_for("sim", bus))
             rows.append(router)
-            after = stream_rate_hz(bus, 3.0)
+            time.sleep(args.settle_s)  # routes re-form after the reconnect: then the window
+            after = stream_rate_hz(bus, 5.0)
+            rtf_after = bus.query(bus.keys.sim_status, m.SimStatusRequest()).real_time_factor
         spawns = stack.spawns()
     finally:
         stack.down()
@@ -88,6 +94,7 @@ def main() -> int:
     report.out(f"\n{'stream (Hz)':<36} {'before':>8} {'after router kill':>18}")
     for path in STREAMS:
         report.out(f"{path:<36} {_rate(before, path):8.1f} {_rate(after, path):18.1f}")
+    report.out(f"{'sim real-time factor':<36} {rtf_before:8.2f} {rtf_after:18.2f}")
     expected_spawns = {name: 1 + (name in kills) for name in ("router", *SERVICES)}
     expected_spawns["router"] = 2
     restarts = {n: spawns.get(n, 0) - expected_spawns.get(n, 1) for n in expected_spawns}
