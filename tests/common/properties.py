@@ -112,7 +112,7 @@ _JUNK = st.one_of(
     st.just("x" * 300),
     st.binary(max_size=64),
     st.none(),
-    st.lists(st.integers(), max_size=4),
+    st.lists(st.integers(-(2**63), 2**63 - 1), max_size=4),
 )
 
 
