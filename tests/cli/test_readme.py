@@ -7,7 +7,7 @@ import re
 import shlex
 from pathlib import Path
 
-from kobo.services.skills.config import SkillsConfig
+from kobo.cli.supervise import DEFAULT_RUN_DIR
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 
@@ -23,11 +23,17 @@ def test_every_file_an_example_injects_is_made_by_an_example_before() -> None:
     for words in _commands():
         if "--out" in words:
             made.add(words[words.index("--out") + 1])
-        if words[1:2] == ["inject"] and len(words) > 2 and not words[2].startswith("-"):
+        # a CSV stream can be generated; a C3D recording comes from a real lab
+        if words[1:2] == ["inject"] and len(words) > 2 and words[2].endswith(".csv"):
             assert words[2] in made, f"{' '.join(words)}: nothing in the README makes {words[2]}"
 
 
-def test_the_library_the_examples_learn_into_is_the_one_the_service_loads() -> None:
-    learned = [w[w.index("--library") + 1] for w in _commands() if w[1:3] == ["skills", "learn"]]
+def test_the_library_the_examples_learn_into_is_one_kobo_up_serves() -> None:
+    commands = _commands()
+    learned = [w[w.index("--library") + 1] for w in commands if w[1:3] == ["skills", "learn"]]
+    served = {
+        w[w.index("--library") + 1] for w in commands if w[1:2] == ["up"] and "--library" in w
+    }
+    served.add(str(DEFAULT_RUN_DIR / "state" / "skills" / "library.kobo"))  # kobo up's default
     assert learned, "no `kobo skills learn` example"
-    assert all(path == SkillsConfig().library_path for path in learned), learned
+    assert all(path in served for path in learned), (learned, served)
