@@ -88,6 +88,11 @@ DEFAULT_RUN_DIR = Path("runs/up")
 CONSOLE_PORT = 8765
 
 
+def viewer_pid_file(run_dir: Path) -> Path:
+    """Where the bridge of ``kobo up`` keeps its viewer's pid (``kobo down`` reads it)."""
+    return run_dir / "bridge-viewer.pid"
+
+
 def kobo_executable() -> str:
     """The ``kobo`` script next to the running interpreter (the project's venv)."""
     candidate = Path(sys.executable).parent / "kobo"
@@ -720,6 +725,9 @@ def up(
     bridge_flags = ["--record", str((record or run_dir / "kobo.rrd").resolve())]
     if serve:
         bridge_flags += ["--serve", "--web-port", str(web_port), "--grpc-port", str(grpc_port)]
+        # The bridge keeps its viewer's pid here: `down` finds a leftover one among the
+        # run dir's pid files, and a restarted bridge stops it before taking the ports.
+        bridge_flags += ["--viewer-pid-file", str(viewer_pid_file(run_dir).resolve())]
     else:
         bridge_flags += ["--no-serve"]
     token = secrets.token_urlsafe(24)

@@ -10,7 +10,9 @@ Examples::
     kobo view --web                                  # web viewer on the live stream
 
 ``view`` never imports the rerun SDK: it spawns the ``rerun`` CLI bundled with it, with
-analytics disabled (:mod:`kobo.services.bridge.viewer`).
+analytics disabled (:mod:`kobo.services.bridge.viewer`). Every server it starts binds to
+``--bind`` (127.0.0.1 unless told otherwise): the native viewer's own gRPC server too,
+on ``--grpc-port`` for a file and on a free port when it connects to a live stream.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from kobo.services.bridge.viewer import (
     rerun_binary,
 )
 
-__all__ = ["bridge", "view"]
+__all__ = ["bridge", "native_command", "view"]
 
 _PORT = click.IntRange(1, 65535)
 
@@ -53,6 +55,11 @@ _PORT = click.IntRange(1, 65535)
 )
 @click.option("--web-port", type=_PORT, help="HTTP port of the web viewer [default: 9090].")
 @click.option("--grpc-port", type=_PORT, help="gRPC port the bridge streams to [default: 9876].")
+@click.option(
+    "--viewer-pid-file",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Keep the spawned viewer's pid here (kobo down checks it; a restart stops a leftover).",
+)
 @service_options
 def bridge(
     options: ServiceOptions,
@@ -60,6 +67,7 @@ def bridge(
     serve: bool | None,
     web_port: int | None,
     grpc_port: int | None,
+    viewer_pid_file: Path | None,
 ) -> None:
     """Log everything on kobo/<cell>/** to a Rerun recording and/or a live viewer."""
     from kobo.common.service import run_service
@@ -72,6 +80,7 @@ def bridge(
         "serve": serve,
         "web_port": web_port,
         "grpc_port": grpc_port,
+        "viewer_pid_file": None if viewer_pid_file is None else str(viewer_pid_file),
     }
     config = msgspec.structs.replace(config, **{k: v for k, v in flags.items() if v is not None})
     if not config.record_path and not config.serve:
@@ -91,10 +100,17 @@ def bridge(
     "--grpc-port",
     type=_PORT,
     default=None,
-    help="Port of the live bridge's gRPC proxy [default: 9876]; with a FILE and --web, the "
-    "port the file is served on [default: a free one].",
+    help="Port of the live bridge's gRPC proxy [default: 9876]; with a FILE, the port the "
+    "file is served on [default: a free one].",
 )
-def view(source: str | None, web: bool, web_port: int, grpc_port: int | None) -> None:
+@click.option(
+    "--bind",
+    default="127.0.0.1",
+    show_default=True,
+    help="Address the viewer's servers listen on (another than loopback opens them to the "
+    "network).",
+)
+def view(source: str | None, web: bool, web_port: int, grpc_port: int | None, bind: str) -> None:
     """Open SOURCE (an .rrd file or a rerun+http:// URL) or the live stream in Rerun."""
     if source is not None and "://" not in source:
         path = Path(source)
@@ -103,11 +119,13 @@ def view(source: str | None, web: bool, web_port: int, grpc_port: int | None) ->
         source = str(path.resolve())
     if source is None:
         source = grpc_url("127.0.0.1", grpc_port or 9876)
+    if bind not in ("127.0.0.1", "localhost", "::1"):
+        click.echo(f"warning: the viewer listens on {bind}, beyond this machine", err=True)
     try:
         if web:
-            _serve_web(source, web_port, grpc_port)
+            _serve_web(source, web_port, grpc_port, bind)
         else:
-            _native(source)
+            _native(native_command(source, grpc_port, bind))
     except ViewerError as exc:
         raise click.ClickException(str(exc)) from exc
 
@@ -116,8 +134,10 @@ class _TerminatedError(Exception):
     """SIGTERM while serving: unwinds the wait so that the viewer is stopped in one place."""
 
 
-def _serve_web(source: str, web_port: int, grpc_port: int | None) -> None:
-    viewer = LiveViewer(web_port=web_port, grpc_port=grpc_port or free_port(), sources=[source])
+def _serve_web(source: str, web_port: int, grpc_port: int | None, bind: str) -> None:
+    viewer = LiveViewer(
+        host=bind, web_port=web_port, grpc_port=grpc_port or free_port(), sources=[source]
+    )
 
     def on_signal(_signum: int, _frame: FrameType | None) -> None:
         raise _TerminatedError
@@ -137,11 +157,24 @@ def _serve_web(source: str, web_port: int, grpc_port: int | None) -> None:
         raise click.ClickException(f"rerun web viewer exited with code {code}")
 
 
-def _native(source: str) -> None:
-    args = ["--connect", source] if source.startswith("rerun+") else [source]
+def native_command(source: str, grpc_port: int | None, bind: str = "127.0.0.1") -> list[str]:
+    """The native viewer on ``source``, its own gRPC server on ``bind``.
+
+    The CLI binds that server to 0.0.0.0:9876 unless told: for a file it listens on
+    ``grpc_port`` (default a free port), for a live stream (``source`` a gRPC URL, whose
+    port ``grpc_port`` already named) on a free port.
+    """
+    if source.startswith("rerun+"):
+        args, port = ["--connect", source], free_port()
+    else:
+        args, port = [source], grpc_port or free_port()
+    return [str(rerun_binary()), *args, "--bind", bind, "--port", str(port)]
+
+
+def _native(command: list[str]) -> None:
     with tempfile.TemporaryDirectory(prefix="kobo-rerun-") as config_home:
         try:
-            code = subprocess.call([str(rerun_binary()), *args], env=private_env(Path(config_home)))
+            code = subprocess.call(command, env=private_env(Path(config_home)))
         except KeyboardInterrupt:
             code = 0
         except OSError as exc:

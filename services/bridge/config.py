@@ -32,6 +32,11 @@ class MappingConfig(Config, frozen=True, kw_only=True):
     prediction_rate_hz: RateHz = 10.0  # predicted particles (M x S points each)
     max_prediction_points: Annotated[int, msgspec.Meta(ge=1)] = 2000  # subsample beyond this
     goal_sigma: Annotated[float, msgspec.Meta(gt=0.0)] = 2.0  # ellipsoid half-axes in std devs
+    command_text_rate_hz: RateHz = 2.0  # sim/command text lines of repeated commands
+    max_subjects: Annotated[int, msgspec.Meta(ge=1, le=100_000)] = 64  # least recent forgotten
+    robot_links: bool = True  # the Panda's capsules posed by forward kinematics
+    links_rate_hz: RateHz = 15.0  # robot link capsules (sim time)
+    arm_rate_hz: RateHz = 15.0  # a person's arm capsules, when shoulder/elbow are given
 
 
 class BridgeConfig(Config, frozen=True, kw_only=True):
@@ -42,10 +47,16 @@ class BridgeConfig(Config, frozen=True, kw_only=True):
     bind: str = "127.0.0.1"  # address of the spawned viewer's web and gRPC servers
     web_port: Port = 9090  # HTTP port of the web viewer
     grpc_port: Port = 9876  # gRPC proxy port the SDK streams to
-    server_memory_limit: str = "1GiB"  # what the proxy buffers for late viewers
+    server_memory_limit: str = "1GiB"  # what the proxy buffers for late viewers (its bound)
+    newest_first: bool = True  # a late viewer gets the present first, then the history
+    viewer_pid_file: str = ""  # the spawned viewer's pid, for `kobo down` and restarts
+    compact_on_close: bool = True  # `rerun rrd optimize` the recording when it is closed
+    blueprint: bool = True  # ship Kobo's layout (False: Rerun's automatic grid)
     application_id: str = "kobo"
     queue_size: Annotated[int, msgspec.Meta(ge=1)] = 20_000  # FIFO between zenoh and Rerun
     flush_timeout_s: Annotated[float, msgspec.Meta(gt=0.0)] = 20.0  # at close
     viewer_start_timeout_s: Annotated[float, msgspec.Meta(gt=0.0)] = 15.0
     stats_period_s: Annotated[float, msgspec.Meta(gt=0.0)] = 1.0  # bridge/* counters
+    # Rows are gathered per entity and sent as columns this often (0: one log call per row).
+    batch_period_s: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 0.2
     mapping: MappingConfig = MappingConfig()

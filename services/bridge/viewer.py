@@ -15,6 +15,16 @@ process spawned here gets its own ``XDG_CONFIG_HOME`` holding an ``analytics.jso
 ``analytics_enabled: false``: the user's own settings are left alone, and a config the CLI
 cannot parse leaves analytics off too (it fails to initialise them).
 
+The viewer dies with its parent. The CLI is started through util-linux's ``setpriv
+--pdeathsig KILL`` (a well-kept tool of every Debian system; ``setpriv`` execs the CLI, so
+the pid is the viewer's): the kernel kills the viewer when the thread that spawned it ends
+-- a ``kill -9`` of the bridge included -- so no orphan keeps the ports. (PR_SET_PDEATHSIG
+follows the spawning *thread*: the bridge starts its viewer from ``start()``, on the
+thread that runs the service for its whole life.) As a second line, a ``pid_file``
+records the viewer's pid and start time: a new viewer first stops a leftover one named
+there (:func:`stop_leftover`), waits for its ports to be free, and ``kobo down`` checks
+the same file. Without ``setpriv`` (not Linux) the viewer is spawned as before.
+
 This module does not import rerun; it only locates the ``rerun_cli`` package's binary.
 
 Errors: :class:`ViewerError` (binary missing, port taken, server not up in time).
@@ -44,8 +54,10 @@ __all__ = [
     "ViewerError",
     "free_port",
     "grpc_url",
+    "leftover",
     "private_env",
     "rerun_binary",
+    "stop_leftover",
     "web_url",
 ]
 
@@ -101,12 +113,77 @@ def _port_open(host: str, port: int) -> bool:
         return False
 
 
-def _check_free(host: str, port: int, what: str) -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+def _check_free(host: str, port: int, what: str, wait_s: float = 0.0) -> None:
+    """Raise unless ``host:port`` can be bound, retrying for ``wait_s`` (a viewer that was
+    just killed releases its ports a moment later)."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the viewer binds
+            try:
+                probe.bind((host, port))
+                return
+            except OSError as exc:
+                if time.monotonic() >= deadline:
+                    raise ViewerError(f"{what} {host}:{port} is not free: {exc.strerror}") from exc
+        time.sleep(0.1)  # polling a port another process is releasing
+
+
+def _start_ticks(pid: int) -> int | None:
+    """The start time of process ``pid`` in clock ticks since boot (None: no such process)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    # Fields 3 (state) and 22 (start time); the command name (field 2) may hold spaces, so
+    # split after its ')'. A zombie holds no ports and is not running: None.
+    fields = stat.rsplit(")", 1)[1].split()
+    return None if fields[0] in ("Z", "X") else int(fields[19])
+
+
+def leftover(pid_file: Path) -> int | None:
+    """The pid of a viewer recorded in ``pid_file`` that is still running, else None.
+
+    The recorded start time must match, so a recycled pid is never taken for the viewer.
+    """
+    try:
+        record = json.loads(pid_file.read_text(encoding="utf-8"))
+        pid, ticks = int(record["pid"]), int(record["start_ticks"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return pid if _start_ticks(pid) == ticks else None
+
+
+def stop_leftover(pid_file: Path, timeout_s: float = 5.0) -> int | None:
+    """Kill the viewer recorded in ``pid_file`` if it still runs; remove the file.
+
+    Returns the pid that was stopped (None when nothing was left).
+    """
+    pid = leftover(pid_file)
+    if pid is not None:
         try:
-            probe.bind((host, port))
-        except OSError as exc:
-            raise ViewerError(f"{what} {host}:{port} is not free: {exc.strerror}") from exc
+            os.killpg(pid, signal.SIGKILL)  # its own process group (start_new_session)
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            os.kill(pid, signal.SIGKILL)
+        deadline = time.monotonic() + timeout_s
+        while leftover(pid_file) is not None and time.monotonic() < deadline:
+            time.sleep(0.05)  # waiting for the kernel to reap a killed process
+    pid_file.unlink(missing_ok=True)
+    return pid
+
+
+def _write_pid_file(pid_file: Path, pid: int, ports: list[int]) -> None:
+    from kobo.common.persist import atomic_write_bytes
+
+    record = {"pid": pid, "start_ticks": _start_ticks(pid), "ports": ports}
+    atomic_write_bytes(pid_file, json.dumps(record).encode())
+
+
+def _with_parent_death_signal(cmd: list[str]) -> list[str]:
+    setpriv = shutil.which("setpriv")
+    return cmd if setpriv is None else [setpriv, "--pdeathsig", "KILL", "--", *cmd]
 
 
 class LiveViewer:
@@ -125,12 +202,20 @@ class LiveViewer:
         grpc_port: int = 9876,
         sources: Sequence[str] = (),
         server_memory_limit: str = "1GiB",
+        newest_first: bool = True,
+        pid_file: Path | None = None,
+        port_wait_s: float = 3.0,
     ) -> None:
         self.host = host
         self.web_port = web_port
         self.grpc_port = grpc_port
         self.sources = tuple(sources)
         self.server_memory_limit = server_memory_limit
+        self.newest_first = newest_first
+        self.pid_file = pid_file
+        # A viewer killed a moment ago (its parent's death) releases its ports only once
+        # its last thread is gone: a restarted bridge waits that long for them.
+        self.port_wait_s = port_wait_s
         self._process: subprocess.Popen[bytes] | None = None
         self._config_home: Path | None = None
         self._stderr: IO[bytes] | None = None
@@ -168,21 +253,36 @@ class LiveViewer:
             "--server-memory-limit",
             self.server_memory_limit,
         ]
+        if self.newest_first and self.serves_proxy:
+            # A viewer opened late gets the present first, then the history: it is live at
+            # once instead of replaying minutes of buffered stream.
+            cmd.append("--newest-first")
         return [*cmd, *self.sources]
 
+    @property
+    def pid(self) -> int | None:
+        return None if self._process is None else self._process.pid
+
     def start(self, timeout_s: float = 15.0) -> None:
-        """Spawn the CLI and wait until its servers accept connections."""
-        _check_free(self.host, self.web_port, "web viewer port")
+        """Spawn the CLI and wait until its servers accept connections.
+
+        A leftover viewer named in ``pid_file`` is stopped first, and the ports get a few
+        seconds to be released.
+        """
+        wait_s = self.port_wait_s
+        if self.pid_file is not None and stop_leftover(self.pid_file) is not None:
+            wait_s = max(wait_s, 5.0)
+        _check_free(self.host, self.web_port, "web viewer port", wait_s)
         ports = [self.web_port]
         if self.serves_proxy:
-            _check_free(self.host, self.grpc_port, "gRPC port")
+            _check_free(self.host, self.grpc_port, "gRPC port", wait_s)
             ports.append(self.grpc_port)
         self._config_home = Path(tempfile.mkdtemp(prefix="kobo-rerun-"))
         # The child's output file lives as long as the child; closed in close().
         self._stderr = (self._config_home / "rerun.log").open("wb")
         try:
             self._process = subprocess.Popen(
-                self.command(),
+                _with_parent_death_signal(self.command()),
                 stdin=subprocess.DEVNULL,
                 stdout=self._stderr,
                 stderr=self._stderr,
@@ -202,6 +302,12 @@ class LiveViewer:
                 self.close()
                 raise ViewerError(f"rerun viewer not serving on {ports} after {timeout_s} s")
             time.sleep(0.05)  # readiness poll of a child process, not test synchronisation
+        if self.pid_file is not None:
+            try:
+                _write_pid_file(self.pid_file, self._process.pid, ports)
+            except OSError as exc:
+                self.close()
+                raise ViewerError(f"{self.pid_file}: cannot write the viewer pid: {exc}") from exc
 
     def wait(self) -> int:
         """Block until the viewer exits; its exit code."""
@@ -229,6 +335,8 @@ class LiveViewer:
                 process.wait(timeout=timeout_s)
             except ProcessLookupError:
                 pass
+        if process is not None and self.pid_file is not None:
+            self.pid_file.unlink(missing_ok=True)
         if self._stderr is not None:
             self._stderr.close()
             self._stderr = None

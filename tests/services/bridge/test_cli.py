@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+import tempfile
 import urllib.request
 from pathlib import Path
 
@@ -12,10 +13,10 @@ import rerun as rr
 from click.testing import CliRunner
 
 from kobo.common.testing import client_bus, wait_alive
-from kobo.services.bridge.cli import bridge, view
+from kobo.services.bridge.cli import bridge, native_command, view
 from kobo.services.bridge.mapping import LogFrame
 from kobo.services.bridge.recording import Recorder, entity_paths
-from kobo.services.bridge.viewer import free_port
+from kobo.services.bridge.viewer import free_port, private_env
 
 KOBO = [sys.executable, "-c", "from kobo.cli.main import main; main()"]
 
@@ -79,3 +80,29 @@ def test_view_web_serves_a_recording_on_loopback(tmp_path: Path) -> None:
             if process.poll() is None:
                 process.kill()
                 process.wait()
+
+
+def test_view_binds_the_native_viewers_grpc_server_to_loopback_on_the_given_port(
+    tmp_path: Path,
+) -> None:
+    # Issue 12: `kobo view FILE` left the viewer's own gRPC server on 0.0.0.0:9876.
+    record = tmp_path / "view.rrd"
+    recorder = Recorder("kobo-test", record_path=record)
+    recorder.close()
+    port = free_port()
+    command = native_command(str(record), port)
+    assert command[-4:] == ["--bind", "127.0.0.1", "--port", str(port)]
+    live = native_command("rerun+http://127.0.0.1:9876/proxy", 9876)
+    assert live[1:3] == ["--connect", "rerun+http://127.0.0.1:9876/proxy"]
+    assert live[-4:-1] == ["--bind", "127.0.0.1", "--port"] and live[-1] != "9876"
+    # The real CLI says where it listens (headless: no window on a test machine).
+    with tempfile.TemporaryDirectory() as home:
+        result = subprocess.run(
+            [*command, "--headless"],
+            env=private_env(Path(home)),
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
+    assert f"Listening for gRPC connections on 127.0.0.1:{port}" in result.stdout + result.stderr
