@@ -8,13 +8,21 @@ The bridge is the only Kobo process that imports rerun. Wiring:
   the bridge falls behind, new messages are dropped and counted (``bridge/queue_dropped``);
 - :meth:`run` drains the queue on one thread through :class:`RerunMapper` (decimation,
   trails) into a :class:`Recorder` (Rerun's time cursor is thread-local, so all logging
-  happens on that thread); messages queued before the stop are still written;
+  happens on that thread), which sends rows as columns every ``batch_period_s``; messages
+  queued before the stop are still written. Whatever a message holds, the drain loop goes
+  on: an exception while mapping or logging one is counted (``bridge/errors``), logged
+  (rate-limited) and the message dropped;
+- the recording and the live stream carry the blueprint of
+  :mod:`kobo.services.bridge.blueprint`; an earlier recording at the same path is moved
+  aside, never overwritten, and the file is compacted when closed;
 - every ``stats_period_s`` it logs its own counters under ``bridge/`` (received, malformed,
   queue_dropped, backlog);
 - :meth:`close` flushes and completes the ``.rrd`` and stops the spawned viewer.
 
 With ``serve`` it spawns ``rerun --serve-web`` bound to 127.0.0.1 (:class:`LiveViewer`)
-and streams to its gRPC proxy; the browser URL is logged as ``bridge.viewer``.
+and streams to its gRPC proxy; the browser URL is logged as ``bridge.viewer``. The viewer
+dies with the bridge (parent-death signal), and its pid is kept in ``viewer_pid_file``
+when one is configured (see :mod:`kobo.services.bridge.viewer`).
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ import structlog
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus, BusStats, MessageQueue
+from kobo.services.bridge.blueprint import kobo_blueprint
 from kobo.services.bridge.config import BridgeConfig
 from kobo.services.bridge.mapping import RerunMapper, static_entries
 from kobo.services.bridge.recording import Recorder
@@ -56,6 +65,8 @@ class BridgeService:
         self._log = _log.bind(service=self.name)
         self._invalid_seen = 0
         self._last_invalid_warning_s = -1e9
+        self.errors = 0  # messages whose mapping or logging raised
+        self._last_error_warning_s = -1e9
 
     @property
     def bus_stats(self) -> BusStats | None:
@@ -77,6 +88,8 @@ class BridgeService:
                 web_port=config.web_port,
                 grpc_port=config.grpc_port,
                 server_memory_limit=config.server_memory_limit,
+                newest_first=config.newest_first,
+                pid_file=Path(config.viewer_pid_file) if config.viewer_pid_file else None,
             )
             self.viewer.start(timeout_s=config.viewer_start_timeout_s)
             self._log.info("bridge.viewer", url=self.viewer.url, grpc=self.viewer.grpc_url)
@@ -85,7 +98,12 @@ class BridgeService:
             config.application_id,
             record_path=record_path,
             grpc_url=None if self.viewer is None else self.viewer.grpc_url,
+            batch_period_s=config.batch_period_s,
+            blueprint=kobo_blueprint() if config.blueprint else None,
+            compact=config.compact_on_close,
         )
+        for moved in self.recorder.set_aside:
+            self._log.info("bridge.kept_earlier_recording", path=str(moved))
         self.recorder.log_static(static_entries())
         self._queue = bus.queue(bus.keys.everything, maxsize=config.queue_size)
         self._log.info(
@@ -101,6 +119,8 @@ class BridgeService:
             item = queue.get(timeout_s=0.1)
             if item is not None:
                 self._process(*item)
+            else:
+                self._tick()
             if time.monotonic() >= next_stats_s:
                 next_stats_s += self.config.stats_period_s
                 self._log_stats()
@@ -112,12 +132,32 @@ class BridgeService:
             self._process(*item)
         self._log_stats()
 
+    def _tick(self) -> None:
+        assert self.recorder is not None
+        try:
+            self.recorder.tick()
+        except Exception as exc:  # a batch Rerun refused must not end the drain loop
+            self._error("(batch)", exc)
+
+    def _error(self, key: str, exc: Exception) -> None:
+        self.errors += 1
+        now = time.monotonic()
+        if now - self._last_error_warning_s >= 1.0:  # rate-limited like Bus warnings
+            self._last_error_warning_s = now
+            self._log.warning(
+                "bridge.log_failed", key=key, error=repr(exc)[:300], count=self.errors
+            )
+
     def _process(self, message: m.Message, key: str) -> None:
         assert self.mapper is not None and self.recorder is not None
         self.processed += 1
-        frame = self.mapper.map(message, key, time.time())
-        if frame is not None:
-            self.recorder.apply(frame)
+        try:
+            frame = self.mapper.map(message, key, time.time())
+            if frame is not None:
+                self.recorder.apply(frame)
+                return
+        except Exception as exc:  # whatever a message holds, the bridge goes on
+            self._error(key, exc)
             return
         invalid = sum(self.mapper.stats.invalid.values())
         if invalid != self._invalid_seen:
@@ -138,6 +178,7 @@ class BridgeService:
                 ("bridge/malformed", rr.Scalars(float(stats.total_malformed()))),
                 ("bridge/queue_dropped", rr.Scalars(float(self._queue.dropped))),
                 ("bridge/backlog", rr.Scalars(float(len(self._queue)))),
+                ("bridge/errors", rr.Scalars(float(self.errors))),
             ),
         )
 
@@ -156,6 +197,8 @@ class BridgeService:
                     if self.mapper is None
                     else sum(self.mapper.stats.decimated.values()),
                     invalid=0 if self.mapper is None else sum(self.mapper.stats.invalid.values()),
+                    errors=self.errors,
+                    compacted=self.recorder.compacted,
                 )
         finally:
             if self.viewer is not None:

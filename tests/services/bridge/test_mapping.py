@@ -76,14 +76,14 @@ def test_subjects_have_separate_trails() -> None:
 
 
 def test_joint_state_is_decimated_on_sim_time() -> None:
-    mapper = RerunMapper(MappingConfig(joint_state_rate_hz=50.0))
+    mapper = RerunMapper(MappingConfig(joint_state_rate_hz=50.0, robot_links=False))
     frames = [mapper.map(joint_state(i), KEYS.sim_joint_state.key, NOW_S) for i in range(200)]
-    logged = [f for f in frames if f is not None and "robot/joint_state/q1" in paths(f)]
+    logged = [f for f in frames if f is not None and "robot/joint_state" in paths(f)]
     assert len(logged) == 50  # 1 s of 200 Hz kept at 50 Hz: every 4th sample
     assert [f.sim_time_s for f in logged[:3]] == pytest.approx([0.0, 0.02, 0.04])
     assert mapper.stats.decimated["joint_state@1"] == 150
     frame = logged[1]
-    assert values(entry(frame, "robot/joint_state/q7").scalars) == pytest.approx([0.6 + 0.004])
+    assert values(entry(frame, "robot/joint_state").scalars)[6] == pytest.approx(0.6 + 0.004)
     assert frame.wall_time_s == pytest.approx(NOW_S + 0.02)
     assert "robot/ee" in paths(frame) and "robot/ee_path" in paths(frame)
 
@@ -91,7 +91,7 @@ def test_joint_state_is_decimated_on_sim_time() -> None:
 def test_joint_state_every_sample_when_rate_is_zero_and_mode_logged_on_change() -> None:
     mapper = RerunMapper(MappingConfig(joint_state_rate_hz=0.0))
     frames = [mapper.map(joint_state(i), KEYS.sim_joint_state.key, NOW_S) for i in range(10)]
-    assert all(f is not None and "robot/joint_state/q1" in paths(f) for f in frames)
+    assert all(f is not None and "robot/joint_state" in paths(f) for f in frames)
     modes = [f for f in frames if f is not None and "robot/mode" in paths(f)]
     assert len(modes) == 1
     braking = msgspec.structs.replace(joint_state(10), mode="braking")
@@ -104,7 +104,7 @@ def test_decimation_restarts_when_sim_time_goes_back() -> None:
     kept = [mapper.map(joint_state(i), KEYS.sim_joint_state.key, NOW_S) for i in (0, 10, 20)]
     assert [f is not None for f in kept] == [True, False, True]  # 0.0, 0.05, 0.1 s
     reset = mapper.map(joint_state(0), KEYS.sim_joint_state.key, NOW_S)  # sim reset to 0
-    assert reset is not None and "robot/joint_state/q1" in paths(reset)
+    assert reset is not None and "robot/joint_state" in paths(reset)
 
 
 def test_relative_stamps_fall_back_to_receive_time() -> None:
@@ -128,7 +128,7 @@ def test_goal_model_points_and_ellipsoids() -> None:
     frame = RerunMapper(MappingConfig(goal_sigma=2.0)).map(message, KEYS.goals("alice").key, NOW_S)
     goals = entry(frame, "perception/alice/goals")
     assert values(goals.positions) == [pytest.approx(list(p)) for p in means]
-    assert values(goals.labels) == ["goal 7", "goal 9"]
+    assert values(goals.labels) == ["alice goal 7", "alice goal 9"]
     extent = entry(frame, "perception/alice/goals/extent")
     assert sorted(values(extent.half_sizes)[0]) == pytest.approx([0.02, 0.04, 0.06], rel=1e-5)
 
@@ -147,17 +147,23 @@ def test_ellipsoid_axes_reconstruct_the_covariance() -> None:
     np.testing.assert_array_equal(covariances, before)  # input not mutated
 
 
-def test_belief_scalars_per_goal_id_and_index_fallback() -> None:
+def test_belief_is_one_plot_entity_with_a_named_series_per_goal() -> None:
     mapper = RerunMapper(MappingConfig(belief_rate_hz=0.0))
     with_ids = m.GoalBelief(
         subject="bob", stamp_s=NOW_S, probabilities=m.NDArray.of([0.25, 0.75]), goal_ids=(4, 2)
     )
     frame = mapper.map(with_ids, KEYS.belief("bob").key, NOW_S)
-    assert values(entry(frame, "perception/bob/belief/2").scalars) == [0.75]
+    assert values(entry(frame, "perception/bob/belief").scalars) == [0.25, 0.75]
+    assert frame is not None
+    names: Any = dict(frame.static)["perception/bob/belief"]
+    assert values(names.names) == ["bob goal 4", "bob goal 2"]
+    again = mapper.map(with_ids, KEYS.belief("bob").key, NOW_S)
+    assert again is not None and "perception/bob/belief" not in dict(again.static)  # once
     without_ids = m.GoalBelief(subject="bob", stamp_s=NOW_S, probabilities=m.NDArray.of([1.0]))
-    assert "perception/bob/belief/0" in paths(
-        mapper.map(without_ids, KEYS.belief("bob").key, NOW_S)
-    )
+    renamed = mapper.map(without_ids, KEYS.belief("bob").key, NOW_S)
+    assert renamed is not None  # goals changed: the series are named anew
+    renamed_names: Any = dict(renamed.static)["perception/bob/belief"]
+    assert values(renamed_names.names) == ["bob goal 0"]
 
 
 def test_prediction_points_are_capped() -> None:
@@ -190,7 +196,7 @@ def test_activation_text_on_change_and_responsibilities() -> None:
 
     first = mapper.map(activation("skill", 1), KEYS.activation("alice").key, NOW_S)
     assert values(entry(first, "skills/alice/activation").text) == ["skill: skill 1"]
-    assert values(entry(first, "skills/alice/activation/responsibility/1").scalars) == [0.8]
+    assert values(entry(first, "skills/alice/activation/responsibility").scalars) == [0.2, 0.8]
     again = mapper.map(activation("skill", 1), KEYS.activation("alice").key, NOW_S)
     assert "skills/alice/activation" not in paths(again)
     unknown = mapper.map(activation("unknown", -1), KEYS.activation("alice").key, NOW_S)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 from pathlib import Path
 
@@ -65,3 +66,92 @@ def test_a_recording_without_footer_is_still_read(tmp_path: Path) -> None:
         warnings.simplefilter("ignore")
         rr.chunk.RrdReader(legacy).store()
     assert entity_paths(legacy) == {"mocap/alice/wrist"}
+
+
+def rows_per_entity(path: Path) -> dict[str, int]:
+    rows: dict[str, int] = {}
+    for chunk in rr.chunk.RrdReader(path).stream().to_chunks():
+        if not chunk.is_static:
+            rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    return rows
+
+
+def test_batched_rows_are_sent_as_one_chunk_per_entity_and_period(tmp_path: Path) -> None:
+    target = tmp_path / "batched.rrd"
+    # A period no test run reaches: everything goes out in the close's flush.
+    recorder = Recorder("kobo-test", record_path=target, batch_period_s=5.0)
+    for i in range(40):
+        q = rr.Scalars([0.1 * i] * 7)
+        recorder.apply(LogFrame(NOW_S + i * 0.02, i * 0.02, (("robot/joint_state", q),)))
+        recorder.apply(LogFrame(NOW_S + i * 0.02, None, (("task/events", rr.TextLog(f"{i}")),)))
+    recorder.close()
+    assert recorder.chunks_sent == 2  # two entities, one period
+    assert rows_per_entity(target) == {"/robot/joint_state": 40, "/task/events": 40}
+    store = rr.chunk.RrdReader(target).store()
+    assert {WALL_TIMELINE, SIM_TIMELINE} <= {c.name for c in store.schema().index_columns()}
+
+
+def test_unusable_times_never_reach_rerun(tmp_path: Path) -> None:
+    # NaN, inf, 1e12 s (year 33658) or a negative sim time made set_time raise (issue 11).
+    for batch_period_s in (0.0, 5.0):
+        target = tmp_path / f"times-{batch_period_s}.rrd"
+        recorder = Recorder("kobo-test", record_path=target, batch_period_s=batch_period_s)
+        for wall_s, sim_s in [
+            (math.nan, math.inf),
+            (math.inf, math.nan),
+            (1e12, -1.0),
+            (-1e300, 1e300),
+            (NOW_S, 0.25),
+        ]:
+            recorder.apply(LogFrame(wall_s, sim_s, (("x", rr.Scalars(1.0)),)))
+        recorder.close()
+        assert rows_per_entity(target) == {"/x": 5}
+
+
+def test_an_earlier_recording_is_never_overwritten(tmp_path: Path) -> None:
+    target = tmp_path / "kobo.rrd"
+    first = Recorder("kobo-test", record_path=target)
+    first.apply(LogFrame(NOW_S, None, (("first", rr.TextLog("one")),)))
+    first.close()
+    # What a killed bridge leaves: a .part without footer.
+    killed = Recorder("kobo-test", record_path=target)
+    killed.apply(LogFrame(NOW_S, None, (("killed", rr.TextLog("two")),)))
+    killed._stream.flush()
+    assert partial_path(target).exists()  # (the killed one is never closed)
+    second = Recorder("kobo-test", record_path=target)
+    second.apply(LogFrame(NOW_S, None, (("second", rr.TextLog("three")),)))
+    second.close()
+    assert entity_paths(target) == {"second"}
+    assert len(killed.set_aside) == 1 and len(second.set_aside) == 1
+    (complete,), (unfinished,) = killed.set_aside, second.set_aside
+    assert complete.name.startswith("kobo.") and entity_paths(complete) == {"first"}
+    assert unfinished.name.endswith(".unfinished.rrd") and entity_paths(unfinished) == {"killed"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [complete.name, unfinished.name, "kobo.rrd"]
+    )
+    killed._stream.disconnect()
+
+
+def test_closing_compacts_the_recording_and_keeps_its_content(tmp_path: Path) -> None:
+    from kobo.services.bridge.blueprint import kobo_blueprint
+
+    target = tmp_path / "compact.rrd"
+    recorder = Recorder(
+        "kobo-test",
+        record_path=target,
+        batch_period_s=1e-9,
+        blueprint=kobo_blueprint(),
+        compact=True,
+    )
+    for i in range(200):
+        recorder.apply(
+            LogFrame(NOW_S + i * 0.01, i * 0.01, (("robot/joint_state", rr.Scalars(i)),))
+        )
+    streamed = recorder.chunks_sent
+    recorder.close()
+    assert recorder.compacted is not None
+    chunks = [c for c in rr.chunk.RrdReader(target).stream().to_chunks() if not c.is_static]
+    assert streamed >= 100 and len(chunks) < 10  # one chunk per row streamed, few on disk
+    assert rows_per_entity(target) == {"/robot/joint_state": 200}
+    assert not target.with_name(target.name + ".compacting").exists()
+    assert len(rr.chunk.RrdReader(target).blueprints()) == 1  # the layout survives it

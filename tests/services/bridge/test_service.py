@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import math
 import subprocess
 import tempfile
 import urllib.request
@@ -12,6 +14,7 @@ import pytest
 import rerun as rr
 
 from kobo.common import messages as m
+from kobo.common.bus import BusStats
 from kobo.common.keys import EVENT
 from kobo.common.testing import client_bus, running, wait_for_subscriber, wait_until
 from kobo.services.bridge.config import BridgeConfig
@@ -70,19 +73,19 @@ def test_bus_messages_are_recorded(router: str, tmp_path: Path) -> None:
         "mocap/bob/wrist",
         "robot/ee",
         "robot/ee_path",
-        "perception/alice/belief/0",
-        "perception/alice/belief/1",
+        "perception/alice/belief",
+        "robot/links",
         "task/events",
         "bridge/malformed",
-        *(f"robot/joint_state/q{i}" for i in range(1, 8)),
+        "robot/joint_state",
     }
     assert expected <= found, sorted(expected - found)
-    rows = {"/mocap/alice/wrist": 0, "/robot/joint_state/q1": 0}
+    rows = {"/mocap/alice/wrist": 0, "/robot/joint_state": 0}
     for chunk in rr.chunk.RrdReader(record).stream().to_chunks():
         if chunk.entity_path in rows and not chunk.is_static:  # static: colours, once
             rows[chunk.entity_path] += chunk.num_rows
     # Every wrist sample; joint state decimated from 200 Hz to the default 50 Hz.
-    assert rows == {"/mocap/alice/wrist": 60, "/robot/joint_state/q1": 20}
+    assert rows == {"/mocap/alice/wrist": 60, "/robot/joint_state": 20}
     store = rr.chunk.RrdReader(record).store()
     timelines = {column.name for column in store.schema().index_columns()}
     assert {WALL_TIMELINE, SIM_TIMELINE} <= timelines
@@ -140,3 +143,40 @@ def test_live_viewer_gets_the_stream(router: str, tmp_path: Path) -> None:
                 client.terminate()
                 client.wait(timeout=10)
     assert "mocap/carol/wrist" in entity_paths(tmp_path / "a.rrd")
+
+
+def handled(bridge: BridgeService, stats: BusStats, n: int) -> bool:
+    return bridge.processed + stats.total_malformed() >= n
+
+
+def test_hostile_values_and_a_restart_lose_nothing(router: str, tmp_path: Path) -> None:
+    # Issue 11: stamp 1e12, sim time inf or NaN ended the bridge (34 exits in a fuzz run),
+    # and each restart overwrote the recording.
+    record = tmp_path / "kobo.rrd"
+    hostile: list[m.JointState | m.TaskEvent] = [
+        m.JointState(
+            sim_time_s=sim_s, stamp_s=stamp_s, position_rad=(0.0,) * 7, velocity_rad_s=(0.0,) * 7
+        )
+        for sim_s, stamp_s in [(math.inf, 1e12), (math.nan, math.nan), (1e300, -math.inf)]
+    ] + [m.TaskEvent(name="after", stamp_s=NOW_S)]
+    for run in range(2):
+        service = BridgeService(BridgeConfig(record_path=str(record)))
+        with running(service, router) as bridge, client_bus(router, "tx") as bus:
+            assert wait_for_subscriber(bus, bus.keys.sim_joint_state)
+            for message in hostile:
+                if isinstance(message, m.TaskEvent):
+                    bus.publish(bus.keys.sim_events.with_delivery(EVENT), message)
+                else:
+                    bus.publish(bus.keys.sim_joint_state.with_delivery(EVENT), message)
+            stats = bridge.bus_stats
+            assert stats is not None
+            # (The bus may reject some of these on decode once messages declare limits; the
+            # bridge must survive those that it lets through.)
+            done = functools.partial(handled, bridge, stats, len(hostile))
+            assert wait_until(done, timeout_s=10.0)
+            assert bridge.errors == 0
+        assert "task/events" in entity_paths(record)  # the message after them got through
+        if run == 0:
+            first = record.stat().st_size
+    kept = [p for p in tmp_path.iterdir() if p.name != record.name]
+    assert len(kept) == 1 and kept[0].stat().st_size == first  # the first run's, untouched
