@@ -8,9 +8,11 @@ Rows, each on the same encoded messages, one thread, BLAS pinned to one thread:
 - ``decode`` (baseline): ``msgspec`` decoding with the :data:`Message` union, what the Bus
   does on zenoh's thread for every payload;
 - ``decode + map``: plus :class:`RerunMapper` (decimation, trails, archetype building);
-- ``decode + map + log``: plus :class:`Recorder` writing to an ``.rrd`` file (what
-  ``BridgeService.run`` does per message), with the default decimation (joint state at
-  50 Hz, trails at 15 Hz) and without any (every joint state and trail logged).
+- ``decode + map + log``: plus :class:`Recorder` writing to an ``.rrd`` file one ``log``
+  call per entry (the bridge before batching), with the default decimation (joint state at
+  50 Hz, trails at 15 Hz) and without any (every joint state and trail logged);
+- ``decode + map + columns``: the bridge's default, rows gathered per entity and sent with
+  ``send_columns`` every ``batch_period_s``.
 
 ``headroom`` is sustained rate / 650 msg/s; ``core at load`` the fraction of one core the
 bridge needs for the real streams.
@@ -27,6 +29,7 @@ publish the bridge had taken everything off its queue.
 from __future__ import annotations
 
 import argparse
+import json
 import tempfile
 import time
 from collections.abc import Callable
@@ -141,9 +144,13 @@ def rate(run: Callable[[], None], n: int, repeats: int) -> float:
     return n / best_s
 
 
-def main() -> None:
+TARGET_HEADROOM = 2.0  # the default path sustains at least twice the load on one core
+
+
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="2 s of streams, 2 repeats")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args()
     configure_logging(level="warning")
     duration_s, repeats = (2.0, 2) if args.quick else (10.0, 3)
@@ -167,11 +174,14 @@ def main() -> None:
     frames_logged: dict[str, int] = {}
     sizes: dict[str, int] = {}
 
-    def decode_map_log(config: MappingConfig, name: str, folder: Path) -> Callable[[], None]:
+    def decode_map_log(
+        config: MappingConfig, name: str, folder: Path, batch_period_s: float = 0.0
+    ) -> Callable[[], None]:
         def run() -> None:
             mapper = RerunMapper(config)
             path = folder / f"{name}.rrd"
-            recorder = Recorder("kobo-bench", record_path=path)
+            path.unlink(missing_ok=True)  # (a Recorder would keep the previous repeat's file)
+            recorder = Recorder("kobo-bench", record_path=path, batch_period_s=batch_period_s)
             for payload, key in payloads:
                 frame = mapper.map(decoder.decode(payload), key, now_s)
                 if frame is not None:
@@ -194,8 +204,29 @@ def main() -> None:
         rows.append(("decode + map + log (default)", rate(log_default, n, repeats), "default"))
         log_full = decode_map_log(full, "full", folder)
         rows.append(("decode + map + log (no decimation)", rate(log_full, n, repeats), "full"))
+        batched = decode_map_log(default, "batched", folder, BridgeConfig().batch_period_s)
+        rows.append(("decode + map + columns (default)", rate(batched, n, repeats), "batched"))
 
     baseline = rows[0][1]
+    with tempfile.TemporaryDirectory() as tmp:
+        e2e = end_to_end(duration_s, Path(tmp))
+    default_rate = dict((name, msg_s) for name, msg_s, _ in rows)[
+        "decode + map + columns (default)"
+    ]
+    ok = default_rate / LOAD_MSG_S >= TARGET_HEADROOM and e2e["dropped"] == 0
+    verdict = "PASS" if ok else "FAIL"
+    if args.json:
+        figures = {
+            "load_msg_s": LOAD_MSG_S,
+            "paths": {
+                name: {"msg_s": msg_s, "headroom": msg_s / LOAD_MSG_S} for name, msg_s, _ in rows
+            },
+            "end_to_end": e2e,
+            "target": {"headroom": TARGET_HEADROOM, "dropped": 0},
+            "verdict": verdict,
+        }
+        print(json.dumps(figures, indent=2))
+        return 0 if ok else 1
     print(
         f"bridge throughput: {n} messages = {duration_s:g} s of {len(SUBJECTS)} wrist streams "
         f"x {WRIST_HZ:g} Hz + joint state {JOINT_HZ:g} Hz (load {LOAD_MSG_S:g} msg/s), "
@@ -215,8 +246,6 @@ def main() -> None:
             f"{msg_s / LOAD_MSG_S:>9.1f} {LOAD_MSG_S / msg_s:>13.1%} {frames:>7} {size:>10}"
         )
 
-    with tempfile.TemporaryDirectory() as tmp:
-        e2e = end_to_end(duration_s, Path(tmp))
     print()
     print(f"end to end through a router, {duration_s:g} s at {e2e['rate_msg_s']:.0f} msg/s:")
     header = (
@@ -229,7 +258,12 @@ def main() -> None:
         f"{e2e['published']:>10.0f} {e2e['delivered']:>10.0f} {e2e['dropped']:>14.0f} "
         f"{e2e['max_backlog']:>12.0f} {e2e['late_s'] * 1e3:>24.1f} ms"
     )
+    print(
+        f"target: default path headroom >= {TARGET_HEADROOM:g}x the load and nothing dropped "
+        f"end to end -> {verdict}"
+    )
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

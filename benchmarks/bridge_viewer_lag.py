@@ -254,6 +254,7 @@ class Run:
     probe_times_s: list[float] = field(default_factory=list)
     rss: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
     chunks_per_s: float = float("nan")
+    send_lags_s: list[float] = field(default_factory=list)
     chunks: int = 0
     chunks_compacted: int = 0
     compact_s: float = float("nan")
@@ -274,6 +275,55 @@ def growth_mib_min(samples: list[tuple[float, float]], total_s: float) -> float:
     return float(slope * 60.0)
 
 
+def sample_memory(bridge_pid: int, result: Run, publisher: threading.Thread) -> None:
+    """RSS of the bridge and of its viewer every second while ``publisher`` runs."""
+    started = time.monotonic()
+    viewer_pids: list[int] = []
+    while publisher.is_alive() or time.monotonic() - started < 1.0:
+        elapsed_s = time.monotonic() - started
+        viewer_pids = viewer_pids or children(bridge_pid)
+        result.rss.setdefault("bridge", []).append((elapsed_s, rss_mib(bridge_pid)))
+        if viewer_pids:
+            viewer_mib = sum(rss_mib(p) for p in viewer_pids)
+            result.rss.setdefault("viewer", []).append((elapsed_s, viewer_mib))
+        publisher.join(timeout=1.0)  # the sampling period
+
+
+def probe(
+    url: str,
+    viewport: tuple[int, int],
+    probe_s: float,
+    publisher: Publisher,
+    thread: threading.Thread,
+    sampler: threading.Thread,
+    result: Run,
+    verbose: bool,
+) -> None:
+    """Open ``url`` in headless Chromium; while ``thread`` publishes, sample the lag."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=BROWSER_ARGS, headless=True)
+        page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
+        page.goto(url)
+        page.wait_for_function("window._handle !== undefined", timeout=60_000)
+        thread.start()
+        sampler.start()
+        started = time.monotonic()
+        while thread.is_alive():
+            elapsed_s = time.monotonic() - started
+            stamp_s, encoded = page.evaluate(STATE_JS)  # waits while the page is busy
+            newest = newest_times(base64.b64decode(encoded))
+            if "sim_time" in newest and publisher.start_wall_s:
+                lag_s = stamp_s - publisher.start_wall_s - newest["sim_time"] / 1e9
+                result.lags_s.append(lag_s)
+                result.probe_times_s.append(elapsed_s)
+                if verbose:
+                    print(f"  t={elapsed_s:6.1f} s  lag {lag_s:6.2f} s", file=sys.stderr)
+            thread.join(timeout=probe_s)  # the probe's sampling period
+        browser.close()
+
+
 def run_variant(
     name: str,
     config: BridgeConfig,
@@ -282,9 +332,9 @@ def run_variant(
     probe_s: float,
     viewport: tuple[int, int],
     tmp: Path,
+    browse: bool = True,
+    verbose: bool = False,
 ) -> Run:
-    from playwright.sync_api import sync_playwright
-
     result = Run(name)
     web_port, grpc_port = free_port(), free_port()
     record = tmp / f"{name}.rrd"
@@ -313,33 +363,17 @@ def run_variant(
                     raise RuntimeError(f"bridge did not come up (see {tmp / name}.log)")
                 url = web_url("127.0.0.1", web_port, grpc_url("127.0.0.1", grpc_port))
                 publisher = Publisher(bus, events)
-                with sync_playwright() as pw:
-                    browser = pw.chromium.launch(
-                        executable_path=CHROMIUM, args=BROWSER_ARGS, headless=True
-                    )
-                    page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
-                    page.goto(url)
-                    page.wait_for_function("window._handle !== undefined", timeout=60_000)
-                    thread = threading.Thread(target=publisher.run, args=(stop,), daemon=True)
+                thread = threading.Thread(target=publisher.run, args=(stop,), daemon=True)
+                sampler = threading.Thread(
+                    target=sample_memory, args=(bridge.pid, result, thread), daemon=True
+                )
+                if browse:
+                    probe(url, viewport, probe_s, publisher, thread, sampler, result, verbose)
+                else:
                     thread.start()
-                    started = time.monotonic()
-                    viewer_pids: list[int] = []
-                    while thread.is_alive():
-                        elapsed_s = time.monotonic() - started
-                        viewer_pids = viewer_pids or children(bridge.pid)
-                        result.rss.setdefault("bridge", []).append((elapsed_s, rss_mib(bridge.pid)))
-                        if viewer_pids:
-                            result.rss.setdefault("viewer", []).append(
-                                (elapsed_s, sum(rss_mib(p) for p in viewer_pids))
-                            )
-                        stamp_s, encoded = page.evaluate(STATE_JS)
-                        newest = newest_times(base64.b64decode(encoded))
-                        if "sim_time" in newest and publisher.start_wall_s:
-                            live_sim_s = stamp_s - publisher.start_wall_s
-                            result.lags_s.append(live_sim_s - newest["sim_time"] / 1e9)
-                            result.probe_times_s.append(elapsed_s)
-                        time.sleep(probe_s)  # the probe's sampling period
-                    browser.close()
+                    sampler.start()
+                    thread.join()
+                sampler.join()
                 result.published = publisher.published
         finally:
             stop.set()
@@ -350,6 +384,7 @@ def run_variant(
                 bridge.kill()
                 bridge.wait()
     if record.exists():
+        result.send_lags_s = scalar_column(record, "/bridge/send_lag_s")
         result.rrd_mib = record.stat().st_size / 2**20
         result.chunks = count_chunks(record)
         result.chunks_per_s = result.chunks / duration_s
@@ -360,10 +395,34 @@ def run_variant(
     return result
 
 
+def scalar_column(record: Path, entity: str) -> list[float]:
+    """The values logged on a one-value Scalars entity, in time order."""
+    import rerun as rr
+
+    rows: list[tuple[int, float]] = []
+    for chunk in rr.chunk.RrdReader(record).stream().to_chunks():
+        if chunk.entity_path != entity or chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        times = batch.column("wall_time").cast("int64").to_pylist()
+        values = batch.column("Scalars:scalars").to_pylist()
+        rows += [(t, v[0]) for t, v in zip(times, values, strict=True) if v]
+    return [v for _, v in sorted(rows)]
+
+
 def count_chunks(record: Path) -> int:
     import rerun as rr
 
     return sum(1 for _ in rr.chunk.RrdReader(record).stream().to_chunks())
+
+
+def finite_or_none(value: Any) -> Any:
+    """JSON has no NaN: figures that could not be measured are null."""
+    if isinstance(value, dict):
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -378,6 +437,13 @@ def main() -> int:
     parser.add_argument("--probe-period", type=float, default=0.5)
     parser.add_argument("--only", choices=MODES, help="run one mode")
     parser.add_argument("--viewport", default="640x360", help="browser viewport WxH")
+    parser.add_argument(
+        "--no-browser", action="store_true", help="memory and bridge lag only (long runs)"
+    )
+    parser.add_argument("--verbose", action="store_true", help="print every probe")
+    parser.add_argument(
+        "--server-memory-limit", default="1GiB", help="what the viewer's proxy may buffer"
+    )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args()
     if shutil.which(CHROMIUM) is None:
@@ -386,10 +452,13 @@ def main() -> int:
     duration_s = 20.0 if args.quick else args.duration
     viewport = tuple(int(v) for v in args.viewport.split("x"))
     assert len(viewport) == 2, "--viewport WxH"
+    limit = args.server_memory_limit
     variants = {
-        "auto layout, per-message": BridgeConfig(batch_period_s=0.0, blueprint=False),
-        "blueprint, per-message": BridgeConfig(batch_period_s=0.0),
-        "batched": BridgeConfig(),
+        "auto layout, per-message": BridgeConfig(
+            batch_period_s=0.0, blueprint=False, server_memory_limit=limit
+        ),
+        "blueprint, per-message": BridgeConfig(batch_period_s=0.0, server_memory_limit=limit),
+        "batched": BridgeConfig(server_memory_limit=limit),
     }
     runs: list[Run] = []
     with tempfile.TemporaryDirectory(prefix="kobo-lag-") as tmp:
@@ -406,15 +475,20 @@ def main() -> int:
                     args.probe_period,
                     (viewport[0], viewport[1]),
                     Path(tmp),
+                    browse=not args.no_browser,
+                    verbose=args.verbose,
                 )
             )
     figures: dict[str, Any] = {}
     for run in runs:
         lags = run.after_warmup(run.lags_s, run.probe_times_s, duration_s)
+        send_lags = run.send_lags_s[len(run.send_lags_s) // 4 :]  # after the warm-up
         figures[run.name] = {
             "lag_p50_s": percentile(lags, 50),
             "lag_p95_s": percentile(lags, 95),
             "lag_max_s": max(lags) if lags else float("nan"),
+            "bridge_send_lag_p50_s": percentile(send_lags, 50),
+            "bridge_send_lag_max_s": max(send_lags) if send_lags else float("nan"),
             "probes": len(lags),
             "published": run.published,
             "chunks_per_s": run.chunks_per_s,
@@ -445,7 +519,7 @@ def main() -> int:
                     "subjects": args.subjects,
                     "target": {"lag_p95_s": TARGET_LAG_S},
                     "verdict": verdict,
-                    "modes": figures,
+                    "modes": finite_or_none(figures),
                 },
                 indent=2,
             )
@@ -456,7 +530,8 @@ def main() -> int:
         f"default rates, headless Chromium probing every {args.probe_period:g} s"
     )
     header = (
-        f"{'mode':<36} {'lag p50':>8} {'p95':>7} {'max':>7} {'chunks/s':>9} {'rrd MiB':>8} "
+        f"{'mode':<36} {'lag p50':>8} {'p95':>7} {'max':>7} {'probes':>7} {'bridge':>7} "
+        f"{'max':>6} {'chunks/s':>9} {'rrd MiB':>8} "
         f"{'bridge MiB':>12} {'+MiB/min':>9} {'viewer MiB':>12} {'+MiB/min':>9}"
     )
     print(header)
@@ -465,6 +540,8 @@ def main() -> int:
         label = name + (" (baseline)" if name == MODES[0] else "")
         print(
             f"{label:<36} {f['lag_p50_s']:>7.2f}s {f['lag_p95_s']:>6.2f}s {f['lag_max_s']:>6.2f}s "
+            f"{f['probes']:>7} {f['bridge_send_lag_p50_s']:>6.2f}s "
+            f"{f['bridge_send_lag_max_s']:>5.2f}s "
             f"{f['chunks_per_s']:>9.0f} {f['rrd_mib']:>8.1f} "
             f"{f.get('bridge_rss_mib_end', math.nan):>12.0f} "
             f"{f.get('bridge_growth_mib_min', math.nan):>9.1f} "

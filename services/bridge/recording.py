@@ -3,8 +3,9 @@
 :class:`Recorder` owns one ``rerun.RecordingStream`` and its sinks: an ``.rrd`` file and/or a
 gRPC connection to a live viewer (:mod:`kobo.services.bridge.viewer`). The file is written to
 ``<record>.part`` and renamed to ``<record>`` only after the stream has been flushed and
-disconnected, so a file at the recording path is always complete (footer and manifest
-included); a bridge that dies leaves only the ``.part`` file, which :func:`entity_paths` can
+disconnected, so a file at the recording path is always complete; its footer and manifest
+come from the compaction on close (streaming one would hold an index of every chunk in
+memory). A bridge that dies leaves only the ``.part`` file, which :func:`entity_paths` can
 still read. A recording is never overwritten: a new Recorder first moves an earlier file at
 its path, and a ``.part`` left by a killed bridge, aside (:func:`set_aside`). On close the
 file is compacted (:func:`compact`, ``rerun rrd optimize``): a live stream is many small
@@ -127,8 +128,10 @@ class Recorder:
     inf or 1e12. (Plausibility against the receive time is the mapper's business.)
 
     ``apply``/``tick`` must be called from one thread at a time; ``close`` flushes,
-    disconnects, completes and compacts the file. All are serialised by a lock so that a
-    close during shutdown never races a frame.
+    disconnects, completes and compacts the file. With ``compact`` the file is streamed
+    without footer (bounded memory) and gets one from the compaction; a bridge killed
+    before that leaves chunks without footer, which every reader here still reads. All are
+    serialised by a lock so that a close during shutdown never races a frame.
     """
 
     def __init__(
@@ -151,6 +154,7 @@ class Recorder:
         self.frames = 0
         self.chunks_sent = 0  # send_columns calls (batched mode)
         self.compacted: tuple[int, int] | None = None  # file sizes before/after compaction
+        self._send_lag_s = 0.0  # worst (send time - wall time) of rows since take_send_lag
         self._batch_period_s = batch_period_s
         self._compact = compact
         self._pending: dict[tuple[str, tuple[str, ...], bool], _Rows] = {}
@@ -164,7 +168,12 @@ class Recorder:
                 self.set_aside = set_aside(record_path)
             except OSError as exc:
                 raise RecordingError(f"{record_path}: cannot create recording: {exc}") from exc
-            sinks.append(rr.FileSink(str(partial_path(record_path))))
+            # The footer's manifest indexes every chunk written, held in memory until the
+            # file is closed: ~2 KB a chunk, ~18 MB a minute at the live rates (measured,
+            # benchmarks/bridge_viewer_lag.py). When the file is compacted on close, the
+            # compaction writes a footer of its own, so the stream goes without one and the
+            # bridge's memory stays flat however long it records.
+            sinks.append(rr.FileSink(str(partial_path(record_path)), write_footer=not compact))
         if grpc_url is not None:
             sinks.append(rr.GrpcSink(grpc_url))
         self._stream = rr.RecordingStream(
@@ -202,9 +211,19 @@ class Recorder:
             if not self._closed and time.monotonic() - self._last_flush_s >= self._batch_period_s:
                 self._flush()
 
+    def take_send_lag(self) -> float:
+        """The worst lag of a row behind its wall time when it was handed to Rerun, since
+        the last call (0 without rows). What the bridge adds to a viewer's lag: bus, queue
+        and batching -- not the viewer's own ingestion or rendering."""
+        with self._lock:
+            lag, self._send_lag_s = self._send_lag_s, 0.0
+            return lag
+
     def _log(self, entries: tuple[Entry, ...], wall_ns: int, sim_ns: int | None) -> None:
         import numpy as np
 
+        if entries:
+            self._send_lag_s = max(self._send_lag_s, (time.time_ns() - wall_ns) / 1e9)
         from kobo.services.bridge.mapping import SIM_TIMELINE, WALL_TIMELINE
 
         stream = self._stream
@@ -239,7 +258,9 @@ class Recorder:
 
         pending, self._pending = self._pending, {}
         self._last_flush_s = time.monotonic()
+        now_ns = time.time_ns()
         for (path, _, _), rows in pending.items():
+            self._send_lag_s = max(self._send_lag_s, (now_ns - min(rows.wall_ns)) / 1e9)
             indexes = [
                 rr.TimeColumn(WALL_TIMELINE, timestamp=np.array(rows.wall_ns, "datetime64[ns]"))
             ]

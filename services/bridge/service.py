@@ -16,7 +16,9 @@ The bridge is the only Kobo process that imports rerun. Wiring:
   :mod:`kobo.services.bridge.blueprint`; an earlier recording at the same path is moved
   aside, never overwritten, and the file is compacted when closed;
 - every ``stats_period_s`` it logs its own counters under ``bridge/`` (received, malformed,
-  queue_dropped, backlog);
+  queue_dropped, backlog, errors) and ``bridge/send_lag_s``, the worst lag of a row behind
+  its stamp when it was handed to Rerun (bus + queue + batching: the bridge's share of a
+  viewer's lag);
 - :meth:`close` flushes and completes the ``.rrd`` and stops the spawned viewer.
 
 With ``serve`` it spawns ``rerun --serve-web`` bound to 127.0.0.1 (:class:`LiveViewer`)
@@ -179,6 +181,7 @@ class BridgeService:
                 ("bridge/queue_dropped", rr.Scalars(float(self._queue.dropped))),
                 ("bridge/backlog", rr.Scalars(float(len(self._queue)))),
                 ("bridge/errors", rr.Scalars(float(self.errors))),
+                ("bridge/send_lag_s", rr.Scalars(self.recorder.take_send_lag())),
             ),
         )
 

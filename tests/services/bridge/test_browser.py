@@ -6,6 +6,9 @@ activation, safety, learner) is served by ``rerun --serve-web`` on loopback. The
 viewer handle must report the blueprint's views (not Rerun's automatic grid) and the
 recorded time range; a screenshot is written to ``KOBO_SCREENSHOT`` (default: the test's tmp
 folder) for a person to look at.
+
+The page renders with SwiftShader on the CPU (no GPU on these machines): loading the viewer
+and its first frames take most of this test's 20-60 s, so it draws as few frames as it can.
 """
 
 from __future__ import annotations
@@ -233,7 +236,7 @@ def test_the_blueprint_shows_robot_people_and_panels(tmp_path: Path) -> None:
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
             try:
-                page = browser.new_page(viewport={"width": 1280, "height": 720})
+                page = browser.new_page(viewport={"width": 1024, "height": 576})
                 page.goto(viewer.url)
                 page.wait_for_function("window._handle !== undefined", timeout=TIMEOUT_MS)
                 # Loaded when the viewer holds the whole recorded time range.
@@ -252,7 +255,7 @@ def test_the_blueprint_shows_robot_people_and_panels(tmp_path: Path) -> None:
                     page.evaluate("() => new Promise(r => requestAnimationFrame(r))")
                 assert set(VIEW_NAMES) <= view_names(state), view_names(state)
                 assert newest_times(state)["sim_time"] >= 2.9e9  # ns: 3 s of sim time
-                for _ in range(10):  # let a few frames draw what was loaded
+                for _ in range(2):  # let a frame or two draw what was loaded
                     page.evaluate("() => new Promise(r => requestAnimationFrame(r))")
                 png = page.screenshot(path=str(shot))
             finally:
@@ -260,5 +263,5 @@ def test_the_blueprint_shows_robot_people_and_panels(tmp_path: Path) -> None:
     finally:
         viewer.close()
     (width, height), colours = png_size_and_colours(png)
-    assert (width, height) == (1280, 720)
+    assert (width, height) == (1024, 576)
     assert colours > 20  # panels, plots and 3D content, not a blank or loading page

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import typing
 from typing import Any
 
@@ -308,3 +309,100 @@ def test_package_import_does_not_import_rerun() -> None:
     code = "import sys, kobo.services.bridge; print('rerun' in sys.modules)"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.stdout.strip() == "False", result.stderr
+
+
+def test_state_kept_per_subject_is_bounded() -> None:
+    # Strangers' names (a fuzzer, 64 one-message subjects) must not grow the bridge.
+    mapper = RerunMapper(MappingConfig(max_subjects=8))
+    for i in range(100):
+        for j in range(2):  # two samples: a trail, and its decimation clock
+            mapper.map(wrist(j, subject=f"stranger{i}"), KEYS.wrist(f"stranger{i}").key, NOW_S)
+    assert mapper.tracked_subjects == 8
+    assert len(mapper._trails) == 8 and len(mapper._trail_gate._next_s) == 8
+    # A forgotten subject comes back with its styling sent again.
+    frame = mapper.map(wrist(0, subject="stranger0"), KEYS.wrist("stranger0").key, NOW_S)
+    assert frame is not None and frame.static
+
+
+def test_robot_links_and_arm_capsules() -> None:
+    mapper = RerunMapper(MappingConfig(links_rate_hz=0.0, arm_rate_hz=0.0))
+    frame = mapper.map(joint_state(0), KEYS.sim_joint_state.key, NOW_S)
+    assert frame is not None
+    style: Any = dict(frame.static)["robot/links"]
+    posed = entry(frame, "robot/links")
+    n = len(values(style.lengths))
+    assert n >= 15 and len(values(posed.translations)) == n == len(values(posed.quaternions))
+    pose = m.WristPose(
+        subject="alice",
+        stamp_s=NOW_S,
+        position_m=(0.5, 0.2, 0.1),
+        shoulder_m=(0.9, 0.3, 0.5),
+        elbow_m=(0.7, 0.3, 0.2),
+    )
+    arm = entry(mapper.map(pose, KEYS.wrist("alice").key, NOW_S), "mocap/alice/arm")
+    starts = np.array(values(arm.translations))
+    np.testing.assert_allclose(starts, [[0.9, 0.3, 0.5], [0.7, 0.3, 0.2]], atol=1e-6)
+    lengths = values(arm.lengths)
+    expected = [np.linalg.norm([0.2, 0.0, 0.3]), np.linalg.norm([0.2, 0.1, 0.1])]
+    assert lengths == pytest.approx(expected, rel=1e-5)
+    # The quaternion turns +z onto the segment: z' = R e_z points from start to end.
+    from scipy.spatial.transform import Rotation
+
+    z = Rotation.from_quat(values(arm.quaternions)).apply([0.0, 0.0, 1.0])
+    ends = np.array([[0.7, 0.3, 0.2], [0.5, 0.2, 0.1]])
+    np.testing.assert_allclose(starts + z * np.array(lengths)[:, None], ends, atol=1e-5)
+    # Without markers, no arm (the wrist alone is drawn).
+    bare = m.WristPose(subject="bob", stamp_s=NOW_S, position_m=(0.5, 0.2, 0.1))
+    assert "mocap/bob/arm" not in paths(mapper.map(bare, KEYS.wrist("bob").key, NOW_S))
+
+
+def test_goal_labels_of_two_people_never_clash() -> None:
+    mapper = RerunMapper()
+    labels = []
+    for subject in ("alice", "bob"):
+        message = m.GoalModel(
+            subject=subject,
+            stamp_s=NOW_S,
+            means_m=m.NDArray.of(np.zeros((3, 3))),
+            covariances_m2=m.NDArray.of(np.stack([np.eye(3) * 1e-4] * 3)),
+            supports=m.NDArray.of([1.0, 1.0, 1.0]),
+        )
+        frame = mapper.map(message, KEYS.goals(subject).key, NOW_S)
+        labels += values(entry(frame, f"perception/{subject}/goals").labels)
+    assert len(set(labels)) == 6
+
+
+def test_safety_clearance_and_protective_distance() -> None:
+    mapper = RerunMapper()
+
+    def adapted(separation_m: float, s_p_m: float, safety: str) -> m.AdaptedTrajectory:
+        return m.AdaptedTrajectory(
+            stamp_s=NOW_S,
+            mode="combined",
+            times_s=m.NDArray.of([0.0, 1.0]),
+            positions_m=m.NDArray.of(np.zeros((2, 3))),
+            min_separation_m=separation_m,
+            protective_distance_m=s_p_m,
+            safety=safety,
+        )
+
+    frame = mapper.map(adapted(0.2, 0.15, ""), KEYS.adapted_trajectory.key, NOW_S)
+    assert values(entry(frame, "adaptation/safety").scalars) == pytest.approx([0.2, 0.15])
+    slowed = mapper.map(adapted(0.1, 0.15, "slowed: S_p"), KEYS.adapted_trajectory.key, NOW_S)
+    assert values(entry(slowed, "adaptation/safety/events").level) == ["WARN"]
+    unknown = mapper.map(adapted(math.inf, 0.0, "slowed: S_p"), KEYS.adapted_trajectory.key, NOW_S)
+    assert "adaptation/safety" not in paths(unknown)  # neither figure given: nothing plotted
+    assert "adaptation/safety/events" not in paths(unknown)  # unchanged: not repeated
+
+
+def test_hostile_times_fall_back_to_the_receive_time() -> None:
+    mapper = RerunMapper()
+    for stamp_s in (1e12, math.inf, math.nan, NOW_S + 7200.0):
+        message = m.TaskEvent(name="x", stamp_s=stamp_s)
+        frame = mapper.map(message, KEYS.sim_events.key, NOW_S)
+        assert frame is not None and frame.wall_time_s == NOW_S
+    for k, sim_s in enumerate((math.inf, math.nan, -1.0, 1e300)):
+        state = msgspec.structs.replace(joint_state(0), sim_time_s=sim_s, stamp_s=NOW_S + k)
+        frame = mapper.map(state, KEYS.sim_joint_state.key, NOW_S)
+        assert frame is not None and frame.sim_time_s is None
+    assert mapper.stats.restamped == {"task_event@1": 4, "joint_state@1": 4}

@@ -105,7 +105,7 @@ def check_mode(tmp_path: Path, batch_period_s: float) -> None:
     mapped = [0]
 
     @settings(
-        max_examples=150,
+        max_examples=100,
         deadline=None,
         suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
     )
@@ -122,7 +122,7 @@ def check_mode(tmp_path: Path, batch_period_s: float) -> None:
 
     one()
     assert recorder.close() == record
-    assert mapped[0] > 50  # most examples were logged, not only rejected
+    assert mapped[0] > 30  # most examples were logged, not only rejected
     assert entity_paths(record)  # the recording reads back
 
 

@@ -155,3 +155,20 @@ def test_closing_compacts_the_recording_and_keeps_its_content(tmp_path: Path) ->
     assert rows_per_entity(target) == {"/robot/joint_state": 200}
     assert not target.with_name(target.name + ".compacting").exists()
     assert len(rr.chunk.RrdReader(target).blueprints()) == 1  # the layout survives it
+
+
+def test_a_compacted_recording_is_streamed_without_an_in_memory_chunk_index(
+    tmp_path: Path,
+) -> None:
+    # Issue 11: the bridge grew ~18 MB/min. The file sink's footer indexes every chunk and
+    # holds that index in memory until close (benchmarks/bridge_viewer_lag.py measured the
+    # growth going away without it); with compaction the footer comes at close instead.
+    target = tmp_path / "long.rrd"
+    recorder = Recorder("kobo-test", record_path=target, batch_period_s=1e-9, compact=True)
+    recorder.apply(LogFrame(NOW_S, None, (("x", rr.Scalars(1.0)),)))
+    recorder._stream.flush()
+    with pytest.raises(RuntimeError, match="without footer"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rr.chunk.RrdReader(partial_path(target)).store()
+    recorder.close()
+    assert rr.chunk.RrdReader(target).store() is not None  # the compaction's footer
