@@ -21,10 +21,13 @@ Rows, each in the same run on the same load:
 
 - ``auto layout, per-message`` (baseline): as the bridge logged before, one ``log`` call per
   entity and message, no blueprint (Rerun's automatic grid of views, every plot over the
-  whole history) -- ``BridgeConfig(batch_period_s=0, blueprint=False)``;
-- ``blueprint, per-message``: Kobo's blueprint (plots over the last 30 s), per-message logging;
-- ``batched`` (the default): the blueprint, and rows gathered per entity and sent with
-  ``send_columns`` every ``batch_period_s``.
+  whole history), the file streamed with its footer and not compacted --
+  ``BridgeConfig(batch_period_s=0, blueprint=False, compact_on_close=False)``;
+- ``blueprint, per-message``: Kobo's blueprint (plots over the last 30 s), per-message
+  logging, footer streamed, no compaction;
+- ``batched`` (the default): the blueprint, rows gathered per entity and sent with
+  ``send_columns`` every ``batch_period_s``, the file streamed without footer and compacted
+  on close by the bridge (chunks streamed: its ``bridge/chunks_sent``).
 
 All rows use today's entity layout (one plot entity per source, e.g. the 7 joints in one).
 
@@ -342,10 +345,9 @@ def run_variant(
         **{
             **{f: getattr(config, f) for f in config.__struct_fields__},
             "record_path": str(record),
-            "serve": True,
+            "serve": browse or config.serve,
             "web_port": web_port,
             "grpc_port": grpc_port,
-            "compact_on_close": False,  # chunks counted as streamed; compaction timed apart
         }
     )
     config_file = write_config(tmp / f"{name}.toml", config, "bridge")
@@ -386,11 +388,15 @@ def run_variant(
     if record.exists():
         result.send_lags_s = scalar_column(record, "/bridge/send_lag_s")
         result.rrd_mib = record.stat().st_size / 2**20
-        result.chunks = count_chunks(record)
+        if config.compact_on_close:  # compacted by the bridge: it counted what it streamed
+            sent = scalar_column(record, "/bridge/chunks_sent")
+            result.chunks = int(sent[-1]) if sent else 0
+        else:  # as the bridge wrote it; compacted here to compare
+            result.chunks = count_chunks(record)
+            started_s = time.perf_counter()
+            compact(record)
+            result.compact_s = time.perf_counter() - started_s
         result.chunks_per_s = result.chunks / duration_s
-        started_s = time.perf_counter()
-        compact(record)
-        result.compact_s = time.perf_counter() - started_s
         result.chunks_compacted = count_chunks(record)
     return result
 
@@ -455,9 +461,11 @@ def main() -> int:
     limit = args.server_memory_limit
     variants = {
         "auto layout, per-message": BridgeConfig(
-            batch_period_s=0.0, blueprint=False, server_memory_limit=limit
+            batch_period_s=0.0, blueprint=False, compact_on_close=False, server_memory_limit=limit
         ),
-        "blueprint, per-message": BridgeConfig(batch_period_s=0.0, server_memory_limit=limit),
+        "blueprint, per-message": BridgeConfig(
+            batch_period_s=0.0, compact_on_close=False, server_memory_limit=limit
+        ),
         "batched": BridgeConfig(server_memory_limit=limit),
     }
     runs: list[Run] = []
@@ -551,10 +559,8 @@ def main() -> int:
     print()
     print("recording compacted on close (rerun rrd optimize):")
     for name, f in figures.items():
-        print(
-            f"  {name:<34} {f['chunks']:>7} chunks -> {f['chunks_after_compaction']:>5} "
-            f"in {f['compaction_s']:.1f} s"
-        )
+        took = "by the bridge" if math.isnan(f["compaction_s"]) else f"in {f['compaction_s']:.1f} s"
+        print(f"  {name:<34} {f['chunks']:>7} chunks -> {f['chunks_after_compaction']:>5} {took}")
     print(f"target: lag p95 < {TARGET_LAG_S:g} s (batched) -> {verdict}")
     return 0 if ok else 1
 

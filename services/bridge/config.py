@@ -51,6 +51,9 @@ class BridgeConfig(Config, frozen=True, kw_only=True):
     newest_first: bool = True  # a late viewer gets the present first, then the history
     viewer_pid_file: str = ""  # the spawned viewer's pid, for `kobo down` and restarts
     compact_on_close: bool = True  # `rerun rrd optimize` the recording when it is closed
+    # Within the bridge's stop grace (25 s under kobo up): a longer compaction is given up
+    # and the complete, uncompacted recording kept (`rerun rrd optimize` compacts it later).
+    compact_timeout_s: Annotated[float, msgspec.Meta(gt=0.0)] = 15.0
     blueprint: bool = True  # ship Kobo's layout (False: Rerun's automatic grid)
     application_id: str = "kobo"
     queue_size: Annotated[int, msgspec.Meta(ge=1)] = 20_000  # FIFO between zenoh and Rerun

@@ -82,7 +82,7 @@ learner (thesis ch. 4)
     ``learner/feedback_window`` -- Scalars (1 open, 0 closed) -- FeedbackWindow
     ``learner/episode/{total_reward,steps}`` -- Scalars -- EpisodeResult
 bridge (its own counters, written by the service every ``stats_period_s``)
-    ``bridge/{received,malformed,queue_dropped,backlog,errors,send_lag_s}`` -- Scalars
+    ``bridge/{received,malformed,queue_dropped,backlog,errors,chunks_sent,send_lag_s}`` -- Scalars
 
 Query requests (``SimStatusRequest``, ``ControlRequest``, ``LibraryRequest``,
 ``AdaptationModeRequest``) are

@@ -144,6 +144,7 @@ class Recorder:
         batch_period_s: float = 0.0,
         blueprint: rrb.BlueprintLike | None = None,
         compact: bool = False,
+        compact_timeout_s: float = 60.0,
     ) -> None:
         import rerun as rr
 
@@ -157,6 +158,7 @@ class Recorder:
         self._send_lag_s = 0.0  # worst (send time - wall time) of rows since take_send_lag
         self._batch_period_s = batch_period_s
         self._compact = compact
+        self._compact_timeout_s = compact_timeout_s
         self._pending: dict[tuple[str, tuple[str, ...], bool], _Rows] = {}
         self._last_flush_s = time.monotonic()
         self._lock = threading.Lock()
@@ -311,7 +313,7 @@ class Recorder:
         except OSError as exc:
             raise RecordingError(f"{self.record_path}: cannot complete recording: {exc}") from exc
         if self._compact:
-            self.compacted = compact(self.record_path, timeout_s=max(timeout_s, 60.0))
+            self.compacted = compact(self.record_path, timeout_s=self._compact_timeout_s)
         return self.record_path
 
 

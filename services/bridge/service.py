@@ -16,9 +16,9 @@ The bridge is the only Kobo process that imports rerun. Wiring:
   :mod:`kobo.services.bridge.blueprint`; an earlier recording at the same path is moved
   aside, never overwritten, and the file is compacted when closed;
 - every ``stats_period_s`` it logs its own counters under ``bridge/`` (received, malformed,
-  queue_dropped, backlog, errors) and ``bridge/send_lag_s``, the worst lag of a row behind
-  its stamp when it was handed to Rerun (bus + queue + batching: the bridge's share of a
-  viewer's lag);
+  queue_dropped, backlog, errors, chunks_sent) and ``bridge/send_lag_s``, the worst lag of
+  a row behind its stamp when it was handed to Rerun (bus + queue + batching: the bridge's
+  share of a viewer's lag);
 - :meth:`close` flushes and completes the ``.rrd`` and stops the spawned viewer.
 
 With ``serve`` it spawns ``rerun --serve-web`` bound to 127.0.0.1 (:class:`LiveViewer`)
@@ -47,6 +47,10 @@ from kobo.services.bridge.viewer import LiveViewer
 __all__ = ["BridgeService"]
 
 _log = structlog.get_logger(__name__)
+
+
+def _compacts(config: BridgeConfig) -> bool:
+    return config.compact_on_close and bool(config.record_path)
 
 
 class BridgeService:
@@ -103,6 +107,7 @@ class BridgeService:
             batch_period_s=config.batch_period_s,
             blueprint=kobo_blueprint() if config.blueprint else None,
             compact=config.compact_on_close,
+            compact_timeout_s=config.compact_timeout_s,
         )
         for moved in self.recorder.set_aside:
             self._log.info("bridge.kept_earlier_recording", path=str(moved))
@@ -182,6 +187,7 @@ class BridgeService:
                 ("bridge/backlog", rr.Scalars(float(len(self._queue)))),
                 ("bridge/errors", rr.Scalars(float(self.errors))),
                 ("bridge/send_lag_s", rr.Scalars(self.recorder.take_send_lag())),
+                ("bridge/chunks_sent", rr.Scalars(float(self.recorder.chunks_sent))),
             ),
         )
 
@@ -203,6 +209,12 @@ class BridgeService:
                     errors=self.errors,
                     compacted=self.recorder.compacted,
                 )
+                if self.recorder.compacted is None and _compacts(self.config):
+                    self._log.warning(
+                        "bridge.not_compacted",
+                        path=None if path is None else str(path),
+                        hint="compact it with: rerun rrd optimize FILE -o OUT",
+                    )
         finally:
             if self.viewer is not None:
                 self.viewer.close()
