@@ -144,12 +144,14 @@ def _start_ticks(pid: int) -> int | None:
 def leftover(pid_file: Path) -> int | None:
     """The pid of a viewer recorded in ``pid_file`` that is still running, else None.
 
-    The recorded start time must match, so a recycled pid is never taken for the viewer.
+    The file holds ``<pid> <start ticks>`` (the pid first, as ``kobo down`` reads every
+    ``*.pid`` of a run dir). The recorded start time must match, so a recycled pid is never
+    taken for the viewer.
     """
     try:
-        record = json.loads(pid_file.read_text(encoding="utf-8"))
-        pid, ticks = int(record["pid"]), int(record["start_ticks"])
-    except (OSError, ValueError, KeyError, TypeError):
+        pid_text, ticks_text = pid_file.read_text(encoding="utf-8").split()[:2]
+        pid, ticks = int(pid_text), int(ticks_text)
+    except (OSError, ValueError):
         return None
     return pid if _start_ticks(pid) == ticks else None
 
@@ -177,8 +179,8 @@ def stop_leftover(pid_file: Path, timeout_s: float = 5.0) -> int | None:
 def _write_pid_file(pid_file: Path, pid: int, ports: list[int]) -> None:
     from kobo.common.persist import atomic_write_bytes
 
-    record = {"pid": pid, "start_ticks": _start_ticks(pid), "ports": ports}
-    atomic_write_bytes(pid_file, json.dumps(record).encode())
+    ports_text = " ".join(str(p) for p in ports)
+    atomic_write_bytes(pid_file, f"{pid} {_start_ticks(pid)} ports {ports_text}\n".encode())
 
 
 def _with_parent_death_signal(cmd: list[str]) -> list[str]:

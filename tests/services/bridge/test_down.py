@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import subprocess
 import tempfile
 from pathlib import Path
@@ -30,9 +29,7 @@ def test_down_stops_a_leftover_viewer(tmp_path: Path) -> None:
         )
         try:
             assert wait_until(lambda: _start_ticks(orphan.pid) is not None, timeout_s=10.0)
-            pid_file.write_text(
-                json.dumps({"pid": orphan.pid, "start_ticks": _start_ticks(orphan.pid)})
-            )
+            pid_file.write_text(f"{orphan.pid} {_start_ticks(orphan.pid)}\n")
             assert leftover(pid_file) == orphan.pid
             result = CliRunner().invoke(down, ["--run-dir", str(run_dir)])
             assert result.exit_code == 0, result.output

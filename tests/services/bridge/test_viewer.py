@@ -133,9 +133,7 @@ def test_a_leftover_viewer_is_stopped_by_the_next_one(tmp_path: Path) -> None:
         )
         try:
             assert wait_until(lambda: listening_addresses(grpc) != set(), timeout_s=20.0)
-            pid_file.write_text(
-                json.dumps({"pid": process.pid, "start_ticks": _start_ticks(process.pid)})
-            )
+            pid_file.write_text(f"{process.pid} {_start_ticks(process.pid)}\n")
             successor = LiveViewer(web_port=web, grpc_port=grpc, pid_file=pid_file)
             successor.start(timeout_s=20.0)
             try:
@@ -152,7 +150,7 @@ def test_a_leftover_viewer_is_stopped_by_the_next_one(tmp_path: Path) -> None:
 
 def test_a_recycled_pid_is_not_taken_for_the_viewer(tmp_path: Path) -> None:
     pid_file = tmp_path / "viewer.pid"
-    pid_file.write_text(json.dumps({"pid": os.getpid(), "start_ticks": 1}))  # not our start
+    pid_file.write_text(f"{os.getpid()} 1\n")  # not our start time
     assert leftover(pid_file) is None
     assert stop_leftover(pid_file) is None and not pid_file.exists()
     pid_file.write_text("{garbage")
