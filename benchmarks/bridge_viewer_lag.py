@@ -11,7 +11,9 @@ process (the bridge as deployed, its own interpreter):
   (adaptation's replan rate), a plan result and a task event at 1 Hz.
 
 Headless Chromium (Debian's, as the browser tests use) opens the viewer's URL as a user
-would. Every ``--probe-period`` seconds the page's own viewer handle reports the newest
+would, and is given one message of every kind before the timed load: its one-time start-up
+on first data (shader compilation in software, 20-40 s here) is not lag. Every
+``--probe-period`` seconds the page's own viewer handle reports the newest
 time it holds per timeline (``viewer_state()``, the Viewer Control API's state); the lag is
 wall time now minus the newest ``sim_time`` (the sim's clock runs at real time here, and
 only the published joint states carry it -- the bridge's own counters, on ``wall_time``,
@@ -27,7 +29,10 @@ Rows, each in the same run on the same load:
   logging, footer streamed, no compaction;
 - ``batched`` (the default): the blueprint, rows gathered per entity and sent with
   ``send_columns`` every ``batch_period_s``, the file streamed without footer and compacted
-  on close by the bridge (chunks streamed: its ``bridge/chunks_sent``).
+  on close by the bridge (chunks streamed: its ``bridge/chunks_sent``);
+- ``batched, view rates``: as ``batched`` with about a fifth of the rows (wrist 30 Hz,
+  joints 25 Hz, belief 10 Hz, predictions 5 Hz of <= 500 points): whether fewer rows help a
+  viewer that cannot keep up.
 
 All rows use today's entity layout (one plot entity per source, e.g. the 7 joints in one).
 
@@ -71,7 +76,7 @@ from kobo.common.config import write_config
 from kobo.common.keys import Keys
 from kobo.common.net import free_port
 from kobo.common.testing import client_bus, in_process_router, wait_alive
-from kobo.services.bridge.config import BridgeConfig
+from kobo.services.bridge.config import BridgeConfig, MappingConfig
 from kobo.services.bridge.recording import compact
 from kobo.services.bridge.viewer import grpc_url, web_url
 from kobo.services.bridge.viewer_state import STATE_JS, newest_times
@@ -88,7 +93,7 @@ BROWSER_ARGS = [
     "--disable-sync",
 ]
 TARGET_LAG_S = 1.0
-MODES = ("auto layout, per-message", "blueprint, per-message", "batched")
+MODES = ("auto layout, per-message", "blueprint, per-message", "batched", "batched, view rates")
 KOBO = [sys.executable, "-c", "from kobo.cli.main import main; main()"]
 
 
@@ -216,6 +221,14 @@ class Publisher:
             )
         return keys.sim_events, m.TaskEvent(name="tick", stamp_s=now_s, source="bench")
 
+    def warm_up(self) -> None:
+        """One message of every kind, at the present (sim time 0)."""
+        now_s = time.time()
+        for kind in dict.fromkeys(e.kind for e in self.events):
+            subject = next(e.subject for e in self.events if e.kind == kind)
+            topic, message = self.message(Event(0.0, kind, subject), 0.0, now_s)
+            self.bus.publish(topic, message)
+
     def run(self, stop: threading.Event) -> None:
         start = time.perf_counter()
         self.start_wall_s = time.time()
@@ -310,6 +323,19 @@ def probe(
         page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
         page.goto(url)
         page.wait_for_function("window._handle !== undefined", timeout=60_000)
+        # The viewer's first data costs it a one-time start-up (in software: shader
+        # compilation, 20-40 s on this machine; a GPU browser takes about a second): done
+        # on one message of each kind before the timed load, which would otherwise start
+        # behind by that much and never catch up.
+        publisher.warm_up()
+        deadline = time.monotonic() + 180.0
+        while time.monotonic() < deadline:
+            _, encoded = page.evaluate(STATE_JS)
+            if "sim_time" in newest_times(base64.b64decode(encoded)):
+                break
+            page.evaluate("() => new Promise(r => requestAnimationFrame(r))")
+        for _ in range(3):
+            page.evaluate("() => new Promise(r => requestAnimationFrame(r))")
         thread.start()
         sampler.start()
         started = time.monotonic()
@@ -467,6 +493,20 @@ def main() -> int:
             batch_period_s=0.0, compact_on_close=False, server_memory_limit=limit
         ),
         "batched": BridgeConfig(server_memory_limit=limit),
+        "batched, view rates": BridgeConfig(
+            server_memory_limit=limit,
+            mapping=MappingConfig(
+                wrist_rate_hz=30.0,
+                joint_state_rate_hz=25.0,
+                belief_rate_hz=10.0,
+                activation_rate_hz=10.0,
+                prediction_rate_hz=5.0,
+                max_prediction_points=500,
+                trail_rate_hz=5.0,
+                links_rate_hz=10.0,
+                arm_rate_hz=10.0,
+            ),
+        ),
     }
     runs: list[Run] = []
     with tempfile.TemporaryDirectory(prefix="kobo-lag-") as tmp:
