@@ -22,7 +22,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -200,6 +200,17 @@ def _fresh(slot: Latest[Any], timeout_s: float) -> bool:
     return slot.wait(timeout_s) is not None
 
 
+def _fresh_any(slots: Sequence[Latest[Any]], timeout_s: float) -> bool:
+    """True once any slot receives a message sent after this call."""
+    before = [slot.count for slot in slots]
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if any(slot.count > seen for slot, seen in zip(slots, before, strict=True)):
+            return True
+        time.sleep(0.01)  # polling several slots; the figure's resolution, not a sync
+    return False
+
+
 def _answers(ask: Callable[[], object]) -> Probe:
     def probe(timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -237,8 +248,15 @@ def probe_for(name: str, bus: Bus) -> Probe:
 
         return perception
     if name == "learner":
-        proposals = bus.latest(keys.learner_proposal)
-        return lambda timeout_s: _fresh(proposals, timeout_s)
+        # The learner speaks when a step needs a person: a proposal or a feedback window,
+        # re-announced every repeat_s while it is open, then its decision. Watching proposals
+        # alone measured a whole feedback window (10 s) as an outage.
+        outputs: list[Latest[Any]] = [
+            bus.latest(keys.learner_proposal),
+            bus.latest(keys.learner_feedback_window),
+            bus.latest(keys.learner_decision),
+        ]
+        return lambda timeout_s: _fresh_any(outputs, timeout_s)
     if name == "adaptation":
         return _answers(lambda: bus.query(keys.adaptation_mode, m.AdaptationModeRequest()))
     if name == "skills":
