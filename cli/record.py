@@ -39,6 +39,7 @@ from kobo.common.bus import Bus, key_matches, open_session
 from kobo.common.errors import KoboError
 from kobo.common.flags import bus_config_from, bus_flags
 from kobo.common.keys import EVERYTHING, ROOT, TOPICS, Keys, Topic, TopicSpec
+from kobo.common.persist import keep_earlier
 
 __all__ = [
     "McapFormatError",
@@ -112,12 +113,17 @@ class McapRecorder:
     chunk_size: int = 1 << 20  # bytes per compressed chunk (what a crash can lose at most)
     counts: dict[str, int] = field(default_factory=dict)  # per key
     dropped: int = 0
+    kept: Path | None = field(init=False, default=None)  # where an earlier file was moved
 
     def __post_init__(self) -> None:
         from mcap.writer import Writer
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: IO[bytes] = self.path.open("wb")
+        # A recorder restarted under `kobo up --mcap` keeps the session it recorded before.
+        self.kept = keep_earlier(self.path)
+        if self.kept is not None:
+            _log.info("record.kept_earlier", path=str(self.path), moved_to=str(self.kept))
+        self._file: IO[bytes] = self.path.open("xb")
         self._writer = Writer(self._file, chunk_size=self.chunk_size)
         self._writer.start(profile="", library="kobo")
         keys = Keys(self.cell)

@@ -12,7 +12,14 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["append_record", "atomic_write_bytes", "atomic_write_text", "move_aside", "read_records"]
+__all__ = [
+    "append_record",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "keep_earlier",
+    "move_aside",
+    "read_records",
+]
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -88,3 +95,29 @@ def move_aside(path: Path | str, reason: str = "corrupt") -> Path:
     os.replace(target, aside)
     _fsync_dir(target.parent)
     return aside
+
+
+def keep_earlier(
+    path: Path | str, source: Path | str | None = None, infix: str = ""
+) -> Path | None:
+    """Move an earlier file at ``path`` (or ``source``, named after ``path``) out of the way
+    before a new one is written there; returns its new name (None if there was none).
+
+    ``run/bus.mcap`` becomes ``run/bus.<mtime><infix>.mcap``: the suffix stays, so tools still
+    recognise the file, and a ``-<n>`` suffix is added if that name is taken. Never replaces
+    anything: a restarted recorder must not overwrite the session it recorded before.
+    """
+    target_of = Path(path)
+    moved_from = Path(source) if source is not None else target_of
+    if not moved_from.exists():
+        return None
+    stamp = time.strftime("%Y%m%dT%H%M%S", time.localtime(moved_from.stat().st_mtime))
+    base = f"{target_of.stem}.{stamp}{infix}"
+    target = target_of.with_name(base + target_of.suffix)
+    n = 1
+    while target.exists():
+        target = target_of.with_name(f"{base}-{n}{target_of.suffix}")
+        n += 1
+    os.rename(moved_from, target)  # same folder: atomic; never replaces (checked above)
+    _fsync_dir(target.parent)
+    return target

@@ -602,7 +602,8 @@ class RerunMapper:
         if msg.previous:
             text += f" (was {msg.previous})"
         text += f" -- {msg.reason}"
-        return LogFrame(received_s, msg.sim_time_s or None, (("sim/control", rr.TextLog(text)),))
+        sim_s = self._sim(msg.sim_time_s) if msg.sim_time_s != 0.0 else None
+        return LogFrame(received_s, sim_s, (("sim/control", rr.TextLog(text)),))
 
     def _sim_status(self, msg: m.SimStatus, _key: str, received_s: float) -> LogFrame:
         entries: tuple[Entry, ...] = (

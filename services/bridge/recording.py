@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from kobo.common.errors import KoboError
+from kobo.common.persist import keep_earlier
 
 if TYPE_CHECKING:
     import rerun as rr
@@ -329,17 +330,9 @@ def set_aside(record_path: Path) -> list[Path]:
     compact_tmp = record_path.with_name(record_path.name + ".compacting")
     compact_tmp.unlink(missing_ok=True)
     for source, infix in ((record_path, ""), (partial_path(record_path), ".unfinished")):
-        if not source.exists():
-            continue
-        stamp = time.strftime("%Y%m%dT%H%M%S", time.localtime(source.stat().st_mtime))
-        base = f"{record_path.stem}.{stamp}{infix}"
-        target = record_path.with_name(base + record_path.suffix)
-        n = 1
-        while target.exists():
-            target = record_path.with_name(f"{base}-{n}{record_path.suffix}")
-            n += 1
-        os.rename(source, target)  # same folder: atomic, and never replaces (checked above)
-        moved.append(target)
+        target = keep_earlier(record_path, source, infix)
+        if target is not None:
+            moved.append(target)
     return moved
 
 

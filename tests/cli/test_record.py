@@ -136,3 +136,13 @@ def test_a_corrupt_file_is_a_one_line_error_of_kobo_replay(router: str, tmp_path
         sent = int(result.output.split("replayed ")[1].split()[0])
         assert 0 < sent < 500
         assert wait_until(lambda: len(got) == sent, TIMEOUT_S)
+
+
+def test_a_restarted_recorder_keeps_the_earlier_recording(tmp_path: Path) -> None:
+    path = tmp_path / "bus.mcap"
+    _written(path, 30)
+    _written(path, 5)  # `kobo up --mcap` restarted the recorder
+    kept = sorted(p for p in tmp_path.iterdir() if p != path)
+    assert len(kept) == 1 and kept[0].suffix == ".mcap"
+    assert summary(kept[0]) == {"kobo/lab/mocap/alice/wrist": {"wrist_pose@1": 30}}
+    assert summary(path) == {"kobo/lab/mocap/alice/wrist": {"wrist_pose@1": 5}}

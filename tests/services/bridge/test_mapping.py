@@ -406,3 +406,11 @@ def test_hostile_times_fall_back_to_the_receive_time() -> None:
         frame = mapper.map(state, KEYS.sim_joint_state.key, NOW_S)
         assert frame is not None and frame.sim_time_s is None
     assert mapper.stats.restamped == {"task_event@1": 4, "joint_state@1": 4}
+
+
+def test_a_control_change_at_an_impossible_sim_time_is_logged_without_one() -> None:
+    mapper = RerunMapper()
+    for sim_s in (1e9 + 1.0, math.inf, math.nan, -1.0):
+        change = m.ControlState(holder="learner", stamp_s=NOW_S, sim_time_s=sim_s, reason="taken")
+        frame = mapper.map(change, KEYS.sim_control.key, NOW_S)
+        assert frame is not None and frame.sim_time_s is None
