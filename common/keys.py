@@ -301,13 +301,22 @@ DEMO_REQUEST: TopicSpec[m.DemonstrationRequest] = TopicSpec(
     rate="per unknown motion",
     backpressure="callback",
 )
+DEMO_ACK: TopicSpec[m.DemonstrationAck] = TopicSpec(
+    "skills/demonstration_ack",
+    m.DemonstrationAck,
+    EVENT,
+    producers="skills",
+    consumers="senders of demonstrations",
+    rate="per demonstration received",
+    backpressure="callback",
+)
 ROBOT_TRAJECTORY: TopicSpec[m.RobotTrajectory] = TopicSpec(
     "skills/robot_trajectory",
     m.RobotTrajectory,
     EVENT,
     producers="skills",
     consumers="bridge (adaptation takes task-space plans only)",
-    rate="per recognised skill or skill change",
+    rate="per recognised skill, then per re-conditioned revision (at most `replan_rate_hz`)",
     backpressure="callback",
 )
 ADAPTATION_PLAN: TopicSpec[m.RobotTrajectory] = TopicSpec(
@@ -418,6 +427,13 @@ SKILLS_LIBRARY: QueryableSpec[m.LibraryRequest, m.LibrarySummary] = QueryableSpe
     server="skills",
     purpose="what the library holds",
 )
+SKILLS_TEACH: QueryableSpec[m.Demonstration, m.DemonstrationAck] = QueryableSpec(
+    "skills/teach",
+    m.Demonstration,
+    m.DemonstrationAck,
+    server="skills",
+    purpose="submit a demonstration; the reply comes once it is durable in the log",
+)
 ADAPTATION_MODE: QueryableSpec[m.AdaptationModeRequest, m.AdaptationStatus] = QueryableSpec(
     "adaptation/mode",
     m.AdaptationModeRequest,
@@ -439,6 +455,7 @@ TOPICS: tuple[TopicSpec[Any], ...] = (
     DEMONSTRATIONS,
     ACTIVATION,
     DEMO_REQUEST,
+    DEMO_ACK,
     ROBOT_TRAJECTORY,
     ADAPTATION_PLAN,
     ADAPTED_TRAJECTORY,
@@ -451,7 +468,12 @@ TOPICS: tuple[TopicSpec[Any], ...] = (
     LEARNER_INPUT_ERROR,
     EVERYTHING,
 )
-QUERYABLES: tuple[QueryableSpec[Any, Any], ...] = (SIM_STATUS, SKILLS_LIBRARY, ADAPTATION_MODE)
+QUERYABLES: tuple[QueryableSpec[Any, Any], ...] = (
+    SIM_STATUS,
+    SKILLS_LIBRARY,
+    SKILLS_TEACH,
+    ADAPTATION_MODE,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -539,6 +561,14 @@ class Keys:
     @property
     def demo_request_any(self) -> Topic[m.DemonstrationRequest]:
         return DEMO_REQUEST.pattern(self.prefix)
+
+    @property
+    def demonstration_ack(self) -> Topic[m.DemonstrationAck]:
+        return DEMO_ACK.bind(self.prefix)
+
+    @property
+    def skills_teach(self) -> Queryable[m.Demonstration, m.DemonstrationAck]:
+        return SKILLS_TEACH.bind(self.prefix)
 
     @property
     def robot_trajectory(self) -> Topic[m.RobotTrajectory]:

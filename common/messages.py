@@ -56,6 +56,7 @@ __all__ = [
     "ControlState",
     "DecisionSource",
     "Demonstration",
+    "DemonstrationAck",
     "DemonstrationRequest",
     "EpisodeOutcome",
     "EpisodeResult",
@@ -368,6 +369,15 @@ class DemonstrationRequest(_Msg, frozen=True, kw_only=True, tag="demonstration_r
     threshold: Real = 0.0  # the novelty threshold it exceeded everywhere
 
 
+class DemonstrationAck(_Msg, frozen=True, kw_only=True, tag="demonstration_ack@1"):
+    """A demonstration's receipt: accepted only once it is durable in the skills log."""
+
+    demo_id: str
+    accepted: bool
+    sequence: int = 0  # its write-ahead log sequence number (0 when refused)
+    error: str = ""  # why it was refused (one line)
+
+
 class RobotTrajectory(_Msg, frozen=True, kw_only=True, tag="robot_trajectory@1"):
     """A planned robot motion: joint space (Dr = 7) or task space (Dr = 3)."""
 
@@ -548,6 +558,7 @@ Message = (
     | Demonstration
     | SkillActivation
     | DemonstrationRequest
+    | DemonstrationAck
     | RobotTrajectory
     | LibraryRequest
     | LibrarySummary

@@ -64,6 +64,7 @@ skills (thesis ch. 2)
     ``skills/demonstrations`` -- TextLog -- Demonstration summary
     ``skills/demonstrations/human`` -- LineStrips3D -- x, y, z of the latest demonstration
     ``skills/library`` -- TextLog -- LibrarySummary
+    ``skills/demonstration_ack`` -- TextLog -- DemonstrationAck (WARN when refused)
 adaptation
     ``adaptation/plan`` (+ ``/joints``) -- as ``robot/trajectory`` -- RobotTrajectory on the
     adaptation/plan key
@@ -368,6 +369,7 @@ class RerunMapper:
             m.Demonstration: self._demonstration,
             m.SkillActivation: self._activation,
             m.DemonstrationRequest: self._demo_request,
+            m.DemonstrationAck: self._demo_ack,
             m.RobotTrajectory: self._robot_trajectory,
             m.LibrarySummary: self._library,
             m.AdaptedTrajectory: self._adapted,
@@ -818,6 +820,14 @@ class RerunMapper:
         )
         entry = (f"skills/{msg.subject}/demo_request", rr.TextLog(text, level="WARN"))
         return LogFrame(self._wall(msg.stamp_s, received_s), None, (entry,))
+
+    def _demo_ack(self, msg: m.DemonstrationAck, _key: str, received_s: float) -> LogFrame:
+        if msg.accepted:
+            text, level = f"{msg.demo_id}: logged as record {msg.sequence}", "INFO"
+        else:
+            text, level = f"{msg.demo_id}: refused: {msg.error}", "WARN"
+        entry = ("skills/demonstration_ack", rr.TextLog(text, level=level))
+        return LogFrame(received_s, None, (entry,))
 
     def _plan_result(self, msg: m.PlanResult, _key: str, received_s: float) -> LogFrame:
         level = "INFO" if msg.outcome == "done" else "WARN"

@@ -54,6 +54,9 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     # --- components (eq. 2.9) -------------------------------------------------------------
     sigma_init_nu: Positive = 0.5  # std of Sigma_init on human weights
     sigma_init_robot_rad: Positive = 0.05  # std of Sigma_init on robot weights
+    # nu_0: Sigma_init counts as this many demonstrations (see mixture.py); its share of a
+    # component's covariance after n demonstrations is nu_0 / (nu_0 + n - 1).
+    prior_weight: Positive = 1.0
     floor_var_nu2: Positive = 0.05  # variance floor added to human-weight covariances
     floor_var_robot_rad2: Positive = 1e-5  # variance floor on robot-weight covariances
     # --- novelty, merging, aging (Algorithm 1, eq. 2.10-2.12) -------------------------------
@@ -64,7 +67,7 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     prune_min_support: Annotated[float, msgspec.Meta(ge=0.0)] = 1.5  # s_min
     prune_min_age: Annotated[int, msgspec.Meta(ge=1)] = 40  # v_min^del
     # --- run time (eq. 2.13-2.14) ---------------------------------------------------------
-    observation_noise_var_nu2: Positive = 0.05  # Sigma_o = I sigma_o
+    observation_noise_var_nu2: Positive = 0.3  # Sigma_o = I sigma_o
     runtime_novelty_p: Probability = 1e-4  # "unknown" when the observation is novel for all k
     # Candidate phase ends: a coarse grid on [phase_grid_min, 1], then a per-component
     # refinement to a third of its step (resolution 0.05 with the defaults).
@@ -85,7 +88,7 @@ class SkillsConfig(Config, frozen=True, kw_only=True):
     subjects: tuple[str, ...] = ()  # serve only these people's wrist streams; () = everyone
     # Workspace of anyone without a calibration recording (robot base frame, metres): the
     # hyperparameters live in normalised units (eq. 2.15), so raw metres would break them.
-    # The default is a seated adult across the table; () learns in raw units.
+    # The default is a seated adult across the table; () serves calibrated subjects only.
     default_workspace_lower_m: tuple[float, ...] = (0.3, -0.5, 0.0)
     default_workspace_upper_m: tuple[float, ...] = (1.0, 0.55, 0.7)
     # Segmentation by speed over a window. Measured on the salad generator's marker noise
@@ -98,6 +101,14 @@ class SkillsConfig(Config, frozen=True, kw_only=True):
     min_motion_s: Positive = 0.3  # shorter motions are ignored
     min_observed_s: Positive = 0.25  # first decision after this much of a motion
     decide_every_samples: Annotated[int, msgspec.Meta(ge=1)] = 15  # activation rate
+    # Re-conditioning while a motion unfolds: a new revision of the robot response when the
+    # conditioned goal (the last sample of the response) moved by more than
+    # replan_goal_rad on some joint, or the estimated duration by replan_duration_fraction,
+    # at most replan_rate_hz (on the mocap clock, so a replayed stream replans the same).
+    replan_goal_rad: Positive = 0.01
+    replan_duration_fraction: Positive = 0.03
+    replan_rate_hz: Positive = 5.0
+    max_pending_demonstrations: Annotated[int, msgspec.Meta(ge=1)] = 1000  # logged, not learned
     trajectory_stale_after_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
     library: LibraryConfig = msgspec.field(default_factory=LibraryConfig)
 

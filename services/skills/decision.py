@@ -203,8 +203,13 @@ def decide(
     grid: npt.ArrayLike,
     novelty_p: float,
     trajectory_samples: int,
+    *,
+    force: bool = False,
 ) -> Decision:
-    """Eq. (2.13) with "unknown", then eq. (2.14) on the chosen expert (see module doc)."""
+    """Eq. (2.13) with "unknown", then eq. (2.14) on the chosen expert (see module doc).
+
+    ``force``: never "unknown" (condition the best component whatever its novelty).
+    """
     u = np.asarray(progress, dtype=np.float64)
     y = np.asarray(values, dtype=np.float64)
     gr = np.asarray(grid, dtype=np.float64)
@@ -244,7 +249,7 @@ def decide(
     threshold = float(special.chdtri(u.size * n_human, novelty_p))  # chi2.isf, as a ufunc
     k = int(np.argmax(resp))
     phase_end = float(z_best[k])
-    if bool(np.all(maha > threshold)):
+    if not force and bool(np.all(maha > threshold)):
         return Decision("unknown", -1, resp, ev, maha, threshold, phase_end, int(u.size), cache.ids)
     cid = cache.ids[k]
     expert = experts[cid]

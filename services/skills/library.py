@@ -7,6 +7,19 @@ demonstration. Pipeline of one demonstration (Algorithm 1): normalise the human 
 fraction for the equidistant spatial re-sampling of 2.3.1), ridge-regress the stacked
 weights :math:`\\bar w = [w_h; w_r]` (eq. 2.3-2.4), learn.
 
+Timing: the robot weights use the time phase while the gate (in arc-length mode) is blind
+to speed, so each component also keeps the mean duration of its demonstrations and their
+mean *timing profile* :math:`\\tau_k(\\ell)`, the time fraction at which the human progress
+first reached the level :math:`\\ell \\in \\{0.1, \\dots, 1\\}`. At run time the duration of
+the whole motion is estimated from the observation (the time it took to reach its phase
+:math:`p`, divided by :math:`\\tau_k(p)`), blended with the component's mean duration with
+weight :math:`p`; the evaluation uses the same estimate.
+
+The workspace (eq. 2.15) must be known before learning: every hyperparameter lives in
+normalised units, and raw metres would merge every skill into one component. ``learn``
+refuses without one (one line saying what to call); :meth:`SkillLibrary.fit` derives it
+from the bounding box of the demonstrations it is given.
+
 Persistence: msgspec MessagePack of :class:`LibraryFile` (arrays as raw bytes, never
 pickle), written atomically with :func:`kobo.common.persist.atomic_write_bytes`.
 """
@@ -34,7 +47,9 @@ from kobo.services.skills.normalize import Workspace, normalise
 __all__ = ["LibraryError", "LibraryFile", "SkillLibrary"]
 
 Array = npt.NDArray[np.float64]
-FORMAT = "kobo-skill-library@1"
+FORMAT = "kobo-skill-library@2"  # @2: sufficient statistics (scatter), timing
+TIMING_LEVELS = np.linspace(0.1, 1.0, 10)  # human progress levels of the timing profile
+_TIMING_TOP = 0.8  # highest level used to estimate a duration (estimate_duration)
 
 
 class LibraryError(KoboError, ValueError):
@@ -44,11 +59,12 @@ class LibraryError(KoboError, ValueError):
 class ComponentRecord(msgspec.Struct, frozen=True, kw_only=True):
     id: int
     mean: NDArray  # (Q,)
-    cov_raw: NDArray  # (Q, Q)
+    scatter: NDArray  # (Q, Q)
     support: float
     age: int
     demo_ids: tuple[str, ...] = ()
     duration_s: float = 0.0
+    timing: tuple[float, ...] = ()  # tau_k at TIMING_LEVELS
 
 
 class WorkspaceRecord(msgspec.Struct, frozen=True, kw_only=True):
@@ -65,7 +81,7 @@ class LibraryFile(msgspec.Struct, frozen=True, kw_only=True):
     components: list[ComponentRecord]
     next_id: int
     demonstrations: int
-    log_records: int = 0  # demonstration-log records this file accounts for (service)
+    log_sequence: int = 0  # last demonstration-log sequence number this file includes
 
 
 class SkillLibrary:
@@ -78,7 +94,7 @@ class SkillLibrary:
         self.robot_columns: tuple[str, ...] = ()
         self.workspaces: dict[str, Workspace] = {}
         self.mixture: IncrementalMixture | None = None
-        self.log_records = 0  # records of the service's demonstration log already consumed
+        self.log_sequence = 0  # last record of the service's demonstration log learned
         self._cache: tuple[GateCache, dict[int, ProMP]] | None = None
 
     # --- shape ---------------------------------------------------------------------------
@@ -99,7 +115,21 @@ class SkillLibrary:
         return 0 if self.mixture is None else self.mixture.demonstrations
 
     def set_workspace(self, subject: str, workspace: Workspace) -> None:
+        """Workspace (eq. 2.15) of ``subject``; ``""`` is the default for everyone else."""
         self.workspaces[subject] = workspace
+
+    @classmethod
+    def fit(
+        cls, demos: Sequence[Demonstration], config: LibraryConfig | None = None
+    ) -> SkillLibrary:
+        """Learn ``demos`` in order; without a workspace, the demonstrations' bounding box
+        (all subjects together) stands in for a calibration recording."""
+        lib = cls(config)
+        if demos:
+            lib.set_workspace("", bounding_workspace(demos))
+        for d in demos:
+            lib.learn(d)
+        return lib
 
     def workspace_for(self, subject: str) -> Workspace | None:
         """The subject's workspace, else the default one (subject ``""``), else None."""
@@ -124,16 +154,31 @@ class SkillLibrary:
     def weights_of(self, demo: Demonstration) -> Array:
         """Stacked weights :math:`[w_h; w_r]` ``(Q,)`` of a complete demonstration."""
         self.check_columns(demo)
+        self._check_workspace(demo.subject)
         human = self.normalise_human(demo.human, demo.subject)
         w_h = ridge_weights(
             self.basis(self.progress(demo.times_s, human)), human, self.config.ridge
         )
         if self.n_robot == 0:
             return w_h
-        assert demo.robot is not None
+        if demo.robot is None:
+            raise LibraryError(f"{demo.demo_id}: the library needs robot data")
         phi_r = self.basis(phase_from_times(demo.times_s))  # robot: always the time phase
         w_r = ridge_weights(phi_r, demo.robot, self.config.ridge)
         return np.concatenate([w_h, w_r])
+
+    def timing_of(self, demo: Demonstration) -> Array:
+        """Timing profile ``(L,)``: time fraction at which the human progress reached each level."""
+        human = self.normalise_human(demo.human, demo.subject)
+        return timing_profile(demo.times_s, self.progress(demo.times_s, human))
+
+    def _check_workspace(self, subject: str) -> None:
+        if self.workspace_for(subject) is None:
+            raise LibraryError(
+                f"no workspace for subject {subject!r}: call library.set_workspace({subject!r}, "
+                "Workspace.from_recording(calibration)) or set_workspace('', Workspace(lower, "
+                "upper)) first, or use SkillLibrary.fit(demos), which derives it from the data"
+            )
 
     def check_columns(self, demo: Demonstration) -> None:
         """Raise :class:`LibraryError` when ``demo`` does not fit the library's columns."""
@@ -148,6 +193,7 @@ class SkillLibrary:
     # --- learning ------------------------------------------------------------------------
     def learn(self, demo: Demonstration) -> LearnResult:
         """Algorithm 1 for one demonstration (labels are never seen)."""
+        self._check_workspace(demo.subject)
         if self.mixture is None:
             self.human_columns = demo.human_columns
             self.robot_columns = demo.robot_columns if demo.robot is not None else ()
@@ -157,7 +203,7 @@ class SkillLibrary:
             )
         w = self.weights_of(demo)
         duration = float(demo.times_s[-1] - demo.times_s[0])
-        result = self.mixture.learn(w, demo.demo_id, duration)
+        result = self.mixture.learn(w, demo.demo_id, duration, self.timing_of(demo))
         self._cache = None
         return result
 
@@ -180,12 +226,22 @@ class SkillLibrary:
     def expert(self, component_id: int) -> ProMP:
         return self._decision_cache()[1][component_id]
 
-    def decide(self, times_s: npt.ArrayLike, human: npt.ArrayLike, subject: str = "") -> Decision:
+    def decide(
+        self,
+        times_s: npt.ArrayLike,
+        human: npt.ArrayLike,
+        subject: str = "",
+        *,
+        component_id: int | None = None,
+    ) -> Decision:
         """Eq. (2.13)-(2.14) for an observed (partial) human motion ``(T, Dh)`` from its start.
 
         The observation is normalised like the demonstrations (its first sample is the
         motion start), sub-sampled to ``max_observation_samples`` and scored over the
-        phase-end grid; the robot trajectory spans the whole motion, phase 0..1.
+        phase-end grid; the robot trajectory spans the whole motion, phase 0..1, and
+        ``duration_s`` is the estimated duration of the whole motion (module doc).
+        ``component_id`` skips the gate: that component is conditioned whatever the
+        evidence (baselines that know the label).
         """
         t = np.asarray(times_s, dtype=np.float64)
         h = np.asarray(human, dtype=np.float64)
@@ -201,6 +257,15 @@ class SkillLibrary:
             np.round(np.linspace(0, t.size - 1, min(t.size, self.config.max_observation_samples)))
         ).astype(np.intp)
         cache, experts = self._decision_cache()
+        if component_id is not None:
+            k = cache.ids.index(component_id)
+            cache = GateCache(
+                cache.means[k : k + 1],
+                cache.precisions[k : k + 1],
+                cache.log_dets[k : k + 1],
+                np.zeros(1),
+                (component_id,),
+            )
         grid = np.linspace(self.config.phase_grid_min, 1.0, self.config.phase_grid_size)
         dec = decide(
             cache,
@@ -212,12 +277,14 @@ class SkillLibrary:
             grid,
             self.config.runtime_novelty_p,
             self.config.trajectory_samples,
+            force=component_id is not None,
         )
         elapsed = float(t[-1] - t[0])
         if self.config.phase_mode == "time":
             duration = elapsed / max(dec.phase_end, 1e-6)
         elif dec.component_id >= 0:
-            duration = max(self.mixture.component(dec.component_id).duration_s, elapsed)
+            comp = self.mixture.component(dec.component_id)
+            duration = estimate_duration(comp.duration_s, comp.timing, dec.phase_end, t, u)
         else:
             duration = 0.0
         return replace(dec, duration_s=duration)
@@ -237,17 +304,18 @@ class SkillLibrary:
                 ComponentRecord(
                     id=c.id,
                     mean=NDArray.of(c.mean),
-                    cov_raw=NDArray.of(c.cov_raw),
+                    scatter=NDArray.of(c.scatter),
                     support=c.support,
                     age=c.age,
                     demo_ids=c.demo_ids,
                     duration_s=c.duration_s,
+                    timing=tuple(float(x) for x in c.timing),
                 )
                 for c in comps
             ],
             next_id=0 if self.mixture is None else self.mixture.next_id,
             demonstrations=self.demonstrations,
-            log_records=self.log_records,
+            log_sequence=self.log_sequence,
         )
 
     def to_bytes(self) -> bytes:
@@ -260,15 +328,22 @@ class SkillLibrary:
     @classmethod
     def from_bytes(cls, data: bytes, source: str = "library") -> SkillLibrary:
         try:
+            head = msgspec.msgpack.decode(data, type=_FormatOnly)
+        except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+            raise LibraryError(f"{source}: not a skill library file ({exc})") from exc
+        if head.format != FORMAT:
+            raise LibraryError(
+                f"{source}: unsupported format {head.format!r} (this version reads {FORMAT}; "
+                "learn the demonstrations again)"
+            )
+        try:
             record = msgspec.msgpack.decode(data, type=LibraryFile)
         except (msgspec.DecodeError, msgspec.ValidationError) as exc:
             raise LibraryError(f"{source}: not a skill library file ({exc})") from exc
-        if record.format != FORMAT:
-            raise LibraryError(f"{source}: unsupported format {record.format!r}")
         lib = cls(record.config)
         lib.human_columns = record.human_columns
         lib.robot_columns = record.robot_columns
-        lib.log_records = record.log_records
+        lib.log_sequence = record.log_sequence
         try:
             lib.workspaces = {k: Workspace(w.lower, w.upper) for k, w in record.workspaces.items()}
             if record.human_columns:
@@ -280,11 +355,12 @@ class SkillLibrary:
                     mix.make_component(
                         c.id,
                         c.mean.to_numpy(),
-                        c.cov_raw.to_numpy(),
+                        c.scatter.to_numpy(),
                         c.support,
                         c.age,
                         c.demo_ids,
                         c.duration_s,
+                        c.timing,
                     )
                     for c in record.components
                 ]
@@ -324,3 +400,61 @@ class SkillLibrary:
 def learn_all(library: SkillLibrary, demos: Sequence[Demonstration]) -> list[LearnResult]:
     """Learn demonstrations in the given order."""
     return [library.learn(d) for d in demos]
+
+
+class _FormatOnly(msgspec.Struct):
+    format: str
+
+
+def bounding_workspace(demos: Sequence[Demonstration]) -> Workspace:
+    """The human samples' bounding box (all demonstrations), a stand-in for a calibration."""
+    points = np.concatenate([np.asarray(d.human) for d in demos])
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    if np.any(hi <= lo):
+        raise LibraryError("the demonstrations do not span every dimension: set a workspace")
+    return Workspace(tuple(float(x) for x in lo), tuple(float(x) for x in hi))
+
+
+def timing_profile(times_s: npt.ArrayLike, progress: npt.ArrayLike) -> Array:
+    """Time fraction ``(L,)`` at which ``progress`` ``(T,)`` first reached each of TIMING_LEVELS."""
+    t = np.asarray(times_s, dtype=np.float64)
+    u = np.asarray(progress, dtype=np.float64)
+    span = float(t[-1] - t[0])
+    idx = np.array([int(np.argmax(u >= lvl - 1e-9)) for lvl in TIMING_LEVELS])
+    out: Array = (t[idx] - t[0]) / span if span > 0 else np.ones(TIMING_LEVELS.size)
+    return out
+
+
+def estimate_duration(
+    prior_s: float,
+    timing: npt.ArrayLike,
+    phase: float,
+    times_s: npt.ArrayLike,
+    progress: npt.ArrayLike,
+) -> float:
+    """Duration of the whole motion from an observation (module doc), never shorter than it.
+
+    ``times_s`` ``(T,)`` and ``progress`` ``(T,)`` (within the observation, 0..1) are the
+    observation, ``phase`` the estimated progress of its last sample. For each timing level
+    :math:`\\ell \\le \\min(p, \\ell_{max})` the observation took :math:`t_\\ell` to reach
+    it, where the component expects :math:`D \\tau_k(\\ell)`: least squares gives
+    :math:`D = \\sum t_\\ell\\tau_\\ell / \\sum \\tau_\\ell^2`. Levels above
+    :math:`\\ell_{max} = 0.8` are left out: when the hand slows into the goal, the last
+    percent of the path is reached at very different times (marker noise in the dead band).
+    The estimate is blended with the component's mean duration with weight
+    :math:`\\min(p, \\ell_{max}) / \\ell_{max}`.
+    """
+    t = np.asarray(times_s, dtype=np.float64)
+    u = np.asarray(progress, dtype=np.float64)
+    tau = np.asarray(timing, dtype=np.float64)
+    elapsed = float(t[-1] - t[0])
+    top = min(max(phase, 0.0), _TIMING_TOP)
+    use = TIMING_LEVELS <= top + 1e-9
+    if tau.size != TIMING_LEVELS.size or not use.any():
+        return max(prior_s, elapsed)
+    reach = u * phase
+    t_l = np.array([t[int(np.argmax(reach >= lvl - 1e-9))] - t[0] for lvl in TIMING_LEVELS[use]])
+    tau_l = tau[use]
+    measured = float(t_l @ tau_l / (tau_l @ tau_l)) if float(tau_l @ tau_l) > 0 else prior_s
+    w = top / _TIMING_TOP
+    return max(w * measured + (1.0 - w) * prior_s, elapsed)

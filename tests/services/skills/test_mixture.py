@@ -27,28 +27,55 @@ def test_far_demo_makes_new_component_near_updates() -> None:
     assert mix.component(r0.component_id).support == pytest.approx(2.0, abs=1e-6)
 
 
-def test_update_follows_eq_2_6_to_2_8() -> None:
+def test_update_keeps_the_weighted_sufficient_statistics() -> None:
+    # Eq. (2.6)-(2.7) for the mean; the scatter is the exact weighted one, so with one
+    # component (lambda = 1) the statistics are the sample mean and scatter, and the
+    # covariance is the prior-weighted estimate (nu0 Sigma_init + M) / (nu0 + n - 1).
+    rng = np.random.default_rng(3)
+    mix = _mixture(prior_weight=2.0)
+    w = rng.normal(0, 0.1, (6, 24))
+    for x in w:
+        mix.learn(x)
+    comp = mix.components[0]
+    mean, scatter = w.mean(axis=0), (w - w.mean(axis=0)).T @ (w - w.mean(axis=0))
+    np.testing.assert_allclose(comp.mean, mean)
+    np.testing.assert_allclose(comp.scatter, scatter, atol=1e-12)
+    assert comp.age == 6 and comp.support == pytest.approx(6.0)
+    init = np.diag(mix._init)
+    expected = (2.0 * init + scatter) / (2.0 + 5.0) + np.diag(mix._floor)
+    np.testing.assert_allclose(comp.expert.cov, expected, atol=1e-12)
+
+
+def test_the_prior_share_falls_and_the_coupling_appears() -> None:
+    # Human weight h and robot weight r = 2 h: the expert's cross-covariance must approach
+    # the empirical one as demonstrations arrive (Sigma_init carries no coupling).
+    rng = np.random.default_rng(4)
+    cfg = LibraryConfig(novelty_p=1e-9, floor_var_nu2=1e-4, floor_var_robot_rad2=1e-6)
+    mix = IncrementalMixture(cfg, n_gate=8, n_total=16)
+    h = rng.normal(0, 0.3, (40, 8))
+    shares = []
+    for n, x in enumerate(np.hstack([h, 2.0 * h]), start=1):
+        mix.learn(x)
+        cov = mix.components[0].expert.cov
+        gain = np.linalg.solve(cov[:8, :8], cov[:8, 8:])  # regression of r on h
+        shares.append(float(np.mean(np.diag(gain))) / 2.0)
+    assert len(mix.components) == 1
+    assert shares[1] < shares[7] < shares[-1] and shares[-1] > 0.9
+
+
+def test_merge_pools_the_statistics_exactly() -> None:
+    rng = np.random.default_rng(5)
     mix = _mixture()
-    mix.learn(np.zeros(24))
-    w = np.full(24, 0.5)
-    before = mix.components[0]
-    mix.learn(w)
-    after = mix.components[0]
-    lam = 1.0  # the only component
-    s = before.support + lam
-    gamma = lam / s
-    gamma_t = gamma + np.exp(-s) * lam
-    mean = before.mean + gamma * (w - before.mean)
-    e = w - mean
-    dm = mean - before.mean
-    cov = (
-        (1 - gamma_t) * before.cov_raw
-        + gamma_t * np.outer(e, e)
-        - (gamma_t - gamma) * np.outer(dm, dm)
+    a, b = rng.normal(0, 0.1, (3, 24)), rng.normal(0.3, 0.1, (4, 24))
+    ca = mix.make_component(0, a.mean(0), (a - a.mean(0)).T @ (a - a.mean(0)), 3.0, 3)
+    cb = mix.make_component(1, b.mean(0), (b - b.mean(0)).T @ (b - b.mean(0)), 4.0, 4)
+    joined = mix._merge_pair(cb, ca)
+    both = np.vstack([a, b])
+    np.testing.assert_allclose(joined.mean, both.mean(0))
+    np.testing.assert_allclose(
+        joined.scatter, (both - both.mean(0)).T @ (both - both.mean(0)), atol=1e-12
     )
-    np.testing.assert_allclose(after.mean, mean)
-    np.testing.assert_allclose(after.cov_raw, cov)
-    assert after.age == 2 and after.support == pytest.approx(2.0)
+    assert joined.support == pytest.approx(7.0)
 
 
 def test_responsibilities_sum_to_one_without_nan_at_80d() -> None:

@@ -60,7 +60,8 @@ def test_learn_persist_recognise_restart(router: str, tmp_path: Path) -> None:
         for d in demos:
             bus.publish(bus.keys.demonstrations, to_message(d))
         bus.publish(bus.keys.demonstrations, to_message(odd))  # wrong columns
-        assert wait_until(lambda: svc.rejected == 1, timeout_s=20.0)
+        assert wait_until(lambda: svc.library.demonstrations == len(demos), timeout_s=20.0)
+        assert svc.rejected == 1
         summary = _summary(bus)
         assert summary.demonstrations == len(demos)
         assert summary.components >= len(LABELS)
@@ -161,7 +162,7 @@ def test_replay_counts_each_rejected_record_once(tmp_path: Path) -> None:
     svc._load()
     assert svc.rejected == 2
     assert svc.library.demonstrations == 2
-    assert svc.library.log_records == len(read_records(cfg.demo_log_path)) == 4
+    assert svc.library.log_sequence == len(read_records(cfg.demo_log_path)) == 4
 
 
 def test_wrist_subject_comes_from_the_key(tmp_path: Path) -> None:

@@ -1,0 +1,286 @@
+"""Does the robot response use the human-robot coupling? (issue 9, thesis eq. 2.14)
+
+Data: a coupled generator of its own (not the salad one): ``--skills`` reaching skills with
+their own goal regions, vias and durations; per demonstration the hand's end point varies
+(``--goal-std`` metres per axis), the start jitters, the speed varies (log-std 0.1), 1 cm
+marker noise at 100 Hz. The robot's handover configuration is a *linear function of the
+hand's end point*, ``q_goal = Q_k + A_k (g - g_k)`` with a random sensitivity ``A_k``
+(7 x 3, entries N(0, ``--sensitivity``^2) rad/m), reached with a minimum-jerk profile after
+a 10 % reaction lag, plus a small smooth deviation (kinesthetic teaching is never the same).
+
+Per ``--seeds`` seed: ``--per-skill`` training demonstrations per skill (8 as in the issue)
+and ``--tests`` test ones; each test observed up to ``--observe`` of its samples. Figures
+(``kobo.services.skills.evaluation``): ``robot_rmse`` (ours, conditioned), the same without
+conditioning, the labeled ML ProMP baseline (same basis, ridge, covariance rule, observed
+fraction, conditioning), recognition. Targets (issue 9):
+
+- at observe 1.0: ``robot_rmse / robot_rmse_unconditioned <= 0.6`` and
+  ``robot_rmse <= 1.1 x robot_rmse_labeled``;
+- at observe 0.5: conditioning never worse than the prior (ratio <= 1);
+- recognition correct >= 0.9, wrong <= 0.05.
+
+Hyperparameters were chosen on seeds 100-104 of this generator and on salad seeds 100-102
+(see ``kobo.services.skills.config``); the reported seeds are 0 .. seeds-1.
+
+``--write DIR`` also writes ``DIR/train`` and ``DIR/test`` (``<label>/*.csv`` and a
+``calibration.csv``) of the first seed for ``kobo skills eval``. ``--plot FILE`` draws the
+robot error against the observed fraction (0.1 ... 1.0) for ours, ours without
+conditioning and the labeled baseline.
+
+Usage: ``.venv/bin/python benchmarks/skills_coupled.py [--quick] [--json] [--plot FILE]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from kobo.common.formats import Demonstration, write_demonstration, write_stream, WristStream
+from kobo.scenarios.motion import MarkerNoise, min_jerk
+from kobo.services.skills.config import LibraryConfig
+from kobo.services.skills.evaluation import evaluate, observe_curve
+from kobo.services.skills.normalize import Workspace
+
+RATE_HZ = 100.0
+REST_M = np.array([0.9, 0.0, 0.1])
+HOME_RAD = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
+WORKSPACE_M = (REST_M + np.array([-0.6, -0.5, -0.05]), REST_M + np.array([0.1, 0.5, 0.6]))
+
+
+def make_skills(n: int, rng: np.random.Generator, sensitivity: float) -> list[dict[str, np.ndarray]]:
+    """``n`` skills: goal centre, via, duration, handover configuration and sensitivity."""
+    skills = []
+    # Goals on a half ring in front of the person (about 0.3 m apart for 5 skills, like
+    # the salad task's objects), heights alternating low / high.
+    angles = np.linspace(-0.45 * math.pi, 0.45 * math.pi, n) + rng.normal(0.0, 0.05, n)
+    for k in range(n):
+        radius = rng.uniform(0.38, 0.48)
+        height = (0.05 if k % 2 == 0 else 0.3) + rng.uniform(0.0, 0.1)
+        goal = REST_M + np.array(
+            [-radius * math.cos(angles[k]), radius * math.sin(angles[k]), height]
+        )
+        skills.append(
+            {
+                "goal": goal,
+                "via": rng.normal(0.0, 0.06, 3),
+                "duration": np.array(rng.uniform(1.0, 1.8)),
+                "q_goal": HOME_RAD + rng.normal(0.0, 0.5, 7),
+                "A": rng.normal(0.0, sensitivity, (7, 3)),
+            }
+        )
+    return skills
+
+
+def coupled_demo(
+    skill: dict[str, np.ndarray],
+    rng: np.random.Generator,
+    *,
+    demo_id: str,
+    subject: str,
+    goal_std_m: float = 0.05,
+) -> Demonstration:
+    goal = skill["goal"] + rng.normal(0.0, goal_std_m, 3)
+    start = REST_M + rng.normal(0.0, 0.01, 3)
+    reach_s = float(skill["duration"]) * math.exp(rng.normal(0.0, 0.1))
+    lag_s = 0.1 * reach_s
+    total_s = reach_s * 1.15  # the robot finishes a little after the hand
+    t = np.arange(0.0, total_s, 1.0 / RATE_HZ)
+    s = min_jerk(np.clip(t / reach_s, 0.0, 1.0))
+    via = skill["via"] * (1.0 + rng.normal(0.0, 0.1))
+    human = start + np.outer(s, goal - start) + np.outer(np.sin(np.pi * s), via)
+    human = human + MarkerNoise(rng, std_m=0.01, rate_hz=RATE_HZ).sample(t.size)
+    q_goal = skill["q_goal"] + skill["A"] @ (goal - skill["goal"]) + rng.normal(0.0, 0.005, 7)
+    q0 = HOME_RAD + rng.normal(0.0, 0.005, 7)
+    sr = np.clip((t - lag_s) / (total_s - lag_s), 0.0, 1.0)
+    wobble = np.outer(16 * sr**2 * (1 - sr) ** 2, rng.normal(0.0, 0.01, 7))
+    robot = q0 + np.outer(min_jerk(sr), q_goal - q0) + wobble
+    return Demonstration(
+        times_s=t,
+        human=human,
+        human_columns=("x", "y", "z"),
+        robot=robot,
+        robot_columns=tuple(f"q{i}" for i in range(1, 8)),
+        demo_id=demo_id,
+        subject=subject,
+    )
+
+
+def dataset(
+    seed: int, n_skills: int, per_skill: int, tests: int, sensitivity: float, goal_std_m: float
+) -> tuple[list[tuple[str, Demonstration]], list[tuple[str, Demonstration]]]:
+    skill_rng, data_rng = np.random.default_rng(seed).spawn(2)
+    skills = make_skills(n_skills, skill_rng, sensitivity)
+    train, test = [], []
+    for k, skill in enumerate(skills):
+        label = f"skill{k}"
+        for i in range(per_skill + tests):
+            d = coupled_demo(
+                skill, data_rng, demo_id=f"{label}/{i}", subject="p", goal_std_m=goal_std_m
+            )
+            (train if i < per_skill else test).append((label, d))
+    return train, test
+
+
+def workspace() -> Workspace:
+    lo, hi = WORKSPACE_M
+    return Workspace(tuple(float(x) for x in lo), tuple(float(x) for x in hi))
+
+
+def write_dirs(root: Path, train: list[tuple[str, Demonstration]], test: list[tuple[str, Demonstration]]) -> None:
+    lo, hi = WORKSPACE_M
+    corners = np.array([lo, hi, [lo[0], hi[1], lo[2]], [hi[0], lo[1], hi[2]]])
+    # calibration.csv: the workspace box's corners (eq. 2.15 takes min / max, z at 90 %
+    # of a range whose top is stretched by 1/0.9).
+    corners[:, 2] = np.where(corners[:, 2] > lo[2], lo[2] + (hi[2] - lo[2]) / 0.9, lo[2])
+    for name, items in (("train", train), ("test", test)):
+        folder = root / name
+        write_stream(folder / "calibration.csv", WristStream(np.arange(4) / 10.0, corners))
+        for label, d in items:
+            write_demonstration(folder / label / f"{d.demo_id.split('/')[-1]}.csv", d)
+
+
+def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
+    rows = []
+    curve_rows = []
+    for seed in range(args.seeds):
+        train, test = dataset(
+            seed, args.skills, args.per_skill, args.tests, args.sensitivity, args.goal_std
+        )
+        ws = {"p": workspace()}
+        full = evaluate(train, test, config, observe=1.0, seed=seed, workspaces=ws)
+        half = evaluate(train, test, config, observe=0.5, seed=seed, workspaces=ws)
+        rows.append((full, half))
+        if args.plot:
+            fr = [round(0.1 * i, 1) for i in range(1, 11)]
+            curve_rows.append(observe_curve(train, test, fr, config, seed=seed, workspaces=ws))
+        if seed == 0 and args.write:
+            write_dirs(args.write, train, test)
+
+    def mean(key: str, which: int) -> float:
+        vals = [r[which][key] for r in rows if r[which][key] is not None]
+        return float(np.mean(vals)) if vals else math.nan
+
+    def ratio(which: int, a: str, b: str) -> list[float]:
+        return [
+            r[which][a] / r[which][b]
+            for r in rows
+            if r[which][a] is not None and r[which][b]
+        ]
+
+    out: dict[str, object] = {
+        "seeds": args.seeds,
+        "per_skill": args.per_skill,
+        "robot_rmse": mean("robot_rmse", 0),
+        "robot_rmse_unconditioned": mean("robot_rmse_unconditioned", 0),
+        "robot_rmse_labeled": mean("robot_rmse_labeled", 0),
+        "ratio_conditioned_prior_max": max(ratio(0, "robot_rmse", "robot_rmse_unconditioned")),
+        "ratio_labeled_max": max(ratio(0, "robot_rmse", "robot_rmse_labeled")),
+        "half_ratio_conditioned_prior_max": max(
+            ratio(1, "robot_rmse", "robot_rmse_unconditioned")
+        ),
+        "correct_min": min(min(r[0]["overall"]["correct"], r[1]["overall"]["correct"]) for r in rows),
+        "wrong_max": max(max(r[0]["overall"]["wrong"], r[1]["overall"]["wrong"]) for r in rows),
+        "components_mean": float(np.mean([r[0]["components"] for r in rows])),
+    }
+    checks = {
+        "observe 1.0: robot_rmse / unconditioned <= 0.6": out["ratio_conditioned_prior_max"] <= 0.6,  # type: ignore[operator]
+        "observe 1.0: robot_rmse <= 1.1 x labeled": out["ratio_labeled_max"] <= 1.1,  # type: ignore[operator]
+        "observe 0.5: conditioned <= prior": out["half_ratio_conditioned_prior_max"] <= 1.0,  # type: ignore[operator]
+        "recognition correct >= 0.9": out["correct_min"] >= 0.9,  # type: ignore[operator]
+        "recognition wrong <= 0.05": out["wrong_max"] <= 0.05,  # type: ignore[operator]
+    }
+    out["checks"] = {k: bool(v) for k, v in checks.items()}
+    out["pass"] = all(checks.values())
+    if args.plot:
+        out["curve"] = _curve(curve_rows)
+        plot(out["curve"], args.plot)  # type: ignore[arg-type]
+    return out
+
+
+def _curve(curve_rows: list[list[dict[str, object]]]) -> list[dict[str, float]]:
+    out = []
+    for i in range(len(curve_rows[0])):
+        entry: dict[str, float] = {"observe": float(curve_rows[0][i]["observe"])}  # type: ignore[arg-type]
+        for key in ("robot_rmse", "robot_rmse_unconditioned", "robot_rmse_labeled"):
+            vals = [r[i][key] for r in curve_rows if r[i][key] is not None]
+            entry[key] = float(np.mean(vals)) if vals else math.nan  # type: ignore[arg-type]
+        out.append(entry)
+    return out
+
+
+def plot(curve: list[dict[str, float]], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = [c["observe"] for c in curve]
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    ax.plot(x, [c["robot_rmse"] for c in curve], "o-", label="ours (conditioned, eq. 2.14)")
+    ax.plot(x, [c["robot_rmse_unconditioned"] for c in curve], "s--", label="ours without conditioning")
+    ax.plot(x, [c["robot_rmse_labeled"] for c in curve], "^:", label="labeled ML ProMP (conditioned)")
+    ax.set_xlabel("observed fraction of the human motion")
+    ax.set_ylabel("robot joint RMSE (rad)")
+    ax.set_ylim(bottom=0.0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("robot response error vs observed fraction (coupled generator)", fontsize=9)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--seeds", type=int, default=None)
+    parser.add_argument("--skills", type=int, default=5)
+    parser.add_argument("--per-skill", type=int, default=8)
+    parser.add_argument("--tests", type=int, default=4)
+    parser.add_argument("--sensitivity", type=float, default=1.5, help="rad/m")
+    parser.add_argument("--goal-std", type=float, default=0.06, help="m per axis")
+    parser.add_argument("--write", type=Path, default=None)
+    parser.add_argument("--plot", type=Path, default=None)
+    parser.add_argument("--seed-offset", type=int, default=0, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.seeds is None:
+        args.seeds = 2 if args.quick else 5
+    with threadpool_limits(1):
+        out = run(args, LibraryConfig())
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(
+            f"coupled generator, {args.seeds} seeds x {args.skills} skills, "
+            f"{args.per_skill} train + {args.tests} test per skill, sensitivity "
+            f"{args.sensitivity} rad/m, goal std {args.goal_std} m"
+        )
+        print(
+            f"  observe 1.0: robot RMSE {out['robot_rmse']:.4f} rad conditioned, "
+            f"{out['robot_rmse_unconditioned']:.4f} prior, {out['robot_rmse_labeled']:.4f} labeled"
+        )
+        print(f"  components {out['components_mean']:.1f} (true {args.skills})")
+        targets = {
+            "observe 1.0: robot_rmse / unconditioned <= 0.6": out["ratio_conditioned_prior_max"],
+            "observe 1.0: robot_rmse <= 1.1 x labeled": out["ratio_labeled_max"],
+            "observe 0.5: conditioned <= prior": out["half_ratio_conditioned_prior_max"],
+            "recognition correct >= 0.9": out["correct_min"],
+            "recognition wrong <= 0.05": out["wrong_max"],
+        }
+        for name, value in targets.items():
+            word = "PASS" if out["checks"][name] else "FAIL"  # type: ignore[index]
+            print(f"  {word} {name}: worst seed {value:.3f}")
+        if args.plot:
+            print(f"  plot: {args.plot}")
+    return 0 if out["pass"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
