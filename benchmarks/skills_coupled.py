@@ -245,7 +245,7 @@ def main() -> int:
     parser.add_argument("--per-skill", type=int, default=8)
     parser.add_argument("--tests", type=int, default=4)
     parser.add_argument("--sensitivity", type=float, default=1.5, help="rad/m")
-    parser.add_argument("--goal-std", type=float, default=0.06, help="m per axis")
+    parser.add_argument("--goal-std", type=float, default=0.05, help="m per axis")
     parser.add_argument("--write", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
     parser.add_argument("--seed-offset", type=int, default=0, help=argparse.SUPPRESS)

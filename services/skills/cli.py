@@ -7,8 +7,16 @@
   below it, named after that directory; without any, the bounding box of all demonstrations
   stands in for a calibration.
 - ``kobo skills show FILE [--json]``
-- ``kobo skills eval --train DIR --test DIR [--observe FRACTION] [--seed N] [--json]``:
-  ``DIR/<label>/*.csv``; ``DIR/calibration.csv`` when present, else the training bounding box.
+- ``kobo skills eval --train DIR [--test DIR] [--observe FRACTION] [--folds K] [--seed N]
+  [--json]``: ``DIR/<label>/*.csv``; ``DIR/calibration.csv`` when present. Test
+  demonstrations without a calibration use the training one (else the training bounding
+  box, for both). ``--folds K`` pools TRAIN (and TEST) and cross-validates in K stratified
+  folds (Table 2.1). Figures: recognition, ``robot_rmse`` (ours, conditioned),
+  ``robot_rmse_unconditioned`` and ``robot_rmse_labeled`` (one ML ProMP per true label),
+  all on the same observed fraction (``kobo.services.skills.evaluation``).
+- ``kobo skills record --human NAME --guide NAME [--label NAME]``: record the next motion of
+  NAME while the guide's wrist drives the sim (kinesthetic teaching), and teach the coupled
+  demonstration (``kobo.services.skills.record``).
 """
 
 from __future__ import annotations
@@ -23,7 +31,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from kobo.common.config import ConfigError, load_config
-from kobo.common.flags import ServiceOptions, service_options
+from kobo.common.flags import ServiceOptions, bus_config_from, bus_flags, service_options
 from kobo.common.formats import (
     CALIBRATION_FILE,
     Demonstration,
@@ -34,7 +42,7 @@ from kobo.common.formats import (
     read_dataset,
 )
 from kobo.services.skills.config import LibraryConfig, SkillsConfig
-from kobo.services.skills.library import LibraryError, SkillLibrary
+from kobo.services.skills.library import LibraryError, SkillLibrary, bounding_workspace
 from kobo.services.skills.normalize import Workspace
 
 __all__ = ["skills"]
@@ -74,8 +82,7 @@ def _workspace(points: np.ndarray, config: LibraryConfig) -> Workspace:
 
 
 def _bounding_workspace(demos: list[Demonstration], config: LibraryConfig) -> Workspace:
-    points = np.concatenate([d.human for d in demos])
-    return Workspace(tuple(points.min(axis=0)), tuple(points.max(axis=0)))
+    return bounding_workspace(demos)
 
 
 _config_flags = [
@@ -168,44 +175,59 @@ def show(file: Path, as_json: bool) -> None:
 
 @skills.command("eval")
 @click.option("--train", "train_dir", required=True, type=_DIR)
-@click.option("--test", "test_dir", required=True, type=_DIR)
+@click.option("--test", "test_dir", default=None, type=_DIR)
 @click.option("--observe", default=1.0, show_default=True, help="Observed fraction of each test.")
+@click.option("--folds", default=0, show_default=True, help="K-fold cross-validation (K >= 2).")
 @click.option("--seed", default=0, show_default=True, help="Shuffles the training order.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 @_with_config
 def evaluate_command(
     train_dir: Path,
-    test_dir: Path,
+    test_dir: Path | None,
     observe: float,
+    folds: int,
     seed: int,
     as_json: bool,
     config_path: Path | None,
     overrides: tuple[str, ...],
 ) -> None:
     """Learn on TRAIN (labels unseen), classify TEST (Table 2.1 form)."""
-    from kobo.services.skills.evaluation import evaluate
+    from kobo.services.skills.evaluation import cross_validate, evaluate
 
     if not 0.0 < observe <= 1.0:
         raise click.UsageError(f"--observe must be in (0, 1], got {observe}")
+    if folds == 1 or folds < 0:
+        raise click.UsageError(f"--folds must be 0 (off) or >= 2, got {folds}")
+    if test_dir is None and not folds:
+        raise click.UsageError("give --test DIR, or --folds K to cross-validate on --train")
     config = _library_config(config_path, overrides)
     try:
         workspaces: dict[str, Workspace] = {}
-        subjects = {}
-        for name, folder in (("train", train_dir), ("test", test_dir)):
+        subjects: dict[str, str] = {}
+        folders = {"train": train_dir, **({"test": test_dir} if test_dir else {})}
+        for name, folder in folders.items():
             cal = folder / CALIBRATION_FILE
             if cal.exists():
                 workspaces[name] = _workspace(read_calibration(cal)[1], config)
                 subjects[name] = name
-            else:
-                subjects[name] = ""
+        if "test" in folders and "test" not in subjects:
+            # No calibration of their own: the training calibration (never their own
+            # bounding box, which would normalise every test to the full range).
+            subjects["test"] = subjects.get("train", "")
+        subjects.setdefault("train", "")
         train = labeled_demonstrations(train_dir, subject=subjects["train"])
-        test = labeled_demonstrations(test_dir, subject=subjects["test"])
+        test = labeled_demonstrations(test_dir, subject=subjects["test"]) if test_dir else []
         if "" in subjects.values():
             workspaces[""] = _bounding_workspace([d for _, d in train], config)
         with threadpool_limits(1):
-            result = evaluate(
-                train, test, config, observe=observe, seed=seed, workspaces=workspaces
-            )
+            if folds:
+                result = cross_validate(
+                    train + test, folds, config, observe=observe, seed=seed, workspaces=workspaces
+                )
+            else:
+                result = evaluate(
+                    train, test, config, observe=observe, seed=seed, workspaces=workspaces
+                )
     except (FormatError, LibraryError, ValueError) as exc:
         raise click.ClickException(str(exc)) from exc
     if as_json:
@@ -216,9 +238,67 @@ def evaluate_command(
         click.echo(f"{label:<12} {f['correct']:>8.2f} {f['wrong']:>8.2f} {f['unknown']:>8.2f}")
     o = result["overall"]
     click.echo(f"{'overall':<12} {o['correct']:>8.2f} {o['wrong']:>8.2f} {o['unknown']:>8.2f}")
-    rmse, rmse_u = result["robot_rmse"], result["robot_rmse_unconditioned"]
+
+    def fmt(key: str) -> str:
+        v = result[key]
+        return "-" if v is None else f"{v:.4f}"
+
     click.echo(
-        f"components {result['components']}; robot RMSE "
-        f"{'-' if rmse is None else f'{rmse:.4f}'} rad conditioned, "
-        f"{'-' if rmse_u is None else f'{rmse_u:.4f}'} rad prior mean"
+        f"components {result['components']}; robot RMSE (rad, first {observe:.0%} observed): "
+        f"{fmt('robot_rmse')} conditioned, {fmt('robot_rmse_unconditioned')} prior mean, "
+        f"{fmt('robot_rmse_labeled')} labeled ML ProMP"
+    )
+
+
+@skills.command()
+@click.option("--human", required=True, help="The person whose next motion is recorded.")
+@click.option("--guide", required=True, help="The person guiding the robot (a wrist stream).")
+@click.option("--label", default="", help="A name for the demonstration (its id).")
+@click.option("--timeout", "timeout_s", default=30.0, show_default=True, help="Seconds to wait.")
+@click.option(
+    "--offset",
+    "offset_m",
+    nargs=3,
+    type=float,
+    default=(0.0, 0.0, 0.0),
+    show_default=True,
+    help="Added to the guide's wrist to give the end-effector target (m).",
+)
+@bus_flags
+def record(
+    human: str,
+    guide: str,
+    label: str,
+    timeout_s: float,
+    offset_m: tuple[float, float, float],
+    **kwargs: Any,
+) -> None:
+    """Record HUMAN's next motion while GUIDE's wrist drives the sim; teach the pair."""
+    from kobo.common.bus import Bus, BusError, open_session
+    from kobo.common.keys import Keys, check_chunk
+    from kobo.common.logs import configure_logging
+    from kobo.services.skills.record import RecordError, record_demonstration
+
+    configure_logging(kwargs.pop("log_format"), kwargs.pop("log_level"))
+    config = bus_config_from(kwargs)
+    try:
+        check_chunk("--human", human)
+        check_chunk("--guide", guide)
+        if label:
+            check_chunk("--label", label)
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from exc
+    if not timeout_s > 0:
+        raise click.UsageError(f"--timeout must be > 0, got {timeout_s}")
+    try:
+        with open_session(config) as session:
+            bus = Bus(session, service="skills-record", keys=Keys(config.cell))
+            result = record_demonstration(
+                bus, human, guide, label=label, timeout_s=timeout_s, offset_m=offset_m
+            )
+    except (RecordError, BusError) as exc:
+        raise click.ClickException(str(exc)) from exc
+    click.echo(
+        f"taught {result.demo_id}: {result.samples} samples over {result.duration_s:.2f} s, "
+        f"logged as record {result.sequence}; the library has {result.components} components"
     )

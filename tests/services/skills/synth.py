@@ -1,8 +1,10 @@
 """Small synthetic coupled demonstrations for the skills tests (salad-like reaching skills).
 
 Each skill moves the wrist from a rest point to a skill-specific goal along a skill-specific
-bump; the robot's 7 joints follow a skill-specific smooth response. Subjects differ by an
-offset of the whole workspace and a speed factor; 1 cm marker noise.
+bump; the robot's 7 joints follow a skill-specific smooth response whose end depends
+linearly on where the hand ends (``COUPLING_RAD_PER_M``, the coupling Interaction ProMPs
+learn). Subjects differ by an offset of the whole workspace and a speed factor; 1 cm
+marker noise.
 """
 
 from __future__ import annotations
@@ -28,6 +30,10 @@ BUMPS_M = {
     "standup": (-0.15, 0.0, 0.0),
 }
 REST_M = np.array([0.1, 0.0, 0.0])
+# Robot response sensitivity to the hand's end point (rad per metre), one (7, 3) per skill.
+COUPLING_RAD_PER_M = {
+    label: np.random.default_rng(k).normal(0.0, 2.0, (7, 3)) for k, label in enumerate(sorted(GOALS_M))
+}
 
 
 def robot_profile(label: str, z: np.ndarray) -> np.ndarray:
@@ -39,6 +45,13 @@ def robot_profile(label: str, z: np.ndarray) -> np.ndarray:
     return out
 
 
+def robot_response(label: str, s: np.ndarray, goal_m: np.ndarray) -> np.ndarray:
+    """The robot's response (T, 7) at progress ``s`` (T,) to a reach ending at ``goal_m``."""
+    shift = COUPLING_RAD_PER_M[label] @ (np.asarray(goal_m) - np.asarray(GOALS_M[label]))
+    out: np.ndarray = robot_profile(label, s) + np.outer(s, shift)
+    return out
+
+
 def make_demo(
     label: str,
     rng: np.random.Generator,
@@ -46,6 +59,7 @@ def make_demo(
     subject: str = "s1",
     offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
     duration_s: float | None = None,
+    goal_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
     rate_hz: float = 60.0,
     noise_m: float = 0.01,
     with_robot: bool = True,
@@ -55,11 +69,11 @@ def make_demo(
     t = np.arange(0.0, dur, 1.0 / rate_hz)
     z = t / t[-1]
     s = 0.5 - 0.5 * np.cos(np.pi * z)  # smooth start and stop
-    goal = np.array(GOALS_M[label]) + rng.normal(0, 0.02, 3)
+    goal = np.array(GOALS_M[label]) + np.asarray(goal_offset_m) + rng.normal(0, 0.04, 3)
     bump = np.array(BUMPS_M[label]) * rng.uniform(0.8, 1.2)
     path = REST_M + np.outer(s, goal - REST_M) + np.outer(np.sin(np.pi * s), bump)
     path = path + np.asarray(offset_m) + rng.normal(0, noise_m, path.shape)
-    robot = robot_profile(label, s) + rng.normal(0, 0.01, (t.size, 7)) if with_robot else None
+    robot = robot_response(label, s, goal) + rng.normal(0, 0.01, (t.size, 7)) if with_robot else None
     return Demonstration(
         demo_id=demo_id or f"{subject}/{label}/{rng.integers(1 << 30)}",
         times_s=t,

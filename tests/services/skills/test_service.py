@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -13,8 +14,10 @@ from kobo.common.bus import Bus, Latest
 from kobo.common.config import ConfigError, load_config
 from kobo.common.formats import to_message
 from kobo.common.keys import EVENT
-from kobo.common.testing import client_bus, running, wait_for_subscriber, wait_until
+from kobo.common.persist import read_records
+from kobo.common.testing import client_bus, running, wait_alive, wait_for_subscriber, wait_until
 from kobo.services.skills.config import SkillsConfig
+from kobo.services.skills.library import SkillLibrary
 from kobo.services.skills.service import SkillsService
 
 from .synth import GOALS_M, calibration, make_demo
@@ -194,3 +197,105 @@ def test_people_without_calibration_get_the_default_workspace(router: str, tmp_p
 def test_a_default_workspace_must_be_a_box() -> None:
     with pytest.raises(ConfigError, match="must exceed"):
         load_config(SkillsConfig, None, ["default_workspace_upper_m=[0.0, 0.0, 0.0]"])
+
+
+def test_a_demonstration_is_acknowledged_once_durable_and_bad_ones_refused(
+    router: str, tmp_path: Path
+) -> None:
+    # robot=None with robot_columns set used to crash the learner and lose the queue.
+    cfg = _config(tmp_path)
+    rng = np.random.default_rng(7)
+    good = [make_demo("bowl", rng, demo_id=f"g{i}") for i in range(3)]
+    bad = msgspec.structs.replace(to_message(good[0]), demo_id="no-robot", robot=None)
+    acks: list[m.DemonstrationAck] = []
+    with running(SkillsService(cfg), router) as svc, client_bus(router) as bus:
+        bus.subscribe(bus.keys.demonstration_ack, lambda a, _k: acks.append(a))
+        assert wait_for_subscriber(bus, bus.keys.demonstrations)
+        bus.publish(bus.keys.demonstrations, to_message(good[0]))
+        bus.publish(bus.keys.demonstrations, bad)
+        bus.publish(bus.keys.demonstrations, to_message(good[1]))
+        reply = bus.query(bus.keys.skills_teach, to_message(good[2]), timeout_s=5.0)
+        assert reply.accepted and reply.sequence >= 1
+        refused = bus.query(bus.keys.skills_teach, bad, timeout_s=5.0)
+        assert not refused.accepted and "robot_columns given without robot data" in refused.error
+        assert wait_until(lambda: svc.library.demonstrations == 3, timeout_s=10.0)
+        assert wait_until(lambda: len(acks) == 5, timeout_s=5.0)
+    by_id = {a.demo_id: a for a in acks}
+    assert not by_id["no-robot"].accepted and "\n" not in by_id["no-robot"].error
+    logged = [a.sequence for a in acks if a.accepted]
+    assert sorted(logged) == [1, 2, 3]
+    assert len(read_records(cfg.demo_log_path)) == 3  # refused ones never reach the log
+
+
+def test_a_damaged_library_file_is_moved_aside_and_rebuilt_from_the_log(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = _config(tmp_path)
+    rng = np.random.default_rng(8)
+    svc = SkillsService(cfg)
+    svc._load()
+    for i in range(4):
+        assert svc._receive_demo(make_demo("tomato", rng, demo_id=f"t{i}")).accepted
+    while not svc._pending.empty():
+        seq, demo = svc._pending.get_nowait()
+        svc._learn(demo, seq)
+    good = Path(cfg.library_path).read_bytes()
+    for damage in (good[: len(good) // 2], b"\x00" * 10, b""):
+        Path(cfg.library_path).write_bytes(damage)
+        again = SkillsService(cfg)
+        again._load()  # never raises: rebuilt from the log
+        assert again.library.demonstrations == 4
+        assert SkillLibrary.load(cfg.library_path).demonstrations == 4
+        aside = sorted(tmp_path.glob("lib.kobo.corrupt-*"))
+        assert aside and any(p.read_bytes() == damage for p in aside)  # kept, not overwritten
+        out = capsys.readouterr().out
+        assert "skills.library_unreadable" in out and str(cfg.library_path) in out
+
+
+def test_acknowledged_demonstrations_survive_kill_9(router: str, tmp_path: Path) -> None:
+    # A real `kobo skills serve` process, killed right after the demonstrations were sent.
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    cfg = _config(tmp_path)
+    exe = Path(sys.executable).with_name("kobo")
+    sets = [
+        f"library_path={cfg.library_path}",
+        f"demo_log_path={cfg.demo_log_path}",
+        f"calibration_dir={cfg.calibration_dir}",
+    ]
+    cmd = [str(exe), "skills", "serve", "--connect", router]
+    for s in sets:
+        cmd += ["--set", s]
+    rng = np.random.default_rng(9)
+    demos = [make_demo(LABELS[i % 3], rng, demo_id=f"d{i}") for i in range(25)]
+    acked: list[str] = []
+    with client_bus(router) as bus:
+        bus.subscribe(
+            bus.keys.demonstration_ack, lambda a, _k: acked.append(a.demo_id) if a.accepted else None
+        )
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            assert wait_alive(bus, "skills", timeout_s=20.0)
+            assert wait_for_subscriber(bus, bus.keys.demonstrations)
+            for d in demos:
+                bus.publish(bus.keys.demonstrations, to_message(d))
+            assert wait_until(lambda: len(acked) >= 5, timeout_s=10.0)
+        finally:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait()
+        survivors = list(acked)  # acknowledged before the kill
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            assert wait_alive(bus, "skills", timeout_s=20.0)
+            summary = _summary(bus, timeout_s=5.0)
+        finally:
+            proc.terminate()
+            proc.wait(timeout=10)
+    assert summary.demonstrations >= len(survivors)
+    lib = SkillLibrary.load(cfg.library_path)
+    assert lib.mixture is not None
+    learned = {i for c in lib.mixture.components for i in c.demo_ids}
+    assert set(survivors) <= learned
