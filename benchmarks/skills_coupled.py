@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from kobo.common.formats import Demonstration, write_demonstration, write_stream, WristStream
+from kobo.common.formats import Demonstration, WristStream, write_demonstration, write_stream
 from kobo.scenarios.motion import MarkerNoise, min_jerk
 from kobo.services.skills.config import LibraryConfig
 from kobo.services.skills.evaluation import evaluate, observe_curve
@@ -53,7 +53,9 @@ HOME_RAD = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
 WORKSPACE_M = (REST_M + np.array([-0.6, -0.5, -0.05]), REST_M + np.array([0.1, 0.5, 0.6]))
 
 
-def make_skills(n: int, rng: np.random.Generator, sensitivity: float) -> list[dict[str, np.ndarray]]:
+def make_skills(
+    n: int, rng: np.random.Generator, sensitivity: float
+) -> list[dict[str, np.ndarray]]:
     """``n`` skills: goal centre, via, duration, handover configuration and sensitivity."""
     skills = []
     # Goals on a half ring in front of the person (about 0.3 m apart for 5 skills, like
@@ -132,7 +134,9 @@ def workspace() -> Workspace:
     return Workspace(tuple(float(x) for x in lo), tuple(float(x) for x in hi))
 
 
-def write_dirs(root: Path, train: list[tuple[str, Demonstration]], test: list[tuple[str, Demonstration]]) -> None:
+def write_dirs(
+    root: Path, train: list[tuple[str, Demonstration]], test: list[tuple[str, Demonstration]]
+) -> None:
     lo, hi = WORKSPACE_M
     corners = np.array([lo, hi, [lo[0], hi[1], lo[2]], [hi[0], lo[1], hi[2]]])
     # calibration.csv: the workspace box's corners (eq. 2.15 takes min / max, z at 90 %
@@ -167,11 +171,7 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
         return float(np.mean(vals)) if vals else math.nan
 
     def ratio(which: int, a: str, b: str) -> list[float]:
-        return [
-            r[which][a] / r[which][b]
-            for r in rows
-            if r[which][a] is not None and r[which][b]
-        ]
+        return [r[which][a] / r[which][b] for r in rows if r[which][a] is not None and r[which][b]]
 
     out: dict[str, object] = {
         "seeds": args.seeds,
@@ -181,10 +181,10 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
         "robot_rmse_labeled": mean("robot_rmse_labeled", 0),
         "ratio_conditioned_prior_max": max(ratio(0, "robot_rmse", "robot_rmse_unconditioned")),
         "ratio_labeled_max": max(ratio(0, "robot_rmse", "robot_rmse_labeled")),
-        "half_ratio_conditioned_prior_max": max(
-            ratio(1, "robot_rmse", "robot_rmse_unconditioned")
+        "half_ratio_conditioned_prior_max": max(ratio(1, "robot_rmse", "robot_rmse_unconditioned")),
+        "correct_min": min(
+            min(r[0]["overall"]["correct"], r[1]["overall"]["correct"]) for r in rows
         ),
-        "correct_min": min(min(r[0]["overall"]["correct"], r[1]["overall"]["correct"]) for r in rows),
         "wrong_max": max(max(r[0]["overall"]["wrong"], r[1]["overall"]["wrong"]) for r in rows),
         "components_mean": float(np.mean([r[0]["components"] for r in rows])),
     }
@@ -223,8 +223,12 @@ def plot(curve: list[dict[str, float]], out: Path) -> None:
     x = [c["observe"] for c in curve]
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     ax.plot(x, [c["robot_rmse"] for c in curve], "o-", label="ours (conditioned, eq. 2.14)")
-    ax.plot(x, [c["robot_rmse_unconditioned"] for c in curve], "s--", label="ours without conditioning")
-    ax.plot(x, [c["robot_rmse_labeled"] for c in curve], "^:", label="labeled ML ProMP (conditioned)")
+    ax.plot(
+        x, [c["robot_rmse_unconditioned"] for c in curve], "s--", label="ours without conditioning"
+    )
+    ax.plot(
+        x, [c["robot_rmse_labeled"] for c in curve], "^:", label="labeled ML ProMP (conditioned)"
+    )
     ax.set_xlabel("observed fraction of the human motion")
     ax.set_ylabel("robot joint RMSE (rad)")
     ax.set_ylim(bottom=0.0)

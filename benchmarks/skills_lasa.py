@@ -18,6 +18,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -113,9 +115,10 @@ def plot(result: dict[str, np.ndarray], out: Path) -> None:
     fig.savefig(out, dpi=120)
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--trials", type=int, default=None)
     parser.add_argument("--out", type=Path, default=Path("runs/skills_lasa.png"))
     parser.add_argument(
@@ -125,6 +128,31 @@ def main() -> None:
     trials = args.trials or (3 if args.quick else 20)
     with threadpool_limits(1):
         result = run(trials, 500 if args.quick else 2000, lasa_config(args.overrides))
+    inc_last = float(result["incremental"][:, -1].mean())
+    em_last = float(result["em"][:, -1].mean())
+    k_last = float(result["components"][:, -1].mean())
+    # Fig. 2.4 (b): with all samples per letter the incremental library is as close to the
+    # labeled solution as batch EM with the true K (target: within 2x or 1 nat of EM's KL),
+    # and it finds the five letters by itself.
+    checks = {
+        "KL incremental <= max(2 x KL EM, KL EM + 1 nat) at all samples": inc_last
+        <= max(2.0 * em_last, em_last + 1.0),
+        "components at all samples within 5 +- 1": abs(k_last - len(LETTERS)) <= 1.0,
+    }
+    plot(result, args.out)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "kl_incremental": result["incremental"].mean(axis=0).tolist(),
+                    "kl_em": result["em"].mean(axis=0).tolist(),
+                    "components": result["components"].mean(axis=0).tolist(),
+                    "checks": checks,
+                    "pass": all(checks.values()),
+                }
+            )
+        )
+        return 0 if all(checks.values()) else 1
     print(f"R1 LASA letters, {trials} shuffled orders; KL(labeled ML || model), mean (std)")
     print(f"{'n/letter':>8} {'incremental':>18} {'batch EM (K=5)':>18} {'K incremental':>14}")
     for i in range(result["em"].shape[1]):
@@ -133,9 +161,11 @@ def main() -> None:
             f"{i + 1:>8} {inc.mean():>10.2f} ({inc.std():>5.2f}) {em.mean():>10.2f} "
             f"({em.std():>5.2f}) {k.mean():>14.2f}"
         )
-    plot(result, args.out)
     print(f"plot: {args.out}")
+    for name, ok in checks.items():
+        print(f"{'PASS' if ok else 'FAIL'} {name}")
+    return 0 if all(checks.values()) else 1
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -20,7 +20,8 @@ Usage: ``.venv/bin/python benchmarks/skills_salad.py [--quick]``; PNG under ``ru
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import json
+import sys
 from collections import Counter
 from pathlib import Path
 
@@ -53,8 +54,14 @@ def generate(n_subjects: int, per_skill: int, seed: int):  # type: ignore[no-unt
         demos = [
             (
                 ld.label,
-                dataclasses.replace(
-                    ld.demo, demo_id=f"{profile.name}/{ld.label}/{ld.index}", subject=profile.name
+                Demonstration(
+                    demo_id=f"{profile.name}/{ld.label}/{ld.index}",
+                    times_s=np.asarray(ld.demo.times_s),
+                    human=np.asarray(ld.demo.human),
+                    human_columns=tuple(ld.demo.human_columns),
+                    robot=np.asarray(ld.demo.robot),
+                    robot_columns=tuple(ld.demo.robot_columns),
+                    subject=profile.name,
                 ),
             )
             for ld in labeled
@@ -141,9 +148,10 @@ def plot(with_t, without_t, out: Path) -> None:  # type: ignore[no-untyped-def]
     fig.savefig(out, dpi=110)
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--subjects", type=int, default=None)
     parser.add_argument("--observe", type=float, default=0.5)
     parser.add_argument("--seed", type=int, default=0)
@@ -161,6 +169,23 @@ def main() -> None:
         rows_part = r2(subjects, trials, args.observe, config)
         with_t = r3(subjects, seeds, config, True)
         without_t = r3(subjects, seeds, config, False)
+    checks = _checks(rows_full, rows_part)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "full": {k: _row(v) for k, v in rows_full.items()},
+                    "partial": {k: _row(v) for k, v in rows_part.items()},
+                    "observe": args.observe,
+                    "r3_start_relative": with_t,
+                    "r3_absolute": without_t,
+                    "checks": checks,
+                    "pass": all(checks.values()),
+                }
+            )
+        )
+        plot(with_t, without_t, args.out)
+        return 0 if all(checks.values()) else 1
     for title, rows in (("full motion", rows_full), (f"first {args.observe:.0%}", rows_part)):
         print(
             f"R2 Table 2.1 form, {trials} splits (4 train + 1 test per skill), {title}: "
@@ -190,7 +215,31 @@ def main() -> None:
         )
     plot(with_t, without_t, args.out)
     print(f"plot: {args.out}")
+    for name, ok in checks.items():
+        print(f"{'PASS' if ok else 'FAIL'} {name}")
+    return 0 if all(checks.values()) else 1
+
+
+def _row(row):  # type: ignore[no-untyped-def]
+    cells, k, rc, ru = row
+    return {"cells": cells, "components": k, "robot_rmse": rc, "robot_rmse_unconditioned": ru}
+
+
+def _checks(rows_full, rows_part) -> dict[str, bool]:  # type: ignore[no-untyped-def]
+    """Issue 9's targets per subject: recognition (correct >= 0.9, wrong <= 0.05, mean over
+    skills) and conditioning never worse than the prior mean (both observed fractions)."""
+    out = {}
+    for title, rows in (("full", rows_full), ("partial", rows_part)):
+        correct = min(
+            np.mean([c["correct"] for c in cells.values()]) for cells, *_ in rows.values()
+        )
+        wrong = max(np.mean([c["wrong"] for c in cells.values()]) for cells, *_ in rows.values())
+        worse = max(rc / ru for _, _, rc, ru in rows.values() if ru == ru and ru > 0)
+        out[f"{title}: recognition correct >= 0.9 (worst subject {correct:.2f})"] = correct >= 0.9
+        out[f"{title}: recognition wrong <= 0.05 (worst subject {wrong:.2f})"] = wrong <= 0.05
+        out[f"{title}: conditioned / prior <= 1 (worst subject {worse:.2f})"] = worse <= 1.0
+    return out
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

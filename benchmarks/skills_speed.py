@@ -17,8 +17,9 @@ Usage: ``.venv/bin/python benchmarks/skills_speed.py [--quick]``. BLAS is pinned
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import json
 import math
+import sys
 import time
 
 import numpy as np
@@ -138,6 +139,7 @@ def bench_decision(repeats: int) -> list[tuple[str, float, float]]:
 
 def salad_weights(n: int) -> np.ndarray:
     """Stacked weights (n, 80) of generated salad demonstrations of one subject."""
+    from kobo.common.formats import Demonstration
     from kobo.scenarios.salad import (
         SKILLS,
         calibration_stream,
@@ -159,7 +161,16 @@ def salad_weights(n: int) -> np.ndarray:
     order = np.random.default_rng(4).permutation(len(labeled))[:n]
     out = []
     for i in order:
-        demo = dataclasses.replace(labeled[int(i)].demo, demo_id="x", subject="s")
+        d = labeled[int(i)].demo
+        demo = Demonstration(
+            times_s=np.asarray(d.times_s),
+            human=np.asarray(d.human),
+            human_columns=("x", "y", "z"),
+            robot=np.asarray(d.robot),
+            robot_columns=lib.robot_columns,
+            demo_id="x",
+            subject="s",
+        )
         out.append(lib.weights_of(demo))
     return np.array(out)
 
@@ -191,29 +202,56 @@ def bench_updates(sizes: list[int]) -> list[tuple[int, float, float, int]]:
     return out
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
     with threadpool_limits(1):
         rows = bench_decision(100 if args.quick else 1000)
+        sizes = [10, 50, 100] if args.quick else [10, 50, 100, 200]
+        updates = bench_updates(sizes)
+    # Every re-conditioned revision at run time is one such decision (gate + eq. 2.14).
+    decision_p50 = rows[0][1]
+    n_max, inc_max, em_max, _ = updates[-1]
+    checks = {
+        "decision p50 <= 1 ms (re-conditioning included)": decision_p50 <= 1.0,
+        f"update >= 100x cheaper than an EM refit at N = {n_max}": em_max / inc_max >= 100.0,
+    }
+    if args.json:
         print(
-            f"decision: K={K} components, {(DH + DR) * N_BASIS}-D Interaction ProMPs, "
-            f"{T_OBS}-step observation (target p50 <= 1 ms)"
+            json.dumps(
+                {
+                    "decision": [{"method": n, "p50_ms": a, "p90_ms": b} for n, a, b in rows],
+                    "updates": [
+                        {"n": n, "incremental_ms": i, "em_ms": e, "components": k}
+                        for n, i, e, k in updates
+                    ],
+                    "checks": checks,
+                    "pass": all(checks.values()),
+                }
+            )
         )
-        print(f"{'method':<52} {'p50 ms':>8} {'p90 ms':>8}")
-        for name, p50, p90 in rows:
-            print(f"{name:<52} {p50:>8.3f} {p90:>8.3f}")
-        sizes = [10, 50, 100, 200]
-        print(
-            "\nupdate cost per demonstration vs N, generated salad weights (80-D), against a"
-            " batch EM refit on all N (K = 5, 5 k-means restarts as in the evaluation);"
-            " target >= 100x cheaper at N = 200"
-        )
-        print(f"{'N':>5} {'incremental ms':>15} {'K':>4} {'EM refit ms':>12} {'ratio':>8}")
-        for n, inc, em, k in bench_updates([10, 50, 100] if args.quick else sizes):
-            print(f"{n:>5} {inc:>15.3f} {k:>4} {em:>12.1f} {em / inc:>8.0f}x")
+        return 0 if all(checks.values()) else 1
+    print(
+        f"decision: K={K} components, {(DH + DR) * N_BASIS}-D Interaction ProMPs, "
+        f"{T_OBS}-step observation (target p50 <= 1 ms; each re-conditioned revision is one)"
+    )
+    print(f"{'method':<52} {'p50 ms':>8} {'p90 ms':>8}")
+    for name, p50, p90 in rows:
+        print(f"{name:<52} {p50:>8.3f} {p90:>8.3f}")
+    print(
+        "\nupdate cost per demonstration vs N, generated salad weights (80-D), against a"
+        " batch EM refit on all N (K = 5, 5 k-means restarts as in the evaluation);"
+        " target >= 100x cheaper at the largest N"
+    )
+    print(f"{'N':>5} {'incremental ms':>15} {'K':>4} {'EM refit ms':>12} {'ratio':>8}")
+    for n, inc, em, k in updates:
+        print(f"{n:>5} {inc:>15.3f} {k:>4} {em:>12.1f} {em / inc:>8.0f}x")
+    for name, ok in checks.items():
+        print(f"{'PASS' if ok else 'FAIL'} {name}")
+    return 0 if all(checks.values()) else 1
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -169,9 +169,7 @@ def _score(learned: _Learned, test: Labeled, observe: float) -> _Tally:
         tally.counts.setdefault(label, Counter())[outcome] += 1
         if outcome == "unknown" or demo.robot is None or label not in learned.labeled_ids:
             continue
-        base = learned.labeled.decide(
-            t, h, demo.subject, component_id=learned.labeled_ids[label]
-        )
+        base = learned.labeled.decide(t, h, demo.subject, component_id=learned.labeled_ids[label])
         predictions = {
             "conditioned": timed_response(dec, demo.times_s),
             "unconditioned": timed_response(dec, demo.times_s, prior=True),
@@ -250,7 +248,9 @@ def stratified_folds(demos: Labeled, folds: int, seed: int) -> list[list[int]]:
     for label in sorted(by_label):
         idx = by_label[label]
         if len(idx) < folds:
-            raise ValueError(f"label {label!r} has {len(idx)} demonstrations, fewer than {folds} folds")
+            raise ValueError(
+                f"label {label!r} has {len(idx)} demonstrations, fewer than {folds} folds"
+            )
         for j, i in enumerate(rng.permutation(idx)):
             out[j % folds].append(int(i))
     return out

@@ -449,7 +449,7 @@ def estimate_duration(
     tau = np.asarray(timing, dtype=np.float64)
     elapsed = float(t[-1] - t[0])
     top = min(max(phase, 0.0), _TIMING_TOP)
-    use = TIMING_LEVELS <= top + 1e-9
+    use = top + 1e-9 >= TIMING_LEVELS
     if tau.size != TIMING_LEVELS.size or not use.any():
         return max(prior_s, elapsed)
     reach = u * phase

@@ -108,7 +108,10 @@ def record_demonstration(
     except queue.Empty:
         first = None
     waited(first is not None, f"samples of {human}'s wrist on {keys.wrist(human)}")
-    waited(guide_seen.wait(min(stream_wait_s, timeout_s)), f"samples of the guide {guide}'s wrist on {keys.wrist(guide)}")
+    waited(
+        guide_seen.wait(min(stream_wait_s, timeout_s)),
+        f"samples of the guide {guide}'s wrist on {keys.wrist(guide)}",
+    )
     segmenter = MotionSegmenter(
         cfg.motion_start_speed_m_s,
         cfg.motion_stop_speed_m_s,
@@ -165,7 +168,9 @@ def record_demonstration(
             f"{human}'s motion has {len(known)} samples with a robot state, need {MIN_SAMPLES}"
         )
     first_known = known[0]
-    robot = np.array([rows[i] if rows[i] is not None else rows[first_known] for i in range(len(rows))])
+    robot = np.array(
+        [rows[i] if rows[i] is not None else rows[first_known] for i in range(len(rows))]
+    )
     demo_id = label or f"{human}-taught-{int(time.time())}"
     try:
         demo = Demonstration(

@@ -179,7 +179,9 @@ class SkillsService:
             # Never crash-loop on a damaged file, never overwrite it: keep it as evidence
             # and rebuild from the write-ahead log, which holds every demonstration.
             aside = move_aside(path)
-            _log.error("skills.library_unreadable", file=str(path), error=str(exc), moved_to=str(aside))
+            _log.error(
+                "skills.library_unreadable", file=str(path), error=str(exc), moved_to=str(aside)
+            )
             return None
 
     def _load(self) -> None:

@@ -108,6 +108,7 @@ class ConsoleHub:
         bus.subscribe(keys.learner_episode, self._relay("episode"))
         bus.subscribe(keys.learner_input_error, self._relay("input_error"))
         bus.subscribe(keys.sim_control, self._relay("control"))  # who commands the robot
+        bus.subscribe(keys.demo_request_any, self._relay("demo_request"))  # "show me"
 
     def _relay(self, kind: str) -> Any:
         def on_message(message: msgspec.Struct, _key: str) -> None:

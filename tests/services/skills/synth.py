@@ -32,7 +32,8 @@ BUMPS_M = {
 REST_M = np.array([0.1, 0.0, 0.0])
 # Robot response sensitivity to the hand's end point (rad per metre), one (7, 3) per skill.
 COUPLING_RAD_PER_M = {
-    label: np.random.default_rng(k).normal(0.0, 2.0, (7, 3)) for k, label in enumerate(sorted(GOALS_M))
+    label: np.random.default_rng(k).normal(0.0, 2.0, (7, 3))
+    for k, label in enumerate(sorted(GOALS_M))
 }
 
 
@@ -73,7 +74,9 @@ def make_demo(
     bump = np.array(BUMPS_M[label]) * rng.uniform(0.8, 1.2)
     path = REST_M + np.outer(s, goal - REST_M) + np.outer(np.sin(np.pi * s), bump)
     path = path + np.asarray(offset_m) + rng.normal(0, noise_m, path.shape)
-    robot = robot_response(label, s, goal) + rng.normal(0, 0.01, (t.size, 7)) if with_robot else None
+    robot = (
+        robot_response(label, s, goal) + rng.normal(0, 0.01, (t.size, 7)) if with_robot else None
+    )
     return Demonstration(
         demo_id=demo_id or f"{subject}/{label}/{rng.integers(1 << 30)}",
         times_s=t,

@@ -5,6 +5,7 @@ Motions are streamed in real time (the sim moves in real time); assertions wait 
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 from collections.abc import Iterator
@@ -65,7 +66,9 @@ def _stack(router: str, tmp_path: Path, **skills: object) -> Iterator[Bus]:
         yield bus
 
 
-def _stream(bus: Bus, subject: str, path: np.ndarray, t0: float, guide: np.ndarray | None = None) -> None:
+def _stream(
+    bus: Bus, subject: str, path: np.ndarray, t0: float, guide: np.ndarray | None = None
+) -> None:
     """Publish ``path`` (T, 3) at RATE_HZ in real time (and the guide's, sample by sample)."""
     start = time.monotonic()
     for i, p in enumerate(path):
@@ -75,13 +78,23 @@ def _stream(bus: Bus, subject: str, path: np.ndarray, t0: float, guide: np.ndarr
         stamp = t0 + i / RATE_HZ
         bus.publish(
             bus.keys.wrist(subject).with_delivery(EVENT),
-            m.WristPose(subject=subject, stamp_s=stamp, position_m=(float(p[0]), float(p[1]), float(p[2])), seq=i),
+            m.WristPose(
+                subject=subject,
+                stamp_s=stamp,
+                position_m=(float(p[0]), float(p[1]), float(p[2])),
+                seq=i,
+            ),
         )
         if guide is not None:
             g = guide[i]
             bus.publish(
                 bus.keys.wrist("bob").with_delivery(EVENT),
-                m.WristPose(subject="bob", stamp_s=stamp, position_m=(float(g[0]), float(g[1]), float(g[2])), seq=i),
+                m.WristPose(
+                    subject="bob",
+                    stamp_s=stamp,
+                    position_m=(float(g[0]), float(g[1]), float(g[2])),
+                    seq=i,
+                ),
             )
 
 
@@ -135,14 +148,18 @@ def test_the_response_is_reconditioned_as_the_motion_unfolds(router: str, tmp_pa
     assert motion.robot is not None
     goal_err = [float(np.abs(p.positions.to_numpy()[-1] - motion.robot[-1]).max()) for p in plan]
     rmse = [_timed_rmse(p, motion) for p in plan]
-    print(f"revisions {len(plan)}: goal error (max joint) {np.round(goal_err, 4)} rad, "
-          f"timed RMSE {np.round(rmse, 4)} rad, durations {[round(float(p.times_s.to_numpy()[-1]), 3) for p in plan]} s (true {motion.times_s[-1]:.3f})")
+    print(
+        f"revisions {len(plan)}: goal error (max joint) {np.round(goal_err, 4)} rad, "
+        f"timed RMSE {np.round(rmse, 4)} rad, durations "
+        f"{[round(float(p.times_s.to_numpy()[-1]), 3) for p in plan]} s "
+        f"(true {motion.times_s[-1]:.3f})"
+    )
     assert goal_err[-1] < goal_err[0] and rmse[-1] < rmse[0]
     # The sim's reference stays continuous across revisions: bounded jerk (so continuous
     # acceleration, velocity and position) and the joints never faster than their limit.
     assert len(seen) > 100
     lim = PANDA_LIMITS
-    for a, b in zip(seen, seen[1:], strict=False):
+    for a, b in itertools.pairwise(seen):
         dt = b.sim_time_s - a.sim_time_s
         assert dt > 0
         da = np.abs(np.subtract(b.acceleration_rad_s2, a.acceleration_rad_s2))
@@ -160,7 +177,9 @@ def test_show_me_then_recognise_and_answer_with_the_taught_motion(
     alice = np.array([0.1, 0.0, 0.0]) + np.outer(s, [-0.35, -0.3, -0.2])
     bob = np.array([0.45, -0.1, 0.45]) + np.outer(s, [0.0, 0.3, -0.15])
     rest = 25
-    alice_path = np.concatenate([np.repeat(alice[:1], rest, 0), alice, np.repeat(alice[-1:], 40, 0)])
+    alice_path = np.concatenate(
+        [np.repeat(alice[:1], rest, 0), alice, np.repeat(alice[-1:], 40, 0)]
+    )
     bob_path = np.concatenate([np.repeat(bob[:1], rest, 0), bob, np.repeat(bob[-1:], 40, 0)])
     with _stack(router, tmp_path) as bus:
         requests: list[m.DemonstrationRequest] = []
@@ -174,7 +193,10 @@ def test_show_me_then_recognise_and_answer_with_the_taught_motion(
         bus.publish(bus.keys.sim_command, m.TaskTarget(position_m=_vec(bob[0]), command_id=1))
         joints = bus.latest(bus.keys.sim_joint_state)
         assert wait_until(
-            lambda: (s := joints.get()) is not None and np.linalg.norm(np.subtract(s.ee_position_m, bob[0])) < 0.01,
+            lambda: (
+                (s := joints.get()) is not None
+                and np.linalg.norm(np.subtract(s.ee_position_m, bob[0])) < 0.01
+            ),
             timeout_s=10.0,
         )
         result: list[object] = []
@@ -195,7 +217,10 @@ def test_show_me_then_recognise_and_answer_with_the_taught_motion(
         # Again: recognised, and the robot moves along the taught path.
         bus.publish(bus.keys.sim_command, m.TaskTarget(position_m=_vec(bob[0]), command_id=2))
         assert wait_until(
-            lambda: (s := joints.get()) is not None and np.linalg.norm(np.subtract(s.ee_position_m, bob[0])) < 0.01,
+            lambda: (
+                (s := joints.get()) is not None
+                and np.linalg.norm(np.subtract(s.ee_position_m, bob[0])) < 0.01
+            ),
             timeout_s=10.0,
         )
         activations: list[m.SkillActivation] = []
@@ -214,5 +239,8 @@ def test_show_me_then_recognise_and_answer_with_the_taught_motion(
     path = np.array(ee)
     # End-effector error: distance from each point of the guide's path to the robot's path.
     err = np.array([np.min(np.linalg.norm(path - p, axis=1)) for p in bob])
-    print(f"taught {taught}; end-effector error vs the guide's path: mean {err.mean():.4f} m, max {err.max():.4f} m")
+    print(
+        f"taught {taught}; end-effector error vs the guide's path: "
+        f"mean {err.mean():.4f} m, max {err.max():.4f} m"
+    )
     assert err.mean() < 0.04 and err.max() < 0.1

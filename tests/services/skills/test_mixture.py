@@ -54,7 +54,7 @@ def test_the_prior_share_falls_and_the_coupling_appears() -> None:
     mix = IncrementalMixture(cfg, n_gate=8, n_total=16)
     h = rng.normal(0, 0.3, (40, 8))
     shares = []
-    for n, x in enumerate(np.hstack([h, 2.0 * h]), start=1):
+    for x in np.hstack([h, 2.0 * h]):
         mix.learn(x)
         cov = mix.components[0].expert.cov
         gain = np.linalg.solve(cov[:8, :8], cov[:8, 8:])  # regression of r on h

@@ -274,7 +274,8 @@ def test_acknowledged_demonstrations_survive_kill_9(router: str, tmp_path: Path)
     acked: list[str] = []
     with client_bus(router) as bus:
         bus.subscribe(
-            bus.keys.demonstration_ack, lambda a, _k: acked.append(a.demo_id) if a.accepted else None
+            bus.keys.demonstration_ack,
+            lambda a, _k: acked.append(a.demo_id) if a.accepted else None,
         )
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
