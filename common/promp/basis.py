@@ -12,6 +12,7 @@ The basis always takes phase values: a partial observation keeps the phase of it
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -34,12 +35,14 @@ class RBFBasis:
         if self.width <= 0.0:
             raise ValueError("width must be positive")
 
-    @property
+    @cached_property
     def centres(self) -> Array:
-        """:math:`c_i`, shape ``(N,)``."""
-        return np.linspace(0.0, 1.0, self.n_basis)
+        """:math:`c_i`, shape ``(N,)`` (read-only)."""
+        out = np.linspace(0.0, 1.0, self.n_basis)
+        out.setflags(write=False)
+        return out
 
-    @property
+    @cached_property
     def h(self) -> float:
         """Width :math:`h` in phase units."""
         return self.width / (self.n_basis - 1)
@@ -49,10 +52,20 @@ class RBFBasis:
         z = np.asarray(phase, dtype=np.float64)
         if z.ndim != 1:
             raise ValueError(f"phase must have shape (T,), got {z.shape}")
-        d = (z[:, None] - self.centres[None, :]) / self.h
-        # Subtract the row maximum of the exponent so far-out phases stay normalisable.
+        d = (z[:, None] - self.centres[None, :]) * (1.0 / self.h)
         e = -0.5 * d * d
-        e -= e.max(axis=1, keepdims=True)
+        # Far from every centre all exps underflow (0 / 0): subtract the row maximum of
+        # the exponent there. Within 30 h of [0, 1] (and centres closer than 20 h apart)
+        # the largest term stays above exp(-450), so the shift is skipped: it is most of
+        # the cost of the call, which runs at every decision.
+        margin = 30.0 * self.h
+        if not (
+            self.width >= 0.05
+            and z.size
+            and float(z.min()) > -margin
+            and float(z.max()) < 1.0 + margin
+        ):
+            e -= e.max(axis=1, keepdims=True)
         b = np.exp(e)
         out: Array = b / b.sum(axis=1, keepdims=True)
         return out

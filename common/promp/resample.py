@@ -6,6 +6,8 @@ representation from the demonstrator's speed; its phase is then the arc-length f
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import numpy.typing as npt
 
@@ -26,14 +28,18 @@ def arclength_progress(path: npt.ArrayLike, min_step: float = 0.0) -> Array:
     if p.ndim != 2 or p.shape[0] < 2:
         raise ValueError(f"path must have shape (T, D) with T >= 2, got {p.shape}")
     if min_step > 0.0:
-        cum = np.zeros(p.shape[0])
-        anchor, length = p[0], 0.0
-        for i in range(1, p.shape[0]):
-            step = float(np.linalg.norm(p[i] - anchor))
+        # Sequential by nature (each step is measured from the last kept sample); plain
+        # floats make it ~20x faster than numpy per sample (it runs at every decision).
+        rows = p.tolist()
+        out_cum = [0.0] * len(rows)
+        anchor, length = rows[0], 0.0
+        for i in range(1, len(rows)):
+            step = math.dist(rows[i], anchor)
             if step >= min_step:
                 length += step
-                anchor = p[i]
-            cum[i] = length
+                anchor = rows[i]
+            out_cum[i] = length
+        cum = np.array(out_cum)
     else:
         steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
         cum = np.concatenate([[0.0], np.cumsum(steps)])
