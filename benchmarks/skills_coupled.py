@@ -152,7 +152,8 @@ def write_dirs(
 def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
     rows = []
     curve_rows = []
-    for seed in range(args.seeds):
+    first = args.seed_offset
+    for seed in range(first, first + args.seeds):
         train, test = dataset(
             seed, args.skills, args.per_skill, args.tests, args.sensitivity, args.goal_std
         )
@@ -163,7 +164,7 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
         if args.plot:
             fr = [round(0.1 * i, 1) for i in range(1, 11)]
             curve_rows.append(observe_curve(train, test, fr, config, seed=seed, workspaces=ws))
-        if seed == 0 and args.write:
+        if seed == first and args.write:
             write_dirs(args.write, train, test)
 
     def mean(key: str, which: int) -> float:
@@ -252,7 +253,9 @@ def main() -> int:
     parser.add_argument("--goal-std", type=float, default=0.05, help="m per axis")
     parser.add_argument("--write", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
-    parser.add_argument("--seed-offset", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--seed-offset", type=int, default=0, help="first seed (tuning: 100; reported: 0)"
+    )
     args = parser.parse_args()
     if args.seeds is None:
         args.seeds = 2 if args.quick else 5

@@ -2,11 +2,15 @@
 
 1. Run-time decision for a 10-component library of 80-D Interaction ProMPs (Dh = 3,
    Dr = 7, N = 8) and a 30-step human observation: gating over the components with
-   phase-speed estimation (7 coarse + 4 refined candidate phase ends) + conditioning of
-   the chosen expert (eq. 2.13-2.14). Baselines: the same decision with dense M x M inverses and
-   determinants (naive), and dfki-ric movement_primitives' ``ProMP.condition_position``
-   (30 sequential point conditionings with the robot dimensions left unobserved) for the
-   conditioning alone, when that package is installed. Target: <= 1 ms p50.
+   phase-speed estimation (7 coarse candidate phase ends + 1 refined) + conditioning of
+   the chosen expert (eq. 2.13-2.14). The first row is the whole run-time path
+   (``SkillLibrary.decide``, what the skills service calls at every decision and every
+   re-conditioned revision) on a library learned from the coupled generator; the others
+   time its parts on a random library. Baselines: the same decision with dense M x M
+   inverses and determinants (naive), and dfki-ric movement_primitives'
+   ``ProMP.condition_position`` (30 sequential point conditionings with the robot
+   dimensions left unobserved) for the conditioning alone, when that package is installed.
+   Target: <= 1 ms p50 for the run-time path.
 2. Update cost per demonstration vs N (generated salad weights) against a batch EM refit
    on all N demonstrations with the true K (``kobo.services.skills.baselines.batch_em``:
    scikit-learn, 5 k-means restarts) (target: >= 100x cheaper at N = 200).
@@ -19,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 
@@ -28,7 +33,7 @@ from threadpoolctl import threadpool_limits
 from kobo.common.gaussian import Gaussian
 from kobo.common.promp import InteractionProMP, ProMP, RBFBasis, stack_observation
 from kobo.services.skills.config import LibraryConfig
-from kobo.services.skills.decision import GateCache, decide, posterior_mean_woodbury
+from kobo.services.skills.decision import ExpertCache, GateCache, condition_response, decide
 from kobo.services.skills.mixture import IncrementalMixture
 
 N_BASIS, DH, DR, K, T_OBS = 8, 3, 7, 10, 30
@@ -46,6 +51,9 @@ def random_library(rng: np.random.Generator) -> list[Gaussian]:
 def percentiles(samples_s: list[float]) -> tuple[float, float]:
     a = np.array(samples_s) * 1e3
     return float(np.percentile(a, 50)), float(np.percentile(a, 90))
+
+
+Row = tuple[str, float, float, float]  # method, wall p50 / p90 ms, CPU p50 ms
 
 
 def naive_decision(
@@ -79,17 +87,36 @@ def naive_decision(
     return best_k
 
 
-def bench_decision(repeats: int) -> list[tuple[str, float, float]]:
+def real_library() -> tuple[object, object]:
+    """A library learned from the coupled generator's demonstrations of 10 skills (80-D) and
+    one held-out motion of it (``benchmarks/skills_coupled.py``)."""
+    import skills_coupled as sc  # type: ignore[import-not-found]
+
+    from kobo.services.skills.library import SkillLibrary
+
+    train, test = sc.dataset(7, K, 8, 1, 1.5, 0.05)
+    lib = SkillLibrary()
+    lib.set_workspace("p", sc.workspace())
+    for i in np.random.default_rng(7).permutation(len(train)):
+        lib.learn(train[int(i)][1])
+    return lib, test[3][1]
+
+
+def bench_decision(repeats: int) -> list[Row]:
     rng = np.random.default_rng(0)
     basis = RBFBasis(N_BASIS)
     experts = random_library(rng)
     promps = {k: ProMP(basis, DH + DR, g) for k, g in enumerate(experts)}
     p = DH * N_BASIS
+    ids = tuple(range(K))
     cache = GateCache.build(
         np.array([g.mean[:p] for g in experts]),
         np.array([g.chol[:p, :p] for g in experts]),
         np.log(np.full(K, 1.0 / K)),
-        tuple(range(K)),
+        ids,
+    )
+    expert_cache = ExpertCache.build(
+        np.array([g.mean for g in experts]), np.array([g.chol for g in experts]), DH, basis, 50, ids
     )
     u = np.linspace(0.0, 1.0, T_OBS)
     truth = InteractionProMP(promps[3], DH)
@@ -97,31 +124,47 @@ def bench_decision(repeats: int) -> list[tuple[str, float, float]]:
     grid = np.linspace(0.1, 1.0, 7)
     rows = []
 
-    def timed(fn) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    def timed(fn) -> tuple[float, float, float]:  # type: ignore[no-untyped-def]
+        # Wall time (the latency) and this thread's CPU time (the cost, which other
+        # processes on a shared machine inflate far less).
         fn()
-        samples = []
+        wall, cpu = [], []
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            c0, t0 = time.thread_time(), time.perf_counter()
             fn()
-            samples.append(time.perf_counter() - t0)
-        return percentiles(samples)
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
+        return (*percentiles(wall), float(np.median(cpu)) * 1e3)
 
-    ours = timed(lambda: decide(cache, promps, DH, u, y, 0.05, grid, 1e-4, 50))
-    rows.append(("kobo decision (gate 10x(7+4) + condition)", *ours))
-    known = timed(lambda: decide(cache, promps, DH, u, y, 0.05, grid[3:4], 1e-4, 50))
-    rows.append(("kobo decision, phase known (gate 10 + condition)", *known))
+    # The run-time path: what the skills service calls at every decision, re-conditioning
+    # included (normalisation, arc-length progress, sub-sampling, gate over the phase grid,
+    # eq. 2.14 on the chosen expert, duration estimate), on a learned 10-skill library and
+    # the first half (a 30-sample sub-sampled observation) of a held-out motion.
+    lib, demo = real_library()
+    half = demo.times_s.size // 2
+    t_obs, h_obs = demo.times_s[:half], demo.human[:half]
+    ours = timed(lambda: lib.decide(t_obs, h_obs, "p"))  # type: ignore[attr-defined]
+    rows.append(("kobo SkillLibrary.decide (run-time path, re-conditioning)", *ours))
+    rows.append(
+        (
+            "kobo decide (gate 10x(7+1) + condition)",
+            *timed(lambda: decide(cache, expert_cache, basis, DH, u, y, 0.05, grid, 1e-4)),
+        )
+    )
+    known = timed(lambda: decide(cache, expert_cache, basis, DH, u, y, 0.05, grid[3:4], 1e-4))
+    rows.append(("kobo decide, phase known (gate 10 + condition)", *known))
     cond = timed(lambda: truth.condition_on_human(0.5 * u, y, 0.05))
     rows.append(("kobo conditioning, full posterior (eq. 2.14)", *cond))
-    fast = timed(
-        lambda: posterior_mean_woodbury(promps[3], DH, cache.precisions[3], 0.5 * u, y, 0.05)
-    )
-    rows.append(("kobo conditioning, posterior mean (decision path)", *fast))
+    fast = timed(lambda: condition_response(expert_cache, 3, basis, DH, 0.5 * u, y, 0.05))
+    rows.append(("kobo conditioning, response only (decision path)", *fast))
     naive = timed(lambda: naive_decision(experts, basis, u, y, 0.05, grid))
     rows.append(("naive dense-inverse decision (same math)", *naive))
     try:
         from movement_primitives.promp import ProMP as MPProMP  # type: ignore[import-untyped]
     except ImportError:
-        rows.append(("movement_primitives conditioning: not installed", math.nan, math.nan))
+        rows.append(
+            ("movement_primitives conditioning: not installed", math.nan, math.nan, math.nan)
+        )
     else:
         mp = MPProMP(DH + DR, N_BASIS)
         # movement_primitives orders weights per dimension like eq. 2.4.
@@ -207,6 +250,7 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
+    load = os.getloadavg()[0]
     with threadpool_limits(1):
         rows = bench_decision(100 if args.quick else 1000)
         sizes = [10, 50, 100] if args.quick else [10, 50, 100, 200]
@@ -222,7 +266,11 @@ def main() -> int:
         print(
             json.dumps(
                 {
-                    "decision": [{"method": n, "p50_ms": a, "p90_ms": b} for n, a, b in rows],
+                    "load_average_1min": load,
+                    "decision": [
+                        {"method": n, "p50_ms": a, "p90_ms": b, "cpu_p50_ms": c}
+                        for n, a, b, c in rows
+                    ],
                     "updates": [
                         {"n": n, "incremental_ms": i, "em_ms": e, "components": k}
                         for n, i, e, k in updates
@@ -237,9 +285,10 @@ def main() -> int:
         f"decision: K={K} components, {(DH + DR) * N_BASIS}-D Interaction ProMPs, "
         f"{T_OBS}-step observation (target p50 <= 1 ms; each re-conditioned revision is one)"
     )
-    print(f"{'method':<52} {'p50 ms':>8} {'p90 ms':>8}")
-    for name, p50, p90 in rows:
-        print(f"{name:<52} {p50:>8.3f} {p90:>8.3f}")
+    print(f"load average (1 min) {load:.2f} on {os.cpu_count()} cores")
+    print(f"{'method':<58} {'p50 ms':>8} {'p90 ms':>8} {'CPU p50':>8}")
+    for name, p50, p90, cpu in rows:
+        print(f"{name:<58} {p50:>8.3f} {p90:>8.3f} {cpu:>8.3f}")
     print(
         "\nupdate cost per demonstration vs N, generated salad weights (80-D), against a"
         " batch EM refit on all N (K = 5, 5 k-means restarts as in the evaluation);"

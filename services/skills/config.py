@@ -2,6 +2,19 @@
 
 :class:`LibraryConfig` holds every hyperparameter of Algorithm 1 with the defaults found to
 work on the generated salad data and on LASA letters (both normalised to ``[0, 10]``).
+
+Where the hyperparameters were chosen (issue 9), and where they are reported: chosen on
+seeds 100-104 of ``benchmarks/skills_coupled.py`` (5 skills, 8 training + 4 test
+demonstrations each), on the same generator with seeds 200-204 and its sensitivity halved
+(0.75 rad/m), and on salad seeds 100-102 (one subject each, 8 + 4 demonstrations per skill);
+the figures in the issue's report are on coupled seeds 0-4 and salad seeds 0-4, which took
+no part in the choice. What was chosen there: the timing prior (``timing_speed_log_std``,
+``timing_noise_log_std``), the learning E-step on the whole demonstration and the experts'
+absolute human coordinates (``mixture.py``); ``prior_weight``, ``floor_var_nu2``,
+``observation_noise_var_nu2``, ``sigma_init_nu`` and ``phase_grid_size`` were checked there
+(about half or a third, and twice or three times, each) and kept: the other values made
+recognition or the ratio to the labeled baseline worse, or moved the coupled figure by
+less than 0.05.
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 
@@ -57,6 +70,10 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     # nu_0: Sigma_init counts as this many demonstrations (see mixture.py); its share of a
     # component's covariance after n demonstrations is nu_0 / (nu_0 + n - 1).
     prior_weight: Positive = 1.0
+    # Prior of the timing statistics (library.py): log-std of the speed from one
+    # demonstration to the next, and of the noise on the time a progress level is reached.
+    timing_speed_log_std: Positive = 0.1
+    timing_noise_log_std: Positive = 0.2
     floor_var_nu2: Positive = 0.05  # variance floor added to human-weight covariances
     floor_var_robot_rad2: Positive = 1e-5  # variance floor on robot-weight covariances
     # --- novelty, merging, aging (Algorithm 1, eq. 2.10-2.12) -------------------------------

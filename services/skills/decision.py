@@ -9,11 +9,17 @@ For every component and candidate the evidence
 squared Mahalanobis distance :math:`r^T S^{-1} r` (``r = o - H mu``) are computed in weight
 space with the Woodbury identity, :math:`A = \\Sigma^{-1} + \\sigma_o^{-1} H^T H` (``P x P``
 instead of ``M x M``), batched over all ``G K`` pairs in one factorisation. The phase end of
-each component is the best candidate (profile likelihood), the responsibilities are
+each component is the best candidate (profile likelihood); the leading component's is
+refined to the vertex of the parabola through its best candidates. When
+the motion is known to be complete the only candidate is 1. The responsibilities are
 eq. (2.5) on these evidences, ``k* = argmax`` (eq. 2.13), and the answer is "unknown" when
 the observation is novel for every component: :math:`r^T S^{-1} r` above the chi-square
 quantile ``chi2.isf(runtime_novelty_p, M)``. The chosen expert is then conditioned on the
-observation (eq. 2.14) and its posterior robot mean is the response.
+observation (eq. 2.14), in the expert's coordinates (see
+:mod:`kobo.services.skills.mixture`), and its posterior robot mean is the response. Every
+per-component quantity that does not depend on the observation (precisions, log
+determinants, the response's prior and gain, :class:`GateCache`, :class:`ExpertCache`) is
+computed once per library change, never per decision.
 """
 
 from __future__ import annotations
@@ -26,11 +32,13 @@ import numpy as np
 import numpy.typing as npt
 from scipy import linalg, special
 
-from kobo.common.promp import InteractionProMP, ProMP, RBFBasis
+from kobo.common.promp import ProMP, RBFBasis
 
 __all__ = [
     "Decision",
+    "ExpertCache",
     "GateCache",
+    "condition_response",
     "decide",
     "posterior_mean",
     "posterior_mean_woodbury",
@@ -59,11 +67,85 @@ class GateCache:
     def build(
         cls, means: Array, chols: Array, log_alphas: Array, ids: tuple[int, ...]
     ) -> GateCache:
-        eye = np.eye(means.shape[1])
-        inv_l = np.linalg.solve(chols, np.broadcast_to(eye, chols.shape))
-        precisions = np.einsum("kji,kjl->kil", inv_l, inv_l)
-        log_dets = 2.0 * np.sum(np.log(np.diagonal(chols, axis1=1, axis2=2)), axis=1)
+        precisions, log_dets = _precisions(chols)
         return cls(means.copy(), precisions, log_dets, log_alphas.copy(), ids)
+
+    def select(self, k: int, log_alpha: float | None = None) -> GateCache:
+        """The one-component cache of component index ``k``."""
+        la = self.log_alphas[k : k + 1] if log_alpha is None else np.full(1, log_alpha)
+        return GateCache(
+            self.means[k : k + 1],
+            self.precisions[k : k + 1],
+            self.log_dets[k : k + 1],
+            la,
+            (self.ids[k],),
+        )
+
+
+def _precisions(chols: Array) -> tuple[Array, Array]:
+    """:math:`(L L^T)^{-1}` ``(K, D, D)`` and :math:`\\log|L L^T|` ``(K,)`` of the factors
+    ``(K, D, D)``."""
+    eye = np.eye(chols.shape[-1])
+    inv_l = np.linalg.solve(chols, np.broadcast_to(eye, chols.shape))
+    precisions = np.einsum("kji,kjl->kil", inv_l, inv_l)
+    log_dets = 2.0 * np.sum(np.log(np.diagonal(chols, axis1=1, axis2=2)), axis=1)
+    return precisions, log_dets
+
+
+@dataclass(frozen=True, eq=False)
+class ExpertCache:
+    """Per-component quantities of eq. (2.14) precomputed once per library change.
+
+    Over the expert weights :math:`\\bar w = [w_h; w_r]` (``P`` human, ``R = Dr N`` robot):
+    ``means_h`` :math:`\\mu_h` ``(K, P)``, ``precisions_h`` :math:`\\Sigma_{hh}^{-1}`
+    ``(K, P, P)``; the response on ``phase`` ``(S,)`` (phase 0..1 of the whole motion):
+    ``prior`` :math:`\\Phi_{out} \\mu_r` ``(K, S, Dr)`` and ``gain`` ``(K, Dr S, P)``,
+    :math:`(I_{Dr} \\otimes \\Phi_{out}) \\Sigma_{rh}`, so that the posterior mean response
+    is ``prior + (gain @ v)`` with :math:`v = H^T S^{-1}(o - H\\mu_h)` (eq. 2.14). Without
+    robot dimensions ``Dr = 0`` and only the human parts are kept.
+    """
+
+    means_h: Array
+    precisions_h: Array
+    phase: Array
+    prior: Array
+    gain: Array
+    ids: tuple[int, ...]
+
+    @property
+    def n_robot(self) -> int:
+        return int(self.prior.shape[2])
+
+    @classmethod
+    def build(
+        cls,
+        means: Array,
+        chols: Array,
+        n_human: int,
+        basis: RBFBasis,
+        samples: int,
+        ids: tuple[int, ...],
+    ) -> ExpertCache:
+        """From the experts' means ``(K, Q)`` and Cholesky factors ``(K, Q, Q)``."""
+        n = basis.n_basis
+        K, Q = means.shape
+        p = n_human * n
+        n_robot = (Q - p) // n
+        # The leading block of a Cholesky factor is the factor of the leading block.
+        precisions_h, _ = _precisions(np.ascontiguousarray(chols[:, :p, :p]))
+        phase = np.linspace(0.0, 1.0, samples)
+        phi = basis(phase)  # (S, N)
+        cross = chols[:, p:, :] @ chols[:, :p, :].transpose(0, 2, 1)  # Sigma_rh, (K, R, P)
+        gain = np.einsum("sn,kjnp->kjsp", phi, cross.reshape(K, n_robot, n, p))
+        prior = np.einsum("sn,kjn->ksj", phi, means[:, p:].reshape(K, n_robot, n))
+        return cls(
+            means[:, :p].copy(),
+            precisions_h,
+            phase,
+            prior,
+            gain.reshape(K, n_robot * samples, p),
+            ids,
+        )
 
 
 def score_observation(
@@ -79,6 +161,12 @@ def score_observation(
 
     ``progress`` ``(T,)``, ``values`` ``(T, Dh)`` (normalised); ``grid`` holds candidate
     phase ends, ``(G,)`` shared by all components or ``(G, K)`` one column per component.
+
+    One batched Cholesky factorisation per call: of the bordered matrix
+    :math:`\\begin{pmatrix} A & b/\\sigma \\\\ b^T/\\sigma & r^Tr/\\sigma \\end{pmatrix}`
+    (``b = H^T r``), whose leading block factor gives :math:`\\log|A|` and whose last pivot
+    squared is the Schur complement :math:`r^Tr/\\sigma - b^TA^{-1}b/\\sigma^2 = r^TS^{-1}r`
+    (Woodbury), so no triangular solve is needed.
     """
     u = np.asarray(progress, dtype=np.float64)
     y = np.asarray(values, dtype=np.float64)
@@ -92,28 +180,66 @@ def score_observation(
     else:
         phi = basis((g[..., None] * u).reshape(-1)).reshape(G, K, T, n)
     phi_t = phi.transpose(0, 1, 3, 2)  # (G, 1|K, N, T)
-    gram = phi_t @ phi  # (G, 1|K, N, N)
-    A = np.repeat(cache.precisions[None], G, axis=0)  # (G, K, P, P)
-    for d in range(n_human):
-        A[:, :, d * n : (d + 1) * n, d * n : (d + 1) * n] += gram / noise_var
+    gram = (phi_t @ phi) / noise_var  # (G, 1|K, N, N)
     mu_t = cache.means.reshape(K, n_human, n).transpose(0, 2, 1)  # (K, N, Dh)
     r = y - phi @ mu_t  # (G, K, T, Dh)
-    rr = np.einsum("gktd,gktd->gk", r, r)
-    b = (phi_t @ r).transpose(0, 1, 3, 2).reshape(G, K, P)  # H^T r, eq. 2.4 layout
-    L = np.linalg.cholesky(A)
-    log_det_a = 2.0 * np.sum(np.log(np.diagonal(L, axis1=2, axis2=3)), axis=2)
-    # b^T A^{-1} b = |L^{-1} b|^2: block forward substitution (blocks of one dimension's
-    # N weights), vectorised over the G K pairs; numpy has no batched triangular solve,
-    # and a batched LU solve of the whole system costs 3x more.
-    z = np.empty_like(b)
+    B = np.empty((G, K, P + 1, P + 1))
+    B[:, :, :P, :P] = cache.precisions
     for d in range(n_human):
-        blk = slice(d * n, (d + 1) * n)
-        rhs = b[..., blk] - np.einsum("gkij,gkj->gki", L[..., blk, : d * n], z[..., : d * n])
-        z[..., blk] = np.linalg.solve(L[..., blk, blk], rhs[..., None])[..., 0]
-    d2 = rr / noise_var - np.einsum("gkp,gkp->gk", z, z) / noise_var**2
+        B[:, :, d * n : (d + 1) * n, d * n : (d + 1) * n] += gram
+    b = (phi_t @ r).transpose(0, 1, 3, 2).reshape(G, K, P) / noise_var  # H^T r / sigma
+    B[:, :, :P, P] = b
+    B[:, :, P, :P] = b
+    B[:, :, P, P] = np.einsum("gktd,gktd->gk", r, r) / noise_var
+    try:
+        L = np.linalg.cholesky(B)
+    except np.linalg.LinAlgError:
+        # The Schur complement is r^T S^{-1} r > 0 in exact arithmetic; an observation on
+        # a component's mean can round it to zero. A relative nudge keeps it definite.
+        B[:, :, P, P] *= 1.0 + 1e-9
+        B[:, :, P, P] += 1e-12
+        L = np.linalg.cholesky(B)
+    diag = np.diagonal(L, axis1=2, axis2=3)  # (G, K, P + 1)
+    log_det_a = 2.0 * np.sum(np.log(diag[..., :P]), axis=2)
+    d2 = diag[..., P] ** 2
     m = T * n_human
     log_ml = -0.5 * (m * (_LOG_2PI + math.log(noise_var)) + cache.log_dets + log_det_a + d2)
     return log_ml, d2
+
+
+def condition_response(
+    experts: ExpertCache,
+    k: int,
+    basis: RBFBasis,
+    n_human: int,
+    phase: Array,
+    values: Array,
+    noise_var: float,
+) -> Array:
+    """Posterior mean robot response ``(S, Dr)`` of component index ``k`` (eq. 2.14).
+
+    ``phase`` ``(T,)`` of the observed samples ``values`` ``(T, Dh)`` (in the expert's
+    coordinates). Woodbury in the ``P``-dimensional human-weight space, as
+    :func:`posterior_mean_woodbury`, with the robot part precomputed (:class:`ExpertCache`).
+    """
+    n = basis.n_basis
+    p = n_human * n
+    phi = basis(phase)  # (T, N)
+    r = values - phi @ experts.means_h[k].reshape(n_human, n).T  # (T, Dh)
+    b = (phi.T @ r).T.reshape(p)  # H^T r
+    gram = phi.T @ phi
+    A = experts.precisions_h[k].copy()
+    for d in range(n_human):
+        A[d * n : (d + 1) * n, d * n : (d + 1) * n] += gram / noise_var
+    # LAPACK posv directly: scipy's cho_factor + cho_solve wrappers cost 3x the solve here.
+    _, a, info = linalg.lapack.dposv(A, b, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("posterior precision not positive definite")
+    hth_a = (gram @ a.reshape(n_human, n).T).T.reshape(p)
+    v = b / noise_var - hth_a / noise_var**2
+    S = experts.phase.size
+    out: Array = experts.prior[k] + (experts.gain[k] @ v).reshape(-1, S).T
+    return out
 
 
 def posterior_mean(
@@ -191,58 +317,51 @@ class Decision:
     robot_trajectory: Array | None = None  # (S, Dr) posterior mean (eq. 2.14)
     robot_prior: Array | None = None  # (S, Dr) prior mean of k*
     duration_s: float = 0.0  # estimated duration of the whole motion (robot phase 0..1)
+    onset_s: float = 0.0  # its estimated start, seconds after the observation's first sample
 
 
 def decide(
     cache: GateCache,
-    experts: dict[int, ProMP],
+    experts: ExpertCache,
+    basis: RBFBasis,
     n_human: int,
     progress: npt.ArrayLike,
     values: npt.ArrayLike,
     noise_var: float,
     grid: npt.ArrayLike,
     novelty_p: float,
-    trajectory_samples: int,
     *,
+    expert_values: npt.ArrayLike | None = None,
     force: bool = False,
 ) -> Decision:
     """Eq. (2.13) with "unknown", then eq. (2.14) on the chosen expert (see module doc).
 
-    ``force``: never "unknown" (condition the best component whatever its novelty).
+    ``values`` ``(T, Dh)`` are the observation in the gate's coordinates, ``expert_values``
+    in the experts' (default: the same). ``force``: never "unknown" (condition the best
+    component whatever its novelty).
     """
     u = np.asarray(progress, dtype=np.float64)
     y = np.asarray(values, dtype=np.float64)
+    y_e = y if expert_values is None else np.asarray(expert_values, dtype=np.float64)
     gr = np.asarray(grid, dtype=np.float64)
     K = len(cache.ids)
     if K == 0:
         return Decision(
             "unknown", -1, np.zeros(0), np.zeros(0), np.zeros(0), math.inf, 0.0, int(u.size), ()
         )
-    basis = next(iter(experts.values())).basis
-    # Coarse grid for all components, then a local refinement (a third of the coarse step
-    # either side) of the leading component's phase only: it decides k* and its phase,
-    # the other components keep their coarse score (at most a grid step of evidence off).
     log_ml, d2 = score_observation(cache, basis, n_human, u, y, noise_var, gr)
     cols = np.arange(K)
     best_g = np.argmax(log_ml, axis=0)  # (K,)
     ev, maha, z_best = log_ml[best_g, cols], d2[best_g, cols], gr[best_g]
-    if gr.size > 1:
+    if gr.size > 2:
+        # Refine the leading component's phase end (it decides k* and the response) to
+        # the vertex of the parabola through its best candidate and the neighbours; the
+        # evidences stay those of the grid (a second scoring pass would double the cost).
         lead = int(np.argmax(cache.log_alphas + ev))
-        step = float(np.min(np.diff(np.sort(gr))))
-        offsets = np.array([-2.0, -1.0, 1.0, 2.0]) * step / 3.0
-        fine = np.clip(z_best[lead] + offsets, gr.min(), gr.max())  # (4,)
-        one = GateCache(
-            cache.means[lead : lead + 1],
-            cache.precisions[lead : lead + 1],
-            cache.log_dets[lead : lead + 1],
-            cache.log_alphas[lead : lead + 1],
-            (cache.ids[lead],),
-        )
-        log_f, d2_f = score_observation(one, basis, n_human, u, y, noise_var, fine)
-        i = int(np.argmax(log_f[:, 0]))
-        if log_f[i, 0] > ev[lead]:
-            ev, maha, z_best = ev.copy(), maha.copy(), z_best.copy()
-            ev[lead], maha[lead], z_best[lead] = log_f[i, 0], d2_f[i, 0], fine[i]
+        z_fine = _parabola_vertex(gr, log_ml[:, lead], int(best_g[lead]))
+        if z_fine is not None:
+            z_best = z_best.copy()
+            z_best[lead] = z_fine
     lg = cache.log_alphas + ev
     e = np.exp(lg - lg.max())  # log-sum-exp (scipy's costs ~0.2 ms per call here)
     resp = e / e.sum()
@@ -252,17 +371,11 @@ def decide(
     if not force and bool(np.all(maha > threshold)):
         return Decision("unknown", -1, resp, ev, maha, threshold, phase_end, int(u.size), cache.ids)
     cid = cache.ids[k]
-    expert = experts[cid]
-    z_out = np.linspace(0.0, 1.0, trajectory_samples)
     robot = prior = None
-    if expert.n_dims > n_human:
-        ip = InteractionProMP(expert, n_human)
-        w_post = posterior_mean_woodbury(
-            expert, n_human, cache.precisions[k], phase_end * u, y, noise_var
-        )
-        W = w_post.reshape(expert.n_dims, basis.n_basis)[n_human:]
-        robot = basis(z_out) @ W.T
-        prior = ip.robot_mean(z_out)
+    ke = experts.ids.index(cid)
+    if experts.n_robot > 0:
+        robot = condition_response(experts, ke, basis, n_human, phase_end * u, y_e, noise_var)
+        prior = experts.prior[ke]
     return Decision(
         "skill",
         cid,
@@ -273,7 +386,27 @@ def decide(
         phase_end,
         int(u.size),
         cache.ids,
-        z_out,
+        experts.phase,
         robot,
         prior,
     )
+
+
+def _parabola_vertex(grid: Array, values: Array, i: int) -> float | None:
+    """Phase of the vertex of the parabola through the best candidate ``grid[i]`` and its
+    neighbours (the two inner ones at an end of the grid), kept within one grid step of
+    ``grid[i]`` and inside the grid; None when it is not a maximum or is ``grid[i]``."""
+    order = np.argsort(grid)
+    z, f = grid[order], values[order]
+    j = int(np.nonzero(order == i)[0][0])
+    c = min(max(j, 1), z.size - 2)
+    z0, z1, z2 = z[c - 1 : c + 2]
+    f0, f1, f2 = f[c - 1 : c + 2]
+    denom = (z0 - z1) * (z0 - z2) * (z1 - z2)
+    a = (z2 * (f1 - f0) + z1 * (f0 - f2) + z0 * (f2 - f1)) / denom
+    if not a < 0.0:
+        return None
+    bq = (z2 * z2 * (f0 - f1) + z1 * z1 * (f2 - f0) + z0 * z0 * (f1 - f2)) / denom
+    lo, hi = z[max(j - 1, 0)], z[min(j + 1, z.size - 1)]
+    vertex = float(np.clip(-bq / (2.0 * a), lo, hi))
+    return None if vertex == float(z[j]) else vertex

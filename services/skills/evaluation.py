@@ -19,9 +19,10 @@ each test's samples:
   :mod:`kobo.services.skills.mixture`), conditioned the same way (phase estimation and
   eq. 2.14 on the true label's component); ``robot_rmse_labeled_unconditioned`` its mean.
 
-Timing is the run time's: the predicted trajectory is timed by the estimated duration of
-the chosen component (:func:`kobo.services.skills.library.estimate_duration`), never by the
-true duration of the test, and held at its end beyond it.
+Timing is the run time's: the predicted trajectory is timed by the onset and duration
+estimated with the chosen component's timing model
+(:func:`kobo.services.skills.library.estimate_timing`), never by the true ones of the
+test, and held at its end beyond it.
 
 :func:`cross_validate` is the k-fold form (Table 2.1): stratified folds per label, every
 demonstration tested once, counts and squared errors pooled over the folds.
@@ -78,13 +79,14 @@ def component_labels(library: SkillLibrary, labels_by_demo: dict[str, str]) -> d
 
 
 def timed_response(d: Decision, times_s: npt.ArrayLike, prior: bool = False) -> Array | None:
-    """The decision's robot trajectory at ``times_s`` ``(T,)`` from the motion start,
-    timed by its estimated duration (held at the end beyond it); ``(T, Dr)``."""
+    """The decision's robot trajectory at ``times_s`` ``(T,)`` (those of the observation's
+    samples and after), timed by its estimated onset and duration (held at its start
+    before and its end beyond); ``(T, Dr)``."""
     traj = d.robot_prior if prior else d.robot_trajectory
     if traj is None or d.trajectory_phase is None:
         return None
     t = np.asarray(times_s, dtype=np.float64)
-    z = np.clip((t - t[0]) / max(d.duration_s, 1e-6), 0.0, 1.0)
+    z = np.clip((t - t[0] - d.onset_s) / max(d.duration_s, 1e-6), 0.0, 1.0)
     return np.stack(
         [np.interp(z, d.trajectory_phase, traj[:, j]) for j in range(traj.shape[1])], axis=1
     )
@@ -105,13 +107,15 @@ def labeled_library(
     ids: dict[str, int] = {}
     for i, label in enumerate(sorted({label for label, _ in train})):
         demos = [d for lab, d in train if lab == label]
-        mean, scatter, count = pooled_statistics([lib.weights_of(d) for d in demos])
+        features = [lib.features(d) for d in demos]
+        mean, scatter, count = pooled_statistics([f[0] for f in features])
+        g_mean, g_scatter, _ = pooled_statistics([f[1] for f in features])
         durations = [float(d.times_s[-1] - d.times_s[0]) for d in demos]
-        timing = np.mean([lib.timing_of(d) for d in demos], axis=0)
+        timing, t_scatter, _ = pooled_statistics([lib.timing_of(d) for d in demos])
         mix.components.append(
             mix.make_component(
                 i, mean, scatter, count, len(demos), [d.demo_id for d in demos],
-                float(np.mean(durations)), timing,
+                float(np.mean(durations)), timing, g_mean, g_scatter, t_scatter,
             )
         )  # fmt: skip
         ids[label] = i
@@ -161,7 +165,8 @@ def _score(learned: _Learned, test: Labeled, observe: float) -> _Tally:
     lib = learned.library
     for label, demo in test:
         t, h = observe_prefix(demo, observe)
-        dec = lib.decide(t, h, demo.subject)
+        complete = t.size == demo.times_s.size
+        dec = lib.decide(t, h, demo.subject, complete=complete)
         if dec.state == "unknown" or dec.component_id not in learned.component_label:
             outcome = "unknown"
         else:
@@ -169,7 +174,9 @@ def _score(learned: _Learned, test: Labeled, observe: float) -> _Tally:
         tally.counts.setdefault(label, Counter())[outcome] += 1
         if outcome == "unknown" or demo.robot is None or label not in learned.labeled_ids:
             continue
-        base = learned.labeled.decide(t, h, demo.subject, component_id=learned.labeled_ids[label])
+        base = learned.labeled.decide(
+            t, h, demo.subject, component_id=learned.labeled_ids[label], complete=complete
+        )
         predictions = {
             "conditioned": timed_response(dec, demo.times_s),
             "unconditioned": timed_response(dec, demo.times_s, prior=True),

@@ -8,12 +8,24 @@ fraction for the equidistant spatial re-sampling of 2.3.1), ridge-regress the st
 weights :math:`\\bar w = [w_h; w_r]` (eq. 2.3-2.4), learn.
 
 Timing: the robot weights use the time phase while the gate (in arc-length mode) is blind
-to speed, so each component also keeps the mean duration of its demonstrations and their
-mean *timing profile* :math:`\\tau_k(\\ell)`, the time fraction at which the human progress
-first reached the level :math:`\\ell \\in \\{0.1, \\dots, 1\\}`. At run time the duration of
-the whole motion is estimated from the observation (the time it took to reach its phase
-:math:`p`, divided by :math:`\\tau_k(p)`), blended with the component's mean duration with
-weight :math:`p`; the evaluation uses the same estimate.
+to speed, so each component also keeps statistics of the demonstrations' timing, with the
+same responsibilities as its weights: the mean ``(L + 1,)`` and scatter of
+:math:`x = [\\log D, \\log t_1, \\log(t_2 - t_1), \\dots, \\log(t_L - t_1)]`, the duration
+of the whole demonstration, the time at which the human progress first reached the first
+level :math:`\\ell_1 = 0.1` and the intervals from then to the other levels
+:math:`\\ell \\in \\{0.2, \\dots, 1\\}` (:func:`log_times`). Like the weights, they have a
+conjugate prior (:math:`\\nu_0` pseudo-demonstrations, ``prior_weight``) whose scatter says
+"a demonstration is the mean one played faster or slower":
+:math:`\\Psi = \\sigma_s^2 \\mathbf{1}\\mathbf{1}^T + \\sigma_n^2 I` (``timing_speed_log_std``,
+``timing_noise_log_std``). At run time the duration of the whole motion and the time of its
+onset are the conditional means given the intervals the observation showed
+(:func:`estimate_timing`, eq. 2.14 applied to timing): with one demonstration this is
+close to the proportional rule (the robot as much faster as the person), with more it is
+what the demonstrations show (a robot whose speed is bounded, say, takes as long whatever
+the person's speed). Intervals do not depend on where the observation starts, so a
+segmenter that sees a slow start late (the first 10 % of a minimum-jerk reach's time
+covers 1 % of its path) does not delay or shorten the response. The evaluation uses the
+same estimate.
 
 The workspace (eq. 2.15) must be known before learning: every hyperparameter lives in
 normalised units, and raw metres would merge every skill into one component. ``learn``
@@ -40,7 +52,7 @@ from kobo.common.messages import NDArray
 from kobo.common.persist import atomic_write_bytes
 from kobo.common.promp import ProMP, RBFBasis, arclength_progress, phase_from_times, ridge_weights
 from kobo.services.skills.config import LibraryConfig
-from kobo.services.skills.decision import Decision, GateCache, decide
+from kobo.services.skills.decision import Decision, ExpertCache, GateCache, decide
 from kobo.services.skills.mixture import IncrementalMixture, LearnResult
 from kobo.services.skills.normalize import Workspace, normalise
 
@@ -49,7 +61,7 @@ __all__ = ["LibraryError", "LibraryFile", "SkillLibrary"]
 Array = npt.NDArray[np.float64]
 FORMAT = "kobo-skill-library@2"  # @2: sufficient statistics (scatter), timing
 TIMING_LEVELS = np.linspace(0.1, 1.0, 10)  # human progress levels of the timing profile
-_TIMING_TOP = 0.8  # highest level used to estimate a duration (estimate_duration)
+_TIMING_TOP = 0.8  # highest level used to estimate the timing (estimate_timing)
 
 
 class LibraryError(KoboError, ValueError):
@@ -60,11 +72,14 @@ class ComponentRecord(msgspec.Struct, frozen=True, kw_only=True):
     id: int
     mean: NDArray  # (Q,)
     scatter: NDArray  # (Q, Q)
+    gate_mean: NDArray  # (P,)
+    gate_scatter: NDArray  # (P, P)
     support: float
     age: int
     demo_ids: tuple[str, ...] = ()
     duration_s: float = 0.0
-    timing: tuple[float, ...] = ()  # tau_k at TIMING_LEVELS
+    timing: tuple[float, ...] = ()  # mean of [log D, log t_l at TIMING_LEVELS]
+    timing_scatter: NDArray | None = None  # (L + 1, L + 1)
 
 
 class WorkspaceRecord(msgspec.Struct, frozen=True, kw_only=True):
@@ -95,7 +110,9 @@ class SkillLibrary:
         self.workspaces: dict[str, Workspace] = {}
         self.mixture: IncrementalMixture | None = None
         self.log_sequence = 0  # last record of the service's demonstration log learned
-        self._cache: tuple[GateCache, dict[int, ProMP]] | None = None
+        self._cache: tuple[GateCache, ExpertCache] | None = None
+        self._timings: dict[int, tuple[Array, Array, float]] | None = None
+        self._grid = np.linspace(self.config.phase_grid_min, 1.0, self.config.phase_grid_size)
 
     # --- shape ---------------------------------------------------------------------------
     @property
@@ -136,13 +153,15 @@ class SkillLibrary:
         return self.workspaces.get(subject, self.workspaces.get(""))
 
     # --- features ------------------------------------------------------------------------
-    def normalise_human(self, human: npt.ArrayLike, subject: str) -> Array:
+    def normalise_human(
+        self, human: npt.ArrayLike, subject: str, *, start_relative: bool | None = None
+    ) -> Array:
         """Eq. (2.15) with the subject's workspace; shape ``(T, Dh)``."""
         return normalise(
             human,
             self.workspace_for(subject),
             scale=self.config.normalised_range,
-            start_relative=self.config.start_relative,
+            start_relative=self.config.start_relative if start_relative is None else start_relative,
         )
 
     def progress(self, times_s: npt.ArrayLike, human_norm: Array) -> Array:
@@ -151,26 +170,48 @@ class SkillLibrary:
             return arclength_progress(human_norm, self.config.arclength_min_step_nu)
         return phase_from_times(times_s)
 
-    def weights_of(self, demo: Demonstration) -> Array:
-        """Stacked weights :math:`[w_h; w_r]` ``(Q,)`` of a complete demonstration."""
+    def features(self, demo: Demonstration) -> tuple[Array, Array]:
+        """Expert weights :math:`[w_h; w_r]` ``(Q,)`` and gate weights ``(P,)`` of a complete
+        demonstration: the gate's human weights are start-relative (eq. 2.15), the
+        expert's are not (module doc of :mod:`kobo.services.skills.mixture`)."""
         self.check_columns(demo)
         self._check_workspace(demo.subject)
         human = self.normalise_human(demo.human, demo.subject)
-        w_h = ridge_weights(
-            self.basis(self.progress(demo.times_s, human)), human, self.config.ridge
-        )
+        phi_h = self.basis(self.progress(demo.times_s, human))
+        w_g = ridge_weights(phi_h, human, self.config.ridge)
+        if self.config.start_relative:
+            absolute = self.normalise_human(demo.human, demo.subject, start_relative=False)
+            w_h = ridge_weights(phi_h, absolute, self.config.ridge)
+        else:
+            w_h = w_g
         if self.n_robot == 0:
-            return w_h
+            return w_h, w_g
         if demo.robot is None:
             raise LibraryError(f"{demo.demo_id}: the library needs robot data")
         phi_r = self.basis(phase_from_times(demo.times_s))  # robot: always the time phase
         w_r = ridge_weights(phi_r, demo.robot, self.config.ridge)
-        return np.concatenate([w_h, w_r])
+        return np.concatenate([w_h, w_r]), w_g
+
+    def weights_of(self, demo: Demonstration) -> Array:
+        """Stacked expert weights :math:`[w_h; w_r]` ``(Q,)`` of a complete demonstration."""
+        return self.features(demo)[0]
+
+    def timing_covariance(self, scatter: npt.ArrayLike, support: float) -> Array:
+        """Covariance ``(L + 1, L + 1)`` of a component's log times: the prior-weighted
+        estimate of :mod:`kobo.services.skills.mixture` with the timing prior (module doc)."""
+        nu0 = self.config.prior_weight
+        m = np.asarray(scatter, dtype=np.float64)
+        psi = timing_prior(self.config.timing_speed_log_std, self.config.timing_noise_log_std)
+        if m.shape != psi.shape:
+            m = np.zeros_like(psi)
+        out: Array = (nu0 * psi + m) / (nu0 + max(support - 1.0, 0.0))
+        return out
 
     def timing_of(self, demo: Demonstration) -> Array:
-        """Timing profile ``(L,)``: time fraction at which the human progress reached each level."""
+        """Log times ``(L + 1,)``: the duration, then the times at which the human progress
+        first reached each of TIMING_LEVELS (module doc)."""
         human = self.normalise_human(demo.human, demo.subject)
-        return timing_profile(demo.times_s, self.progress(demo.times_s, human))
+        return log_times(demo.times_s, self.progress(demo.times_s, human))
 
     def _check_workspace(self, subject: str) -> None:
         if self.workspace_for(subject) is None:
@@ -201,30 +242,53 @@ class SkillLibrary:
             self.mixture = IncrementalMixture(
                 self.config, self.n_human * n, (self.n_human + self.n_robot) * n
             )
-        w = self.weights_of(demo)
+        w, w_g = self.features(demo)
         duration = float(demo.times_s[-1] - demo.times_s[0])
-        result = self.mixture.learn(w, demo.demo_id, duration, self.timing_of(demo))
-        self._cache = None
+        result = self.mixture.learn(w, demo.demo_id, duration, self.timing_of(demo), gate=w_g)
+        self._cache = self._timings = None
         return result
 
     # --- run time ------------------------------------------------------------------------
-    def _decision_cache(self) -> tuple[GateCache, dict[int, ProMP]]:
+    def _decision_cache(self) -> tuple[GateCache, ExpertCache]:
+        """Everything per component that a decision needs, computed once per change."""
         if self._cache is None:
             assert self.mixture is not None
             comps = self.mixture.components
-            p = self.mixture.n_gate
-            means = np.array([c.mean[:p] for c in comps]).reshape(len(comps), p)
-            chols = np.array([c.expert.chol[:p, :p] for c in comps]).reshape(len(comps), p, p)
+            p, q, k = self.mixture.n_gate, self.mixture.n_total, len(comps)
+            ids = tuple(c.id for c in comps)
             log_alphas = np.log(self.mixture.alphas) if comps else np.zeros(0)
-            cache = GateCache.build(means, chols, log_alphas, tuple(c.id for c in comps))
-            experts = {
-                c.id: ProMP(self.basis, self.n_human + self.n_robot, c.expert) for c in comps
-            }
-            self._cache = (cache, experts)
+            gate = GateCache.build(
+                np.array([c.gating.mean for c in comps]).reshape(k, p),
+                np.array([c.gating.chol for c in comps]).reshape(k, p, p),
+                log_alphas,
+                ids,
+            )
+            experts = ExpertCache.build(
+                np.array([c.expert.mean for c in comps]).reshape(k, q),
+                np.array([c.expert.chol for c in comps]).reshape(k, q, q),
+                self.n_human,
+                self.basis,
+                self.config.trajectory_samples,
+                ids,
+            )
+            self._cache = (gate, experts)
         return self._cache
 
+    def _timing_cache(self) -> dict[int, tuple[Array, Array, float]]:
+        """Per component: log-time mean, covariance and mean duration, once per change."""
+        if self._timings is None:
+            assert self.mixture is not None
+            self._timings = {
+                c.id: (c.timing, self.timing_covariance(c.timing_scatter, c.support), c.duration_s)
+                for c in self.mixture.components
+            }
+        return self._timings
+
     def expert(self, component_id: int) -> ProMP:
-        return self._decision_cache()[1][component_id]
+        """The Interaction ProMP of a component (expert coordinates)."""
+        assert self.mixture is not None
+        comp = self.mixture.component(component_id)
+        return ProMP(self.basis, self.n_human + self.n_robot, comp.expert)
 
     def decide(
         self,
@@ -233,6 +297,7 @@ class SkillLibrary:
         subject: str = "",
         *,
         component_id: int | None = None,
+        complete: bool = False,
     ) -> Decision:
         """Eq. (2.13)-(2.14) for an observed (partial) human motion ``(T, Dh)`` from its start.
 
@@ -240,8 +305,9 @@ class SkillLibrary:
         motion start), sub-sampled to ``max_observation_samples`` and scored over the
         phase-end grid; the robot trajectory spans the whole motion, phase 0..1, and
         ``duration_s`` is the estimated duration of the whole motion (module doc).
-        ``component_id`` skips the gate: that component is conditioned whatever the
-        evidence (baselines that know the label).
+        ``complete``: the observation is the whole motion (it was seen to end), so its
+        phase end is 1 and is not estimated. ``component_id`` skips the gate: that
+        component is conditioned whatever the evidence (baselines that know the label).
         """
         t = np.asarray(times_s, dtype=np.float64)
         h = np.asarray(human, dtype=np.float64)
@@ -251,43 +317,45 @@ class SkillLibrary:
             raise LibraryError(f"observation must be (T, {self.n_human}) with times (T,)")
         if t.size < 2:
             raise LibraryError("an observation needs at least 2 samples")
-        norm = self.normalise_human(h, subject)
+        # The experts' coordinates (eq. 2.15 without the start term) and the gate's.
+        absolute = self.normalise_human(h, subject, start_relative=False)
+        norm = absolute - absolute[:1] if self.config.start_relative else absolute
         u = self.progress(t, norm)
-        keep = np.unique(
-            np.round(np.linspace(0, t.size - 1, min(t.size, self.config.max_observation_samples)))
+        # Evenly spread samples; with at least one sample per step the rounded indices are
+        # distinct.
+        keep = np.round(
+            np.linspace(0, t.size - 1, min(t.size, self.config.max_observation_samples))
         ).astype(np.intp)
         cache, experts = self._decision_cache()
         if component_id is not None:
-            k = cache.ids.index(component_id)
-            cache = GateCache(
-                cache.means[k : k + 1],
-                cache.precisions[k : k + 1],
-                cache.log_dets[k : k + 1],
-                np.zeros(1),
-                (component_id,),
-            )
-        grid = np.linspace(self.config.phase_grid_min, 1.0, self.config.phase_grid_size)
+            cache = cache.select(cache.ids.index(component_id), 0.0)
+        grid = np.ones(1) if complete else self._grid
+        obs = norm[keep]
         dec = decide(
             cache,
             experts,
+            self.basis,
             self.n_human,
             u[keep],
-            norm[keep],
+            obs,
             self.config.observation_noise_var_nu2,
             grid,
             self.config.runtime_novelty_p,
-            self.config.trajectory_samples,
+            expert_values=absolute[keep],
             force=component_id is not None,
         )
         elapsed = float(t[-1] - t[0])
+        onset = 0.0
         if self.config.phase_mode == "time":
             duration = elapsed / max(dec.phase_end, 1e-6)
         elif dec.component_id >= 0:
-            comp = self.mixture.component(dec.component_id)
-            duration = estimate_duration(comp.duration_s, comp.timing, dec.phase_end, t, u)
+            mean, cov, fallback = self._timing_cache()[dec.component_id]
+            duration, onset = estimate_timing(
+                mean, cov, dec.phase_end, t, u, fallback_s=fallback, complete=complete
+            )
         else:
             duration = 0.0
-        return replace(dec, duration_s=duration)
+        return replace(dec, duration_s=duration, onset_s=onset)
 
     # --- persistence ---------------------------------------------------------------------
     def to_file(self) -> LibraryFile:
@@ -305,11 +373,14 @@ class SkillLibrary:
                     id=c.id,
                     mean=NDArray.of(c.mean),
                     scatter=NDArray.of(c.scatter),
+                    gate_mean=NDArray.of(c.gate_mean),
+                    gate_scatter=NDArray.of(c.gate_scatter),
                     support=c.support,
                     age=c.age,
                     demo_ids=c.demo_ids,
                     duration_s=c.duration_s,
                     timing=tuple(float(x) for x in c.timing),
+                    timing_scatter=NDArray.of(c.timing_scatter),
                 )
                 for c in comps
             ],
@@ -361,6 +432,9 @@ class SkillLibrary:
                         c.demo_ids,
                         c.duration_s,
                         c.timing,
+                        c.gate_mean.to_numpy(),
+                        c.gate_scatter.to_numpy(),
+                        None if c.timing_scatter is None else c.timing_scatter.to_numpy(),
                     )
                     for c in record.components
                 ]
@@ -415,46 +489,88 @@ def bounding_workspace(demos: Sequence[Demonstration]) -> Workspace:
     return Workspace(tuple(float(x) for x in lo), tuple(float(x) for x in hi))
 
 
-def timing_profile(times_s: npt.ArrayLike, progress: npt.ArrayLike) -> Array:
-    """Time fraction ``(L,)`` at which ``progress`` ``(T,)`` first reached each of TIMING_LEVELS."""
+def log_times(times_s: npt.ArrayLike, progress: npt.ArrayLike) -> Array:
+    """Timing features ``(L + 1,)`` of a demonstration (module doc): ``[log D, log t_1,
+    log(t_2 - t_1), ..., log(t_L - t_1)]`` with :math:`t_l` the time from the start at
+    which ``progress`` ``(T,)`` first reached level :math:`\\ell_l` of TIMING_LEVELS; times
+    and intervals below one sample are lifted to one sample."""
     t = np.asarray(times_s, dtype=np.float64)
     u = np.asarray(progress, dtype=np.float64)
     span = float(t[-1] - t[0])
-    idx = np.array([int(np.argmax(u >= lvl - 1e-9)) for lvl in TIMING_LEVELS])
-    out: Array = (t[idx] - t[0]) / span if span > 0 else np.ones(TIMING_LEVELS.size)
+    step = max(span / max(t.size - 1, 1), 1e-6)
+    idx = np.minimum(np.searchsorted(u, TIMING_LEVELS - 1e-9), t.size - 1)
+    reached = t[idx] - t[0]
+    first = max(float(reached[0]), step)
+    out: Array = np.log(
+        np.concatenate([[max(span, step), first], np.maximum(reached[1:] - reached[0], step)])
+    )
     return out
 
 
-def estimate_duration(
-    prior_s: float,
-    timing: npt.ArrayLike,
+def timing_prior(speed_log_std: float, noise_log_std: float) -> Array:
+    """:math:`\\Psi = \\sigma_s^2 11^T + \\sigma_n^2 I`, ``(L + 1, L + 1)`` (module doc)."""
+    n = TIMING_LEVELS.size + 1
+    out: Array = speed_log_std**2 * np.ones((n, n)) + noise_log_std**2 * np.eye(n)
+    return out
+
+
+def estimate_timing(
+    timing_mean: npt.ArrayLike,
+    timing_cov: npt.ArrayLike,
     phase: float,
     times_s: npt.ArrayLike,
     progress: npt.ArrayLike,
-) -> float:
-    """Duration of the whole motion from an observation (module doc), never shorter than it.
+    *,
+    fallback_s: float = 0.0,
+    complete: bool = False,
+) -> tuple[float, float]:
+    """Duration of the whole motion and the time of its onset, from an observation.
 
-    ``times_s`` ``(T,)`` and ``progress`` ``(T,)`` (within the observation, 0..1) are the
-    observation, ``phase`` the estimated progress of its last sample. For each timing level
-    :math:`\\ell \\le \\min(p, \\ell_{max})` the observation took :math:`t_\\ell` to reach
-    it, where the component expects :math:`D \\tau_k(\\ell)`: least squares gives
-    :math:`D = \\sum t_\\ell\\tau_\\ell / \\sum \\tau_\\ell^2`. Levels above
+    ``timing_mean`` ``(L + 1,)`` and ``timing_cov`` ``(L + 1, L + 1)``: the component's
+    Gaussian over :func:`log_times`; ``times_s`` ``(T,)`` and ``progress`` ``(T,)`` (within
+    the observation, 0..1) the observation, ``phase`` the estimated progress of its last
+    sample. Returns ``(D, onset)``: ``D`` never shorter than the person's motion since the
+    onset (while it goes on, up to the last sample; once ``complete``, up to where the
+    hand reached the end of its path: the rest after that says nothing about how long the
+    robot takes), ``onset`` in seconds from the observation's first sample (negative when
+    the motion began before it, as when the segmenter sees a slow start late). A
+    ``complete`` observation uses every level.
+
+    The observed features are the intervals :math:`t_l - t_1` between the first level and
+    the others up to :math:`\\min(p, \\ell_{max})`, which do not depend on where the
+    observation starts; :math:`\\log D` and :math:`\\log t_1` are their conditional means
+    (eq. 2.14 on the timing Gaussian), and the onset is the time the observation reached
+    the first level minus :math:`t_1`. While the motion goes on, levels above
     :math:`\\ell_{max} = 0.8` are left out: when the hand slows into the goal, the last
-    percent of the path is reached at very different times (marker noise in the dead band).
-    The estimate is blended with the component's mean duration with weight
-    :math:`\\min(p, \\ell_{max}) / \\ell_{max}`.
+    percent of the path is reached at very different times (marker noise in the dead band),
+    and a phase estimate a little too high would read them off the wrong samples; once
+    the motion is complete they are where the hand stopped, and they are used. Before the
+    first level is reached, the prior mean duration and the observation's start.
     """
     t = np.asarray(times_s, dtype=np.float64)
     u = np.asarray(progress, dtype=np.float64)
-    tau = np.asarray(timing, dtype=np.float64)
+    mu = np.asarray(timing_mean, dtype=np.float64)
+    cov = np.asarray(timing_cov, dtype=np.float64)
     elapsed = float(t[-1] - t[0])
-    top = min(max(phase, 0.0), _TIMING_TOP)
-    use = top + 1e-9 >= TIMING_LEVELS
-    if tau.size != TIMING_LEVELS.size or not use.any():
-        return max(prior_s, elapsed)
-    reach = u * phase
-    t_l = np.array([t[int(np.argmax(reach >= lvl - 1e-9))] - t[0] for lvl in TIMING_LEVELS[use]])
-    tau_l = tau[use]
-    measured = float(t_l @ tau_l / (tau_l @ tau_l)) if float(tau_l @ tau_l) > 0 else prior_s
-    w = top / _TIMING_TOP
-    return max(w * measured + (1.0 - w) * prior_s, elapsed)
+    if mu.size != TIMING_LEVELS.size + 1:
+        return max(fallback_s, elapsed), 0.0
+    top = 1.0 if complete else min(max(phase, 0.0), _TIMING_TOP)
+    use = np.nonzero(top + 1e-9 >= TIMING_LEVELS)[0]
+    if use.size == 0:
+        return max(float(np.exp(mu[0])), elapsed), 0.0
+    # The progress is a cumulative fraction (non-decreasing): the first sample at or above
+    # each level by bisection.
+    idx = np.minimum(np.searchsorted(u * phase, TIMING_LEVELS[use] - 1e-9), t.size - 1)
+    reached = t[idx] - t[0]
+    step = max(elapsed / max(t.size - 1, 1), 1e-6)
+    est = mu[:2]
+    if use.size > 1:
+        obs = use[1:] + 1  # features [log D, log t_1, log(t_l - t_1) ...]
+        gain = np.linalg.solve(cov[np.ix_(obs, obs)], cov[obs, :2]).T  # (2, |O|)
+        est = mu[:2] + gain @ (np.log(np.maximum(reached[1:] - reached[0], step)) - mu[obs])
+    duration, first = float(np.exp(est[0])), float(np.exp(est[1]))
+    onset = float(reached[0]) - first
+    # A demonstration lasts at least as long as the person's motion: until the last
+    # sample while it goes on, until the hand reached the end of its path once it ended.
+    seen = float(reached[-1]) if complete else elapsed
+    return max(duration, seen - onset), onset

@@ -19,12 +19,22 @@ so a new component (:math:`s_k = 1`, :math:`M_k = 0`, eq. 2.9) has exactly
 demonstrations arrive: with 8 demonstrations and :math:`\\nu_0 = 1` the human-robot
 cross-covariance is 7/8 of the empirical one, where the prior (diagonal, so no coupling)
 kept it near zero before. ``f`` is a small variance floor that keeps the factorisation
-definite. The gating component is the human block of the expert: :math:`\\mu^g_k =
-\\mu_k[:P]`, :math:`\\Sigma^g_k = \\Sigma_k[:P, :P]`, and its Cholesky factor is the leading
-block of the expert's.
+definite.
 
-- E-step, eq. (2.5), in log space: :math:`\\log\\lambda_{kn} = \\log\\alpha_k +
-  \\log\\mathcal{N}(w^h_n|\\mu^g_k,\\Sigma^g_k) - \\mathrm{logsumexp}_j(\\cdot)`.
+The gating component has statistics of its own, as in the thesis (eq. 2.7 for
+:math:`C^g_k`, eq. 2.8 for :math:`C^e_k`, each with its own initialisation): the mean
+:math:`\\mu^g_k` ``(P,)`` and scatter :math:`M^g_k` ``(P, P)`` of the gate weights
+:math:`w^g_n`, updated with the same responsibilities and the same rule,
+:math:`\\Sigma^g_k = (\\nu_0\\Sigma^g_{init} + M^g_k)/(\\nu_0 + s_k - 1) + \\mathrm{diag}(f_h)`.
+The library passes the start-relative human weights (eq. 2.15) to the gate and the
+weights of the human motion where it really is (the same normalisation without the
+start term) to the expert; without a separate gate vector the gate is the expert's
+human block (:math:`w^g_n = \\bar w_n[:P]`).
+
+- E-step, eq. (2.5), in log space, on the whole demonstration: :math:`\\log\\lambda_{kn} =
+  \\log\\alpha_k + \\log\\mathcal{N}(\\bar w_n|\\mu_k,\\Sigma_k) - \\mathrm{logsumexp}_j(\\cdot)`
+  (the gate's :math:`\\mathcal{N}(w^g_n|\\mu^g_k,\\Sigma^g_k)` without robot dimensions, and
+  always at run time, where only the person is seen).
 - Novelty (Algorithm 1, "p(w|k) < T_nov for all k"): dimension-aware, the squared
   Mahalanobis distance against the chi-square quantile, see :mod:`kobo.services.skills.config`.
   A novel demonstration starts a component (eq. 2.9).
@@ -32,8 +42,9 @@ block of the expert's.
   :math:`\\mu' = \\mu + \\gamma(\\bar w - \\mu)` (the thesis' mean update, unchanged), and
   :math:`M' = M + \\lambda (\\bar w - \\mu)(\\bar w - \\mu')^T` (weighted Welford). Components
   with :math:`\\lambda_{kn} < 10^{-12}` only age.
-- Merging, eq. (2.10)-(2.12), with the consolidating threshold :math:`T_{merge} s_i^\\beta`:
-  the pooled statistics :math:`s = s_i + s_j`, :math:`\\mu = (s_i\\mu_i + s_j\\mu_j)/s`,
+- Merging, eq. (2.10)-(2.12), with the consolidating threshold :math:`T_{merge} s_i^\\beta`
+  on the gate: the pooled statistics (gate and expert alike) :math:`s = s_i + s_j`,
+  :math:`\\mu = (s_i\\mu_i + s_j\\mu_j)/s`,
   :math:`M = M_i + M_j + \\frac{s_i s_j}{s}(\\mu_i - \\mu_j)(\\mu_i - \\mu_j)^T`: exactly the
   statistics one component would have had after absorbing both sets, and the prior counted
   once, so a merge changes nothing that later updates or age-out rely on.
@@ -49,6 +60,20 @@ Where this departs from the thesis, and why:
   and lets merging pool exactly; the mean and :math:`\\alpha_k` are the thesis' own. With
   :math:`\\nu_0 = 1` and no fast shift, the recursion of eq. (2.7) gives nearly the same
   estimate (:math:`\\Sigma_{init}` weighted as one demonstration).
+- The expert's human part is not start-relative (the gate's is): the transform of
+  eq. (2.15) makes motions of different people comparable, which is what recognition
+  needs, but it throws away where the hand is, and a robot response that depends on
+  where the person reaches (a handover) cannot be inferred from the shape of the reach
+  alone. Conditioned on the start-relative motion, the response error on the coupled
+  benchmark was about 0.5 of the prior's at best; with the hand's real position it is
+  about 0.35 (``benchmarks/skills_coupled.py``).
+- Learning's responsibilities use the expert density of the whole demonstration (human and
+  robot), as the batch mixture of section 2.2.1 does on the augmented weights, not the
+  gate's alone: a demonstration also shows the robot's part, and a reach that lands between
+  two skills' goals (it happens: a 3-sigma goal) otherwise feeds the wrong expert a robot
+  motion it never makes, which spoils its human-robot regression for good (seen on the
+  coupled generator: 0.065 rad instead of 0.024 on that skill). Novelty and merging stay on
+  the gate, as in Algorithm 1.
 - Eq. (2.12) as printed reduces to :math:`(s_i^2\\Sigma_i + s_j^2\\Sigma_j)/(s_i+s_j)^2`
   (its outer-product term equals :math:`\\mu_{ij}\\mu_{ij}^T`), which shrinks the merged
   covariance; the pooled scatter above is the moment-matched merge it is meant to be.
@@ -76,18 +101,22 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 @dataclass(frozen=True, eq=False)
 class Component:
-    """One skill: mean ``(Q,)``, scatter ``(Q, Q)``, support, age, its expert and gate."""
+    """One skill: expert and gate statistics, support, age, its expert and gate Gaussians."""
 
     id: int
-    mean: Array
-    scatter: Array  # M_k, the responsibility-weighted scatter about the mean
+    mean: Array  # (Q,) expert mean
+    scatter: Array  # (Q, Q) M_k, the responsibility-weighted scatter about the mean
     support: float
     age: int
     expert: Gaussian  # N(mean, Sigma_k) with Sigma_k from the module docstring
-    gating: Gaussian  # on the human weights: the leading (P,) block of the expert
+    gating: Gaussian  # N(gate_mean, Sigma^g_k) on the gate weights
+    gate_mean: Array  # (P,)
+    gate_scatter: Array  # (P, P) M^g_k
     demo_ids: tuple[str, ...] = ()
     duration_s: float = 0.0  # responsibility-weighted mean duration of the demonstrations
-    timing: Array = field(default_factory=lambda: np.zeros(0))  # (L,) weighted mean profile
+    # Timing statistics (see library.py): mean (L,) and scatter (L, L) of the log times.
+    timing: Array = field(default_factory=lambda: np.zeros(0))
+    timing_scatter: Array = field(default_factory=lambda: np.zeros((0, 0)))
 
 
 @dataclass(frozen=True)
@@ -130,6 +159,8 @@ class IncrementalMixture:
         init[: self.n_gate] = self.config.sigma_init_nu**2
         self._floor = floor
         self._init = init
+        self._gate_floor = np.full(self.n_gate, self.config.floor_var_nu2)
+        self._gate_init = np.full(self.n_gate, self.config.sigma_init_nu**2)
         self._novelty_d2 = float(special.chdtri(self.n_gate, self.config.novelty_p))
 
     # --- derived quantities ----------------------------------------------------------------
@@ -138,21 +169,22 @@ class IncrementalMixture:
         """The chi-square quantile that the squared Mahalanobis distance is compared with."""
         return self._novelty_d2
 
-    def covariance(self, scatter: npt.ArrayLike, support: float) -> Array:
-        """:math:`\\Sigma_k` without the floor: the prior-weighted estimate (module doc)."""
+    def covariance(self, scatter: npt.ArrayLike, support: float, *, gate: bool = False) -> Array:
+        """:math:`\\Sigma_k` (or :math:`\\Sigma^g_k`) without the floor: the prior-weighted
+        estimate (module doc)."""
         nu0 = self.config.prior_weight
-        out: Array = (nu0 * np.diag(self._init) + np.asarray(scatter)) / (
-            nu0 + max(support - 1.0, 0.0)
-        )
+        prior = np.diag(self._gate_init if gate else self._init)
+        out: Array = (nu0 * prior + np.asarray(scatter)) / (nu0 + max(support - 1.0, 0.0))
         return out
 
-    def _expert(self, mean: Array, cov: Array) -> Gaussian:
-        full = cov + np.diag(self._floor)
+    @staticmethod
+    def _gaussian(mean: Array, cov: Array, floor: Array) -> Gaussian:
+        full = cov + np.diag(floor)
         try:
             chol = robust_cholesky(full)
         except ValueError:
             # Rounding in the rank-one updates: lift the spectrum to the floor.
-            chol = robust_cholesky(psd_floor(cov, float(self._floor.min())) + np.diag(self._floor))
+            chol = robust_cholesky(psd_floor(cov, float(floor.min())) + np.diag(floor))
         return Gaussian(mean, chol)
 
     def make_component(
@@ -165,18 +197,38 @@ class IncrementalMixture:
         demo_ids: Sequence[str] = (),
         duration_s: float = 0.0,
         timing: npt.ArrayLike = (),
+        gate_mean: npt.ArrayLike | None = None,
+        gate_scatter: npt.ArrayLike | None = None,
+        timing_scatter: npt.ArrayLike | None = None,
     ) -> Component:
+        """A component from its statistics; without gate statistics the gate is the
+        expert's human block (the same weights)."""
         m = np.array(mean, dtype=np.float64)
         c = np.array(scatter, dtype=np.float64)
+        p = self.n_gate
+        gm = np.array(m[:p] if gate_mean is None else gate_mean, dtype=np.float64)
+        gc = np.array(c[:p, :p] if gate_scatter is None else gate_scatter, dtype=np.float64)
         if m.shape != (self.n_total,) or c.shape != (self.n_total, self.n_total):
             raise ValueError(f"component must have mean ({self.n_total},) and square scatter")
-        if not (np.all(np.isfinite(m)) and np.all(np.isfinite(c))) or not support > 0.0:
+        if gm.shape != (p,) or gc.shape != (p, p):
+            raise ValueError(f"component must have a gate mean ({p},) and square gate scatter")
+        finite = all(bool(np.all(np.isfinite(x))) for x in (m, c, gm, gc))
+        if not finite or not support > 0.0:
             raise ValueError("component statistics must be finite with a positive support")
-        c = 0.5 * (c + c.T)
-        m.setflags(write=False)
-        c.setflags(write=False)
-        expert = self._expert(m, self.covariance(c, support))
-        p = self.n_gate
+        tau = np.array(timing, dtype=np.float64).reshape(-1)
+        tc = np.array(
+            np.zeros((tau.size, tau.size)) if timing_scatter is None else timing_scatter,
+            dtype=np.float64,
+        )
+        if tc.shape != (tau.size, tau.size) or not (
+            np.all(np.isfinite(tau)) and np.all(np.isfinite(tc))
+        ):
+            raise ValueError("component timing statistics must be finite and match in size")
+        c, gc = 0.5 * (c + c.T), 0.5 * (gc + gc.T)
+        for x in (m, c, gm, gc):
+            x.setflags(write=False)
+        expert = self._gaussian(m, self.covariance(c, support), self._floor)
+        gating = self._gaussian(gm, self.covariance(gc, support, gate=True), self._gate_floor)
         return Component(
             id,
             m,
@@ -184,10 +236,13 @@ class IncrementalMixture:
             float(support),
             int(age),
             expert,
-            Gaussian(expert.mean[:p], expert.chol[:p, :p]),
+            gating,
+            gm,
+            gc,
             tuple(demo_ids),
             float(duration_s),
-            np.array(timing, dtype=np.float64).reshape(-1),
+            tau,
+            0.5 * (tc + tc.T),
         )
 
     @property
@@ -218,6 +273,25 @@ class IncrementalMixture:
         out: Array = e / e.sum()
         return out
 
+    def training_responsibilities(
+        self, w_bar: npt.ArrayLike, w_h: npt.ArrayLike, d2: Array | None = None
+    ) -> Array:
+        """The E-step of learning, shape ``(K,)``: eq. (2.5) on the whole demonstration.
+
+        A demonstration shows the robot's part as well, so its responsibilities use the
+        expert densities :math:`\\alpha_k\\mathcal{N}(\\bar w_n|\\mu_k, \\Sigma_k)`, as the batch
+        mixture of Interaction ProMPs does (section 2.2.1, on the augmented weights); the gate
+        alone (human weights) decides only at run time, where nothing else is seen. Without
+        robot dimensions this is the gate's eq. (2.5).
+        """
+        if self.n_total == self.n_gate:
+            return self.responsibilities(w_h, d2)
+        w = np.asarray(w_bar, dtype=np.float64)
+        lg = np.log(self.alphas) + np.array([float(c.expert.logpdf(w)) for c in self.components])
+        e = np.exp(lg - lg.max())
+        out: Array = e / e.sum()
+        return out
+
     def mahalanobis_sq(self, w_h: npt.ArrayLike) -> Array:
         """Squared Mahalanobis distance of ``w_h`` ``(P,)`` to every gating component, ``(K,)``."""
         w = np.asarray(w_h, dtype=np.float64)
@@ -242,18 +316,22 @@ class IncrementalMixture:
         demo_id: str = "",
         duration_s: float = 0.0,
         timing: npt.ArrayLike = (),
+        gate: npt.ArrayLike | None = None,
     ) -> LearnResult:
         """Integrate one demonstration's stacked weights ``(Q,)`` (Algorithm 1).
 
-        ``duration_s`` and ``timing`` (its timing profile, see ``library.py``) are averaged
-        with the same weights as the mean.
+        ``gate`` ``(P,)``: its gate weights (default: the human block of ``w_bar``).
+        ``duration_s`` and ``timing`` (its log times, see ``library.py``) are averaged,
+        and the timing's scatter kept, with the same weights as the mean.
         """
         w = np.asarray(w_bar, dtype=np.float64)
+        w_h = np.asarray(w[: self.n_gate] if gate is None else gate, dtype=np.float64)
         tau = np.asarray(timing, dtype=np.float64).reshape(-1)
         if w.shape != (self.n_total,) or not np.all(np.isfinite(w)):
             raise ValueError(f"weights must be finite with shape ({self.n_total},)")
+        if w_h.shape != (self.n_gate,) or not np.all(np.isfinite(w_h)):
+            raise ValueError(f"gate weights must be finite with shape ({self.n_gate},)")
         self.demonstrations += 1
-        w_h = w[: self.n_gate]
         d2 = self.mahalanobis_sq(w_h) if self.components else np.array([])
         min_d2 = float(d2.min()) if d2.size else math.inf
         if not self.components or bool(np.all(d2 > self._novelty_d2)):
@@ -266,18 +344,20 @@ class IncrementalMixture:
                 (demo_id,) if demo_id else (),
                 duration_s,
                 tau,
+                w_h,
+                np.zeros((self.n_gate, self.n_gate)),
             )  # eq. (2.9)
             self.next_id += 1
             self.components.append(new)
             removed = self._age_out()
             return LearnResult("new", new.id, (), (), removed, min_d2)
-        lam = self.responsibilities(w_h, d2)
+        lam = self.training_responsibilities(w, w_h, d2)
         best = self.components[int(np.argmax(lam))].id
         updated = []
         for comp, lk in zip(self.components, lam, strict=True):
             updated.append(
                 self._update(
-                    comp, w, float(lk), demo_id if comp.id == best else None, duration_s, tau
+                    comp, w, w_h, float(lk), demo_id if comp.id == best else None, duration_s, tau
                 )
             )
         self.components = updated
@@ -289,6 +369,7 @@ class IncrementalMixture:
         self,
         comp: Component,
         w: Array,
+        w_g: Array,
         lam: float,
         demo_id: str | None,
         duration_s: float,
@@ -303,9 +384,16 @@ class IncrementalMixture:
         gamma = lam / support
         mean = comp.mean + gamma * (w - comp.mean)
         scatter = comp.scatter + lam * np.outer(w - comp.mean, w - mean)
+        g_mean = comp.gate_mean + gamma * (w_g - comp.gate_mean)
+        g_scatter = comp.gate_scatter + lam * np.outer(w_g - comp.gate_mean, w_g - g_mean)
         duration = comp.duration_s + gamma * (duration_s - comp.duration_s)
-        tau = comp.timing + gamma * (timing - comp.timing) if timing.size else comp.timing
-        return self.make_component(comp.id, mean, scatter, support, age, ids, duration, tau)
+        tau, t_scatter = comp.timing, comp.timing_scatter
+        if timing.size and timing.shape == comp.timing.shape:
+            tau = comp.timing + gamma * (timing - comp.timing)
+            t_scatter = comp.timing_scatter + lam * np.outer(timing - comp.timing, timing - tau)
+        return self.make_component(
+            comp.id, mean, scatter, support, age, ids, duration, tau, g_mean, g_scatter, t_scatter
+        )
 
     def _merge_all(self) -> tuple[tuple[int, int], ...]:
         """Eq. (2.10)-(2.12): merge pairs until none passes the consolidating threshold."""
@@ -313,7 +401,7 @@ class IncrementalMixture:
         log_p = math.log(self.config.merge_p)
         while True:
             best: tuple[float, int, int] | None = None
-            means = np.array([c.mean[: self.n_gate] for c in self.components])
+            means = np.array([c.gate_mean for c in self.components])
             for i, ci in enumerate(self.components):
                 if ci.age <= self.config.merge_min_age:
                     continue
@@ -347,15 +435,30 @@ class IncrementalMixture:
         mean = (a.support * a.mean + b.support * b.mean) / s
         d = a.mean - b.mean
         scatter = a.scatter + b.scatter + (a.support * b.support / s) * np.outer(d, d)
+        g_mean = (a.support * a.gate_mean + b.support * b.gate_mean) / s
+        dg = a.gate_mean - b.gate_mean
+        g_scatter = a.gate_scatter + b.gate_scatter + (a.support * b.support / s) * np.outer(dg, dg)
         # Durations are support-weighted means too: pool them with the same weights.
         duration = (a.support * a.duration_s + b.support * b.duration_s) / s
-        tau = (
-            (a.support * a.timing + b.support * b.timing) / s
-            if a.timing.shape == b.timing.shape
-            else a.timing
-        )
+        tau, t_scatter = a.timing, a.timing_scatter
+        if a.timing.shape == b.timing.shape:
+            tau = (a.support * a.timing + b.support * b.timing) / s
+            dt = a.timing - b.timing
+            t_scatter = (
+                a.timing_scatter + b.timing_scatter + (a.support * b.support / s) * np.outer(dt, dt)
+            )
         return self.make_component(
-            a.id, mean, scatter, s, max(a.age, b.age), a.demo_ids + b.demo_ids, duration, tau
+            a.id,
+            mean,
+            scatter,
+            s,
+            max(a.age, b.age),
+            a.demo_ids + b.demo_ids,
+            duration,
+            tau,
+            g_mean,
+            g_scatter,
+            t_scatter,
         )
 
     def _age_out(self) -> tuple[int, ...]:

@@ -4,7 +4,8 @@ Speed at sample ``t`` is ``|p_t - p_{t-w}| / (t - t_{t-w})`` over a window ``w``
 robust to 1 cm marker jitter at 150 Hz. A motion starts when the speed exceeds
 ``start_speed_m_s`` (it begins at the window's first sample, so the start point is the
 resting position before the rise) and ends once the speed stayed below ``stop_speed_m_s``
-for ``stop_hold_s`` (the rest samples are trimmed off).
+for ``stop_hold_s`` (the samples of that hold stay in the motion: they show where the hand
+stopped).
 """
 
 from __future__ import annotations
@@ -87,7 +88,9 @@ class MotionSegmenter:
             self._slow_since = t
         if t - self._slow_since < self.stop_hold_s:
             return self._event("update")
-        samples = self._motion[: self._last_fast_index + 1]
+        # The hold is kept: the hand resting where it stopped is the best evidence of the
+        # motion's end point (eq. 2.14 conditions on it), and demonstrations end at rest too.
+        samples = self._motion
         self._motion = None
         if len(samples) < 2 or samples[-1][0] - samples[0][0] < self.min_motion_s:
             return None

@@ -19,7 +19,8 @@ Wiring only (the math lives in the pure modules beside this file):
   plan. As the observation grows it is re-conditioned at every decision, and a new
   revision of the same plan is published when the conditioned goal or the estimated
   duration moved materially (``replan_goal_rad``, ``replan_duration_fraction``), at most at
-  ``replan_rate_hz`` on the mocap clock; a new skill starts a new plan. The sim blends every
+  ``replan_rate_hz`` on the mocap clock (the decision at the motion's end, on the whole
+  motion, is never held back); a new skill starts a new plan. The sim blends every
   revision from its current reference state (ruckig), so position, velocity and
   acceleration stay continuous.
 - A motion that ends "unknown" gets a ``DemonstrationRequest`` on
@@ -116,7 +117,8 @@ class SkillsService:
     def start(self, bus: Bus) -> None:
         self._bus = bus
         self._control = SimControl(bus)  # one voice commands the robot
-        self._load()
+        with threadpool_limits(1):  # the replay learns like the run loop: one BLAS thread
+            self._load()
         bus.subscribe(bus.keys.demonstrations, self._on_demonstration)
         bus.serve(bus.keys.skills_teach, self._receive)
         bus.subscribe(bus.keys.wrist_any, self._on_wrist)
@@ -387,7 +389,10 @@ class SkillsService:
         human = event.positions_m[:, : self.library.n_human]
         try:
             with self._lock:
-                decision = self.library.decide(event.times_s, human, pose.subject)
+                # At the end the whole motion has been seen: its phase end is 1.
+                decision = self.library.decide(
+                    event.times_s, human, pose.subject, complete=event.kind == "end"
+                )
         except ValueError as exc:  # e.g. a stream whose dimension does not fit the library
             _log.warning("skills.decide_failed", subject=pose.subject, error=str(exc))
             return
@@ -407,7 +412,9 @@ class SkillsService:
             ),  # ~10 Hz; consumers act on state changes, which must not drop
         )
         if decision.state == "skill":
-            self._respond(pose.subject, state, decision, event.times_s, pose.stamp_s)
+            self._respond(
+                pose.subject, state, decision, event.times_s, pose.stamp_s, event.kind == "end"
+            )
         elif event.kind == "end":
             self._request_demonstration(pose.subject, decision, event.times_s, pose.stamp_s)
 
@@ -418,8 +425,10 @@ class SkillsService:
         d: Decision,
         times_s: np.ndarray,
         stamp_s: float,
+        final: bool = False,
     ) -> None:
-        """Revision 0 of a new plan, or a new revision when the response moved materially."""
+        """Revision 0 of a new plan, or a new revision when the response moved materially
+        (``final``: the motion ended; its revision is not held back by the rate limit)."""
         if d.robot_trajectory is None:
             return
         goal = d.robot_trajectory[-1]
@@ -432,13 +441,16 @@ class SkillsService:
             moved = float(np.max(np.abs(goal - plan.goal_rad))) > cfg.replan_goal_rad or abs(
                 d.duration_s - plan.duration_s
             ) > cfg.replan_duration_fraction * max(plan.duration_s, 1e-6)
-            if not moved or stamp_s - plan.published_stamp_s < 1.0 / cfg.replan_rate_hz:
+            too_soon = stamp_s - plan.published_stamp_s < 1.0 / cfg.replan_rate_hz
+            if not moved or (too_soon and not final):
                 return
             state.plan = _Plan(
                 plan.plan_id, plan.skill, plan.revision + 1, goal, d.duration_s, stamp_s
             )
             self.revisions += 1
-        self._publish_robot(subject, d, state.plan, float(times_s[0]), stamp_s)
+        # The response is timed from the motion's estimated onset, which may lie before
+        # the first sample the segmenter kept (a slow start is seen late).
+        self._publish_robot(subject, d, state.plan, float(times_s[0]) + d.onset_s, stamp_s)
 
     def _publish_robot(
         self, subject: str, d: Decision, plan: _Plan, start_s: float, now_s: float

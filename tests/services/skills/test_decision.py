@@ -7,7 +7,9 @@ import numpy as np
 from kobo.common.gaussian import Gaussian, condition_linear
 from kobo.common.promp import ProMP, RBFBasis, stack_observation
 from kobo.services.skills.decision import (
+    ExpertCache,
     GateCache,
+    condition_response,
     decide,
     posterior_mean,
     posterior_mean_woodbury,
@@ -69,23 +71,56 @@ def test_posterior_mean_equals_eq_2_14() -> None:
     np.testing.assert_allclose(woodbury, post.weights.mean, atol=1e-8)
 
 
+def _experts_cache(experts: list[Gaussian], basis: RBFBasis, dh: int, ids: tuple[int, ...]):  # type: ignore[no-untyped-def]
+    return ExpertCache.build(
+        np.array([g.mean for g in experts]), np.array([g.chol for g in experts]), dh, basis, 30, ids
+    )
+
+
+def test_expert_cache_response_equals_eq_2_14() -> None:
+    # The precomputed prior and gain reproduce the posterior mean trajectory of eq. 2.14.
+    rng = np.random.default_rng(4)
+    basis = RBFBasis(6)
+    experts = _experts(rng, 2, 6, 5)
+    cache = _experts_cache(experts, basis, 2, (7, 9))
+    z = np.linspace(0, 0.7, 11)
+    y = rng.standard_normal((11, 2))
+    for k, g in enumerate(experts):
+        post, _ = ProMP(basis, 5, g).condition(z, y, [0, 1], 0.05)
+        truth = post.mean_trajectory(cache.phase)[:, 2:]
+        fast = condition_response(cache, k, basis, 2, z, y, 0.05)
+        np.testing.assert_allclose(fast, truth, atol=1e-8)
+        np.testing.assert_allclose(
+            cache.prior[k], ProMP(basis, 5, g).mean_trajectory(cache.phase)[:, 2:], atol=1e-12
+        )
+
+
 def test_decide_picks_generating_component_and_phase() -> None:
     rng = np.random.default_rng(2)
     basis = RBFBasis(6)
     experts = _experts(rng, 4, 6, 5)
     experts = [Gaussian(g.mean * 3.0, g.chol * 0.2) for g in experts]  # well separated
     p = 12
+    ids = (10, 11, 12, 13)
     cache = GateCache.build(
         np.array([g.mean[:p] for g in experts]),
         np.array([g.chol[:p, :p] for g in experts]),
         np.log(np.full(4, 0.25)),
-        (10, 11, 12, 13),
+        ids,
     )
-    promps = {i + 10: ProMP(basis, 5, g) for i, g in enumerate(experts)}
+    truth = ProMP(basis, 5, experts[2])
     u = np.linspace(0, 1, 20)
-    y = promps[12].mean_trajectory(0.55 * u)[:, :2]
-    d = decide(cache, promps, 2, u, y, 0.01, np.linspace(0.1, 1.0, 7), 1e-4, 30)
+    y = truth.mean_trajectory(0.55 * u)[:, :2]
+    d = decide(
+        cache, _experts_cache(experts, basis, 2, ids), basis, 2, u, y, 0.01,
+        np.linspace(0.1, 1.0, 7), 1e-4,
+    )  # fmt: skip
     assert d.state == "skill" and d.component_id == 12
     assert abs(d.phase_end - 0.55) <= 0.05
     assert d.robot_trajectory is not None and d.robot_trajectory.shape == (30, 3)
     assert abs(d.responsibilities.sum() - 1.0) < 1e-12
+    known = decide(
+        cache, _experts_cache(experts, basis, 2, ids), basis, 2, u, y, 0.01, np.array([0.55]),
+        1e-4,
+    )  # fmt: skip
+    assert known.phase_end == 0.55 and known.component_id == 12

@@ -10,7 +10,8 @@ import pytest
 
 from kobo.services.skills.config import LibraryConfig
 from kobo.services.skills.evaluation import component_labels, evaluate, observe_prefix
-from kobo.services.skills.library import LibraryError, SkillLibrary
+from kobo.services.skills.library import LibraryError, SkillLibrary, estimate_timing, log_times
+from kobo.services.skills.mixture import pooled_statistics
 from kobo.services.skills.normalize import Workspace
 
 from .synth import GOALS_M, calibration, make_demo
@@ -110,3 +111,50 @@ def test_column_mismatch_rejected(trained: tuple[SkillLibrary, dict[str, str]]) 
     rng = np.random.default_rng(4)
     with pytest.raises(ValueError, match="columns"):
         lib.learn(make_demo("bowl", rng, with_robot=False))
+
+
+def test_the_response_uses_where_the_hand_is_not_only_the_shape() -> None:
+    # The same reach from different starts; the robot's goal depends on the hand's absolute
+    # end point. Start-relative weights (the gate's, eq. 2.15) cannot tell these apart, the
+    # experts' absolute ones can: conditioning on the complete motion must beat the prior.
+    rng = np.random.default_rng(8)
+    demos = []
+    for i in range(16):
+        start = rng.normal(0.0, 0.05, 3)
+        d = make_demo("tomato", rng, demo_id=f"t{i}", offset_m=tuple(start), noise_m=0.003)
+        end_y = d.human[-1, 1]
+        robot = d.robot + 4.0 * (end_y - 0.2) * np.linspace(0, 1, d.times_s.size)[:, None]
+        demos.append(("tomato", dataclasses.replace(d, robot=robot)))
+    ws = {"s1": Workspace.from_recording(calibration())}
+    cfg = LibraryConfig(phase_mode="time")
+    res = evaluate(demos[:12], demos[12:], cfg, observe=1.0, workspaces=ws)
+    assert res["components"] == 1
+    assert res["robot_rmse"] < 0.5 * res["robot_rmse_unconditioned"]
+
+
+def test_a_complete_observation_has_phase_end_one(
+    trained: tuple[SkillLibrary, dict[str, str]],
+) -> None:
+    lib, _ = trained
+    d = make_demo("bowl", np.random.default_rng(9))
+    assert lib.decide(d.times_s, d.human, "s1", complete=True).phase_end == 1.0
+
+
+def test_timing_onset_and_duration_from_a_late_start() -> None:
+    # Demonstrations of one motion at different speeds; the observation starts 0.2 s into
+    # the motion (a segmenter sees a slow start late): the onset is recovered from the
+    # intervals between progress levels, and the duration is the whole motion's.
+    base = np.linspace(0.0, 1.0, 201)
+    progress = 10 * base**3 - 15 * base**4 + 6 * base**5
+    feats = [log_times(base * d, progress) for d in (1.5, 1.6, 1.7, 1.8, 1.9, 2.0)]
+    mean, scatter, n = pooled_statistics(feats)
+    lib = SkillLibrary(LibraryConfig())
+    cov = lib.timing_covariance(scatter, n)
+    true_d = 1.75
+    t = base * true_d
+    late = t >= 0.2
+    u = progress[late] - progress[late][0]
+    u = u / u[-1]
+    duration, onset = estimate_timing(mean, cov, 1.0, t[late], u)
+    assert abs(onset - (-0.2)) < 0.06, onset
+    assert abs(duration - true_d) < 0.1, duration

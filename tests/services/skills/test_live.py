@@ -131,9 +131,14 @@ def test_the_response_is_reconditioned_as_the_motion_unfolds(router: str, tmp_pa
         )
         states = bus.queue(bus.keys.sim_joint_state, maxsize=100_000)
         done = threading.Event()
-        bus.subscribe(
-            bus.keys.activation("s1"), lambda a, _k: done.set() if a.state == "done" else None
-        )
+        finals: list[m.SkillActivation] = []
+
+        def on_activation(a: m.SkillActivation, _k: str) -> None:
+            if a.state == "done":
+                finals.append(a)
+                done.set()
+
+        bus.subscribe(bus.keys.activation("s1"), on_activation)
         _stream(bus, "s1", _with_rests(motion), 100.0)
         assert done.wait(10.0)
         assert wait_until(lambda: len(commands) == len(plans), timeout_s=5.0)
@@ -141,6 +146,7 @@ def test_the_response_is_reconditioned_as_the_motion_unfolds(router: str, tmp_pa
         while (item := states.get(0.0)) is not None:
             seen.append(item[0])
     assert plans, "no robot response"
+    assert finals[-1].phase == 1.0  # the end decision sees the whole motion
     plan = [p for p in plans if p.plan_id == plans[-1].plan_id]
     assert [p.revision for p in plan] == list(range(len(plan)))
     assert len(plan) >= 3, f"only {len(plan)} revisions"

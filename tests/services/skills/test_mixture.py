@@ -165,3 +165,23 @@ def test_bad_weights_rejected_and_input_kept() -> None:
         mix.learn(np.full(24, np.nan))
     with pytest.raises(ValueError):
         mix.learn(np.zeros(10))
+
+
+def test_learning_responsibilities_use_the_robot_part() -> None:
+    # Two skills whose human motions are close but whose robot responses differ: a
+    # demonstration half-way between them in the gate goes to the expert whose robot part
+    # it shows (the gate alone would split it about evenly).
+    cfg = LibraryConfig(novelty_p=1e-9, merge_min_age=100)
+    mix = IncrementalMixture(cfg, n_gate=8, n_total=16)
+    rng = np.random.default_rng(6)
+    a = np.concatenate([np.zeros(8), np.zeros(8)])
+    b = np.concatenate([np.full(8, 0.3), np.full(8, 1.0)])
+    for c in (a, b):
+        mix.components.append(mix.make_component(mix.next_id, c, np.eye(16) * 0.01, 4.0, 4))
+        mix.next_id += 1
+    gate_only = mix.responsibilities(np.full(8, 0.15))
+    assert abs(gate_only[0] - gate_only[1]) < 0.05
+    w = np.concatenate([np.full(8, 0.15), np.full(8, 1.0)]) + rng.normal(0, 0.01, 16)
+    result = mix.learn(w, "x")
+    assert result.kind == "update" and result.component_id == 1
+    assert result.responsibilities[1] > 0.99

@@ -32,11 +32,15 @@ def test_finds_each_motion_under_marker_noise() -> None:
             if ev.kind == "end":
                 ends.append(ev)
     assert kinds == ["start", "end"] * 3
-    for ev, goal in zip(
-        ends, (np.array([0.4, 0.1, 0.2]), np.zeros(3), np.array([0.0, 0.4, 0.3])), strict=True
-    ):
+    goals = (np.array([0.4, 0.1, 0.2]), np.zeros(3), np.array([0.0, 0.4, 0.3]))
+    for k, (ev, goal) in enumerate(zip(ends, goals, strict=True)):
+        reach_end_s = 0.8 + 1.2 + k * 2.0
+        assert ev.times_s[-1] >= reach_end_s + 0.2  # the hold at the goal is kept
         assert np.linalg.norm(ev.positions_m[-1] - goal) < 0.05
-        assert 0.8 < ev.times_s[-1] - ev.times_s[0] < 1.6
+        # The 1.2 s reach, plus the kept hold (0.25 s) and up to a speed window's lag.
+        assert 1.2 < ev.times_s[-1] - ev.times_s[0] < 1.6 + 0.25 + 0.2
+        hold = ev.positions_m[ev.times_s > ev.times_s[-1] - 0.25]
+        assert hold.shape[0] > 10 and np.all(np.linalg.norm(hold - goal, axis=1) < 0.05)
 
 
 def test_out_of_order_samples_ignored() -> None:

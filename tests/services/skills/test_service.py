@@ -8,6 +8,8 @@ from pathlib import Path
 import msgspec
 import numpy as np
 import pytest
+import structlog
+import structlog.testing
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus, Latest
@@ -227,9 +229,7 @@ def test_a_demonstration_is_acknowledged_once_durable_and_bad_ones_refused(
     assert len(read_records(cfg.demo_log_path)) == 3  # refused ones never reach the log
 
 
-def test_a_damaged_library_file_is_moved_aside_and_rebuilt_from_the_log(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_a_damaged_library_file_is_moved_aside_and_rebuilt_from_the_log(tmp_path: Path) -> None:
     cfg = _config(tmp_path)
     rng = np.random.default_rng(8)
     svc = SkillsService(cfg)
@@ -243,13 +243,15 @@ def test_a_damaged_library_file_is_moved_aside_and_rebuilt_from_the_log(
     for damage in (good[: len(good) // 2], b"\x00" * 10, b""):
         Path(cfg.library_path).write_bytes(damage)
         again = SkillsService(cfg)
-        again._load()  # never raises: rebuilt from the log
+        # structlog's own capture: what another test configured for output does not matter.
+        with structlog.testing.capture_logs() as logs:
+            again._load()  # never raises: rebuilt from the log
         assert again.library.demonstrations == 4
         assert SkillLibrary.load(cfg.library_path).demonstrations == 4
         aside = sorted(tmp_path.glob("lib.kobo.corrupt-*"))
         assert aside and any(p.read_bytes() == damage for p in aside)  # kept, not overwritten
-        out = capsys.readouterr().out
-        assert "skills.library_unreadable" in out and str(cfg.library_path) in out
+        unreadable = [e for e in logs if e["event"] == "skills.library_unreadable"]
+        assert unreadable and unreadable[0]["file"] == str(cfg.library_path)
 
 
 def test_acknowledged_demonstrations_survive_kill_9(router: str, tmp_path: Path) -> None:
