@@ -372,10 +372,10 @@ class DemonstrationRequest(_Msg, frozen=True, kw_only=True, tag="demonstration_r
 class DemonstrationAck(_Msg, frozen=True, kw_only=True, tag="demonstration_ack@1"):
     """A demonstration's receipt: accepted only once it is durable in the skills log."""
 
-    demo_id: str
+    demo_id: Text
     accepted: bool
-    sequence: int = 0  # its write-ahead log sequence number (0 when refused)
-    error: str = ""  # why it was refused (one line)
+    sequence: Count = 0  # its write-ahead log sequence number (0 when refused)
+    error: Text = ""  # why it was refused (one line)
 
 
 class RobotTrajectory(_Msg, frozen=True, kw_only=True, tag="robot_trajectory@1"):

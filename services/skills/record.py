@@ -27,6 +27,7 @@ import numpy as np
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus, BusError
+from kobo.common.control import SimControl
 from kobo.common.errors import KoboError
 from kobo.common.formats import Demonstration, FormatError, to_message
 from kobo.common.panda.limits import N_JOINTS
@@ -122,6 +123,11 @@ def record_demonstration(
     robot_at: dict[float, tuple[float, ...]] = {}
     pose: m.WristPose | None = first
     event = None
+    # The guide's hand moves the robot as a person's would on a real Panda: an operator's
+    # action, so control is taken with force (whoever held it) and given back at the end.
+    control = SimControl(bus)
+    if not control.take(force=True):
+        raise RecordError(f"the sim did not grant control of the robot to {bus.service}")
     try:
         while True:
             if pose is None:
@@ -159,6 +165,7 @@ def record_demonstration(
                 )
     finally:
         recording.clear()
+        control.release()
     assert event is not None
     times = event.times_s
     rows = [robot_at.get(float(t)) for t in times]

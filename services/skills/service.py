@@ -268,7 +268,8 @@ class SkillsService:
     def _refuse(self, demo_id: str, error: str) -> m.DemonstrationAck:
         self.rejected += 1
         _log.warning("skills.demo_rejected", demo=demo_id, error=error)
-        return m.DemonstrationAck(demo_id=demo_id, accepted=False, error=error)
+        # Bounded like every message field (common/limits.py: Text is <= 4096 characters).
+        return m.DemonstrationAck(demo_id=demo_id[:4096], accepted=False, error=error[:4096])
 
     def _receive(self, msg: m.Demonstration) -> m.DemonstrationAck:
         """Check, log durably, queue; the acknowledgement (queryable reply and topic)."""

@@ -16,6 +16,7 @@ import numpy as np
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus
+from kobo.common.control import SimControl
 from kobo.common.formats import Demonstration
 from kobo.common.keys import EVENT
 from kobo.common.panda.limits import PANDA_LIMITS
@@ -196,6 +197,8 @@ def test_show_me_then_recognise_and_answer_with_the_taught_motion(
         assert requests[0].motion_end_s > requests[0].motion_start_s >= 10.0
 
         # Bring the arm to where the guide starts, then teach.
+        control = SimControl(bus)
+        assert control.take(force=True)
         bus.publish(bus.keys.sim_command, m.TaskTarget(position_m=_vec(bob[0]), command_id=1))
         joints = bus.latest(bus.keys.sim_joint_state)
         assert wait_until(
