@@ -2,7 +2,8 @@
 
 1. Run-time decision for a 10-component library of 80-D Interaction ProMPs (Dh = 3,
    Dr = 7, N = 8) and a 30-step human observation: gating over the components with
-   phase-speed estimation (7 coarse candidate phase ends + 1 refined) + conditioning of
+   phase-speed estimation (3 candidate phase ends per component from the path length, or
+   a 7-candidate grid; a parabola for the leading component) + conditioning of
    the chosen expert (eq. 2.13-2.14). The first row is the whole run-time path
    (``SkillLibrary.decide``, what the skills service calls at every decision and every
    re-conditioned revision) on a library learned from the coupled generator; the others
@@ -30,10 +31,12 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from kobo.common.formats import Demonstration
 from kobo.common.gaussian import Gaussian
 from kobo.common.promp import InteractionProMP, ProMP, RBFBasis, stack_observation
 from kobo.services.skills.config import LibraryConfig
 from kobo.services.skills.decision import ExpertCache, GateCache, condition_response, decide
+from kobo.services.skills.library import SkillLibrary
 from kobo.services.skills.mixture import IncrementalMixture
 
 N_BASIS, DH, DR, K, T_OBS = 8, 3, 7, 10, 30
@@ -87,15 +90,13 @@ def naive_decision(
     return best_k
 
 
-def real_library() -> tuple[object, object]:
+def real_library(config: LibraryConfig | None = None) -> tuple[SkillLibrary, Demonstration]:
     """A library learned from the coupled generator's demonstrations of 10 skills (80-D) and
     one held-out motion of it (``benchmarks/skills_coupled.py``)."""
     import skills_coupled as sc  # type: ignore[import-not-found]
 
-    from kobo.services.skills.library import SkillLibrary
-
     train, test = sc.dataset(7, K, 8, 1, 1.5, 0.05)
-    lib = SkillLibrary()
+    lib = SkillLibrary(config)
     lib.set_workspace("p", sc.workspace())
     for i in np.random.default_rng(7).permutation(len(train)):
         lib.learn(train[int(i)][1])
@@ -143,11 +144,20 @@ def bench_decision(repeats: int) -> list[Row]:
     lib, demo = real_library()
     half = demo.times_s.size // 2
     t_obs, h_obs = demo.times_s[:half], demo.human[:half]
-    ours = timed(lambda: lib.decide(t_obs, h_obs, "p"))  # type: ignore[attr-defined]
+    ours = timed(lambda: lib.decide(t_obs, h_obs, "p"))
     rows.append(("kobo SkillLibrary.decide (run-time path, re-conditioning)", *ours))
+    # Baseline in the same run: the same path scoring every component on the whole phase
+    # grid (7 candidates each, as before the path-length candidates).
+    lib_grid, _ = real_library(LibraryConfig(phase_window=0.0))
     rows.append(
         (
-            "kobo decide (gate 10x(7+1) + condition)",
+            "baseline: the same, whole phase grid (10 x 7)",
+            *timed(lambda: lib_grid.decide(t_obs, h_obs, "p")),
+        )
+    )
+    rows.append(
+        (
+            "kobo decide (gate 10x7 + condition)",
             *timed(lambda: decide(cache, expert_cache, basis, DH, u, y, 0.05, grid, 1e-4)),
         )
     )
@@ -189,7 +199,6 @@ def salad_weights(n: int) -> np.ndarray:
         salad_demonstrations,
         salad_subjects,
     )
-    from kobo.services.skills.library import SkillLibrary
     from kobo.services.skills.normalize import Workspace
 
     profile_rng, data_rng = np.random.default_rng(3).spawn(2)

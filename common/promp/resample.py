@@ -24,6 +24,17 @@ def arclength_progress(path: npt.ArrayLike, min_step: float = 0.0) -> Array:
     jitter while the hand rests would otherwise add spurious length (1 cm noise at 150 Hz
     adds ~0.4 m per second of rest). A path that does not move gets ``linspace(0, 1, T)``.
     """
+    cum = arclength(path, min_step)
+    total = cum[-1]
+    if not total > 0.0:
+        return np.linspace(0.0, 1.0, cum.size)
+    out: Array = cum / total
+    return out
+
+
+def arclength(path: npt.ArrayLike, min_step: float = 0.0) -> Array:
+    """Cumulative (dead-banded) arc length of ``path`` ``(T, D)``, shape ``(T,)``, from 0
+    (see :func:`arclength_progress`)."""
     p = np.asarray(path, dtype=np.float64)
     if p.ndim != 2 or p.shape[0] < 2:
         raise ValueError(f"path must have shape (T, D) with T >= 2, got {p.shape}")
@@ -43,10 +54,7 @@ def arclength_progress(path: npt.ArrayLike, min_step: float = 0.0) -> Array:
     else:
         steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
         cum = np.concatenate([[0.0], np.cumsum(steps)])
-    total = cum[-1]
-    if not total > 0.0:
-        return np.linspace(0.0, 1.0, p.shape[0])
-    out: Array = cum / total
+    out: Array = cum
     return out
 
 

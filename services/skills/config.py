@@ -14,7 +14,8 @@ absolute human coordinates (``mixture.py``); ``prior_weight``, ``floor_var_nu2``
 ``observation_noise_var_nu2``, ``sigma_init_nu`` and ``phase_grid_size`` were checked there
 (about half or a third, and twice or three times, each) and kept: the other values made
 recognition or the ratio to the labeled baseline worse, or moved the coupled figure by
-less than 0.05.
+less than 0.05. ``phase_window`` (0.2; 0.3 and the whole grid compared) was chosen on
+coupled seeds 100-104 and 200-202 (half sensitivity) at observed fractions 0.3, 0.5, 0.8.
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 
@@ -86,10 +87,15 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     # --- run time (eq. 2.13-2.14) ---------------------------------------------------------
     observation_noise_var_nu2: Positive = 0.3  # Sigma_o = I sigma_o
     runtime_novelty_p: Probability = 1e-4  # "unknown" when the observation is novel for all k
-    # Candidate phase ends: a coarse grid on [phase_grid_min, 1], then a per-component
-    # refinement to a third of its step (resolution 0.05 with the defaults).
+    # Candidate phase ends: a grid on [phase_grid_min, 1]; the leading component's best is
+    # refined to the vertex of the parabola through it and its neighbours.
     phase_grid_size: Annotated[int, msgspec.Meta(ge=1, le=200)] = 7
     phase_grid_min: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.1
+    # In arc-length mode the phase end is the fraction of a component's path the hand has
+    # covered: its 3 candidates span this relative half-width around (observed path length)
+    # / (length of the component's mean path), instead of the whole grid (library.py);
+    # 0: the grid.
+    phase_window: Annotated[float, msgspec.Meta(ge=0.0, lt=1.0)] = 0.2
     max_observation_samples: Annotated[int, msgspec.Meta(ge=2)] = 30  # subsampling at run time
     trajectory_samples: Annotated[int, msgspec.Meta(ge=2)] = 50  # robot trajectory length
 

@@ -183,14 +183,17 @@ def score_observation(
     gram = (phi_t @ phi) / noise_var  # (G, 1|K, N, N)
     mu_t = cache.means.reshape(K, n_human, n).transpose(0, 2, 1)  # (K, N, Dh)
     r = y - phi @ mu_t  # (G, K, T, Dh)
-    B = np.empty((G, K, P + 1, P + 1))
-    B[:, :, :P, :P] = cache.precisions
+    # A = Sigma^-1 + I_Dh (x) gram: the block-diagonal term once per candidate (or pair),
+    # added to the precisions in one broadcast into the bordered matrix.
+    hth = np.zeros((G, gram.shape[1], P, P))
     for d in range(n_human):
-        B[:, :, d * n : (d + 1) * n, d * n : (d + 1) * n] += gram
+        hth[:, :, d * n : (d + 1) * n, d * n : (d + 1) * n] = gram
+    B = np.empty((G, K, P + 1, P + 1))
+    np.add(cache.precisions, hth, out=B[:, :, :P, :P])
     b = (phi_t @ r).transpose(0, 1, 3, 2).reshape(G, K, P) / noise_var  # H^T r / sigma
     B[:, :, :P, P] = b
     B[:, :, P, :P] = b
-    B[:, :, P, P] = np.einsum("gktd,gktd->gk", r, r) / noise_var
+    B[:, :, P, P] = (r * r).sum(axis=(2, 3)) / noise_var
     try:
         L = np.linalg.cholesky(B)
     except np.linalg.LinAlgError:
@@ -199,9 +202,9 @@ def score_observation(
         B[:, :, P, P] *= 1.0 + 1e-9
         B[:, :, P, P] += 1e-12
         L = np.linalg.cholesky(B)
-    diag = np.diagonal(L, axis1=2, axis2=3)  # (G, K, P + 1)
-    log_det_a = 2.0 * np.sum(np.log(diag[..., :P]), axis=2)
-    d2 = diag[..., P] ** 2
+    diag = np.asarray(L, dtype=np.float64).reshape(G, K, -1)[..., :: P + 2]  # (G, K, P + 1), a view
+    log_det_a = 2.0 * np.log(diag[..., :P]).sum(axis=2)
+    d2: Array = diag[..., P] ** 2
     m = T * n_human
     log_ml = -0.5 * (m * (_LOG_2PI + math.log(noise_var)) + cache.log_dets + log_det_a + d2)
     return log_ml, d2
@@ -352,13 +355,15 @@ def decide(
     log_ml, d2 = score_observation(cache, basis, n_human, u, y, noise_var, gr)
     cols = np.arange(K)
     best_g = np.argmax(log_ml, axis=0)  # (K,)
-    ev, maha, z_best = log_ml[best_g, cols], d2[best_g, cols], gr[best_g]
-    if gr.size > 2:
+    z_best = gr[best_g] if gr.ndim == 1 else gr[best_g, cols]
+    ev, maha = log_ml[best_g, cols], d2[best_g, cols]
+    if gr.shape[0] > 2:
         # Refine the leading component's phase end (it decides k* and the response) to
         # the vertex of the parabola through its best candidate and the neighbours; the
         # evidences stay those of the grid (a second scoring pass would double the cost).
         lead = int(np.argmax(cache.log_alphas + ev))
-        z_fine = _parabola_vertex(gr, log_ml[:, lead], int(best_g[lead]))
+        column = gr if gr.ndim == 1 else gr[:, lead]
+        z_fine = _parabola_vertex(column, log_ml[:, lead], int(best_g[lead]))
         if z_fine is not None:
             z_best = z_best.copy()
             z_best[lead] = z_fine
@@ -403,6 +408,8 @@ def _parabola_vertex(grid: Array, values: Array, i: int) -> float | None:
     z0, z1, z2 = z[c - 1 : c + 2]
     f0, f1, f2 = f[c - 1 : c + 2]
     denom = (z0 - z1) * (z0 - z2) * (z1 - z2)
+    if denom == 0.0:  # coinciding candidates (clipped at an end of the phase range)
+        return None
     a = (z2 * (f1 - f0) + z1 * (f0 - f2) + z0 * (f2 - f1)) / denom
     if not a < 0.0:
         return None

@@ -7,6 +7,13 @@ demonstration. Pipeline of one demonstration (Algorithm 1): normalise the human 
 fraction for the equidistant spatial re-sampling of 2.3.1), ridge-regress the stacked
 weights :math:`\\bar w = [w_h; w_r]` (eq. 2.3-2.4), learn.
 
+Phase of a partial observation (arc-length mode): the phase end is the fraction of the
+component's path the hand has covered, so each component's candidates are 3, spread
+``phase_window`` (relative) either side of (observed dead-banded path length) / (that of
+the component's mean path), rather than the whole grid on :math:`[z_{min}, 1]`: 3 K
+factorisations instead of 7 K, which are most of a decision's cost (chosen on the tuning
+seeds, see ``config.py``: as accurate as the grid at observed fractions 0.5 and 0.8).
+
 Timing: the robot weights use the time phase while the gate (in arc-length mode) is blind
 to speed, so each component also keeps statistics of the demonstrations' timing, with the
 same responsibilities as its weights: the mean ``(L + 1,)`` and scatter of
@@ -39,7 +46,7 @@ pickle), written atomically with :func:`kobo.common.persist.atomic_write_bytes`.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import msgspec
@@ -50,7 +57,14 @@ from kobo.common.errors import KoboError
 from kobo.common.formats import Demonstration
 from kobo.common.messages import NDArray
 from kobo.common.persist import atomic_write_bytes
-from kobo.common.promp import ProMP, RBFBasis, arclength_progress, phase_from_times, ridge_weights
+from kobo.common.promp import (
+    ProMP,
+    RBFBasis,
+    arclength,
+    arclength_progress,
+    phase_from_times,
+    ridge_weights,
+)
 from kobo.services.skills.config import LibraryConfig
 from kobo.services.skills.decision import Decision, ExpertCache, GateCache, decide
 from kobo.services.skills.mixture import IncrementalMixture, LearnResult
@@ -62,6 +76,16 @@ Array = npt.NDArray[np.float64]
 FORMAT = "kobo-skill-library@2"  # @2: sufficient statistics (scatter), timing
 TIMING_LEVELS = np.linspace(0.1, 1.0, 10)  # human progress levels of the timing profile
 _TIMING_TOP = 0.8  # highest level used to estimate the timing (estimate_timing)
+
+
+@dataclass(frozen=True)
+class _Timing:
+    """A component's timing model for :func:`estimate_timing` (computed once per change)."""
+
+    mean: Array  # (L + 1,)
+    cov: Array  # (L + 1, L + 1)
+    gains: tuple[Array, ...]  # timing_gains(cov), () without a timing model
+    duration_s: float
 
 
 class LibraryError(KoboError, ValueError):
@@ -110,8 +134,9 @@ class SkillLibrary:
         self.workspaces: dict[str, Workspace] = {}
         self.mixture: IncrementalMixture | None = None
         self.log_sequence = 0  # last record of the service's demonstration log learned
-        self._cache: tuple[GateCache, ExpertCache] | None = None
-        self._timings: dict[int, tuple[Array, Array, float]] | None = None
+        self._cache: tuple[GateCache, ExpertCache, Array] | None = None
+        self._timings: dict[int, _Timing] | None = None
+        self._keep: dict[int, npt.NDArray[np.intp]] = {}  # sub-sample indices per length
         self._grid = np.linspace(self.config.phase_grid_min, 1.0, self.config.phase_grid_size)
 
     # --- shape ---------------------------------------------------------------------------
@@ -249,8 +274,9 @@ class SkillLibrary:
         return result
 
     # --- run time ------------------------------------------------------------------------
-    def _decision_cache(self) -> tuple[GateCache, ExpertCache]:
-        """Everything per component that a decision needs, computed once per change."""
+    def _decision_cache(self) -> tuple[GateCache, ExpertCache, Array]:
+        """Everything per component that a decision needs, computed once per change: the
+        gate, the experts and the (dead-banded) arc length of each gate mean path ``(K,)``."""
         if self._cache is None:
             assert self.mixture is not None
             comps = self.mixture.components
@@ -271,17 +297,39 @@ class SkillLibrary:
                 self.config.trajectory_samples,
                 ids,
             )
-            self._cache = (gate, experts)
+            self._cache = (gate, experts, self._path_lengths(gate.means))
         return self._cache
 
-    def _timing_cache(self) -> dict[int, tuple[Array, Array, float]]:
-        """Per component: log-time mean, covariance and mean duration, once per change."""
+    def _path_lengths(self, gate_means: Array) -> Array:
+        """Arc length ``(K,)`` of each component's mean human path (gate weights ``(K, P)``),
+        measured as an observation's is (the same dead band) on a dense phase grid."""
+        n = self.basis.n_basis
+        phi = self.basis(np.linspace(0.0, 1.0, 200))  # (S, N)
+        out = np.zeros(gate_means.shape[0])
+        for k, w in enumerate(gate_means):
+            path = phi @ w.reshape(self.n_human, n).T  # (S, Dh)
+            out[k] = arclength(path, self.config.arclength_min_step_nu)[-1]
+        return out
+
+    def _phase_candidates(self, observed_nu: float, lengths: Array) -> Array:
+        """Candidate phase ends ``(3, K)`` around ``observed / length`` per component."""
+        lo_z, w = self.config.phase_grid_min, self.config.phase_window
+        centre = np.clip(observed_nu / np.maximum(lengths, 1e-9), lo_z, 1.0)
+        lo = np.maximum(lo_z, centre * (1.0 - w))
+        hi = np.minimum(1.0, centre * (1.0 + w))
+        out: Array = np.stack([lo, 0.5 * (lo + hi), hi])
+        return out
+
+    def _timing_cache(self) -> dict[int, _Timing]:
+        """Per component: log-time mean, covariance, its gains and the mean duration, once
+        per change."""
         if self._timings is None:
             assert self.mixture is not None
-            self._timings = {
-                c.id: (c.timing, self.timing_covariance(c.timing_scatter, c.support), c.duration_s)
-                for c in self.mixture.components
-            }
+            self._timings = {}
+            for c in self.mixture.components:
+                cov = self.timing_covariance(c.timing_scatter, c.support)
+                gains = timing_gains(cov) if c.timing.size == TIMING_LEVELS.size + 1 else ()
+                self._timings[c.id] = _Timing(c.timing, cov, gains, c.duration_s)
         return self._timings
 
     def expert(self, component_id: int) -> ProMP:
@@ -320,16 +368,30 @@ class SkillLibrary:
         # The experts' coordinates (eq. 2.15 without the start term) and the gate's.
         absolute = self.normalise_human(h, subject, start_relative=False)
         norm = absolute - absolute[:1] if self.config.start_relative else absolute
-        u = self.progress(t, norm)
+        if self.config.phase_mode == "arclength":
+            cum = arclength(norm, self.config.arclength_min_step_nu)
+            u = cum / cum[-1] if cum[-1] > 0.0 else np.linspace(0.0, 1.0, t.size)
+        else:
+            u = phase_from_times(t)
         # Evenly spread samples; with at least one sample per step the rounded indices are
         # distinct.
-        keep = np.round(
-            np.linspace(0, t.size - 1, min(t.size, self.config.max_observation_samples))
-        ).astype(np.intp)
-        cache, experts = self._decision_cache()
+        keep = self._keep.get(t.size)
+        if keep is None:  # the same few lengths recur as an observation grows: cache them
+            keep = np.round(
+                np.linspace(0, t.size - 1, min(t.size, self.config.max_observation_samples))
+            ).astype(np.intp)
+            if len(self._keep) < 4096:
+                self._keep[t.size] = keep
+        cache, experts, lengths = self._decision_cache()
         if component_id is not None:
-            cache = cache.select(cache.ids.index(component_id), 0.0)
-        grid = np.ones(1) if complete else self._grid
+            k = cache.ids.index(component_id)
+            cache, lengths = cache.select(k, 0.0), lengths[k : k + 1]
+        if complete:
+            grid = np.ones(1)
+        elif self.config.phase_mode == "arclength" and self.config.phase_window > 0.0:
+            grid = self._phase_candidates(float(cum[-1]), lengths)
+        else:
+            grid = self._grid
         obs = norm[keep]
         dec = decide(
             cache,
@@ -349,9 +411,16 @@ class SkillLibrary:
         if self.config.phase_mode == "time":
             duration = elapsed / max(dec.phase_end, 1e-6)
         elif dec.component_id >= 0:
-            mean, cov, fallback = self._timing_cache()[dec.component_id]
+            tm = self._timing_cache()[dec.component_id]
             duration, onset = estimate_timing(
-                mean, cov, dec.phase_end, t, u, fallback_s=fallback, complete=complete
+                tm.mean,
+                tm.cov,
+                dec.phase_end,
+                t,
+                u,
+                fallback_s=tm.duration_s,
+                complete=complete,
+                gains=tm.gains or None,
             )
         else:
             duration = 0.0
@@ -514,6 +583,21 @@ def timing_prior(speed_log_std: float, noise_log_std: float) -> Array:
     return out
 
 
+def timing_gain(timing_cov: npt.ArrayLike, levels: int) -> Array:
+    """Gain ``(2, levels - 1)`` of eq. (2.14) on the timing Gaussian: from the intervals of
+    the first ``levels`` levels to :math:`[\\log D, \\log t_1]` (:func:`estimate_timing`)."""
+    cov = np.asarray(timing_cov, dtype=np.float64)
+    obs = np.arange(2, levels + 1)
+    out = np.linalg.solve(cov[np.ix_(obs, obs)], cov[obs, :2]).T
+    return np.asarray(out, dtype=np.float64)
+
+
+def timing_gains(timing_cov: npt.ArrayLike) -> tuple[Array, ...]:
+    """:func:`timing_gain` for every number of levels ``0 .. L`` (empty below 2)."""
+    n = TIMING_LEVELS.size
+    return tuple(timing_gain(timing_cov, j) if j > 1 else np.zeros((2, 0)) for j in range(n + 1))
+
+
 def estimate_timing(
     timing_mean: npt.ArrayLike,
     timing_cov: npt.ArrayLike,
@@ -523,6 +607,7 @@ def estimate_timing(
     *,
     fallback_s: float = 0.0,
     complete: bool = False,
+    gains: Sequence[Array] | None = None,
 ) -> tuple[float, float]:
     """Duration of the whole motion and the time of its onset, from an observation.
 
@@ -546,6 +631,7 @@ def estimate_timing(
     and a phase estimate a little too high would read them off the wrong samples; once
     the motion is complete they are where the hand stopped, and they are used. Before the
     first level is reached, the prior mean duration and the observation's start.
+    ``gains``: :func:`timing_gains` of ``timing_cov``, precomputed (the run time's cache).
     """
     t = np.asarray(times_s, dtype=np.float64)
     u = np.asarray(progress, dtype=np.float64)
@@ -566,7 +652,7 @@ def estimate_timing(
     est = mu[:2]
     if use.size > 1:
         obs = use[1:] + 1  # features [log D, log t_1, log(t_l - t_1) ...]
-        gain = np.linalg.solve(cov[np.ix_(obs, obs)], cov[obs, :2]).T  # (2, |O|)
+        gain = timing_gain(cov, use.size) if gains is None else gains[use.size]  # (2, |O|)
         est = mu[:2] + gain @ (np.log(np.maximum(reached[1:] - reached[0], step)) - mu[obs])
     duration, first = float(np.exp(est[0])), float(np.exp(est[1]))
     onset = float(reached[0]) - first
