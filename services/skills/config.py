@@ -16,6 +16,10 @@ absolute human coordinates (``mixture.py``); ``prior_weight``, ``floor_var_nu2``
 recognition or the ratio to the labeled baseline worse, or moved the coupled figure by
 less than 0.05. ``phase_window`` (0.2; 0.3 and the whole grid compared) was chosen on
 coupled seeds 100-104 and 200-202 (half sensitivity) at observed fractions 0.3, 0.5, 0.8.
+``sigma_init_robot_rad`` (0.2, was 0.05) on coupled seeds 300-302 with the sensitivity
+doubled (3 rad/m), checked on seeds 100-104 and 300-302 of the default generator; on the
+same seeds ``sigma_init_nu`` 0.8 and 1.2 merged distinct skills (recognition 0.4-0.6) and
+``novelty_p`` 1e-6 was worse, so they stay.
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 
@@ -67,7 +71,11 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     start_relative: bool = True  # subtract the normalised start point (eq. 2.15)
     # --- components (eq. 2.9) -------------------------------------------------------------
     sigma_init_nu: Positive = 0.5  # std of Sigma_init on human weights
-    sigma_init_robot_rad: Positive = 0.05  # std of Sigma_init on robot weights
+    # std of Sigma_init on robot weights: not tighter than a coupled response varies, or
+    # learning's E-step (on the whole demonstration) assigns by the robot part (0.05 rad:
+    # recognition 0.8 at 3 rad/m sensitivity, coupled seeds 300-302; 0.2: 1.0, and the same
+    # figures on seeds 100-104)
+    sigma_init_robot_rad: Positive = 0.2
     # nu_0: Sigma_init counts as this many demonstrations (see mixture.py); its share of a
     # component's covariance after n demonstrations is nu_0 / (nu_0 + n - 1).
     prior_weight: Positive = 1.0
