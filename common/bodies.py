@@ -1,0 +1,420 @@
+"""Body geometry of the shared workspace: capsules of the person and the Panda, and clearance.
+
+One pure module (no transport) used by the adaptation service, the benchmark harness and the
+bridge, so that "how far apart are robot and person" means the same everywhere (issue 10).
+
+Notation (metres, robot base frame of :mod:`kobo.common.panda`, z up):
+
+- A *capsule* is the set of points within radius ``r`` of the segment ``a -> b``. A body set
+  is :class:`Capsules`: ``starts`` (N, 3), ``ends`` (N, 3), ``radii`` (N,), ``names`` (N,).
+- The *clearance* of two capsules is ``|c_A - c_B| - r_A - r_B`` with ``c_A``, ``c_B`` the
+  closest points of the two axes (:func:`segment_distances`); negative when they overlap.
+  The clearance of two sets is the minimum over all pairs (:func:`clearance`).
+- Gradient (envelope theorem: ``s``, ``t`` minimise the axis distance, so their variation
+  does not enter the first-order change): with ``n = (c_A - c_B) / |c_A - c_B|``,
+  ``d clearance / d a_A = (1 - s) n`` and ``d clearance / d b_A = s n``; the adaptation's
+  constraint Jacobians are built from this (``services/adaptation``).
+
+The person (:class:`ArmModel`): upper arm (shoulder -> elbow), forearm (elbow -> wrist) and
+hand (wrist -> a point ``hand_m`` further along the forearm), three capsules. The shoulder is
+fixed per seated or standing person; the elbow comes from a two-link arm given shoulder and
+wrist (:meth:`ArmModel.elbow`): the elbow lies on the circle of points ``upper_arm_m`` from
+the shoulder and ``forearm_m`` from the wrist, at the point nearest to a preferred direction
+(down and out, how a seated person's elbow hangs). A wrist out of reach makes the arm
+straight and the shoulder follows the wrist (the person leans in). A stream that carries
+elbow and shoulder markers is used as it is (:meth:`ArmModel.capsules`).
+
+The robot (:class:`PandaBodies`): the capsule geoms of the packaged MJCF
+(``common/panda/panda.xml``), posed by MuJoCo forward kinematics -- the same geometry the
+simulator collides with. :meth:`PandaBodies.points` samples points along the last links and
+the gripper (spheres that cover those capsules), which the adaptation constrains.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "ArmModel",
+    "BodyPoints",
+    "Capsules",
+    "Clearance",
+    "PandaBodies",
+    "clearance",
+    "pairwise_clearance",
+    "segment_distances",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+_TINY_M2 = 1e-18  # squared length under which a segment is a point
+
+
+@dataclass(frozen=True, eq=False)
+class Capsules:
+    """A set of capsules: ``starts`` (N, 3), ``ends`` (N, 3), ``radii`` (N,), ``names`` (N,)."""
+
+    starts: FloatArray
+    ends: FloatArray
+    radii: FloatArray
+    names: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        n = self.starts.shape[0]
+        if self.starts.shape != (n, 3) or self.ends.shape != (n, 3):
+            raise ValueError(f"capsule ends must have shape (N, 3): {self.starts.shape}")
+        if self.radii.shape != (n,) or np.any(self.radii < 0.0):
+            raise ValueError("capsule radii must have shape (N,) and be >= 0")
+        if self.names and len(self.names) != n:
+            raise ValueError("one name per capsule")
+
+    def __len__(self) -> int:
+        return int(self.starts.shape[0])
+
+    @staticmethod
+    def concat(parts: list[Capsules]) -> Capsules:
+        names: tuple[str, ...] = ()
+        if all(p.names for p in parts):
+            names = tuple(n for p in parts for n in p.names)
+        return Capsules(
+            starts=np.concatenate([p.starts for p in parts]),
+            ends=np.concatenate([p.ends for p in parts]),
+            radii=np.concatenate([p.radii for p in parts]),
+            names=names,
+        )
+
+
+def segment_distances(
+    a0: FloatArray, a1: FloatArray, b0: FloatArray, b1: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Closest points of segments ``a0 -> a1`` and ``b0 -> b1``, broadcast over leading axes.
+
+    Args:
+        a0, a1, b0, b1: end points, shape (..., 3), mutually broadcastable.
+
+    Returns:
+        ``(d, s, t, diff)``: axis distances (...), the parameters ``s`` on A and ``t`` on B
+        in [0, 1] (...), and ``diff = c_A - c_B`` (..., 3). Degenerate (point) segments
+        and parallel pairs are handled (Ericson, Real-Time Collision Detection, 5.1.9).
+    """
+    d1 = a1 - a0
+    d2 = b1 - b0
+    r = a0 - b0
+    a = np.einsum("...k,...k->...", d1, d1)
+    e = np.einsum("...k,...k->...", d2, d2)
+    f = np.einsum("...k,...k->...", d2, r)
+    c = np.einsum("...k,...k->...", d1, r)
+    b = np.einsum("...k,...k->...", d1, d2)
+    a_pt = a <= _TINY_M2
+    e_pt = e <= _TINY_M2
+    safe_a = np.where(a_pt, 1.0, a)
+    safe_e = np.where(e_pt, 1.0, e)
+    denom = a * e - b * b
+    parallel = denom <= 1e-12 * np.maximum(a * e, _TINY_M2)
+    s = np.where(parallel, 0.0, np.clip((b * f - c * e) / np.where(parallel, 1.0, denom), 0, 1))
+    t = (b * s + f) / safe_e
+    # t outside [0, 1]: clamp it and recompute s for the clamped t.
+    s = np.where(t < 0.0, np.clip(-c / safe_a, 0.0, 1.0), s)
+    s = np.where(t > 1.0, np.clip((b - c) / safe_a, 0.0, 1.0), s)
+    t = np.clip(t, 0.0, 1.0)
+    # Degenerate segments.
+    s = np.where(e_pt, np.clip(-c / safe_a, 0.0, 1.0), s)
+    t = np.where(e_pt, 0.0, t)
+    t = np.where(a_pt, np.clip(f / safe_e, 0.0, 1.0), t)
+    s = np.where(a_pt, 0.0, s)
+    s = np.where(a_pt & e_pt, 0.0, s)
+    t = np.where(a_pt & e_pt, 0.0, t)
+    diff = (a0 + s[..., None] * d1) - (b0 + t[..., None] * d2)
+    d: FloatArray = np.sqrt(np.einsum("...k,...k->...", diff, diff))
+    return d, s, t, diff
+
+
+def pairwise_clearance(a: Capsules, b: Capsules) -> FloatArray:
+    """Clearance of every capsule of ``a`` to every capsule of ``b``, shape (len(a), len(b))."""
+    d, _, _, _ = segment_distances(
+        a.starts[:, None, :], a.ends[:, None, :], b.starts[None, :, :], b.ends[None, :, :]
+    )
+    out: FloatArray = d - a.radii[:, None] - b.radii[None, :]
+    return out
+
+
+@dataclass(frozen=True)
+class Clearance:
+    """The closest pair of two body sets.
+
+    Attributes:
+        distance_m: clearance (surface to surface; < 0: overlap).
+        index_a, index_b: the capsules of the closest pair.
+        point_a_m, point_b_m: the closest points of their axes, (3,) each.
+        param_a: where on capsule ``index_a``'s axis the closest point lies, in [0, 1].
+    """
+
+    distance_m: float
+    index_a: int
+    index_b: int
+    point_a_m: FloatArray
+    point_b_m: FloatArray
+    param_a: float
+
+    @property
+    def direction(self) -> FloatArray:
+        """Unit vector from B's closest point to A's (zero when they coincide), (3,)."""
+        diff = self.point_a_m - self.point_b_m
+        norm = float(np.linalg.norm(diff))
+        out: FloatArray = diff / norm if norm > 0.0 else np.zeros(3)
+        return out
+
+
+def clearance(a: Capsules, b: Capsules) -> Clearance:
+    """The minimum clearance between the sets ``a`` and ``b`` (both non-empty)."""
+    if len(a) == 0 or len(b) == 0:
+        raise ValueError("clearance needs two non-empty capsule sets")
+    d, s, t, _ = segment_distances(
+        a.starts[:, None, :], a.ends[:, None, :], b.starts[None, :, :], b.ends[None, :, :]
+    )
+    gap = d - a.radii[:, None] - b.radii[None, :]
+    i, j = np.unravel_index(int(np.argmin(gap)), gap.shape)
+    sa, tb = float(s[i, j]), float(t[i, j])
+    pa = a.starts[i] + sa * (a.ends[i] - a.starts[i])
+    pb = b.starts[j] + tb * (b.ends[j] - b.starts[j])
+    return Clearance(float(gap[i, j]), int(i), int(j), pa, pb, sa)
+
+
+# --- the person ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ArmModel:
+    """A human arm of three capsules with a two-link elbow model (see the module docstring).
+
+    Attributes:
+        upper_arm_m, forearm_m: link lengths shoulder -> elbow -> wrist (adult averages).
+        hand_m: capsule axis length of the hand beyond the wrist, along the forearm.
+        upper_arm_radius_m, forearm_radius_m, hand_radius_m: capsule radii.
+        elbow_hint: preferred direction of the elbow from the shoulder-wrist line, (3,)
+            (down, and out to the person's side; for a right arm of a person facing -x,
+            "out" is +y).
+    """
+
+    upper_arm_m: float = 0.30
+    forearm_m: float = 0.27
+    hand_m: float = 0.08
+    upper_arm_radius_m: float = 0.05
+    forearm_radius_m: float = 0.04
+    hand_radius_m: float = 0.05
+    elbow_hint: tuple[float, float, float] = (0.0, 0.5, -1.0)
+
+    def __post_init__(self) -> None:
+        if min(self.upper_arm_m, self.forearm_m) <= 0.0 or self.hand_m < 0.0:
+            raise ValueError("arm link lengths must be positive")
+        if min(self.upper_arm_radius_m, self.forearm_radius_m, self.hand_radius_m) < 0.0:
+            raise ValueError("arm radii must be >= 0")
+
+    def elbow(self, shoulder_m: npt.ArrayLike, wrist_m: npt.ArrayLike) -> FloatArray:
+        """Elbow position(s) of the two-link arm, shape (..., 3) (broadcast of both inputs).
+
+        Out of reach (``|wrist - shoulder| > upper + forearm``) the arm is straight: the
+        elbow sits ``forearm_m`` from the wrist on the line to the shoulder.
+        """
+        shoulder = np.asarray(shoulder_m, dtype=np.float64)
+        wrist = np.asarray(wrist_m, dtype=np.float64)
+        shoulder, wrist = np.broadcast_arrays(shoulder, wrist)
+        l1, l2 = self.upper_arm_m, self.forearm_m
+        axis = wrist - shoulder
+        dist = np.linalg.norm(axis, axis=-1, keepdims=True)
+        u = np.where(dist > 1e-9, axis / np.maximum(dist, 1e-9), np.array([0.0, 0.0, -1.0]))
+        # Too close (folded arm): the wrist cannot be nearer than |l1 - l2|.
+        dist_c = np.clip(dist, abs(l1 - l2) + 1e-6, l1 + l2)
+        along = (l1 * l1 - l2 * l2 + dist_c * dist_c) / (2.0 * dist_c)
+        height = np.sqrt(np.maximum(l1 * l1 - along * along, 0.0))
+        hint = np.asarray(self.elbow_hint, dtype=np.float64)
+        hint = hint / np.linalg.norm(hint)
+        perp = hint - np.sum(hint * u, axis=-1, keepdims=True) * u
+        norm = np.linalg.norm(perp, axis=-1, keepdims=True)
+        # The hint along the arm (rare): any perpendicular will do.
+        fallback = np.cross(u, np.array([1.0, 0.0, 0.0]))
+        perp = np.where(norm > 1e-6, perp / np.maximum(norm, 1e-9), fallback)
+        perp = perp / np.maximum(np.linalg.norm(perp, axis=-1, keepdims=True), 1e-9)
+        elbow = shoulder + along * u + height * perp
+        # Out of reach: straight arm ending at the wrist.
+        straight = wrist - l2 * u
+        out: FloatArray = np.where(dist > l1 + l2, straight, elbow)
+        return out
+
+    def shoulder_for(self, shoulder_m: npt.ArrayLike, wrist_m: npt.ArrayLike) -> FloatArray:
+        """The shoulder as the arm uses it: moved towards an out-of-reach wrist (leaning in)."""
+        shoulder = np.asarray(shoulder_m, dtype=np.float64)
+        wrist = np.asarray(wrist_m, dtype=np.float64)
+        shoulder, wrist = np.broadcast_arrays(shoulder, wrist)
+        reach = self.upper_arm_m + self.forearm_m
+        axis = shoulder - wrist
+        dist = np.linalg.norm(axis, axis=-1, keepdims=True)
+        out: FloatArray = np.where(
+            dist > reach, wrist + axis * (reach / np.maximum(dist, 1e-9)), shoulder
+        )
+        return out
+
+    def segments(
+        self,
+        wrist_m: npt.ArrayLike,
+        shoulder_m: npt.ArrayLike,
+        elbow_m: npt.ArrayLike | None = None,
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """``(shoulder, elbow, wrist, hand_tip)``, each (..., 3), for wrists (..., 3).
+
+        ``elbow_m`` given (a marker): used as it is, and so is ``shoulder_m``; otherwise the
+        elbow comes from the two-link model and the shoulder may lean in.
+        """
+        wrist = np.asarray(wrist_m, dtype=np.float64)
+        if elbow_m is None:
+            shoulder = self.shoulder_for(shoulder_m, wrist)
+            elbow = self.elbow(shoulder, wrist)
+        else:
+            shoulder, elbow, wrist = np.broadcast_arrays(
+                np.asarray(shoulder_m, dtype=np.float64),
+                np.asarray(elbow_m, dtype=np.float64),
+                wrist,
+            )
+        fore = wrist - elbow
+        norm = np.maximum(np.linalg.norm(fore, axis=-1, keepdims=True), 1e-9)
+        tip = wrist + self.hand_m * fore / norm
+        return shoulder, elbow, wrist, tip
+
+    @property
+    def radii(self) -> FloatArray:
+        """Radii of upper arm, forearm, hand, shape (3,)."""
+        return np.array([self.upper_arm_radius_m, self.forearm_radius_m, self.hand_radius_m])
+
+    def capsules(
+        self,
+        wrist_m: npt.ArrayLike,
+        shoulder_m: npt.ArrayLike,
+        elbow_m: npt.ArrayLike | None = None,
+    ) -> Capsules:
+        """The arm of one person: upper arm, forearm and hand (wrist (3,))."""
+        shoulder, elbow, wrist, tip = self.segments(wrist_m, shoulder_m, elbow_m)
+        return Capsules(
+            starts=np.stack([shoulder, elbow, wrist]).reshape(3, 3),
+            ends=np.stack([elbow, wrist, tip]).reshape(3, 3),
+            radii=self.radii,
+            names=("upper_arm", "forearm", "hand"),
+        )
+
+    def hand_capsules(
+        self, wrists_m: FloatArray, shoulder_m: npt.ArrayLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Forearm and hand capsules around many predicted wrists (particles).
+
+        Args:
+            wrists_m: particles, shape (..., 3).
+            shoulder_m: the person's shoulder, (3,).
+
+        Returns:
+            ``(starts, ends, radii)``: shapes (..., 2, 3), (..., 2, 3) and (2,) -- capsule
+            0 is the forearm (elbow -> wrist), 1 the hand (wrist -> tip).
+        """
+        _, elbow, wrist, tip = self.segments(wrists_m, shoulder_m)
+        starts = np.stack([elbow, wrist], axis=-2)
+        ends = np.stack([wrist, tip], axis=-2)
+        return starts, ends, np.array([self.forearm_radius_m, self.hand_radius_m])
+
+
+# --- the robot ----------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class BodyPoints:
+    """Points (spheres) along robot links: ``positions_m`` (K, 3), ``radii_m`` (K,), names."""
+
+    positions_m: FloatArray
+    radii_m: FloatArray
+    names: tuple[str, ...]
+
+
+# The links the adaptation constrains: the forearm (link5 on), the wrist and the gripper --
+# the parts that sweep through the shared space at the height of a person's hand.
+LAST_LINKS: tuple[str, ...] = ("link5", "link6", "link7", "hand")
+
+
+@dataclass
+class PandaBodies:
+    """The Panda's capsule geoms posed by forward kinematics (private MjData; not thread-safe).
+
+    ``capsules(q)`` gives every link capsule of the arm (not the table); ``points(q)``
+    spheres along the ``links`` named (default :data:`LAST_LINKS`) that cover them, spaced
+    at most ``spacing_m`` (a sphere of the capsule radius + half the spacing covers the
+    capsule between two samples).
+    """
+
+    links: tuple[str, ...] = LAST_LINKS
+    spacing_m: float = 0.06
+    _model: object = field(init=False, repr=False)
+    _data: object = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        import mujoco
+
+        from kobo.common.panda.model import load_model
+
+        model = load_model()
+        self._model = model
+        self._data = mujoco.MjData(model)
+        capsule = int(mujoco.mjtGeom.mjGEOM_CAPSULE)
+        ids, names = [], []
+        for g in range(model.ngeom):
+            body = model.geom_bodyid[g]
+            if int(model.geom_type[g]) != capsule or body == 0:
+                continue
+            ids.append(g)
+            body_name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body)
+            names.append(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or body_name)
+        self._ids = np.array(ids, dtype=np.int64)
+        self.names = tuple(names)
+        self._half = np.array([model.geom_size[g][1] for g in ids])
+        self._radius = np.array([model.geom_size[g][0] for g in ids])
+        body_names = [
+            mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]) for g in ids
+        ]
+        self._on_last = np.array([b in self.links for b in body_names])
+        # Samples per chosen capsule (ends included), and the radius that covers the gaps.
+        self._samples = [
+            max(int(np.ceil(2.0 * h / self.spacing_m)), 1) + 1 for h in self._half[self._on_last]
+        ]
+        self._tcp = int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tcp"))
+
+    def _pose(self, q_rad: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+        import mujoco
+
+        q = np.asarray(q_rad, dtype=np.float64)
+        if q.shape != (7,):
+            raise ValueError(f"q must have shape (7,), got {q.shape}")
+        data = self._data
+        data.qpos[:] = q  # type: ignore[attr-defined]
+        mujoco.mj_kinematics(self._model, data)
+        pos = np.array(data.geom_xpos[self._ids])  # type: ignore[attr-defined]
+        axis = np.array(data.geom_xmat[self._ids]).reshape(-1, 3, 3)[:, :, 2]  # type: ignore[attr-defined]
+        return pos, axis
+
+    def capsules(self, q_rad: npt.ArrayLike) -> Capsules:
+        """Every arm capsule at joint positions ``q`` (7,)."""
+        pos, axis = self._pose(q_rad)
+        half = self._half[:, None] * axis
+        return Capsules(pos - half, pos + half, self._radius.copy(), self.names)
+
+    def tcp(self) -> FloatArray:
+        """The TCP of the last pose computed, (3,)."""
+        return np.array(self._data.site_xpos[self._tcp])  # type: ignore[attr-defined]
+
+    def points(self, q_rad: npt.ArrayLike) -> BodyPoints:
+        """Spheres covering the capsules of ``links`` at ``q`` (see the class docstring)."""
+        caps = self.capsules(q_rad)
+        starts, ends = caps.starts[self._on_last], caps.ends[self._on_last]
+        radii = caps.radii[self._on_last]
+        names = [n for n, keep in zip(self.names, self._on_last, strict=True) if keep]
+        out_p, out_r, out_n = [], [], []
+        for a, b, r, n, k in zip(starts, ends, radii, names, self._samples, strict=True):
+            f = np.linspace(0.0, 1.0, k)
+            gap = float(np.linalg.norm(b - a)) / max(k - 1, 1)
+            out_p.append(a + f[:, None] * (b - a))
+            out_r.append(np.full(k, r + 0.5 * gap))
+            out_n.extend([n] * k)
+        return BodyPoints(np.concatenate(out_p), np.concatenate(out_r), tuple(out_n))
