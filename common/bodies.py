@@ -38,13 +38,16 @@ import numpy as np
 import numpy.typing as npt
 
 __all__ = [
+    "LAST_LINKS",
     "ArmModel",
     "BodyPoints",
     "Capsules",
     "Clearance",
     "PandaBodies",
     "clearance",
+    "follow_path",
     "pairwise_clearance",
+    "point_segment_distances",
     "segment_distances",
 ]
 
@@ -418,3 +421,70 @@ class PandaBodies:
             out_r.append(np.full(k, r + 0.5 * gap))
             out_n.extend([n] * k)
         return BodyPoints(np.concatenate(out_p), np.concatenate(out_r), tuple(out_n))
+
+
+def follow_path(
+    bodies: PandaBodies,
+    path_m: FloatArray,
+    q0_rad: npt.ArrayLike,
+    *,
+    iterations: int = 30,
+    first_iterations: int = 200,
+    damping: float = 0.05,
+    tolerance_m: float = 1e-4,
+    nullspace_gain: float = 0.05,
+) -> FloatArray:
+    """Joint positions (T, 7) that put the TCP on ``path_m`` (T, 3), warm-started in order.
+
+    Position-only damped least squares with a null-space pull towards ``q0_rad`` (how the
+    simulator's IK follows a task-space plan: the hand's orientation is free), inside the
+    joint limits. Used to build forward models of the robot's links along a motion; not a
+    controller.
+    """
+    import mujoco
+
+    from kobo.common.panda.limits import PANDA_LIMITS
+
+    model, data = bodies._model, bodies._data
+    q_rest = np.asarray(q0_rad, dtype=np.float64).copy()
+    q = q_rest.copy()
+    lo, hi = PANDA_LIMITS.q_min, PANDA_LIMITS.q_max
+    jac_p = np.zeros((3, 7))
+    out = np.empty((path_m.shape[0], 7))
+    for i, target in enumerate(path_m):
+        for _ in range(first_iterations if i == 0 else iterations):
+            data.qpos[:] = q  # type: ignore[attr-defined]
+            mujoco.mj_kinematics(model, data)
+            mujoco.mj_comPos(model, data)
+            err = target - np.array(data.site_xpos[bodies._tcp])  # type: ignore[attr-defined]
+            if float(err @ err) < tolerance_m**2:
+                break
+            mujoco.mj_jacSite(model, data, jac_p, None, bodies._tcp)
+            jjt = jac_p @ jac_p.T + damping**2 * np.eye(3)
+            step = jac_p.T @ np.linalg.solve(jjt, err)
+            pinv_j = jac_p.T @ np.linalg.solve(jac_p @ jac_p.T + 1e-9 * np.eye(3), jac_p)
+            step = step + (np.eye(7) - pinv_j) @ (nullspace_gain * (q_rest - q))
+            largest = float(np.max(np.abs(step)))
+            if largest > 0.2:
+                step *= 0.2 / largest
+            q = np.clip(q + step, lo, hi)
+        out[i] = q
+    return out
+
+
+def point_segment_distances(
+    p: FloatArray, a: FloatArray, b: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Distances (...) of points ``p`` to segments ``a -> b`` and the segment parameters (...).
+
+    Shapes (..., 3), mutually broadcastable. Cheaper than :func:`segment_distances` for
+    points (temporal scaling checks many path points against many capsules).
+    """
+    v = b - a
+    r = p - a
+    length2 = np.einsum("...k,...k->...", v, v)
+    t = np.einsum("...k,...k->...", r, v) / np.where(length2 > _TINY_M2, length2, 1.0)
+    t = np.where(length2 > _TINY_M2, np.clip(t, 0.0, 1.0), 0.0)
+    diff = r - t[..., None] * v
+    d: FloatArray = np.sqrt(np.einsum("...k,...k->...", diff, diff))
+    return d, t

@@ -19,7 +19,12 @@ C         (0.75, -0.40, 0.05)     delivery area
 D         (0.80,  0.35, 0.08)     parts box on the person's side (human only)
 E         (0.50,  0.25, 0.08)     shared parts box, refilled by the robot
 F         (0.30,  0.55, 0.10)     robot-side parts supply (robot only)
+shoulder  (1.12,  0.12, 0.30)     the seated person's right shoulder (body geometry)
 ========  ======================  =====================================================
+
+The person's arm (:class:`kobo.common.bodies.ArmModel`): the shoulder is fixed for the seated
+person, the elbow follows from the two-link arm; reaches beyond arm's length (E, C) make the
+person lean in (the shoulder moves towards the wrist).
 
 E and F are 0.56 m and 0.63 m from the robot base (the Panda reaches 0.855 m); the robot's
 F->E refill and the person's reaches to E meet in the shared region around E.
@@ -83,6 +88,7 @@ class PickPlaceLayout:
     D: Vec3 = (0.80, 0.35, 0.08)
     E: Vec3 = (0.50, 0.25, 0.08)
     F: Vec3 = (0.30, 0.55, 0.10)
+    shoulder: Vec3 = (1.12, 0.12, 0.30)  # seated person's right shoulder (not a goal)
 
     def position(self, name: str) -> FloatArray:
         if name not in ("A", "B", "C", "D", "E", "F"):

@@ -26,6 +26,26 @@ motion reaches its goal (the robot leaves then) and particles without support
 (:func:`supported_particles`); a person closer than ``eps_o`` already only forbids getting
 closer still.
 
+Body geometry (``link_geometry``, issue 10): the person is the forearm and hand capsules
+around each predicted wrist (:class:`kobo.common.bodies.ArmModel`, the shoulder fixed per
+person or carried by the stream), the robot a few spheres covering its last links and gripper
+that move with the TCP (:mod:`.links`); every distance above is then a clearance, surface to
+surface. Without it, points against the TCP (the thesis).
+
+Speed and separation monitoring (``ssm``, ISO/TS 15066, :mod:`kobo.common.ssm`): each replan
+computes the clearance now (robot spheres against the capsules of the first prediction step)
+and the protective separation distance ``S_p`` for the robot's speed towards the person; in
+``temporal`` and ``combined`` the phase velocity is capped so that ``S_p`` stays below the
+clearance (at rest when even a stopped robot would be too close).
+
+Closed loop: :meth:`Adapter.replan` takes the robot's observed TCP (from joint states) and
+projects it onto the path; the plan's phase may run at most ``max_phase_lead_s`` (nominal
+time) ahead of it, so a lagging robot is waited for instead of left behind.
+
+Safety stop: ``replan(..., safety="why")`` brings the motion to rest by temporal scaling
+within about ``safety_stop_s`` and holds it there; the first replan without a reason lets it
+accelerate again (eq. 3.4's accelerating branch).
+
 The output :class:`AdaptedPlan` samples the rest of the motion every ``plan_dt_s`` up to
 ``plan_horizon_s`` (times relative to now, shape (T,), positions shape (T, 3)).
 """
@@ -35,26 +55,30 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import msgspec
 import numpy as np
 import numpy.typing as npt
 
-from kobo.common.blas import one_blas_thread
+from kobo.common.bodies import point_segment_distances
 from kobo.common.messages import ADAPTATION_MODES, AdaptationMode
+from kobo.common.panda.limits import PANDA_LIMITS
 from kobo.common.promp.task import TaskProMP
+from kobo.common.ssm import max_speed_fraction, protective_distance_m
 from kobo.services.adaptation.config import AdapterConfig
-from kobo.services.adaptation.geometry import segment_distances
-from kobo.services.adaptation.spatial import DeformationProblem, deform
+from kobo.services.adaptation.links import LinkModel, tcp_only
+from kobo.services.adaptation.spatial import DeformationProblem, deform, pair_distances
 from kobo.services.adaptation.temporal import TemporalScaler, stop_phase
 
 __all__ = [
     "AdaptedPlan",
     "Adapter",
+    "Person",
     "Prediction",
     "merge_predictions",
     "supported_particles",
+    "timed_clearances",
     "timed_distances",
 ]
 
@@ -63,10 +87,15 @@ FloatArray = npt.NDArray[np.float64]
 
 @dataclass(frozen=True)
 class Prediction:
-    """Predicted particles of one person: ``times_s`` (S,) absolute, ``particles_m`` (M, S, 3)."""
+    """Predicted particles of one person: ``times_s`` (S,) absolute, ``particles_m`` (M, S, 3).
+
+    ``shoulder_m`` (3,): the person's shoulder when the stream carries it (else the
+    configured one of a seated person).
+    """
 
     times_s: FloatArray
     particles_m: FloatArray
+    shoulder_m: FloatArray | None = None
 
     def __post_init__(self) -> None:
         t, p = self.times_s, self.particles_m
@@ -133,6 +162,57 @@ def timed_distances(path_m: FloatArray, obstacles_m: FloatArray, window_steps: i
     return out
 
 
+def _merge_blocks(
+    predictions: Sequence[Prediction], now_s: float
+) -> tuple[FloatArray, list[tuple[FloatArray, Prediction]]] | None:
+    """``tau`` (S,) and, per person, its particles on that grid (S, M, 3)."""
+    future = [(p, p.times_s - now_s) for p in predictions]
+    future = [(p, tau) for p, tau in future if np.any(tau > 0.0)]
+    if not future:
+        return None
+    _ref, ref_tau = max(future, key=lambda item: int(np.sum(item[1] > 0.0)))
+    keep = ref_tau > 0.0
+    tau = ref_tau[keep]
+    blocks = []
+    for p, p_tau in future:
+        idx = np.abs(p_tau[None, :] - tau[:, None]).argmin(axis=1)  # (S,)
+        blocks.append((np.transpose(p.particles_m[:, idx, :], (1, 0, 2)), p))  # (S, M, 3)
+    return tau, blocks
+
+
+def timed_clearances(
+    points_m: FloatArray,
+    point_radii_m: FloatArray,
+    person: Person,
+    window_steps: int,
+) -> FloatArray:
+    """:func:`timed_distances` for bodies: clearance of each planned pose to the capsules.
+
+    Args:
+        points_m: robot spheres at ``[now, tau_1, ..., tau_S]``, shape (S + 1, K, 3).
+        point_radii_m: their radii, shape (S + 1, K).
+        person: obstacle capsules per step (S, Q).
+        window_steps: as in :func:`timed_distances`.
+
+    Returns:
+        Minimum clearances, shape (S + 1,).
+    """
+    S = person.starts_m.shape[0]
+    centre = np.maximum(np.arange(S + 1), 1)  # (S + 1,), step index 1-based
+    offsets = np.arange(-window_steps, window_steps + 1)
+    steps = centre[:, None] + offsets[None, :]  # (S + 1, W)
+    valid = (steps >= 1) & (steps <= S)
+    idx = np.clip(steps - 1, 0, S - 1)
+    a = person.starts_m[idx]  # (S + 1, W, Q, 3)
+    b = person.ends_m[idx]
+    p = points_m[:, None, :, None, :]  # (S + 1, 1, K, 1, 3)
+    d, _ = point_segment_distances(p, a[:, :, None, :, :], b[:, :, None, :, :])  # (S+1,W,K,Q)
+    gap = d - point_radii_m[:, None, :, None] - person.radii_m[None, None, None, :]
+    gap = np.where(valid[:, :, None, None], gap, np.inf)
+    out: FloatArray = gap.reshape(S + 1, -1).min(axis=1)
+    return out
+
+
 def merge_predictions(
     predictions: Sequence[Prediction], now_s: float
 ) -> tuple[FloatArray, FloatArray] | None:
@@ -145,18 +225,36 @@ def merge_predictions(
         ``(tau_s (S,), obstacles_m (S, P, 3))`` with ``P`` the total particle count, or
         ``None`` when no prediction reaches into the future.
     """
-    future = [(p, p.times_s - now_s) for p in predictions]
-    future = [(p, tau) for p, tau in future if np.any(tau > 0.0)]
-    if not future:
+    merged = _merge_blocks(predictions, now_s)
+    if merged is None:
         return None
-    _ref, ref_tau = max(future, key=lambda item: int(np.sum(item[1] > 0.0)))
-    keep = ref_tau > 0.0
-    tau = ref_tau[keep]
-    blocks = []
-    for p, p_tau in future:
-        idx = np.abs(p_tau[None, :] - tau[:, None]).argmin(axis=1)  # (S,)
-        blocks.append(np.transpose(p.particles_m[:, idx, :], (1, 0, 2)))  # (S, M, 3)
-    return tau, np.concatenate(blocks, axis=1)
+    tau, blocks = merged
+    return tau, np.concatenate([b for b, _ in blocks], axis=1)
+
+
+@dataclass(frozen=True)
+class Person:
+    """The predicted people over the horizon, as the adaptation sees them.
+
+    Attributes:
+        tau_s: future step times relative to now, shape (S,).
+        wrists_m: supported particles, shape (S, P, 3).
+        starts_m, ends_m: obstacle capsule axes per step, shape (S, Q, 3) (forearm and hand
+            per particle, ``Q = 2 P``; points when link geometry is off, ``Q = P``).
+        radii_m: obstacle capsule radii, shape (Q,).
+    """
+
+    tau_s: FloatArray
+    wrists_m: FloatArray
+    starts_m: FloatArray
+    ends_m: FloatArray
+    radii_m: FloatArray
+
+    def until(self, steps: int) -> Person:
+        return Person(
+            self.tau_s[:steps], self.wrists_m[:steps], self.starts_m[:steps],
+            self.ends_m[:steps], self.radii_m,
+        )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -174,6 +272,11 @@ class AdaptedPlan:
         feasible: the deformation (spatial / combined) was feasible.
         fallback: ``""``, ``"stop"`` or ``"temporal"``.
         done: the motion reached phase 1.
+        separation_m: predicted clearance now (robot spheres to the first prediction
+            step's capsules; ``inf`` without predictions).
+        protective_distance_m: ISO/TS 15066 ``S_p`` at the current speed (0 unknown).
+        speed_cap: the SSM bound on the phase velocity (1: none).
+        safety: why the robot is being stopped for safety (``""``: it is not).
     """
 
     times_s: FloatArray
@@ -185,6 +288,10 @@ class AdaptedPlan:
     feasible: bool = True
     fallback: str = ""
     done: bool = False
+    separation_m: float = math.inf
+    protective_distance_m: float = 0.0
+    speed_cap: float = 1.0
+    safety: str = ""
 
 
 class Adapter:
@@ -197,8 +304,14 @@ class Adapter:
         mode: AdaptationMode,
         start_s: float,
         problem_sink: Callable[[DeformationProblem], None] | None = None,
+        links: LinkModel | None = None,
     ) -> None:
-        """``problem_sink`` receives every eq. 3.1 problem solved (benchmarks record them)."""
+        """``problem_sink`` receives every eq. 3.1 problem solved (benchmarks record them).
+
+        ``links``: the forward model of the robot's last links along ``promp``
+        (:func:`.links.link_model`, built by the caller, who can cache it per skill); ``None``
+        or ``link_geometry = False`` constrain the TCP alone.
+        """
         if mode not in ADAPTATION_MODES:
             raise ValueError(
                 f"unknown adaptation mode {mode!r}; expected one of {ADAPTATION_MODES}"
@@ -214,6 +327,14 @@ class Adapter:
         g = np.linspace(0.0, 1.0, config.grid_points)
         self._grid = g
         self._Phi_grid_full = promp.basis(g)
+        self.links = links if (links is not None and config.link_geometry) else tcp_only()
+        self._bodies = links is not None and config.link_geometry
+        self._arm = config.person.arm()
+        self._ssm = config.ssm.model()
+        self._z_observed = 0.0
+        self._safety_zbar = math.nan
+        a, j = PANDA_LIMITS.a_max, PANDA_LIMITS.j_max
+        self._jerk_time_s = float(np.max(a / j))
 
     @property
     def phase(self) -> float:
@@ -236,55 +357,182 @@ class Adapter:
         return out
 
     # --- one replan --------------------------------------------------------------------
-    def replan(self, now_s: float, predictions: Sequence[Prediction] = ()) -> AdaptedPlan:
-        """Advance to ``now_s`` and adapt to ``predictions`` (see the module docstring)."""
+    def replan(
+        self,
+        now_s: float,
+        predictions: Sequence[Prediction] = (),
+        observed_tcp_m: npt.ArrayLike | None = None,
+        safety: str = "",
+    ) -> AdaptedPlan:
+        """Advance to ``now_s`` and adapt to ``predictions`` (see the module docstring).
+
+        ``observed_tcp_m`` (3,): the robot's TCP now (closes the phase loop); ``safety``: a
+        reason to bring the robot to rest (``""``: none).
+        """
         started = time.perf_counter()
         with one_blas_thread():  # threadpool_limits(1) cost more than the replan
             dt = max(now_s - self._last_s, 0.0)
             self._last_s = now_s
             self.scaler.step(dt, now_s)
-            merged = merge_predictions(predictions, now_s)
-            if merged is not None:
-                merged = (
-                    merged[0],
-                    supported_particles(
-                        merged[1], self.config.support_radius_m, self.config.min_support_fraction
-                    ),
-                )
+            if observed_tcp_m is not None:
+                self._follow_observed(np.asarray(observed_tcp_m, dtype=np.float64).reshape(3))
+            person = self._person(predictions, now_s)
+            separation, approach = self._separation_now(person)
             feasible, fallback = True, ""
-            if self.mode == "none" or self.done:
+            if safety:
+                self._safety_stop(now_s)
+            elif not math.isnan(self._safety_zbar):
+                self._safety_zbar = math.nan
+                self.scaler.update(math.inf, now_s)  # perception back: accelerate again
+            cap = 1.0
+            if safety or self.mode == "none" or self.done:
                 pass
             elif self.mode == "temporal":
-                self._temporal(merged, now_s)
-            elif merged is None:
+                self._temporal(person, now_s)
+                cap = self._ssm_cap(separation, approach)
+            elif person is None:
                 self._relax_to_mean()
                 self.scaler.update(math.inf, now_s)
             else:
-                feasible = self._spatial(merged, now_s)
+                feasible = self._spatial(person, now_s, separation)
                 if feasible:
                     self.scaler.update(math.inf, now_s)
                 elif self.mode == "combined":
                     fallback = "temporal"
-                    self._temporal(merged, now_s)
+                    self._temporal(person, now_s)
                 else:
                     fallback = "stop"
                     self.scaler.update(100.0 * self.phase, now_s)  # hard stop here
+                if self.mode == "combined":
+                    cap = self._ssm_cap(separation, approach)
+            self.scaler.set_speed_cap(cap)
             times, phases = self.scaler.schedule(
                 self.config.plan_horizon_s, self.config.plan_dt_s, now_s
             )
             positions = self.promp.positions(phases, self.w)
-            distance = self._predicted_distance(merged, now_s)
+            distance = self._predicted_distance(person, now_s)
+            sigma = min(self.scaler.state.sigma, cap)
+            protective = self._protective(sigma, approach)
         return AdaptedPlan(
             times_s=times,
             positions_m=positions,
             phase=self.phase,
-            phase_velocity=self.scaler.state.sigma,
+            phase_velocity=sigma,
             min_predicted_distance_m=distance,
             solve_time_ms=(time.perf_counter() - started) * 1e3,
             feasible=feasible,
             fallback=fallback,
             done=self.done,
+            separation_m=separation,
+            protective_distance_m=protective,
+            speed_cap=cap,
+            safety=safety,
         )
+
+    # --- closed loop, safety, SSM ----------------------------------------------------------
+    def _follow_observed(self, tcp: FloatArray) -> None:
+        """Project the observed TCP onto the path; hold the phase within the lead of it."""
+        z = self.phase
+        lo = self._z_observed
+        hi = min(z + 0.05, 1.0)
+        grid = np.linspace(lo, max(hi, lo), 41)
+        path = self.promp.positions(grid, self.w)
+        z_obs = float(grid[int(np.argmin(np.linalg.norm(path - tcp, axis=1)))])
+        self._z_observed = max(self._z_observed, z_obs)
+        lead = self.config.max_phase_lead_s / self.promp.duration_s
+        if z - self._z_observed > lead:
+            self.scaler.state = replace(self.scaler.state, z=self._z_observed + lead)
+
+    def _safety_stop(self, now_s: float) -> None:
+        """Temporal scaling to rest over about ``safety_stop_s`` (then hold)."""
+        if math.isnan(self._safety_zbar):
+            st = self.scaler.state
+            ahead = 0.5 * st.sigma * self.config.safety_stop_s / self.promp.duration_s
+            self._safety_zbar = 100.0 * min(st.z + ahead, 1.0)
+        self.scaler.update(self._safety_zbar, now_s)
+
+    def _robot_now(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """TCP (3,), sphere centres (K, 3) and radii (K,) at the current phase."""
+        tcp = self.current_position()
+        offsets, radii = self.links.offsets([self.phase])
+        return tcp, tcp + offsets[0], radii[0]
+
+    def _separation_now(self, person: Person | None) -> tuple[float, float]:
+        """Clearance now and the robot's speed towards the person at full speed (m/s)."""
+        if person is None:
+            return math.inf, 0.0
+        _, points, radii = self._robot_now()
+        d, t = point_segment_distances(
+            points[:, None, :], person.starts_m[0][None, :, :], person.ends_m[0][None, :, :]
+        )  # (K, Q)
+        gap = d - radii[:, None] - person.radii_m[None, :]
+        k, q = np.unravel_index(int(np.argmin(gap)), gap.shape)
+        closest = person.starts_m[0, q] + t[k, q] * (person.ends_m[0, q] - person.starts_m[0, q])
+        away = points[k] - closest
+        norm = float(np.linalg.norm(away))
+        if norm <= 0.0:
+            return float(gap[k, q]), 0.0
+        # Velocity of sphere k at full speed: d(y + o_k)/dz * dz/dt.
+        h = 1e-3
+        z0, z1 = max(self.phase - h, 0.0), min(self.phase + h, 1.0)
+        if z1 <= z0:
+            return float(gap[k, q]), 0.0
+        y = self.promp.positions([z0, z1], self.w)
+        o, _ = self.links.offsets([z0, z1])
+        velocity = ((y[1] + o[1, k]) - (y[0] + o[0, k])) / (z1 - z0) / self.promp.duration_s
+        return float(gap[k, q]), float(-(velocity @ away) / norm)
+
+    def _stop_per_speed_s(self) -> float:
+        """``k`` of ``T_s(sigma) = sigma k + t_j`` at the current phase (kobo.common.ssm)."""
+        if not self._bodies:
+            # No joint model: a conservative Cartesian bound (1 m/s stops in 0.2 s).
+            return 0.2
+        qd = self.links.joint_speed_per_phase(self.phase) / self.promp.duration_s
+        return float(np.max(qd / PANDA_LIMITS.a_max))
+
+    def _protective(self, sigma: float, approach_m_s: float) -> float:
+        if not math.isfinite(approach_m_s):
+            return 0.0
+        stop = sigma * self._stop_per_speed_s() + self._jerk_time_s
+        return protective_distance_m(sigma * approach_m_s, stop, self._ssm)
+
+    def _ssm_cap(self, separation_m: float, approach_m_s: float) -> float:
+        if not self.config.ssm.enabled or not math.isfinite(separation_m):
+            return 1.0
+        return max_speed_fraction(
+            separation_m, approach_m_s, self._stop_per_speed_s(), self._jerk_time_s, self._ssm
+        )
+
+    def _person(self, predictions: Sequence[Prediction], now_s: float) -> Person | None:
+        """The people over the horizon: supported particles and their capsules."""
+        merged = _merge_blocks(predictions, now_s)
+        if merged is None:
+            return None
+        tau, blocks = merged
+        wrists, starts, ends, radii = [], [], [], []
+        cfg = self.config
+        for block, prediction in blocks:
+            kept = supported_particles(block, cfg.support_radius_m, cfg.min_support_fraction)
+            wrists.append(kept)
+            if self._bodies:
+                shoulder = (
+                    prediction.shoulder_m
+                    if prediction.shoulder_m is not None
+                    else np.asarray(cfg.person.shoulder_m)
+                )
+                a, b, r = self._arm.hand_capsules(kept, shoulder)  # (S, M, 2, 3), (2,)
+                S, M = kept.shape[:2]
+                starts.append(a.reshape(S, 2 * M, 3))
+                ends.append(b.reshape(S, 2 * M, 3))
+                radii.append(np.tile(r, M))
+            else:
+                starts.append(kept)
+                ends.append(kept)
+                radii.append(np.zeros(kept.shape[1]))
+        return Person(
+            tau, np.concatenate(wrists, axis=1), np.concatenate(starts, axis=1),
+            np.concatenate(ends, axis=1), np.concatenate(radii),
+        )  # fmt: skip
 
     def _horizon_phases(self, tau: FloatArray, now_s: float) -> FloatArray:
         """Planned phases at ``[0, tau_1, ..., tau_S]`` under the current velocity profile."""
@@ -293,53 +541,78 @@ class Adapter:
         out: FloatArray = np.interp(np.concatenate([[0.0], tau]), times, phases)
         return out
 
-    def _until_released(
-        self, tau: FloatArray, obstacles: FloatArray, phases: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def _until_released(self, person: Person, phases: FloatArray) -> tuple[Person, FloatArray]:
         """Drop horizon steps later than ``goal_hold_s`` after the motion reaches its goal.
 
         The ProMP ends at its goal, but the robot does not stay there: after the grasp it
         starts the next motion. Constraining the goal for the whole horizon would make a
         person who is *going* to come there later block a robot that is about to leave.
-        ``phases`` has shape (S + 1,) (index 0: now); returns the kept ``tau`` (S',),
-        ``obstacles`` (S', P, 3) and ``phases`` (S' + 1,).
+        ``phases`` has shape (S + 1,) (index 0: now); returns the kept person (S' steps) and
+        ``phases`` (S' + 1,).
         """
         arrived = np.flatnonzero(phases[1:] >= 1.0 - 1e-9)
         if arrived.size == 0:
-            return tau, obstacles, phases
+            return person, phases
+        tau = person.tau_s
         limit = tau[arrived[0]] + self.config.goal_hold_s
         keep = max(int(np.sum(tau <= limit)), 1)
-        return tau[:keep], obstacles[:keep], phases[: keep + 1]
+        return person.until(keep), phases[: keep + 1]
 
     def _remaining_grid(self) -> FloatArray:
         z = self.phase
         rest = self._grid[self._grid > z]
         return np.concatenate([[z], rest])
 
-    def _spatial(self, merged: tuple[FloatArray, FloatArray], now_s: float) -> bool:
-        tau, obstacles = merged
+    def _pairs(self, person: Person, phases: FloatArray) -> dict[str, FloatArray | None]:
+        """The eq. 3.1 obstacle pairs (robot sphere x person capsule) per segment."""
+        if not self._bodies:
+            return {"obstacles_m": person.wrists_m}
+        offsets, radii = self.links.offsets(phases)  # (S + 1, K, 3), (S + 1, K)
+        S, Q = person.starts_m.shape[:2]
+        K = offsets.shape[1]
+
+        def per_pair(x: FloatArray) -> FloatArray:  # (S, Q, 3) -> (S, K Q, 3)
+            return np.broadcast_to(x[:, None, :, :], (S, K, Q, 3)).reshape(S, K * Q, 3)
+
+        def per_point(o: FloatArray) -> FloatArray:  # (S, K, 3) -> (S, K Q, 3)
+            return np.broadcast_to(o[:, :, None, :], (S, K, Q, 3)).reshape(S, K * Q, 3)
+
+        seg_radius = np.maximum(radii[:-1], radii[1:])  # (S, K)
+        rad = seg_radius[:, :, None] + person.radii_m[None, None, :]
+        return {
+            "obstacles_m": per_pair(person.starts_m),
+            "obstacle_ends_m": per_pair(person.ends_m),
+            "clearance_offset_m": rad.reshape(S, K * Q),
+            "start_offsets_m": per_point(offsets[:-1]),
+            "end_offsets_m": per_point(offsets[1:]),
+        }
+
+    def _spatial(self, person: Person, now_s: float, separation_m: float) -> bool:
+        tau = person.tau_s
         # A stopped robot plans at nominal speed: the deformation must clear the way ahead.
         phases = (
             self._horizon_phases(tau, now_s)
             if self.scaler.state.sigma > 0.0
             else np.minimum(self.phase + np.concatenate([[0.0], tau]) / self.promp.duration_s, 1.0)
         )
-        tau, obstacles, phases = self._until_released(tau, obstacles, phases)
+        person, phases = self._until_released(person, phases)
         basis = self.promp.basis
-        # A person who came closer than eps_o to the robot: do not demand more clearance
-        # than there is now (that is infeasible and would freeze the robot in the person's
-        # way), but never less -- the plan may not get closer than the person is now.
-        here = self.current_position()
-        clearance_now = float(np.min(np.linalg.norm(obstacles[0] - here, axis=1)))
-        eps_o = min(self.config.eps_o_m, max(clearance_now - 1e-3, 0.0))
+        # A person who came closer than eps_o to the robot: near the present, do not demand
+        # more clearance than there is now (that is infeasible and would freeze the robot in
+        # the person's way), but never less -- the plan may not get closer than the person
+        # is now. Later segments keep the full eps_o.
+        S = person.tau_s.shape[0]
+        eps = np.full(S, self.config.eps_o_m)
+        relaxed = min(self.config.eps_o_m, max(separation_m - 1e-3, 0.0))
+        eps[: self.config.relax_segments] = relaxed
+        pairs = self._pairs(person, phases)
         problem = DeformationProblem(
             Phi_path=basis(phases),
-            obstacles_m=obstacles,
             mean_w=self.promp.mean_w,
             var_w=self.promp.var_w,
             w_curr=self.w,
             phi_now=basis(np.array([self.phase]))[0],
-            eps_o_m=eps_o,
+            eps_o_m=eps,
             eps_w_m2=self.config.eps_w_m**2,
             demo_weights=self.promp.demo_weights,
             Phi_grid=basis(self._remaining_grid()),
@@ -347,6 +620,7 @@ class Adapter:
             phi_goal=basis(np.array([1.0]))[0],
             goal_tolerance_m=self.config.goal_tolerance_m,
             soft_min_tau_m=self.config.soft_min_tau_m,
+            **pairs,  # type: ignore[arg-type]
         )
         if self._problem_sink is not None:
             self._problem_sink(problem)
@@ -354,6 +628,7 @@ class Adapter:
             problem,
             max_iterations=self.config.max_iterations,
             max_time_ms=self.config.max_solve_ms,
+            prefilter=self.config.prefilter_pairs,
         )
         if result.feasible:
             self.w = result.w
@@ -367,27 +642,45 @@ class Adapter:
         alpha = 1.0 if jump <= self.config.eps_w_m else self.config.eps_w_m / jump
         self.w = self.w + alpha * delta
 
-    def _temporal(self, merged: tuple[FloatArray, FloatArray] | None, now_s: float) -> None:
-        if merged is None:
+    def _temporal(self, person: Person | None, now_s: float) -> None:
+        if person is None:
             self.scaler.update(math.inf, now_s)
             return
-        tau, obstacles = merged
         # Would the robot, going on at full speed, come within the stop distance of the
         # person at about the same time (particles of nearby steps)? A person who will be
         # at a spot only after the robot has passed it does not block it.
+        tau = person.tau_s
         phases = np.minimum(self.phase + np.concatenate([[0.0], tau]) / self.promp.duration_s, 1.0)
-        tau, obstacles, phases = self._until_released(tau, obstacles, phases)
-        path = self.promp.positions(phases, self.w)  # (S' + 1, 3)
-        distance = timed_distances(path, obstacles, self.config.time_window_steps)
+        person, phases = self._until_released(person, phases)
+        distance = self._timed(person, phases)
         z_stop = stop_phase(distance, phases, self.config.stop_distance_m)
         self.scaler.update(100.0 * z_stop if math.isfinite(z_stop) else math.inf, now_s)
 
-    def _predicted_distance(
-        self, merged: tuple[FloatArray, FloatArray] | None, now_s: float
-    ) -> float:
-        if merged is None:
+    def _timed(self, person: Person, phases: FloatArray) -> FloatArray:
+        """Clearance of the path at ``phases`` (S + 1,) to the person around that time."""
+        path = self.promp.positions(phases, self.w)  # (S + 1, 3)
+        if not self._bodies:
+            return timed_distances(path, person.wrists_m, self.config.time_window_steps)
+        offsets, radii = self.links.offsets(phases)
+        return timed_clearances(
+            path[:, None, :] + offsets, radii, person, self.config.time_window_steps
+        )
+
+    def _predicted_distance(self, person: Person | None, now_s: float) -> float:
+        if person is None:
             return math.inf
-        tau, obstacles = merged
-        y = self.promp.positions(self._horizon_phases(tau, now_s), self.w)
-        d, _, _ = segment_distances(y[:-1], y[1:], obstacles)
-        return float(d.min())
+        phases = self._horizon_phases(person.tau_s, now_s)
+        y = self.promp.positions(phases, self.w)
+        pairs = self._pairs(person, phases)
+        probe = DeformationProblem(
+            Phi_path=np.eye(y.shape[0], 1),  # shapes only; the distances use y directly
+            mean_w=np.zeros(3),
+            var_w=np.ones(3),
+            w_curr=np.zeros(3),
+            phi_now=np.zeros(1),
+            eps_o_m=0.0,
+            eps_w_m2=1.0,
+            demo_weights=np.zeros((1, 3)),
+            **pairs,  # type: ignore[arg-type]
+        )
+        return float(pair_distances(probe, y)[0].min())

@@ -11,14 +11,19 @@ so a bad value fails at load time with one line.
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 import msgspec
 
+from kobo.common.bodies import ArmModel
 from kobo.common.config import Config
 from kobo.common.messages import AdaptationMode
+from kobo.common.ssm import SeparationModel
+from kobo.scenarios.pickplace import LAYOUT
 
-__all__ = ["AdaptationConfig", "AdapterConfig", "TemporalConfig"]
+__all__ = ["AdaptationConfig", "AdapterConfig", "PersonConfig", "SSMConfig", "TemporalConfig"]
+
+Vec3 = tuple[float, float, float]
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
@@ -39,12 +44,69 @@ class TemporalConfig(Config, frozen=True, kw_only=True):
     clear_hold_s: NonNegative = 0.3  # clear this long before re-accelerating (thesis 3.3.4)
 
 
-class AdapterConfig(Config, frozen=True, kw_only=True):
-    """Spatial deformation (eq. 3.1-3.3), the modes' fallbacks and the output plan."""
+class PersonConfig(Config, frozen=True, kw_only=True):
+    """The person's body (kobo.common.bodies.ArmModel): a fixed shoulder and arm capsules.
 
-    eps_o_m: NonNegative = 0.20  # eps_o: minimum segment-to-particle distance
+    The shoulder is the one of the seated person of the fig. 3.5 layout; a stream that
+    carries shoulder markers (WristPose.shoulder_m) overrides it per person.
+    """
+
+    shoulder_m: Vec3 = LAYOUT.shoulder
+    upper_arm_m: Positive = 0.30
+    forearm_m: Positive = 0.27
+    hand_m: NonNegative = 0.08
+    forearm_radius_m: NonNegative = 0.04
+    hand_radius_m: NonNegative = 0.05
+
+    def arm(self) -> ArmModel:
+        return ArmModel(
+            upper_arm_m=self.upper_arm_m,
+            forearm_m=self.forearm_m,
+            hand_m=self.hand_m,
+            forearm_radius_m=self.forearm_radius_m,
+            hand_radius_m=self.hand_radius_m,
+        )
+
+
+class SSMConfig(Config, frozen=True, kw_only=True):
+    """Speed and separation monitoring (ISO/TS 15066, kobo.common.ssm) in temporal scaling."""
+
+    enabled: bool = True  # temporal and combined keep separation >= S_p while moving
+    human_speed_m_s: NonNegative = 1.6  # v_h, the standard's default
+    # T_r: mocap frame + prediction + replan period + one sim command (measured end to end
+    # about 0.05-0.1 s; issue 12)
+    reaction_time_s: NonNegative = 0.1
+    uncertainty_m: NonNegative = 0.02  # Z_d + Z_r: marker noise and tracking error
+
+    def model(self) -> SeparationModel:
+        return SeparationModel(
+            human_speed_m_s=self.human_speed_m_s,
+            reaction_time_s=self.reaction_time_s,
+            uncertainty_m=self.uncertainty_m,
+        )
+
+
+class AdapterConfig(Config, frozen=True, kw_only=True):
+    """Spatial deformation (eq. 3.1-3.3), the modes' fallbacks and the output plan.
+
+    Distances are surface to surface when ``link_geometry`` is on (robot covering spheres
+    against the person's forearm and hand capsules), point to point otherwise (TCP against
+    predicted wrists, the thesis' setting).
+    """
+
+    eps_o_m: NonNegative = 0.08  # eps_o: minimum clearance of each horizon segment
     eps_w_m: Positive = 0.03  # sqrt(eps_w): largest jump of the current point per replan
-    stop_distance_m: NonNegative = 0.22  # temporal: stop before the path comes this close
+    stop_distance_m: NonNegative = 0.10  # temporal: stop before the path comes this close
+    link_geometry: bool = True  # constrain the robot's last links and the person's arm
+    link_points: Annotated[int, msgspec.Meta(ge=1, le=16)] = 8  # spheres covering the links
+    # eps_o is lowered to the clearance there is now only for the first segments (the
+    # present); later segments keep the full eps_o
+    relax_segments: Annotated[int, msgspec.Meta(ge=1)] = 3
+    max_phase_lead_s: Positive = 0.3  # the plan may run this far ahead of the observed robot
+    safety_stop_s: Positive = 0.4  # time to rest on a safety stop (perception lost)
+    prefilter_pairs: Annotated[int, msgspec.Meta(ge=1)] = 64  # pairs per segment kept
+    person: PersonConfig = PersonConfig()
+    ssm: SSMConfig = SSMConfig()
     min_height_m: float = 0.03  # the deformed path stays above the table
     goal_tolerance_m: Positive = 0.02  # the deformed motion still ends at its goal
     soft_min_tau_m: Positive = 0.003  # soft-minimum temperature of eq. 3.3
@@ -77,7 +139,18 @@ class AdaptationConfig(Config, frozen=True, kw_only=True):
     replan_on_prediction: bool = True  # also replan as soon as a new prediction arrives
     prediction_max_age_s: Positive = 0.5  # older predictions are ignored (stale person)
     stale_after_s: Positive = 0.3  # the sim brakes when no newer plan arrives in time
-    # plans received as RobotTrajectory become ProMPs with this weight spread (no library)
+    # The learned task-space ProMPs, by name (kobo.common.promp.task.save_promps); empty:
+    # the refill F->E / E->F learned from generated demonstrations (refill_seed)
+    task_library: str = ""
+    refill_seed: int = 0
+    # A plan without a skill name: "refuse" it (PlanResult failed), or "fit" a ProMP to its
+    # samples with the fixed weight spread below (no learned variance: it deforms like a
+    # tube of plan_std_m around the samples)
+    unnamed_plans: Literal["refuse", "fit"] = "refuse"
     n_basis: Annotated[int, msgspec.Meta(ge=3, le=40)] = 10
-    plan_std_m: Positive = 0.08  # prior std of the plan's weights (how far it may deform)
+    plan_std_m: Positive = 0.08  # prior std of a fitted plan's weights (how far it may deform)
+    # Fail safe: a person streams (a wrist sample within person_timeout_s) but perception's
+    # token is gone or its prediction older than prediction_max_age_s -> temporal scaling to
+    # rest, until perception is back
+    person_timeout_s: Positive = 1.0
     adapter: AdapterConfig = AdapterConfig()

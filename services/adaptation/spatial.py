@@ -21,6 +21,19 @@ analytic Jacobian (shape ``(S, 3 N)`` for the obstacles), which is what makes a 
 50 particles x 20 steps take milliseconds instead of the ``3 N + 1`` evaluations per
 iteration of finite differences (``benchmarks/adaptation_replan.py``).
 
+Body geometry (issue 10): the robot is not only its TCP and the person not only a wrist. A
+problem may list ``J`` *pairs* per segment: a robot body point ``k`` (a sphere of radius
+``rho_k`` at a fixed offset ``o_{t,k}`` from the TCP ``y_t``, :mod:`kobo.common.bodies`) and a
+human capsule ``q`` (axis ``a_{t,q} -> b_{t,q}``, radius ``r_q``: forearm or hand around a
+predicted wrist). Pair ``j = (k, q)`` of segment ``t`` has the clearance
+
+    c_{t,j}(w) = dist(seg(y_{t-1} + o_{t-1,k}, y_t + o_{t,k}), seg(a_{t,q}, b_{t,q})) - rho_k - r_q
+
+and ``Delta_t = min_j c_{t,j}`` replaces eq. 3.3. The offsets do not depend on ``w`` (the
+body points translate with the TCP: a forward model, see :mod:`.links`), so the Jacobian keeps
+the form of eq. 3.2's: ``d c / d y_{t-1} = (1 - s) n`` and ``d c / d y_t = s n``. Without
+offsets, ends and radii the problem is the thesis' (points against the TCP path).
+
 Warm start: the demonstration whose trajectory is farthest from the obstacles (thesis
 end of 3.2.1), or the current weights if they are farther still (online, the previous
 solution is the natural warm start). Result check: after the solver, the *hard*
@@ -43,6 +56,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy import optimize
 
+from kobo.common.bodies import segment_distances as capsule_segment_distances
 from kobo.services.adaptation.geometry import closest_points, segment_distance_values, soft_min
 
 __all__ = [
@@ -53,6 +67,7 @@ __all__ = [
     "constraint_values",
     "deform",
     "obstacle_constraint",
+    "pair_distances",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -67,12 +82,19 @@ class DeformationProblem:
     Attributes:
         Phi_path: basis at the horizon points ``z_0 = z_n, z_1, ..., z_S``, shape (S + 1, N);
             segment ``t`` joins rows ``t - 1`` and ``t``.
-        obstacles_m: obstacles ``O_t`` of each segment, shape (S, P, 3).
+        obstacles_m: obstacles ``O_t`` of each segment, shape (S, P, 3): points, or the
+            capsule axis starts ``a_{t,j}`` when ``obstacle_ends_m`` is given (one entry per
+            pair ``j`` of robot point and human capsule).
+        obstacle_ends_m: capsule axis ends ``b_{t,j}``, shape (S, P, 3), or ``None`` (points).
+        clearance_offset_m: ``rho_k + r_q`` subtracted per pair, shape (S, P), or ``None``.
+        start_offsets_m, end_offsets_m: robot point offsets ``o_{t-1,k}``, ``o_{t,k}`` from the
+            TCP at the two ends of segment ``t``, shape (S, P, 3) each, or ``None`` (TCP).
         mean_w: ProMP weight mean ``mu_w``, shape (3 N,).
         var_w: diagonal of ``Sigma_w``, shape (3 N,), > 0.
         w_curr: weights of the plan being executed, shape (3 N,).
         phi_now: basis at the current phase ``z_n``, shape (N,).
-        eps_o_m: minimum segment-to-obstacle distance ``eps_o``.
+        eps_o_m: minimum segment-to-obstacle distance ``eps_o``: one value, or one per
+            segment, shape (S,).
         eps_w_m2: jump bound ``eps_w`` on the squared position change at ``z_n``.
         demo_weights: weights of the demonstrations (warm-start candidates), shape (K, 3 N).
         Phi_grid: basis at phases of the rest of the path where the height bound holds,
@@ -93,10 +115,14 @@ class DeformationProblem:
     var_w: FloatArray
     w_curr: FloatArray
     phi_now: FloatArray
-    eps_o_m: float
+    eps_o_m: float | FloatArray
     eps_w_m2: float
     demo_weights: FloatArray
     Phi_grid: FloatArray | None = None
+    obstacle_ends_m: FloatArray | None = None
+    clearance_offset_m: FloatArray | None = None
+    start_offsets_m: FloatArray | None = None
+    end_offsets_m: FloatArray | None = None
     min_height_m: float = -math.inf
     phi_goal: FloatArray | None = None
     goal_tolerance_m: float = 0.02
@@ -121,8 +147,18 @@ class DeformationProblem:
             raise ValueError(f"demo_weights must have shape (K, {DIM * n})")
         if not np.all(self.var_w > 0.0):
             raise ValueError("var_w must be positive")
-        if self.eps_o_m < 0.0 or self.eps_w_m2 <= 0.0:
+        eps = np.asarray(self.eps_o_m, dtype=np.float64)
+        if eps.shape not in ((), (s,)):
+            raise ValueError(f"eps_o_m must be one value or shape ({s},)")
+        if np.any(eps < 0.0) or self.eps_w_m2 <= 0.0:
             raise ValueError("eps_o_m must be >= 0 and eps_w_m2 > 0")
+        pairs = self.obstacles_m.shape
+        for name in ("obstacle_ends_m", "start_offsets_m", "end_offsets_m"):
+            value = getattr(self, name)
+            if value is not None and value.shape != pairs:
+                raise ValueError(f"{name} must have shape {pairs}: {value.shape}")
+        if self.clearance_offset_m is not None and self.clearance_offset_m.shape != pairs[:2]:
+            raise ValueError(f"clearance_offset_m must have shape {pairs[:2]}")
         if self.phi_goal is not None and self.phi_goal.shape != (n,):
             raise ValueError(f"phi_goal must have shape ({n},)")
         if self.Phi_grid is not None and self.Phi_grid.shape[1] != n:
@@ -131,6 +167,55 @@ class DeformationProblem:
     @property
     def n_basis(self) -> int:
         return int(self.Phi_path.shape[1])
+
+    @property
+    def eps_o(self) -> FloatArray:
+        """``eps_o`` per segment, shape (S,)."""
+        s = self.Phi_path.shape[0] - 1
+        return np.broadcast_to(np.asarray(self.eps_o_m, dtype=np.float64), (s,))
+
+    @property
+    def bodies(self) -> bool:
+        """The problem has body geometry (offsets, capsules or radii), not only points."""
+        return not (
+            self.obstacle_ends_m is None
+            and self.clearance_offset_m is None
+            and self.start_offsets_m is None
+            and self.end_offsets_m is None
+        )
+
+
+def pair_distances(
+    problem: DeformationProblem, y: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Clearances ``c_{t,j}`` (S, P), segment parameters ``s`` (S, P) and ``diff`` (S, P, 3).
+
+    ``y`` is the TCP path (S + 1, 3); ``diff`` points from the obstacle's closest point to the
+    robot's (its norm is the axis distance, before the radii are subtracted).
+    """
+    if not problem.bodies:
+        d, s, (dx, dy, dz) = closest_points(y[:-1], y[1:], problem.obstacles_m)
+        return d, s, np.stack((dx, dy, dz), axis=-1)
+    starts = y[:-1, None, :]
+    ends = y[1:, None, :]
+    if problem.start_offsets_m is not None:
+        starts = starts + problem.start_offsets_m
+    if problem.end_offsets_m is not None:
+        ends = ends + problem.end_offsets_m
+    b = problem.obstacle_ends_m if problem.obstacle_ends_m is not None else problem.obstacles_m
+    d, s, _, diff = capsule_segment_distances(starts, ends, problem.obstacles_m, b)
+    if problem.clearance_offset_m is not None:
+        d = d - problem.clearance_offset_m
+    return d, s, diff
+
+
+def _hard_distances(problem: DeformationProblem, y: FloatArray) -> FloatArray:
+    """Clearances (S, P) of path ``y`` (S + 1, 3), or of a batch (B, S + 1, 3) -> (B, S, P)."""
+    if not problem.bodies:
+        return segment_distance_values(y[..., :-1, :], y[..., 1:, :], problem.obstacles_m)
+    if y.ndim == 2:
+        return pair_distances(problem, y)[0]
+    return np.stack([pair_distances(problem, row)[0] for row in y])
 
 
 @dataclass(frozen=True)
@@ -172,7 +257,9 @@ def obstacle_constraint(
     """
     Phi = problem.Phi_path
     y = _points(Phi, w)  # (S + 1, 3)
-    d, s, diff = closest_points(y[:-1], y[1:], problem.obstacles_m)
+    d, s, diff = pair_distances(problem, y)
+    # The gradient direction needs the axis distance (before radii are subtracted).
+    axis = np.sqrt(np.einsum("spk,spk->sp", diff, diff))
     if hard:
         idx = np.argmin(d, axis=1)
         rows = np.arange(d.shape[0])
@@ -182,25 +269,25 @@ def obstacle_constraint(
     else:
         delta, weights = soft_min(d, problem.soft_min_tau_m)
     # d Delta / d y_{t-1} = sum_p weight (1 - s) n and d Delta / d y_t = sum_p weight s n,
-    # shape (S, 3), with n = (p - o) / d (zero where d = 0).
+    # shape (S, 3), with n = diff / |diff| (zero where the axes touch).
     with np.errstate(invalid="ignore", divide="ignore"):
-        scaled = np.where(d > 0.0, weights / d, 0.0)
+        scaled = np.where(axis > 0.0, weights / axis, 0.0)
     w_end = scaled * s
     w_start = scaled - w_end
-    g_start = np.stack([np.sum(w_start * c, axis=1) for c in diff], axis=1)
-    g_end = np.stack([np.sum(w_end * c, axis=1) for c in diff], axis=1)
+    g_start = np.einsum("sp,spk->sk", w_start, diff)
+    g_end = np.einsum("sp,spk->sk", w_end, diff)
     # Chain rule through y = Phi W: block d of the Jacobian is g[:, d] * Phi row.
     jac = (g_start[:, :, None] * Phi[:-1, None, :] + g_end[:, :, None] * Phi[1:, None, :]).reshape(
         d.shape[0], -1
     )
-    return delta - problem.eps_o_m, jac
+    return delta - problem.eps_o, jac
 
 
 def obstacle_values(problem: DeformationProblem, w: FloatArray) -> FloatArray:
     """Soft ``Delta_t(w) - eps_o`` per segment, shape (S,), without the Jacobian."""
     y = _points(problem.Phi_path, w)
-    d = segment_distance_values(y[:-1], y[1:], problem.obstacles_m)
-    out: FloatArray = soft_min(d, problem.soft_min_tau_m)[0] - problem.eps_o_m
+    d = _hard_distances(problem, y)
+    out: FloatArray = soft_min(d, problem.soft_min_tau_m)[0] - problem.eps_o
     return out
 
 
@@ -209,7 +296,7 @@ def clearances(problem: DeformationProblem, W: FloatArray) -> FloatArray:
     n = problem.n_basis
     # Points of every candidate: (B, S + 1, 3) = Phi (S + 1, N) x W_d (B, N) per axis.
     y = np.einsum("tn,bdn->btd", problem.Phi_path, W.reshape(W.shape[0], DIM, n))
-    d = segment_distance_values(y[:, :-1], y[:, 1:], problem.obstacles_m)
+    d = _hard_distances(problem, y)
     out: FloatArray = d.reshape(W.shape[0], -1).min(axis=1)
     return out
 
@@ -250,8 +337,7 @@ def constraint_values(problem: DeformationProblem, w: FloatArray, hard: bool = T
     """All inequality constraints ``c(w) >= 0``: obstacles (S), jump (1), goal (1), height (G)."""
     if hard:
         y = _points(problem.Phi_path, w)
-        d = segment_distance_values(y[:-1], y[1:], problem.obstacles_m)
-        obstacle = d.min(axis=1) - problem.eps_o_m
+        obstacle = _hard_distances(problem, y).min(axis=1) - problem.eps_o
     else:
         obstacle = obstacle_values(problem, w)
     parts = [
@@ -289,7 +375,8 @@ def _is_feasible(problem: DeformationProblem, w: FloatArray) -> tuple[bool, str]
     c = constraint_values(problem, w, hard=True)
     s = problem.Phi_path.shape[0] - 1
     if np.min(c[:s]) < -1e-3:
-        return False, f"obstacle distance {np.min(c[:s]) + problem.eps_o_m:.3f} m < eps_o"
+        worst = int(np.argmin(c[:s]))
+        return False, f"obstacle distance {c[worst] + problem.eps_o[worst]:.3f} m < eps_o"
     if c[s] < -1e-3 * problem.eps_w_m2:
         return False, "jump bound eps_w violated"
     if c[s + 1] < -1e-3 * problem.goal_tolerance_m**2:
@@ -330,18 +417,39 @@ def certainly_infeasible(problem: DeformationProblem) -> str:
     """
     current = _points(problem.phi_now[None, :], problem.w_curr)[0]
     reach = math.sqrt(problem.eps_w_m2)
-    near_now = np.linalg.norm(problem.obstacles_m[0] - current, axis=1).min()
-    if near_now < problem.eps_o_m - reach:
+    eps = problem.eps_o
+    near_now = float(_point_clearances(problem, current, np.array([0]), "start").min())
+    if near_now < eps[0] - reach:
         return f"an obstacle is {near_now:.3f} m from the current point"
     if problem.phi_goal is not None:
         goal = _points(problem.phi_goal[None, :], problem.mean_w)[0]
         at_goal = np.all(np.abs(problem.Phi_path - problem.phi_goal) < 1e-9, axis=1)
-        segments = at_goal[1:] & at_goal[:-1]
-        if np.any(segments):
-            near_goal = np.linalg.norm(problem.obstacles_m[segments] - goal, axis=2).min()
-            if near_goal < problem.eps_o_m - problem.goal_tolerance_m:
+        segments = np.flatnonzero(at_goal[1:] & at_goal[:-1])
+        if segments.size:
+            gaps = _point_clearances(problem, goal, segments, "end")
+            near_goal = float(gaps.min())
+            worst = int(segments[int(np.argmin(gaps.min(axis=1)))])
+            if near_goal < eps[worst] - problem.goal_tolerance_m:
                 return f"an obstacle is {near_goal:.3f} m from the goal"
     return ""
+
+
+def _point_clearances(
+    problem: DeformationProblem, tcp_m: FloatArray, segments: npt.NDArray[np.int64], end: str
+) -> FloatArray:
+    """Clearance of the robot (TCP at ``tcp_m`` (3,)) to the obstacles of ``segments`` (G, P).
+
+    ``end`` picks the offsets of the segments' start (``"start"``) or end (``"end"``).
+    """
+    offsets = problem.start_offsets_m if end == "start" else problem.end_offsets_m
+    point = tcp_m[None, None, :] + (0.0 if offsets is None else offsets[segments])
+    point = np.broadcast_to(point, (segments.size, problem.obstacles_m.shape[1], 3))
+    a = problem.obstacles_m[segments]
+    b = a if problem.obstacle_ends_m is None else problem.obstacle_ends_m[segments]
+    d = capsule_segment_distances(point, point, a, b)[0]
+    if problem.clearance_offset_m is not None:
+        d = d - problem.clearance_offset_m[segments]
+    return d
 
 
 def deform(
@@ -352,6 +460,7 @@ def deform(
     max_time_ms: float = math.inf,
     tolerance: float = 1e-4,
     active_obstacles: int = 16,
+    prefilter: int = 0,
 ) -> DeformationResult:
     """Solve eq. 3.1 with SLSQP.
 
@@ -368,6 +477,9 @@ def deform(
             re-solved with all when one of the others came too close.
         tolerance: SLSQP ``ftol`` on the objective normalised by its warm-start value (so
             the stopping rule is relative: ``1e-4`` is 0.01 % of the warm start's distance).
+        prefilter: before the warm start, keep only this many obstacles (pairs) per segment,
+            the ones nearest to ``w_curr`` (0: all); body geometry has ``K x 2 P`` pairs per
+            segment, and the warm-start search evaluates every demonstration on them.
 
     Returns:
         The deformed weights, or ``feasible=False`` with the reason; in that case ``w`` is
@@ -395,9 +507,10 @@ def deform(
     hopeless = certainly_infeasible(problem)
     if hopeless:
         return done(np.array(problem.w_curr), False, 0, hopeless)
-    x0 = choose_warm_start(problem)
+    candidates = _nearest_obstacles(problem, problem.w_curr, prefilter)
+    x0 = choose_warm_start(candidates)
     deadline = started + max_time_ms / 1e3
-    solver_problem = _nearest_obstacles(problem, x0, active_obstacles)
+    solver_problem = _nearest_obstacles(candidates, x0, active_obstacles)
     try:
         w, iterations, message = _solve(
             solver_problem, x0, analytic, max_iterations, tolerance, deadline
@@ -427,10 +540,26 @@ def _nearest_obstacles(problem: DeformationProblem, w: FloatArray, k: int) -> De
     if k <= 0 or k >= P:
         return problem
     y = _points(problem.Phi_path, w)
-    d = segment_distance_values(y[:-1], y[1:], problem.obstacles_m)  # (S, P)
+    d = _hard_distances(problem, y)  # (S, P)
     idx = np.argpartition(d, k - 1, axis=1)[:, :k]  # (S, k)
-    nearest = np.take_along_axis(problem.obstacles_m, idx[:, :, None], axis=1)
-    return replace(problem, obstacles_m=nearest)
+
+    def take(a: FloatArray | None) -> FloatArray | None:
+        if a is None:
+            return None
+        if a.ndim == 2:
+            return np.take_along_axis(a, idx, axis=1)
+        return np.take_along_axis(a, idx[:, :, None], axis=1)
+
+    nearest = take(problem.obstacles_m)
+    assert nearest is not None
+    return replace(
+        problem,
+        obstacles_m=nearest,
+        obstacle_ends_m=take(problem.obstacle_ends_m),
+        clearance_offset_m=take(problem.clearance_offset_m),
+        start_offsets_m=take(problem.start_offsets_m),
+        end_offsets_m=take(problem.end_offsets_m),
+    )
 
 
 def _solve(

@@ -28,6 +28,10 @@ path leads out without approaching the particles -- stopping there would block a
 who waits for the robot to clear the way. A stopped robot whose stop phase moves at least
 ``gamma_opt`` ahead goes again and slows down for the new stop as usual.
 
+Speed cap (speed and separation monitoring, :mod:`kobo.common.ssm`): :meth:`TemporalScaler.
+set_speed_cap` bounds ``sigma`` from above on top of eq. 3.4 (``sigma = min(sigma(zbar),
+cap)``); the adapter sets it each replan so that the protective separation distance holds.
+
 Re-acceleration: a stopped robot's phase does not advance, so a profile over phase would
 never leave 0. The accelerating branch therefore uses the same eq. 3.4 with ``dz_0`` the
 current velocity, ``dz_N = 1`` and time (seconds since the path cleared, scaled by
@@ -200,6 +204,11 @@ class TemporalScaler:
     def __init__(self, config: TemporalConfig, z0: float = 0.0, sigma0: float = 1.0) -> None:
         self.config = config
         self.state = TemporalState(z=z0, sigma=sigma0)
+        self.speed_cap = 1.0
+
+    def set_speed_cap(self, cap: float) -> None:
+        """Bound the relative phase velocity by ``cap`` in [0, 1] (1: no bound)."""
+        self.speed_cap = float(min(max(cap, 0.0), 1.0))
 
     def sigma_at(self, z: float, now_s: float) -> float:
         """Relative phase velocity at phase ``z`` and time ``now_s`` under the active profile."""
@@ -267,6 +276,7 @@ class TemporalScaler:
         if st.regime == "accelerate" and sigma >= _CRUISE_SIGMA:
             st = replace(st, regime="cruise", profile=None)
             sigma = 1.0
+        sigma = min(sigma, self.speed_cap)
         z = min(st.z + dt_s * sigma / cfg.duration_s, 1.0)
         if st.regime == "decelerate" and 100.0 * z >= st.zbar_stop:
             z = max(st.z, st.zbar_stop / 100.0)

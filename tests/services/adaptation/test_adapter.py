@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -25,7 +26,10 @@ GOAL = np.array([0.60, 0.00, 0.10])
 HUMAN = np.array([0.95, 0.00, 0.10])
 # The solver's wall-time budget makes a replan's outcome depend on how busy the machine is;
 # these behaviour tests give it none (the budget is a benchmark's concern).
-UNTIMED = AdapterConfig(max_solve_ms=1e6)
+# The thesis' point geometry (TCP against wrist particles) with its point-to-point margins; the
+# body geometry has its own tests below.
+POINTS = AdapterConfig(eps_o_m=0.20, stop_distance_m=0.22, link_geometry=False)
+UNTIMED = msgspec.structs.replace(POINTS, max_solve_ms=1e6)
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +68,7 @@ def test_adaptive_modes_keep_away_from_a_person_on_the_path(
     def centre_at(t: float) -> np.ndarray:
         return mid if 0.3 < t < 3.0 else np.array([1.2, 0.5, 0.1])
 
-    _, unadapted, _ = _drive(Adapter(promp, AdapterConfig(), "none", 0.0), centre_at, 10.0)
+    _, unadapted, _ = _drive(Adapter(promp, POINTS, "none", 0.0), centre_at, 10.0)
     t, closest, plans = _drive(Adapter(promp, UNTIMED, mode, 0.0), centre_at, 10.0)
     assert unadapted < 0.1
     assert closest > 0.15
@@ -84,17 +88,17 @@ def test_spatial_falls_back_to_stop_and_combined_to_temporal(promp: TaskProMP) -
     stops = [p for p in spatial if p.fallback == "stop"]
     assert stops and all(not p.feasible for p in stops)
     assert spatial[-1].fallback == "stop" and spatial[-1].phase_velocity == 0.0
-    assert not spatial[-1].done and closest > AdapterConfig().eps_o_m
+    assert not spatial[-1].done and closest > POINTS.eps_o_m
     held = spatial[-1].positions_m
     np.testing.assert_allclose(held, np.repeat(held[:1], held.shape[0], axis=0))  # bounded
     _, closest, combined = _drive(Adapter(promp, UNTIMED, "combined", 0.0), on_goal, 6.0)
     assert any(p.fallback == "temporal" for p in combined)
-    assert closest > AdapterConfig().stop_distance_m - 0.05
+    assert closest > POINTS.stop_distance_m - 0.05
     assert not combined[-1].done
 
 
 def test_none_follows_the_mean_at_nominal_speed(promp: TaskProMP) -> None:
-    adapter = Adapter(promp, AdapterConfig(), "none", 0.0)
+    adapter = Adapter(promp, POINTS, "none", 0.0)
     plan = adapter.replan(1.0, [_cloud(promp.positions([0.5])[0], 1.0)])
     assert plan.phase == pytest.approx(1.0 / promp.duration_s)
     assert plan.min_predicted_distance_m < 0.1
@@ -103,7 +107,7 @@ def test_none_follows_the_mean_at_nominal_speed(promp: TaskProMP) -> None:
 
 
 def test_mode_can_change_at_run_time_and_bad_modes_are_rejected(promp: TaskProMP) -> None:
-    adapter = Adapter(promp, AdapterConfig(), "none", 0.0)
+    adapter = Adapter(promp, POINTS, "none", 0.0)
     adapter.set_mode("temporal")
     assert adapter.mode == "temporal"
     with pytest.raises(ValueError, match="unknown adaptation mode"):
@@ -152,7 +156,7 @@ def test_a_person_coming_after_the_robot_left_the_goal_does_not_block_it(
     promp: TaskProMP,
 ) -> None:
     """The person will reach the goal in 1.5 s; the robot is 0.3 s from it."""
-    adapter = Adapter(promp, AdapterConfig(goal_hold_s=0.5), "temporal", 0.0)
+    adapter = Adapter(promp, msgspec.structs.replace(UNTIMED, goal_hold_s=0.5), "temporal", 0.0)
     adapter.scaler.state = type(adapter.scaler.state)(z=0.9)
     times = 0.1 * np.arange(1, 21, dtype=np.float64)
     far = np.array([1.0, -0.4, 0.1])

@@ -34,10 +34,12 @@ def _straight_plan(plan_id: int) -> m.RobotTrajectory:
 
 def test_injected_stream_gives_predictions_and_an_adapted_plan(router: str, tmp_path: Path) -> None:
     perception = PerceptionService(PerceptionServiceConfig(state_dir=str(tmp_path)))
-    adaptation = AdaptationService(AdaptationConfig(mode="spatial", replan_rate_hz=50.0))
-    # The person's wrist rests on the robot's straight path, 1.4 s into it (the robot gets
-    # within 0.1 m of it inside the 1 s prediction horizon).
-    wrist = START + 0.35 * (GOAL - START) + np.array([0.0, 0.0, 0.02])
+    adaptation = AdaptationService(
+        AdaptationConfig(mode="spatial", replan_rate_hz=50.0, unnamed_plans="fit")
+    )
+    # The person's wrist rests on the robot's straight path, 2 s into it (the robot's links
+    # reach its arm inside the prediction horizon).
+    wrist = START + 0.5 * (GOAL - START) + np.array([0.0, 0.0, 0.02])
     predicted = threading.Event()
     adapted: list[m.AdaptedTrajectory] = []
     commands: list[m.TaskTrajectory] = []
@@ -87,8 +89,8 @@ def test_injected_stream_gives_predictions_and_an_adapted_plan(router: str, tmp_
     final = [a for a in adapted if np.isfinite(a.min_predicted_distance_m)][-1]
     assert final.plan_id == 7 and final.mode in ("spatial", "temporal")
     assert final.feasible or final.fallback == "stop"
-    if final.feasible:
-        assert final.min_predicted_distance_m >= 0.2 - 1e-3
+    if final.feasible:  # surface to surface, robot spheres against the arm's capsules
+        assert final.min_predicted_distance_m >= AdaptationConfig().adapter.eps_o_m - 1e-3
     # Within the prediction horizon (1 s) the straight plan comes within 0.1 m of the
     # person; the adapted one keeps its distance (beyond it, later replans take over).
     spatial = [a for a in adapted if a.mode == "spatial" and a.feasible and a.phase > 0.0]
@@ -102,7 +104,7 @@ def test_injected_stream_gives_predictions_and_an_adapted_plan(router: str, tmp_
 
 
 def test_joint_space_plans_are_rejected(router: str) -> None:
-    service = AdaptationService()
+    service = AdaptationService(AdaptationConfig(unnamed_plans="fit"))
     with running(service, router), client_bus(router) as bus:
         assert wait_for_subscriber(bus, bus.keys.adaptation_plan)
         joint = m.RobotTrajectory(
@@ -126,7 +128,9 @@ def test_joint_space_plans_are_rejected(router: str) -> None:
 def test_a_replan_that_raises_stops_the_robot_and_the_service_lives_on(
     router: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    adaptation = AdaptationService(AdaptationConfig(mode="spatial", replan_rate_hz=50.0))
+    adaptation = AdaptationService(
+        AdaptationConfig(mode="spatial", replan_rate_hz=50.0, unnamed_plans="fit")
+    )
 
     def explode(_now_s: float) -> None:
         raise RuntimeError("solver blew up")
