@@ -196,7 +196,7 @@ WRIST: TopicSpec[m.WristPose] = TopicSpec(
     m.WristPose,
     STREAM,
     producers="injector",
-    consumers="perception, skills, bridge",
+    consumers="perception, skills, adaptation (who streams: fail safe), bridge",
     rate="150 Hz per subject",
     backpressure="perception: newest per subject (drops counted); skills: FIFO 3000, newest "
     "dropped when full (a motion must not be reordered)",
