@@ -1,11 +1,12 @@
 """The robot's task in the shared workspace of thesis fig. 3.5, as a bus client.
 
 The robot refills the shared box E from its supply F, over and over
-(:class:`kobo.scenarios.refill.RefillTask`): it sends the mean of the learned refill ProMP
-(F->E, then E->F) as a task-space :class:`RobotTrajectory` to the adaptation service
-(``adaptation/plan``), which deforms or retimes it around the predicted person and streams
-it to the sim. The next plan goes out once the adaptation service reports
-(``adaptation/mode`` status) that the previous one is finished.
+(:class:`kobo.scenarios.refill.RefillTask`): it asks the adaptation service
+(``adaptation/plan``) for the learned refill skill by name (``RobotTrajectory.skill``: F->E,
+then E->F; the samples are the skill's mean, for viewers), which deforms or retimes it around
+the predicted person and streams it to the sim. The next plan goes out once the adaptation
+service reports the previous one's :class:`~kobo.common.messages.PlanResult`
+(``adaptation/result``): ``done`` moves the task on; any other outcome retries the same leg.
 
 This is task sequencing glue for ``kobo demo``, not an algorithm.
 """
@@ -18,8 +19,8 @@ import time
 import numpy as np
 import structlog
 
-from kobo.common.bus import Bus, BusError
-from kobo.common.messages import AdaptationModeRequest, AdaptationStatus, NDArray, RobotTrajectory
+from kobo.common.bus import Bus
+from kobo.common.messages import NDArray, PlanResult, RobotTrajectory
 from kobo.scenarios.pickplace import LAYOUT
 from kobo.scenarios.refill import Leg, RefillTask, learn_refill_promps
 
@@ -41,17 +42,29 @@ class RefillDriver:
         self._poll_s = poll_s
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="refill-driver", daemon=True)
+        self._results: dict[int, PlanResult] = {}
+        self._result = threading.Condition()
         self.plans_sent = 0
+        self.plans_failed = 0
+        self.result_timeout_s = 120.0  # a plan without a result by then is sent again
 
     @property
     def plans_finished(self) -> int:
         return self._task.motions
 
     def start(self) -> None:
+        self._bus.subscribe(self._bus.keys.plan_result, self._on_result)
         self._thread.start()
+
+    def _on_result(self, result: PlanResult, _key: str) -> None:
+        with self._result:
+            self._results[result.plan_id] = result
+            self._result.notify_all()
 
     def stop(self) -> None:
         self._stop.set()
+        with self._result:
+            self._result.notify_all()
         self._thread.join(timeout=5.0)
 
     def _plan(self, leg: Leg, plan_id: int) -> RobotTrajectory:
@@ -64,16 +77,21 @@ class RefillDriver:
             positions=NDArray.of(promp.positions(phases)),
             stamp_s=time.time(),
             plan_id=plan_id,
+            skill=leg,
         )
 
-    def _status(self) -> AdaptationStatus | None:
-        try:
-            return self._bus.query(
-                self._bus.keys.adaptation_mode, AdaptationModeRequest(), timeout_s=1.0
-            )
-        except BusError as exc:
-            _log.warning("refill.status_failed", error=str(exc))
-            return None
+    def _wait_result(self, plan_id: int) -> PlanResult | None:
+        deadline = time.monotonic() + self.result_timeout_s
+        with self._result:
+            while not self._stop.is_set():
+                result = self._results.pop(plan_id, None)
+                if result is not None:
+                    return result
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    return None
+                self._result.wait(min(remaining, 0.5))
+        return None
 
     def _run(self) -> None:
         task = self._task
@@ -82,15 +100,17 @@ class RefillDriver:
             plan_id += 1
             self._bus.publish(self._bus.keys.adaptation_plan, self._plan(task.leg, plan_id))
             self.plans_sent += 1
-            started = False
-            while not self._stop.wait(self._poll_s):
-                status = self._status()
-                if status is None:
-                    continue
-                if status.active_plan_id == plan_id:
-                    started = True
-                elif started:  # finished (or replaced)
-                    task.finish_motion(time.monotonic())
-                    break
+            result = self._wait_result(plan_id)
+            if result is None or result.outcome != "done":
+                if result is not None:
+                    self.plans_failed += 1
+                _log.warning(
+                    "refill.plan_not_done", plan_id=plan_id, leg=task.leg,
+                    outcome=None if result is None else result.outcome,
+                    reason=None if result is None else result.reason,
+                )  # fmt: skip
+                self._stop.wait(self._poll_s)
+                continue
+            task.finish_motion(time.monotonic())
             while not self._stop.is_set() and not task.poll(time.monotonic()):
                 self._stop.wait(self._poll_s)
