@@ -1,7 +1,9 @@
 """The shared-workspace task of thesis fig. 3.5, in-process on sim time (kobo bench sharedspace).
 
 Pieces: the MuJoCo Panda (:class:`kobo.services.sim.PandaSim`, followed through IK), the
-reactive simulated person (:mod:`kobo.scenarios.reactive`), the goal-directed predictor
+simulated person (:mod:`kobo.scenarios.reactive`: ``oblivious`` by default, as in the
+thesis' simulated evaluation, or ``reactive``: waits while the robot blocks the next reach),
+the goal-directed predictor
 (:class:`kobo.services.perception.Perception`, M particles x S steps), the adaptation
 (:mod:`kobo.services.adaptation.adapter`) and the refill task
 (:class:`kobo.scenarios.refill.RefillTask`). Everything runs on one simulated clock, as fast
@@ -16,16 +18,30 @@ Protocol (thesis 3.3.1):
    (:func:`kobo.scenarios.refill.learn_refill_promps`), moves to F, and then refills E
    from F for ``duration_s``: F->E, grasp time at E (a piece delivered), E->F, grasp time
    at F, and again.
-3. Every frame (150 Hz) the person moves (waiting when the robot blocks the next reach),
-   the noisy wrist sample goes to the predictor, and the distance between the person's
-   true wrist and the robot's end effector (TCP) is recorded; every ``replan_every_frames``
-   frames the predictor rolls its particles and the adapter replans; the plan goes to the
-   sim as a :class:`~kobo.common.messages.TaskTrajectory`.
+3. Every frame (150 Hz) the person moves, the noisy wrist sample goes to the predictor,
+   and the body-to-body separation is recorded: the clearance between the Panda's capsules
+   (every link, posed from the sim's joints, :class:`kobo.common.bodies.PandaBodies`) and
+   the person's arm (upper arm, forearm, hand; shoulder and elbow from the generator);
+   every ``replan_every_frames`` frames the predictor rolls its particles and the adapter
+   replans (with the sim's TCP as the observed robot); the plan goes to the sim as a
+   :class:`~kobo.common.messages.TaskTrajectory`.
 
-Figures (:class:`SharedSpaceResult`): ``min_distance_m`` (wrist to TCP), ``time_below_margin_s``
-(distance below ``margin_m``), ``collisions`` (entries into distance < ``collision_m``),
-``robot_pieces`` (deliveries at E), ``robot_idle_s`` (grasping or stopped),
-``human_idle_s`` (waiting for the robot), ``replan_ms_p50`` / ``replan_ms_p95``.
+Figures (:class:`SharedSpaceResult`), body to body unless said otherwise:
+
+- ``min_separation_m``; ``contacts`` (entries into separation <= 0); ``time_below_margin_s``
+  (separation below ``margin_m``);
+- ``ssm_violation_s``: time the robot moved while the separation was below the protective
+  separation distance ``S_p`` of ISO/TS 15066 (:mod:`kobo.common.ssm`: the robot's speed
+  towards the person from the closest capsule point, its stopping time from the joint
+  speeds and the Panda's limits, ``v_h`` = 1.6 m/s, the sensing latency);
+- ``robot_pieces`` (deliveries at E), ``robot_idle_s`` (grasping or stopped),
+  ``human_idle_s`` (waiting for the robot), ``replan_ms_p50`` / ``replan_ms_p95``;
+- the point figures of the first version, wrist to TCP: ``min_distance_m``, ``collisions``
+  (entries into distance < ``collision_m``);
+- ``link_model_error_m_p95``: how far the adapter's link spheres (a forward model,
+  :mod:`kobo.services.adaptation.links`) are from the same body points of the real robot.
+
+``--particle-filter off`` constrains every particle (the thesis' setting; no density filter).
 """
 
 from __future__ import annotations
@@ -33,27 +49,32 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
+import msgspec
 import numpy as np
 import numpy.typing as npt
 
 from kobo.common import messages as m
+from kobo.common.bodies import Capsules, PandaBodies, clearance
 from kobo.common.messages import AdaptationMode
+from kobo.common.ssm import SeparationModel, protective_distance_m, stopping_time_s, violated
 from kobo.scenarios.motion import RATE_HZ, MarkerNoise
 from kobo.scenarios.pickplace import LAYOUT, PickPlaceLayout, pickplace_stream
 from kobo.scenarios.reactive import ReactiveHuman
-from kobo.scenarios.refill import RefillTask, learn_refill_promps
+from kobo.scenarios.refill import LEGS, RefillTask, learn_refill_promps
 from kobo.services.adaptation.adapter import Adapter, Prediction
 from kobo.services.adaptation.config import AdapterConfig
+from kobo.services.adaptation.links import LinkModel, link_model
 from kobo.services.adaptation.spatial import DeformationProblem
 
 if TYPE_CHECKING:
     from kobo.services.perception import Perception
 
-__all__ = ["SharedSpaceConfig", "SharedSpaceResult", "run_sharedspace"]
+__all__ = ["HumanMode", "SharedSpaceConfig", "SharedSpaceResult", "Trace", "run_sharedspace"]
 
 FloatArray = npt.NDArray[np.float64]
+HumanMode = Literal["oblivious", "reactive"]
 
 
 @dataclass(frozen=True)
@@ -67,8 +88,11 @@ class SharedSpaceConfig:
         warmup_s: person alone, for the predictor to learn goals and transitions.
         replan_every_frames: frames (1 / 150 s) between replans.
         grasp_s: robot grasp / release time at E and F.
-        margin_m: the safety margin whose undercut time is reported.
-        collision_m: wrist-to-TCP distance counted as a collision (wrist + hand radii).
+        margin_m: the body-to-body separation whose undercut time is reported.
+        collision_m: wrist-to-TCP distance counted as a (point) collision.
+        human: ``oblivious`` (never waits) or ``reactive`` (waits while the robot blocks).
+        particle_filter: the density filter of the particles (off: the thesis' setting).
+        ssm: the constants of the protective separation distance.
         particles, steps, step_dt_s: prediction size ``M``, ``S`` and step.
         stale_after_s: the sim brakes when no newer plan arrives in this time.
         adapter: adaptation parameters.
@@ -81,8 +105,11 @@ class SharedSpaceConfig:
     warmup_s: float = 60.0
     replan_every_frames: int = 8
     grasp_s: float = 0.5
-    margin_m: float = 0.15
+    margin_m: float = 0.05
     collision_m: float = 0.08
+    human: HumanMode = "oblivious"
+    particle_filter: bool = True
+    ssm: SeparationModel = field(default_factory=SeparationModel)
     particles: int = 50
     steps: int = 20
     step_dt_s: float = 0.1
@@ -93,6 +120,14 @@ class SharedSpaceConfig:
     def __post_init__(self) -> None:
         if self.duration_s <= 0.0 or self.warmup_s < 0.0 or self.replan_every_frames < 1:
             raise ValueError("need duration_s > 0, warmup_s >= 0, replan_every_frames >= 1")
+        if self.human not in ("oblivious", "reactive"):
+            raise ValueError(f"unknown human {self.human!r}")
+
+    def adapter_config(self) -> AdapterConfig:
+        """The adapter's parameters, the particle filter switched as asked."""
+        if self.particle_filter:
+            return self.adapter
+        return msgspec.structs.replace(self.adapter, min_support_fraction=0.0)
 
 
 @dataclass(frozen=True)
@@ -102,19 +137,35 @@ class SharedSpaceResult:
     mode: str
     seed: int
     duration_s: float
-    min_distance_m: float
+    min_separation_m: float
+    contacts: int
     time_below_margin_s: float
-    collisions: int
+    ssm_violation_s: float
     robot_pieces: int
-    robot_idle_s: float
     human_idle_s: float
+    robot_idle_s: float
     replan_ms_p50: float
     replan_ms_p95: float
+    min_distance_m: float
+    collisions: int
     human_assemblies: int = 0
     infeasible_replans: int = 0
+    link_model_error_m_p95: float = 0.0
+    human: str = "oblivious"
+    particle_filter: bool = True
 
-    def as_dict(self) -> dict[str, float | int | str]:
+    def as_dict(self) -> dict[str, float | int | str | bool]:
         return asdict(self)
+
+
+@dataclass
+class Trace:
+    """Per-frame record of a run (fig. 3.8 plots): times (F,), separation and S_p (F,)."""
+
+    times_s: list[float] = field(default_factory=list)
+    separation_m: list[float] = field(default_factory=list)
+    protective_m: list[float] = field(default_factory=list)
+    phase_velocity: list[float] = field(default_factory=list)
 
 
 def _learn_goals(perception: Perception, config: SharedSpaceConfig) -> None:
@@ -127,13 +178,30 @@ def _learn_goals(perception: Perception, config: SharedSpaceConfig) -> None:
         perception.update(float(t), x)
 
 
+def _links_for(promps: dict[str, object], config: SharedSpaceConfig) -> dict[str, LinkModel]:
+    if not config.adapter.link_geometry:
+        return {}
+    from kobo.common.promp.task import TaskProMP
+
+    out = {}
+    for leg in LEGS:
+        promp = promps[leg]
+        assert isinstance(promp, TaskProMP)
+        out[leg] = link_model(promp, n_points=config.adapter.link_points)
+    return out
+
+
 def run_sharedspace(
     config: SharedSpaceConfig,
     problem_sink: Callable[[DeformationProblem], None] | None = None,
+    trace: Trace | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> SharedSpaceResult:
     """Run the task (see the module docstring) and return its figures.
 
-    ``problem_sink`` receives every spatial-deformation problem (eq. 3.1) of the run.
+    ``problem_sink`` receives every spatial-deformation problem (eq. 3.1) of the run;
+    ``trace`` (if given) is filled frame by frame; ``progress(fraction)`` is called every
+    simulated second.
     """
     # Heavy imports here: the CLI module stays light for `kobo --help`.
     from kobo.services.perception import Perception, TrackerConfig
@@ -142,6 +210,8 @@ def run_sharedspace(
     rng = np.random.default_rng(config.seed)
     human_rng, noise_rng, demo_rng = rng.spawn(3)
     promps = learn_refill_promps(config.layout, demo_rng)
+    links = _links_for(dict(promps), config)
+    adapter_config = config.adapter_config()
 
     perception = Perception(TrackerConfig(seed=config.seed))
     _learn_goals(perception, config)
@@ -153,45 +223,94 @@ def run_sharedspace(
     sim.advance(2.5)
     t_base = sim.sim_time_s
 
-    human = ReactiveHuman(human_rng, layout=config.layout)
+    arm = adapter_config.person.arm()
+    human = ReactiveHuman(
+        human_rng, layout=config.layout, reactive=config.human == "reactive", arm=arm
+    )
     noise = MarkerNoise(noise_rng, std_m=0.01, white_std_m=0.002, rate_hz=RATE_HZ)
     frame_dt = 1.0 / RATE_HZ
     n_frames = round(config.duration_s * RATE_HZ)
     noise_block = noise.sample(n_frames)
+    robot_bodies = PandaBodies()
+    dense = PandaBodies(spacing_m=0.03)
+
+    def new_adapter(t: float) -> Adapter:
+        return Adapter(
+            promps[task.leg], adapter_config, config.mode, t, problem_sink, links.get(task.leg)
+        )
 
     task = RefillTask(grasp_s=config.grasp_s)
-    adapter: Adapter | None = Adapter(
-        promps[task.leg], config.adapter, config.mode, 0.0, problem_sink
-    )
+    adapter: Adapter | None = new_adapter(0.0)
     command_id = 1
     robot_idle = 0.0
     below = 0.0
     collisions = 0
     in_collision = False
+    contacts = 0
+    in_contact = False
     min_distance = math.inf
+    min_separation = math.inf
+    ssm_violation = 0.0
     replan_ms: list[float] = []
+    model_errors: list[float] = []
     infeasible = 0
     sigma = 1.0
+    previous: Capsules | None = None
 
     for k in range(n_frames):
         t = (k + 1) * frame_dt  # task clock, 0 when the robot starts working
         sim.step_until(t_base + t)
         tcp = sim.ee_position()
+        q = sim.position()
         wrist = human.position_at(t, tcp)
         perception.update(t_offset + t, wrist + noise_block[k])
 
+        # Point figures (the first version's): true wrist to TCP.
         distance = float(np.linalg.norm(wrist - tcp))
         min_distance = min(min_distance, distance)
-        if distance < config.margin_m:
-            below += frame_dt
         if distance < config.collision_m and not in_collision:
             collisions += 1
         in_collision = distance < config.collision_m
 
+        # Body figures: the Panda's capsules against the person's arm.
+        robot = robot_bodies.capsules(q)
+        shoulder, elbow, _ = human.arm_at()
+        person = arm.capsules(wrist, shoulder, elbow)
+        closest = clearance(robot, person)
+        separation = closest.distance_m
+        min_separation = min(min_separation, separation)
+        if separation < config.margin_m:
+            below += frame_dt
+        if separation <= 0.0 and not in_contact:
+            contacts += 1
+        in_contact = separation <= 0.0
+        # SSM: speed of the robot's closest point (finite difference of its capsule).
+        i = closest.index_a
+        speed_towards, speed = 0.0, 0.0
+        if previous is not None:
+            here = closest.point_a_m
+            before = previous.starts[i] + closest.param_a * (previous.ends[i] - previous.starts[i])
+            velocity = (here - before) / frame_dt
+            speed = float(np.linalg.norm(velocity))
+            speed_towards = float(-(velocity @ closest.direction))
+        previous = robot
+        protective = protective_distance_m(
+            speed_towards, stopping_time_s(sim.velocity()), config.ssm
+        )
+        if violated(separation, protective, speed, config.ssm):
+            ssm_violation += frame_dt
+        if trace is not None:
+            trace.times_s.append(t)
+            trace.separation_m.append(separation)
+            trace.protective_m.append(protective)
+            trace.phase_velocity.append(sigma if adapter is not None else 0.0)
+        if progress is not None and k % round(RATE_HZ) == 0:
+            progress(k / n_frames)
+
         if adapter is None:  # grasping at a station
             robot_idle += frame_dt
             if task.poll(t):
-                adapter = Adapter(promps[task.leg], config.adapter, config.mode, t, problem_sink)
+                adapter = new_adapter(t)
             continue
         if sigma <= 0.0:
             robot_idle += frame_dt
@@ -203,10 +322,15 @@ def run_sharedspace(
         prediction = Prediction(
             np.asarray(predicted.times_s) - t_offset, np.asarray(predicted.particles_m)
         )
-        plan = adapter.replan(t, [prediction])
+        plan = adapter.replan(t, [prediction], observed_tcp_m=tcp)
         replan_ms.append(plan.solve_time_ms)
         infeasible += int(not plan.feasible)
         sigma = plan.phase_velocity
+        model = adapter.links
+        if model.centres is not None:
+            offsets, _ = model.offsets([adapter.phase])
+            real = dense.points(q).positions_m[model.centres]
+            model_errors.append(float(np.max(np.linalg.norm(real - (tcp + offsets[0]), axis=1))))
         sim.command(
             m.TaskTrajectory(
                 times_s=m.NDArray.of(plan.times_s),
@@ -234,14 +358,20 @@ def run_sharedspace(
         mode=config.mode,
         seed=config.seed,
         duration_s=config.duration_s,
-        min_distance_m=min_distance,
+        min_separation_m=min_separation,
+        contacts=contacts,
         time_below_margin_s=below,
-        collisions=collisions,
+        ssm_violation_s=ssm_violation,
         robot_pieces=task.pieces,
-        robot_idle_s=robot_idle,
         human_idle_s=human.stats.idle_s,
+        robot_idle_s=robot_idle,
         replan_ms_p50=float(np.percentile(times, 50)),
         replan_ms_p95=float(np.percentile(times, 95)),
+        min_distance_m=min_distance,
+        collisions=collisions,
         human_assemblies=human.stats.assemblies,
         infeasible_replans=infeasible,
+        link_model_error_m_p95=float(np.percentile(model_errors, 95)) if model_errors else 0.0,
+        human=config.human,
+        particle_filter=config.particle_filter,
     )

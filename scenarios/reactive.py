@@ -1,4 +1,4 @@
-"""A reactive simulated person for the shared-workspace task of thesis fig. 3.5.
+"""Simulated people for the shared-workspace task of thesis fig. 3.5: reactive or oblivious.
 
 The person sits at A, takes parts from D and E in free order, assembles them at B and
 delivers to C (task logic and reach/dwell motions from
@@ -8,6 +8,14 @@ whenever the person is about to start a reach: if the robot's end effector is wi
 the next reach"), the person waits ``wait_step_s`` and checks again; the waiting time is
 the person's idle time (thesis fig. 3.8). A reach, once started, is carried out -- people
 commit to their reaches, which is why an unreactive robot can collide with them.
+
+Oblivious (``reactive=False``, :func:`oblivious_human`): the person never waits for the
+robot, as in the thesis' simulated evaluation -- the robot alone must keep its distance.
+
+Body: the person's arm as the body geometry sees it (:class:`kobo.common.bodies.ArmModel`):
+the seated person's shoulder of the layout, the elbow from the two-link arm;
+:meth:`ReactiveHuman.arm_at` returns ``(shoulder, elbow, wrist)``, what a mocap system with
+three markers would stream.
 
 Use: ``human = ReactiveHuman(rng)``; each frame ``human.position_at(t, robot_m)`` with
 non-decreasing ``t`` returns the noise-free wrist position (3,).
@@ -20,10 +28,11 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from kobo.common.bodies import ArmModel
 from kobo.scenarios.motion import Segment
 from kobo.scenarios.pickplace import LAYOUT, PickPlaceHuman, PickPlaceLayout
 
-__all__ = ["HumanStats", "ReactiveHuman", "point_segment_distance"]
+__all__ = ["HumanStats", "ReactiveHuman", "oblivious_human", "point_segment_distance"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -58,10 +67,16 @@ class ReactiveHuman:
         wait_step_s: float = 0.1,
         start_rest_s: float = 0.5,
         speed: float = 1.0,
+        reactive: bool = True,
+        arm: ArmModel | None = None,
     ) -> None:
         if block_radius_m < 0.0 or wait_step_s <= 0.0:
             raise ValueError("need block_radius_m >= 0 and wait_step_s > 0")
         self.task = PickPlaceHuman(rng, layout=layout, speed=speed)
+        self.reactive = reactive
+        self.arm = arm or ArmModel()
+        self.shoulder_m = np.asarray(layout.shoulder, dtype=np.float64)
+        self._wrist: FloatArray = layout.position("A")
         self.block_radius_m = block_radius_m
         self.wait_step_s = wait_step_s
         self.stats = HumanStats()
@@ -98,7 +113,8 @@ class ReactiveHuman:
             self._waited = False
         assert self._pending_target is not None
         here = np.asarray(seg.end_m, dtype=np.float64)
-        if point_segment_distance(robot_m, here, self._pending_target) < self.block_radius_m:
+        blocked = point_segment_distance(robot_m, here, self._pending_target) < self.block_radius_m
+        if self.reactive and blocked:
             self._segment = self.task.rest(here, t0, self.wait_step_s)
             self.stats.idle_s += self.wait_step_s
             if not self._waited:
@@ -120,4 +136,17 @@ class ReactiveHuman:
             if guard > 10_000:
                 raise RuntimeError("simulated human is not advancing (zero-length pieces)")
         out: FloatArray = self._segment.position_at(np.array([t_s]))[0]
+        self._wrist = out
         return out
+
+    def arm_at(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``(shoulder, elbow, wrist)`` (3,) each, of the last :meth:`position_at`."""
+        shoulder, elbow, wrist, _ = self.arm.segments(self._wrist, self.shoulder_m)
+        return shoulder, elbow, wrist
+
+
+def oblivious_human(
+    rng: np.random.Generator | int | None, *, layout: PickPlaceLayout = LAYOUT
+) -> ReactiveHuman:
+    """The pick-and-place person who never waits for the robot."""
+    return ReactiveHuman(rng, layout=layout, reactive=False)

@@ -55,6 +55,9 @@ class LinkModel:
     radii_m: FloatArray
     dq_dz: FloatArray
     q_rad: FloatArray | None = None  # (G, 7) the model's joint positions
+    # (K,) which of the dense body points (PandaBodies(spacing_m=0.03).points) the spheres
+    # are centred on, to compare the model with a real configuration
+    centres: npt.NDArray[np.int64] | None = None
 
     @property
     def n_points(self) -> int:
@@ -140,4 +143,4 @@ def link_model(
         cover[:, c] = np.max(gap + radii[members][None, :], axis=1)
     offsets = points[:, centres, :] - tcps[:, None, :]
     dq_dz = np.gradient(q, phases, axis=0)
-    return LinkModel(phases, offsets, cover + model_margin_m, dq_dz, q)
+    return LinkModel(phases, offsets, cover + model_margin_m, dq_dz, q, centres)
