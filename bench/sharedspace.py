@@ -47,7 +47,7 @@ Figures (:class:`SharedSpaceResult`), body to body unless said otherwise:
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Literal
 
@@ -58,11 +58,12 @@ import numpy.typing as npt
 from kobo.common import messages as m
 from kobo.common.bodies import Capsules, PandaBodies, clearance
 from kobo.common.messages import AdaptationMode
+from kobo.common.promp.task import TaskProMP
 from kobo.common.ssm import SeparationModel, protective_distance_m, stopping_time_s, violated
 from kobo.scenarios.motion import RATE_HZ, MarkerNoise
 from kobo.scenarios.pickplace import LAYOUT, PickPlaceLayout, pickplace_stream
 from kobo.scenarios.reactive import ReactiveHuman
-from kobo.scenarios.refill import LEGS, RefillTask, learn_refill_promps
+from kobo.scenarios.refill import LEGS, Leg, RefillTask, learn_refill_promps
 from kobo.services.adaptation.adapter import Adapter, Prediction
 from kobo.services.adaptation.config import AdapterConfig
 from kobo.services.adaptation.links import LinkModel, link_model
@@ -178,17 +179,11 @@ def _learn_goals(perception: Perception, config: SharedSpaceConfig) -> None:
         perception.update(float(t), x)
 
 
-def _links_for(promps: dict[str, object], config: SharedSpaceConfig) -> dict[str, LinkModel]:
+def _links_for(promps: Mapping[Leg, TaskProMP], config: SharedSpaceConfig) -> dict[str, LinkModel]:
+    """The link model of each refill motion (once per run: IK along the mean path)."""
     if not config.adapter.link_geometry:
         return {}
-    from kobo.common.promp.task import TaskProMP
-
-    out = {}
-    for leg in LEGS:
-        promp = promps[leg]
-        assert isinstance(promp, TaskProMP)
-        out[leg] = link_model(promp, n_points=config.adapter.link_points)
-    return out
+    return {leg: link_model(promps[leg]) for leg in LEGS}
 
 
 def run_sharedspace(
@@ -210,7 +205,7 @@ def run_sharedspace(
     rng = np.random.default_rng(config.seed)
     human_rng, noise_rng, demo_rng = rng.spawn(3)
     promps = learn_refill_promps(config.layout, demo_rng)
-    links = _links_for(dict(promps), config)
+    links = _links_for(promps, config)
     adapter_config = config.adapter_config()
 
     perception = Perception(TrackerConfig(seed=config.seed))
@@ -232,7 +227,6 @@ def run_sharedspace(
     n_frames = round(config.duration_s * RATE_HZ)
     noise_block = noise.sample(n_frames)
     robot_bodies = PandaBodies()
-    dense = PandaBodies(spacing_m=0.03)
 
     def new_adapter(t: float) -> Adapter:
         return Adapter(
@@ -327,10 +321,13 @@ def run_sharedspace(
         infeasible += int(not plan.feasible)
         sigma = plan.phase_velocity
         model = adapter.links
-        if model.centres is not None:
-            offsets, _ = model.offsets([adapter.phase])
-            real = dense.points(q).positions_m[model.centres]
-            model_errors.append(float(np.max(np.linalg.norm(real - (tcp + offsets[0]), axis=1))))
+        if model.indices is not None:  # model capsules at the robot's TCP vs the real ones
+            a, b = model.capsules([adapter.phase])
+            error = np.maximum(
+                np.linalg.norm(robot.starts[model.indices] - (tcp + a[0]), axis=1),
+                np.linalg.norm(robot.ends[model.indices] - (tcp + b[0]), axis=1),
+            )
+            model_errors.append(float(error.max()))
         sim.command(
             m.TaskTrajectory(
                 times_s=m.NDArray.of(plan.times_s),

@@ -403,6 +403,10 @@ class PandaBodies:
         half = self._half[:, None] * axis
         return Capsules(pos - half, pos + half, self._radius.copy(), self.names)
 
+    def on_last_links(self, geom: str) -> bool:
+        """The capsule ``geom`` belongs to one of ``links``."""
+        return bool(self._on_last[self.names.index(geom)])
+
     def tcp(self) -> FloatArray:
         """The TCP of the last pose computed, (3,)."""
         return np.array(self._data.site_xpos[self._tcp])  # type: ignore[attr-defined]

@@ -60,15 +60,16 @@ from dataclasses import dataclass, replace
 import msgspec
 import numpy as np
 import numpy.typing as npt
+from threadpoolctl import ThreadpoolController
 
-from kobo.common.bodies import point_segment_distances
+from kobo.common.bodies import segment_distances
 from kobo.common.messages import ADAPTATION_MODES, AdaptationMode
 from kobo.common.panda.limits import PANDA_LIMITS
 from kobo.common.promp.task import TaskProMP
 from kobo.common.ssm import max_speed_fraction, protective_distance_m
 from kobo.services.adaptation.config import AdapterConfig
 from kobo.services.adaptation.links import LinkModel, tcp_only
-from kobo.services.adaptation.spatial import DeformationProblem, deform, pair_distances
+from kobo.services.adaptation.spatial import DeformationProblem, deform
 from kobo.services.adaptation.temporal import TemporalScaler, stop_phase
 
 __all__ = [
@@ -76,6 +77,7 @@ __all__ = [
     "Adapter",
     "Person",
     "Prediction",
+    "cluster_particles",
     "merge_predictions",
     "supported_particles",
     "timed_clearances",
@@ -106,6 +108,42 @@ class Prediction:
 
 
 _FAR_M = 1e3  # where discarded particles are parked (no constraint is ever active there)
+_POOLS: list[ThreadpoolController] = []
+
+
+def _single_threaded() -> object:
+    """BLAS on one thread for a replan (tiny matrices: threads only add latency).
+
+    The controller is made once: ``threadpool_limits(1)`` rescans the loaded libraries on
+    every call, which cost more than a replan.
+    """
+    if not _POOLS:
+        _POOLS.append(ThreadpoolController())
+    return _POOLS[0].limit(limits=1)
+
+
+def cluster_particles(particles_m: FloatArray, cell_m: float) -> tuple[FloatArray, float]:
+    """Particles merged per step on a grid of ``cell_m`` cubes, shape (S, P', 3) with P' <= P.
+
+    Every particle is within ``cell_m * sqrt(3) / 2`` (returned) of its cell's centre, so a
+    constraint on the centres with that much more clearance holds for every particle --
+    the thesis' "every particle constrained", at a fraction of the pairs (particles crowd
+    around a few goals). Steps with fewer occupied cells repeat their first centre (the
+    minimum over a step is unchanged). ``cell_m <= 0`` returns the particles unchanged.
+    """
+    if cell_m <= 0.0:
+        return particles_m, 0.0
+    S = particles_m.shape[0]
+    cells = np.floor(particles_m / cell_m)
+    rows = []
+    for step in range(S):
+        rows.append(np.unique(cells[step], axis=0))
+    width = max(r.shape[0] for r in rows)
+    out = np.empty((S, width, 3))
+    for step, r in enumerate(rows):
+        out[step, : r.shape[0]] = r
+        out[step, r.shape[0] :] = r[0]
+    return (out + 0.5) * cell_m, 0.5 * math.sqrt(3.0) * cell_m
 
 
 def supported_particles(
@@ -181,16 +219,18 @@ def _merge_blocks(
 
 
 def timed_clearances(
-    points_m: FloatArray,
-    point_radii_m: FloatArray,
+    robot_starts_m: FloatArray,
+    robot_ends_m: FloatArray,
+    robot_radii_m: FloatArray,
     person: Person,
     window_steps: int,
 ) -> FloatArray:
     """:func:`timed_distances` for bodies: clearance of each planned pose to the capsules.
 
     Args:
-        points_m: robot spheres at ``[now, tau_1, ..., tau_S]``, shape (S + 1, K, 3).
-        point_radii_m: their radii, shape (S + 1, K).
+        robot_starts_m, robot_ends_m: the robot's link capsule axes at ``[now, tau_1, ...,
+            tau_S]``, shape (S + 1, K, 3) each.
+        robot_radii_m: their radii, shape (K,).
         person: obstacle capsules per step (S, Q).
         window_steps: as in :func:`timed_distances`.
 
@@ -203,11 +243,12 @@ def timed_clearances(
     steps = centre[:, None] + offsets[None, :]  # (S + 1, W)
     valid = (steps >= 1) & (steps <= S)
     idx = np.clip(steps - 1, 0, S - 1)
-    a = person.starts_m[idx]  # (S + 1, W, Q, 3)
-    b = person.ends_m[idx]
-    p = points_m[:, None, :, None, :]  # (S + 1, 1, K, 1, 3)
-    d, _ = point_segment_distances(p, a[:, :, None, :, :], b[:, :, None, :, :])  # (S+1,W,K,Q)
-    gap = d - point_radii_m[:, None, :, None] - person.radii_m[None, None, None, :]
+    a = person.starts_m[idx][:, :, None, :, :]  # (S + 1, W, 1, Q, 3)
+    b = person.ends_m[idx][:, :, None, :, :]
+    r0 = robot_starts_m[:, None, :, None, :]  # (S + 1, 1, K, 1, 3)
+    r1 = robot_ends_m[:, None, :, None, :]
+    d = segment_distances(r0, r1, a, b)[0]  # (S + 1, W, K, Q)
+    gap = d - robot_radii_m[None, None, :, None] - person.radii_m[None, None, None, :]
     gap = np.where(valid[:, :, None, None], gap, np.inf)
     out: FloatArray = gap.reshape(S + 1, -1).min(axis=1)
     return out
@@ -370,7 +411,7 @@ class Adapter:
         reason to bring the robot to rest (``""``: none).
         """
         started = time.perf_counter()
-        with one_blas_thread():  # threadpool_limits(1) cost more than the replan
+        with _single_threaded():  # type: ignore[attr-defined]
             dt = max(now_s - self._last_s, 0.0)
             self._last_s = now_s
             self.scaler.step(dt, now_s)
@@ -452,34 +493,34 @@ class Adapter:
         self.scaler.update(self._safety_zbar, now_s)
 
     def _robot_now(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """TCP (3,), sphere centres (K, 3) and radii (K,) at the current phase."""
+        """Link capsule axes ``(a, b)`` (K, 3) each, at the current phase, and radii (K,)."""
         tcp = self.current_position()
-        offsets, radii = self.links.offsets([self.phase])
-        return tcp, tcp + offsets[0], radii[0]
+        a, b = self.links.capsules([self.phase])
+        return tcp + a[0], tcp + b[0], self.links.radii_m
 
     def _separation_now(self, person: Person | None) -> tuple[float, float]:
         """Clearance now and the robot's speed towards the person at full speed (m/s)."""
         if person is None:
             return math.inf, 0.0
-        _, points, radii = self._robot_now()
-        d, t = point_segment_distances(
-            points[:, None, :], person.starts_m[0][None, :, :], person.ends_m[0][None, :, :]
+        r0, r1, radii = self._robot_now()
+        d, s, t, _ = segment_distances(
+            r0[:, None, :], r1[:, None, :], person.starts_m[0][None], person.ends_m[0][None]
         )  # (K, Q)
         gap = d - radii[:, None] - person.radii_m[None, :]
         k, q = np.unravel_index(int(np.argmin(gap)), gap.shape)
+        here = r0[k] + s[k, q] * (r1[k] - r0[k])
         closest = person.starts_m[0, q] + t[k, q] * (person.ends_m[0, q] - person.starts_m[0, q])
-        away = points[k] - closest
+        away = here - closest
         norm = float(np.linalg.norm(away))
-        if norm <= 0.0:
-            return float(gap[k, q]), 0.0
-        # Velocity of sphere k at full speed: d(y + o_k)/dz * dz/dt.
         h = 1e-3
         z0, z1 = max(self.phase - h, 0.0), min(self.phase + h, 1.0)
-        if z1 <= z0:
+        if norm <= 0.0 or z1 <= z0:
             return float(gap[k, q]), 0.0
+        # Velocity of that point of capsule k at full speed: d(y + a + s (b - a))/dz dz/dt.
         y = self.promp.positions([z0, z1], self.w)
-        o, _ = self.links.offsets([z0, z1])
-        velocity = ((y[1] + o[1, k]) - (y[0] + o[0, k])) / (z1 - z0) / self.promp.duration_s
+        a, b = self.links.capsules([z0, z1])
+        p = y + a[:, k] + s[k, q] * (b[:, k] - a[:, k])
+        velocity = (p[1] - p[0]) / (z1 - z0) / self.promp.duration_s
         return float(gap[k, q]), float(-(velocity @ away) / norm)
 
     def _stop_per_speed_s(self) -> float:
@@ -515,6 +556,7 @@ class Adapter:
             kept = supported_particles(block, cfg.support_radius_m, cfg.min_support_fraction)
             wrists.append(kept)
             if self._bodies:
+                kept, grow = cluster_particles(kept, cfg.cluster_cell_m)
                 shoulder = (
                     prediction.shoulder_m
                     if prediction.shoulder_m is not None
@@ -524,7 +566,7 @@ class Adapter:
                 S, M = kept.shape[:2]
                 starts.append(a.reshape(S, 2 * M, 3))
                 ends.append(b.reshape(S, 2 * M, 3))
-                radii.append(np.tile(r, M))
+                radii.append(np.tile(r + grow, M))
             else:
                 starts.append(kept)
                 ends.append(kept)
@@ -563,28 +605,34 @@ class Adapter:
         rest = self._grid[self._grid > z]
         return np.concatenate([[z], rest])
 
-    def _pairs(self, person: Person, phases: FloatArray) -> dict[str, FloatArray | None]:
-        """The eq. 3.1 obstacle pairs (robot sphere x person capsule) per segment."""
+    def _pairs(self, person: Person, phases: FloatArray, w: FloatArray) -> dict[str, object]:
+        """The eq. 3.1 obstacle pairs (robot link capsule x person capsule) per segment.
+
+        The robot side is the link capsule at the segment's end point (``rigid_pairs``),
+        grown by half the longest step of the path at ``w`` for the motion in between.
+        """
         if not self._bodies:
             return {"obstacles_m": person.wrists_m}
-        offsets, radii = self.links.offsets(phases)  # (S + 1, K, 3), (S + 1, K)
+        a, b = self.links.capsules(phases[1:])  # (S, K, 3) each
         S, Q = person.starts_m.shape[:2]
-        K = offsets.shape[1]
+        K = a.shape[1]
+        y = self.promp.positions(phases, w)
+        sweep = 0.5 * float(np.max(np.linalg.norm(np.diff(y, axis=0), axis=1), initial=0.0))
 
         def per_pair(x: FloatArray) -> FloatArray:  # (S, Q, 3) -> (S, K Q, 3)
             return np.broadcast_to(x[:, None, :, :], (S, K, Q, 3)).reshape(S, K * Q, 3)
 
-        def per_point(o: FloatArray) -> FloatArray:  # (S, K, 3) -> (S, K Q, 3)
+        def per_link(o: FloatArray) -> FloatArray:  # (S, K, 3) -> (S, K Q, 3)
             return np.broadcast_to(o[:, :, None, :], (S, K, Q, 3)).reshape(S, K * Q, 3)
 
-        seg_radius = np.maximum(radii[:-1], radii[1:])  # (S, K)
-        rad = seg_radius[:, :, None] + person.radii_m[None, None, :]
+        rad = self.links.radii_m[:, None] + person.radii_m[None, :] + sweep  # (K, Q)
         return {
             "obstacles_m": per_pair(person.starts_m),
             "obstacle_ends_m": per_pair(person.ends_m),
-            "clearance_offset_m": rad.reshape(S, K * Q),
-            "start_offsets_m": per_point(offsets[:-1]),
-            "end_offsets_m": per_point(offsets[1:]),
+            "clearance_offset_m": np.broadcast_to(rad.reshape(-1), (S, K * Q)).copy(),
+            "start_offsets_m": per_link(a),
+            "end_offsets_m": per_link(b),
+            "rigid_pairs": True,
         }
 
     def _spatial(self, person: Person, now_s: float, separation_m: float) -> bool:
@@ -605,7 +653,7 @@ class Adapter:
         eps = np.full(S, self.config.eps_o_m)
         relaxed = min(self.config.eps_o_m, max(separation_m - 1e-3, 0.0))
         eps[: self.config.relax_segments] = relaxed
-        pairs = self._pairs(person, phases)
+        pairs = self._pairs(person, phases, self.w)
         problem = DeformationProblem(
             Phi_path=basis(phases),
             mean_w=self.promp.mean_w,
@@ -661,26 +709,22 @@ class Adapter:
         path = self.promp.positions(phases, self.w)  # (S + 1, 3)
         if not self._bodies:
             return timed_distances(path, person.wrists_m, self.config.time_window_steps)
-        offsets, radii = self.links.offsets(phases)
+        a, b = self.links.capsules(phases)
         return timed_clearances(
-            path[:, None, :] + offsets, radii, person, self.config.time_window_steps
-        )
+            path[:, None, :] + a, path[:, None, :] + b, self.links.radii_m, person,
+            self.config.time_window_steps,
+        )  # fmt: skip
 
     def _predicted_distance(self, person: Person | None, now_s: float) -> float:
+        """Clearance of the plan's poses at the prediction steps to that step's capsules."""
         if person is None:
             return math.inf
-        phases = self._horizon_phases(person.tau_s, now_s)
-        y = self.promp.positions(phases, self.w)
-        pairs = self._pairs(person, phases)
-        probe = DeformationProblem(
-            Phi_path=np.eye(y.shape[0], 1),  # shapes only; the distances use y directly
-            mean_w=np.zeros(3),
-            var_w=np.ones(3),
-            w_curr=np.zeros(3),
-            phi_now=np.zeros(1),
-            eps_o_m=0.0,
-            eps_w_m2=1.0,
-            demo_weights=np.zeros((1, 3)),
-            **pairs,  # type: ignore[arg-type]
-        )
-        return float(pair_distances(probe, y)[0].min())
+        phases = self._horizon_phases(person.tau_s, now_s)[1:]  # (S,)
+        y = self.promp.positions(phases, self.w)[:, None, None, :]
+        a, b = self.links.capsules(phases)  # (S, K, 3)
+        d = segment_distances(
+            y + a[:, :, None, :], y + b[:, :, None, :],
+            person.starts_m[:, None, :, :], person.ends_m[:, None, :, :],
+        )[0]  # (S, K, Q)  # fmt: skip
+        gap = d - self.links.radii_m[None, :, None] - person.radii_m[None, None, :]
+        return float(gap.min())

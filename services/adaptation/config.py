@@ -98,13 +98,15 @@ class AdapterConfig(Config, frozen=True, kw_only=True):
     eps_w_m: Positive = 0.03  # sqrt(eps_w): largest jump of the current point per replan
     stop_distance_m: NonNegative = 0.10  # temporal: stop before the path comes this close
     link_geometry: bool = True  # constrain the robot's last links and the person's arm
-    link_points: Annotated[int, msgspec.Meta(ge=1, le=16)] = 8  # spheres covering the links
     # eps_o is lowered to the clearance there is now only for the first segments (the
     # present); later segments keep the full eps_o
     relax_segments: Annotated[int, msgspec.Meta(ge=1)] = 3
     max_phase_lead_s: Positive = 0.3  # the plan may run this far ahead of the observed robot
     safety_stop_s: Positive = 0.4  # time to rest on a safety stop (perception lost)
     prefilter_pairs: Annotated[int, msgspec.Meta(ge=1)] = 64  # pairs per segment kept
+    # particles merged on a grid of this cell (their capsules grow by the half diagonal);
+    # 0: every particle separately
+    cluster_cell_m: NonNegative = 0.03
     person: PersonConfig = PersonConfig()
     ssm: SSMConfig = SSMConfig()
     min_height_m: float = 0.03  # the deformed path stays above the table

@@ -289,9 +289,7 @@ class AdaptationService:
                 raise ValueError(f"unknown skill {plan.skill!r} (known: {known})")
             links = self._links.get(plan.skill)
             if links is None and self._adapter_config.link_geometry:
-                links = self._links[plan.skill] = link_model(
-                    promp, n_points=self._adapter_config.link_points
-                )
+                links = self._links[plan.skill] = link_model(promp)
             return promp, links
         if self.config.unnamed_plans == "refuse":
             raise ValueError("plan names no skill (RobotTrajectory.skill); unnamed plans refused")
@@ -302,11 +300,7 @@ class AdaptationService:
             n_basis=self.config.n_basis,
             std_m=self.config.plan_std_m,
         )
-        links = (
-            link_model(promp, n_points=self._adapter_config.link_points)
-            if self._adapter_config.link_geometry
-            else None
-        )
+        links = link_model(promp) if self._adapter_config.link_geometry else None
         return promp, links
 
     def _take_plan(self) -> None:

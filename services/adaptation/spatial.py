@@ -34,6 +34,12 @@ body points translate with the TCP: a forward model, see :mod:`.links`), so the 
 the form of eq. 3.2's: ``d c / d y_{t-1} = (1 - s) n`` and ``d c / d y_t = s n``. Without
 offsets, ends and radii the problem is the thesis' (points against the TCP path).
 
+``rigid_pairs``: the robot side of a pair is a *link capsule* at the end of the segment,
+``(y_t + o^a_{t,k}, y_t + o^b_{t,k})`` (its axis offsets from the TCP at phase ``z_t``) --
+the true link geometry instead of a swept point; the caller adds half the longest step of
+the path to the radii for the motion between two horizon points. The whole capsule
+translates with ``y_t``, so ``d c / d y_t = n`` and ``d c / d y_{t-1} = 0``.
+
 Warm start: the demonstration whose trajectory is farthest from the obstacles (thesis
 end of 3.2.1), or the current weights if they are farther still (online, the previous
 solution is the natural warm start). Result check: after the solver, the *hard*
@@ -88,7 +94,9 @@ class DeformationProblem:
         obstacle_ends_m: capsule axis ends ``b_{t,j}``, shape (S, P, 3), or ``None`` (points).
         clearance_offset_m: ``rho_k + r_q`` subtracted per pair, shape (S, P), or ``None``.
         start_offsets_m, end_offsets_m: robot point offsets ``o_{t-1,k}``, ``o_{t,k}`` from the
-            TCP at the two ends of segment ``t``, shape (S, P, 3) each, or ``None`` (TCP).
+            TCP at the two ends of segment ``t``, shape (S, P, 3) each, or ``None`` (TCP);
+            with ``rigid_pairs`` the two axis ends of a link capsule at ``y_t``.
+        rigid_pairs: see the module docstring.
         mean_w: ProMP weight mean ``mu_w``, shape (3 N,).
         var_w: diagonal of ``Sigma_w``, shape (3 N,), > 0.
         w_curr: weights of the plan being executed, shape (3 N,).
@@ -123,6 +131,7 @@ class DeformationProblem:
     clearance_offset_m: FloatArray | None = None
     start_offsets_m: FloatArray | None = None
     end_offsets_m: FloatArray | None = None
+    rigid_pairs: bool = False
     min_height_m: float = -math.inf
     phi_goal: FloatArray | None = None
     goal_tolerance_m: float = 0.02
@@ -196,7 +205,7 @@ def pair_distances(
     if not problem.bodies:
         d, s, (dx, dy, dz) = closest_points(y[:-1], y[1:], problem.obstacles_m)
         return d, s, np.stack((dx, dy, dz), axis=-1)
-    starts = y[:-1, None, :]
+    starts = y[1:, None, :] if problem.rigid_pairs else y[:-1, None, :]
     ends = y[1:, None, :]
     if problem.start_offsets_m is not None:
         starts = starts + problem.start_offsets_m
@@ -272,10 +281,14 @@ def obstacle_constraint(
     # shape (S, 3), with n = diff / |diff| (zero where the axes touch).
     with np.errstate(invalid="ignore", divide="ignore"):
         scaled = np.where(axis > 0.0, weights / axis, 0.0)
-    w_end = scaled * s
-    w_start = scaled - w_end
-    g_start = np.einsum("sp,spk->sk", w_start, diff)
-    g_end = np.einsum("sp,spk->sk", w_end, diff)
+    if problem.rigid_pairs:  # the capsule moves with y_t as a whole
+        g_start = np.zeros((d.shape[0], DIM))
+        g_end = np.einsum("sp,spk->sk", scaled, diff)
+    else:
+        w_end = scaled * s
+        w_start = scaled - w_end
+        g_start = np.einsum("sp,spk->sk", w_start, diff)
+        g_end = np.einsum("sp,spk->sk", w_end, diff)
     # Chain rule through y = Phi W: block d of the Jacobian is g[:, d] * Phi row.
     jac = (g_start[:, :, None] * Phi[:-1, None, :] + g_end[:, :, None] * Phi[1:, None, :]).reshape(
         d.shape[0], -1
@@ -441,12 +454,20 @@ def _point_clearances(
 
     ``end`` picks the offsets of the segments' start (``"start"``) or end (``"end"``).
     """
-    offsets = problem.start_offsets_m if end == "start" else problem.end_offsets_m
-    point = tcp_m[None, None, :] + (0.0 if offsets is None else offsets[segments])
-    point = np.broadcast_to(point, (segments.size, problem.obstacles_m.shape[1], 3))
+    shape = (segments.size, problem.obstacles_m.shape[1], 3)
+    if problem.rigid_pairs:
+        assert problem.start_offsets_m is not None and problem.end_offsets_m is not None
+        r0 = tcp_m[None, None, :] + problem.start_offsets_m[segments]
+        r1 = tcp_m[None, None, :] + problem.end_offsets_m[segments]
+    else:
+        offsets = problem.start_offsets_m if end == "start" else problem.end_offsets_m
+        r0 = np.broadcast_to(
+            tcp_m[None, None, :] + (0.0 if offsets is None else offsets[segments]), shape
+        )
+        r1 = r0
     a = problem.obstacles_m[segments]
     b = a if problem.obstacle_ends_m is None else problem.obstacle_ends_m[segments]
-    d = capsule_segment_distances(point, point, a, b)[0]
+    d = capsule_segment_distances(r0, r1, a, b)[0]
     if problem.clearance_offset_m is not None:
         d = d - problem.clearance_offset_m[segments]
     return d
