@@ -115,7 +115,10 @@ class SharedSpaceConfig:
     steps: int = 20
     step_dt_s: float = 0.1
     stale_after_s: float = 0.3
-    adapter: AdapterConfig = field(default_factory=AdapterConfig)
+    # No wall-time budget for the solver by default: the figures of a seed must not depend
+    # on how busy the machine is (the replan times are measured and reported either way;
+    # the live service keeps its budget, kobo bench sharedspace --budget-ms uses one)
+    adapter: AdapterConfig = field(default_factory=lambda: AdapterConfig(max_solve_ms=1e6))
     layout: PickPlaceLayout = LAYOUT
 
     def __post_init__(self) -> None:

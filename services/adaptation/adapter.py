@@ -69,7 +69,7 @@ from kobo.common.promp.task import TaskProMP
 from kobo.common.ssm import max_speed_fraction, protective_distance_m
 from kobo.services.adaptation.config import AdapterConfig
 from kobo.services.adaptation.links import LinkModel, tcp_only
-from kobo.services.adaptation.spatial import DeformationProblem, deform
+from kobo.services.adaptation.spatial import DeformationProblem, constraint_values, deform
 from kobo.services.adaptation.temporal import TemporalScaler, stop_phase
 
 __all__ = [
@@ -77,6 +77,7 @@ __all__ = [
     "Adapter",
     "Person",
     "Prediction",
+    "bounded_clearances",
     "cluster_particles",
     "merge_predictions",
     "supported_particles",
@@ -218,14 +219,61 @@ def _merge_blocks(
     return tau, blocks
 
 
+def bounded_clearances(
+    r0: FloatArray,
+    r1: FloatArray,
+    r_radius: FloatArray,
+    h0: FloatArray,
+    h1: FloatArray,
+    h_radius: FloatArray,
+    exact_below_m: float,
+) -> FloatArray:
+    """Capsule clearances, exact where they may lie below ``exact_below_m``, shape (...).
+
+    All inputs broadcast (axes (..., 3) and radii (...)). A cheap lower bound -- centre
+    distance minus half lengths and radii -- decides where the exact distance is needed;
+    elsewhere the bound itself is returned, which is above ``exact_below_m`` (so every
+    comparison with a threshold up to it comes out the same). Most pairs are far apart:
+    this keeps a replan to a few thousand exact pair distances.
+    """
+    rc, hc = 0.5 * (r0 + r1), 0.5 * (h0 + h1)
+    gap = rc - hc
+    centre = np.sqrt(np.einsum("...k,...k->...", gap, gap))
+    half = 0.5 * (
+        np.sqrt(np.einsum("...k,...k->...", r1 - r0, r1 - r0))
+        + np.sqrt(np.einsum("...k,...k->...", h1 - h0, h1 - h0))
+    )
+    bound = centre - half - r_radius - h_radius
+    near = bound <= exact_below_m
+    if not np.any(near):
+        out: FloatArray = bound
+        return out
+    shape = bound.shape
+    idx = np.nonzero(near)
+
+    def pick(x: FloatArray) -> FloatArray:
+        full = np.broadcast_to(x, (*shape, 3))
+        return full[idx]
+
+    d = segment_distances(pick(r0), pick(r1), pick(h0), pick(h1))[0]
+    rr = np.broadcast_to(r_radius, shape)[idx] + np.broadcast_to(h_radius, shape)[idx]
+    bound = np.array(bound)
+    bound[idx] = d - rr
+    return bound
+
+
 def timed_clearances(
     robot_starts_m: FloatArray,
     robot_ends_m: FloatArray,
     robot_radii_m: FloatArray,
     person: Person,
     window_steps: int,
+    exact_below: float = math.inf,
 ) -> FloatArray:
     """:func:`timed_distances` for bodies: clearance of each planned pose to the capsules.
+
+    Clearances above ``exact_below`` may be returned as a lower bound above it
+    (:func:`bounded_clearances`).
 
     Args:
         robot_starts_m, robot_ends_m: the robot's link capsule axes at ``[now, tau_1, ...,
@@ -247,8 +295,10 @@ def timed_clearances(
     b = person.ends_m[idx][:, :, None, :, :]
     r0 = robot_starts_m[:, None, :, None, :]  # (S + 1, 1, K, 1, 3)
     r1 = robot_ends_m[:, None, :, None, :]
-    d = segment_distances(r0, r1, a, b)[0]  # (S + 1, W, K, Q)
-    gap = d - robot_radii_m[None, None, :, None] - person.radii_m[None, None, None, :]
+    gap = bounded_clearances(
+        r0, r1, robot_radii_m[None, None, :, None], a, b,
+        person.radii_m[None, None, None, :], exact_below,
+    )  # (S + 1, W, K, Q)  # fmt: skip
     gap = np.where(valid[:, :, None, None], gap, np.inf)
     out: FloatArray = gap.reshape(S + 1, -1).min(axis=1)
     return out
@@ -605,7 +655,9 @@ class Adapter:
         rest = self._grid[self._grid > z]
         return np.concatenate([[z], rest])
 
-    def _pairs(self, person: Person, phases: FloatArray, w: FloatArray) -> dict[str, object]:
+    def _pairs(
+        self, person: Person, phases: FloatArray, w: FloatArray, prune: bool = True
+    ) -> dict[str, object]:
         """The eq. 3.1 obstacle pairs (robot link capsule x person capsule) per segment.
 
         The robot side is the link capsule at the segment's end point (``rigid_pairs``),
@@ -619,19 +671,26 @@ class Adapter:
         y = self.promp.positions(phases, w)
         sweep = 0.5 * float(np.max(np.linalg.norm(np.diff(y, axis=0), axis=1), initial=0.0))
 
-        def per_pair(x: FloatArray) -> FloatArray:  # (S, Q, 3) -> (S, K Q, 3)
-            return np.broadcast_to(x[:, None, :, :], (S, K, Q, 3)).reshape(S, K * Q, 3)
-
-        def per_link(o: FloatArray) -> FloatArray:  # (S, K, 3) -> (S, K Q, 3)
-            return np.broadcast_to(o[:, :, None, :], (S, K, Q, 3)).reshape(S, K * Q, 3)
-
         rad = self.links.radii_m[:, None] + person.radii_m[None, :] + sweep  # (K, Q)
+        # Broad phase on the path at w: pairs whose lower bound exceeds eps_o + the prune
+        # margin cannot become active unless the path moves by more than the margin, which
+        # _spatial checks on the result. The J pairs per step kept are the nearest by bound.
+        tcp = y[1:, None, None, :]
+        margin = self.config.eps_o_m + self.config.prune_margin_m
+        bound = bounded_clearances(
+            tcp + a[:, :, None, :], tcp + b[:, :, None, :], rad[None], person.starts_m[:, None],
+            person.ends_m[:, None], np.zeros(1), -math.inf,
+        ).reshape(S, K * Q)  # fmt: skip
+        J = max(int(np.max(np.sum(bound <= margin, axis=1))), 1) if prune else K * Q
+        order = np.argsort(bound, axis=1)[:, :J]  # (S, J)
+        k_idx, q_idx = np.divmod(order, Q)
+        rows = np.arange(S)[:, None]
         return {
-            "obstacles_m": per_pair(person.starts_m),
-            "obstacle_ends_m": per_pair(person.ends_m),
-            "clearance_offset_m": np.broadcast_to(rad.reshape(-1), (S, K * Q)).copy(),
-            "start_offsets_m": per_link(a),
-            "end_offsets_m": per_link(b),
+            "obstacles_m": person.starts_m[rows, q_idx],
+            "obstacle_ends_m": person.ends_m[rows, q_idx],
+            "clearance_offset_m": rad[k_idx, q_idx],
+            "start_offsets_m": a[rows, k_idx],
+            "end_offsets_m": b[rows, k_idx],
             "rigid_pairs": True,
         }
 
@@ -678,6 +737,13 @@ class Adapter:
             max_time_ms=self.config.max_solve_ms,
             prefilter=self.config.prefilter_pairs,
         )
+        if result.feasible and self._bodies:
+            moved = self.promp.positions(phases, result.w) - self.promp.positions(phases, self.w)
+            if float(np.max(np.linalg.norm(moved, axis=1))) > self.config.prune_margin_m:
+                # Beyond the broad phase's margin: verify against every pair.
+                check = replace(problem, **self._pairs(person, phases, self.w, prune=False))  # type: ignore[arg-type]
+                if float(np.min(constraint_values(check, result.w, hard=True)[:S])) < -1e-3:
+                    return False
         if result.feasible:
             self.w = result.w
         return result.feasible
@@ -712,7 +778,7 @@ class Adapter:
         a, b = self.links.capsules(phases)
         return timed_clearances(
             path[:, None, :] + a, path[:, None, :] + b, self.links.radii_m, person,
-            self.config.time_window_steps,
+            self.config.time_window_steps, exact_below=self.config.stop_distance_m + 0.05,
         )  # fmt: skip
 
     def _predicted_distance(self, person: Person | None, now_s: float) -> float:
@@ -722,9 +788,9 @@ class Adapter:
         phases = self._horizon_phases(person.tau_s, now_s)[1:]  # (S,)
         y = self.promp.positions(phases, self.w)[:, None, None, :]
         a, b = self.links.capsules(phases)  # (S, K, 3)
-        d = segment_distances(
-            y + a[:, :, None, :], y + b[:, :, None, :],
+        gap = bounded_clearances(
+            y + a[:, :, None, :], y + b[:, :, None, :], self.links.radii_m[None, :, None],
             person.starts_m[:, None, :, :], person.ends_m[:, None, :, :],
-        )[0]  # (S, K, Q)  # fmt: skip
-        gap = d - self.links.radii_m[None, :, None] - person.radii_m[None, None, :]
+            person.radii_m[None, None, :], 0.5,
+        )  # (S, K, Q)  # fmt: skip
         return float(gap.min())

@@ -104,6 +104,9 @@ class AdapterConfig(Config, frozen=True, kw_only=True):
     max_phase_lead_s: Positive = 0.3  # the plan may run this far ahead of the observed robot
     safety_stop_s: Positive = 0.4  # time to rest on a safety stop (perception lost)
     prefilter_pairs: Annotated[int, msgspec.Meta(ge=1)] = 64  # pairs per segment kept
+    # broad phase: pairs farther than eps_o + this from the current path are not
+    # constrained; a deformation that moves the path more than this is not used
+    prune_margin_m: Positive = 0.25
     # particles merged on a grid of this cell (their capsules grow by the half diagonal);
     # 0: every particle separately
     cluster_cell_m: NonNegative = 0.03
