@@ -206,7 +206,7 @@ class ArmModel:
     upper_arm_radius_m: float = 0.05
     forearm_radius_m: float = 0.04
     hand_radius_m: float = 0.05
-    elbow_hint: tuple[float, float, float] = (0.0, 0.5, -1.0)
+    elbow_hint: tuple[float, float, float] = (0.0, 1.0, -0.5)
 
     def __post_init__(self) -> None:
         if min(self.upper_arm_m, self.forearm_m) <= 0.0 or self.hand_m < 0.0:

@@ -46,8 +46,10 @@ from kobo.common.persist import atomic_write_text
 
 __all__ = [
     "CALIBRATION_FILE",
+    "ELBOW_COLUMNS",
     "POSITION_COLUMNS",
     "QUATERNION_COLUMNS",
+    "SHOULDER_COLUMNS",
     "Demonstration",
     "FormatError",
     "WristStream",
@@ -68,6 +70,8 @@ FloatArray = npt.NDArray[np.float64]
 
 POSITION_COLUMNS = ("x", "y", "z")
 QUATERNION_COLUMNS = ("qw", "qx", "qy", "qz")
+ELBOW_COLUMNS = ("ex", "ey", "ez")  # optional marker of the same arm (issue 10)
+SHOULDER_COLUMNS = ("sx", "sy", "sz")
 _TIME = "t"
 CALIBRATION_FILE = "calibration.csv"
 
@@ -116,6 +120,7 @@ class WristStream:
         times_s: shape (T,), strictly increasing seconds.
         positions_m: shape (T, 3), wrist position in metres (robot base frame).
         quats_wxyz: shape (T, 4) unit quaternions ``(w, x, y, z)``, or None.
+        elbows_m, shoulders_m: shape (T, 3) further markers of the arm, or None.
 
     Arrays are copied on construction and read-only, so a stream never changes under its
     holder's feet.
@@ -124,9 +129,18 @@ class WristStream:
     times_s: FloatArray
     positions_m: FloatArray
     quats_wxyz: FloatArray | None = None
+    elbows_m: FloatArray | None = None
+    shoulders_m: FloatArray | None = None
 
     def __post_init__(self) -> None:
         times = _frozen_times(self.times_s)
+        for name in ("elbows_m", "shoulders_m"):
+            value = getattr(self, name)
+            if value is not None:
+                marker = _frozen(value, (3,), name)
+                if marker.shape[0] != times.shape[0] or not np.all(np.isfinite(marker)):
+                    raise FormatError(f"{name} must be finite with one row per sample")
+                object.__setattr__(self, name, marker)
         positions = _frozen(self.positions_m, (3,), "positions_m")
         if positions.shape[0] != times.shape[0]:
             raise FormatError(
@@ -148,12 +162,20 @@ class WristStream:
         times_s: npt.ArrayLike,
         positions_m: npt.ArrayLike,
         quats_wxyz: npt.ArrayLike | None = None,
+        elbows_m: npt.ArrayLike | None = None,
+        shoulders_m: npt.ArrayLike | None = None,
     ) -> WristStream:
         """Build from any array-likes (lists, float32 arrays, ...), converted to float64."""
+
+        def arr(x: npt.ArrayLike | None) -> FloatArray | None:
+            return None if x is None else np.asarray(x, dtype=np.float64)
+
         return cls(
             times_s=np.asarray(times_s, dtype=np.float64),
             positions_m=np.asarray(positions_m, dtype=np.float64),
-            quats_wxyz=None if quats_wxyz is None else np.asarray(quats_wxyz, dtype=np.float64),
+            quats_wxyz=arr(quats_wxyz),
+            elbows_m=arr(elbows_m),
+            shoulders_m=arr(shoulders_m),
         )
 
     def __len__(self) -> int:
@@ -236,10 +258,22 @@ def read_stream(path: Path | str) -> WristStream:
             f"{file}: row {line}: quaternion needs all of qw,qx,qy,qz; missing {', '.join(absent)}"
         )
     quats = table.columns(QUATERNION_COLUMNS) if present_q else None
+    markers: dict[str, FloatArray | None] = {}
+    for name, columns in (("elbows_m", ELBOW_COLUMNS), ("shoulders_m", SHOULDER_COLUMNS)):
+        present = [c for c in columns if c in header]
+        if present and len(present) != len(columns):
+            absent = [c for c in columns if c not in header]
+            raise FormatError(
+                f"{file}: row {line}: {name[:-3]} needs all of {','.join(columns)}; "
+                f"missing {', '.join(absent)}"
+            )
+        markers[name] = table.columns(columns) if present else None
     return WristStream(
         times_s=table.column(_TIME),
         positions_m=table.columns(POSITION_COLUMNS),
         quats_wxyz=quats,
+        elbows_m=markers["elbows_m"],
+        shoulders_m=markers["shoulders_m"],
     )
 
 
@@ -385,6 +419,13 @@ def write_stream(path: Path | str, stream: WristStream) -> None:
     if stream.quats_wxyz is not None:
         header.extend(QUATERNION_COLUMNS)
         parts.append(stream.quats_wxyz)
+    for columns, marker in (
+        (ELBOW_COLUMNS, stream.elbows_m),
+        (SHOULDER_COLUMNS, stream.shoulders_m),
+    ):
+        if marker is not None:
+            header.extend(columns)
+            parts.append(marker)
     atomic_write_text(path, _format(header, np.hstack(parts)))
 
 

@@ -53,6 +53,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from kobo.common.bodies import ArmModel
+from kobo.common.formats import WristStream
 from kobo.scenarios.motion import (
     RATE_HZ,
     MarkerNoise,
@@ -218,6 +220,19 @@ class PickPlaceScenario:
     sampled: SampledStream  # noisy stream, clean positions, segments
     goals_m: dict[str, FloatArray]  # D, E, B, C -> (3,) true goal positions
     visits: tuple[GoalVisit, ...]  # in time order
+
+    def with_arm(self, arm: ArmModel | None = None) -> WristStream:
+        """The noisy stream with clean shoulder and elbow markers (two-link arm, layout
+        shoulder): what a mocap system with three markers per arm would record."""
+        model = arm or ArmModel()
+        stream = self.sampled.stream
+        shoulders, elbows, _, _ = model.segments(
+            self.sampled.clean_positions_m, np.asarray(LAYOUT.shoulder, dtype=np.float64)
+        )
+        return WristStream.of(
+            stream.times_s, stream.positions_m, stream.quats_wxyz,
+            elbows_m=elbows, shoulders_m=shoulders,
+        )  # fmt: skip
 
 
 def visits_of(sampled: SampledStream) -> tuple[GoalVisit, ...]:

@@ -205,3 +205,23 @@ def test_bad_arrays() -> None:
         WristStream(times_s=np.array([0.0, 0.0]), positions_m=np.zeros((2, 3)))
     with pytest.raises(FormatError, match="finite"):
         WristStream(times_s=np.arange(2.0), positions_m=np.full((2, 3), np.nan))
+
+
+def test_arm_markers_are_optional_columns_and_round_trip(tmp_path: Path) -> None:
+    from kobo.common.formats import WristStream, read_stream, write_stream
+
+    times = np.arange(3) / 150.0
+    wrist = np.array([[0.7, 0.0, 0.1]] * 3)
+    stream = WristStream.of(times, wrist, elbows_m=wrist + 0.2, shoulders_m=wrist + 0.4)
+    path = tmp_path / "arm.csv"
+    write_stream(path, stream)
+    back = read_stream(path)
+    assert back.elbows_m is not None and back.shoulders_m is not None
+    assert np.allclose(back.elbows_m, wrist + 0.2) and np.allclose(back.shoulders_m, wrist + 0.4)
+    plain = tmp_path / "plain.csv"
+    plain.write_text("t,x,y,z\n0,0.7,0,0.1\n")
+    assert read_stream(plain).elbows_m is None
+    partial = tmp_path / "partial.csv"
+    partial.write_text("t,x,y,z,ex,ey\n0,0.7,0,0.1,1,1\n")
+    with pytest.raises(FormatError, match=r"partial\.csv: row 1: elbow needs all of ex,ey,ez"):
+        read_stream(partial)

@@ -79,3 +79,13 @@ def test_layout_fits_a_panda_on_the_table() -> None:
     goals = np.array(list(LAYOUT.goals().values()))
     spread = np.linalg.norm(goals[:, None] - goals[None], axis=-1)
     assert spread[np.triu_indices(4, 1)].min() > 0.2  # goals are separable at 5 cm
+
+
+def test_the_generator_gives_shoulder_and_elbow_markers_of_a_two_link_arm() -> None:
+    from kobo.common.bodies import ArmModel
+
+    arm = ArmModel()
+    stream = pickplace_stream(4, 10.0).with_arm(arm)
+    assert stream.elbows_m is not None and stream.shoulders_m is not None
+    upper = np.linalg.norm(stream.elbows_m - stream.shoulders_m, axis=1)
+    assert np.allclose(upper, arm.upper_arm_m, atol=1e-6)
