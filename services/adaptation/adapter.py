@@ -69,7 +69,12 @@ from kobo.common.promp.task import TaskProMP
 from kobo.common.ssm import max_speed_fraction, protective_distance_m
 from kobo.services.adaptation.config import AdapterConfig
 from kobo.services.adaptation.links import LinkModel, tcp_only
-from kobo.services.adaptation.spatial import DeformationProblem, constraint_values, deform
+from kobo.services.adaptation.spatial import (
+    DeformationProblem,
+    constraint_values,
+    current_clearance,
+    deform,
+)
 from kobo.services.adaptation.temporal import TemporalScaler, stop_phase
 
 __all__ = [
@@ -709,9 +714,6 @@ class Adapter:
         # the person's way), but never less -- the plan may not get closer than the person
         # is now. Later segments keep the full eps_o.
         S = person.tau_s.shape[0]
-        eps = np.full(S, self.config.eps_o_m)
-        relaxed = min(self.config.eps_o_m, max(separation_m - 1e-3, 0.0))
-        eps[: self.config.relax_segments] = relaxed
         pairs = self._pairs(person, phases, self.w)
         problem = DeformationProblem(
             Phi_path=basis(phases),
@@ -719,7 +721,7 @@ class Adapter:
             var_w=self.promp.var_w,
             w_curr=self.w,
             phi_now=basis(np.array([self.phase]))[0],
-            eps_o_m=eps,
+            eps_o_m=self.config.eps_o_m,
             eps_w_m2=self.config.eps_w_m**2,
             demo_weights=self.promp.demo_weights,
             Phi_grid=basis(self._remaining_grid()),
@@ -727,8 +729,15 @@ class Adapter:
             phi_goal=basis(np.array([1.0]))[0],
             goal_tolerance_m=self.config.goal_tolerance_m,
             soft_min_tau_m=self.config.soft_min_tau_m,
+            max_mahalanobis=self.config.max_mahalanobis,
             **pairs,  # type: ignore[arg-type]
         )
+        # The relaxation, on the same pairs the solver sees (radii, sweep, clusters).
+        eps = np.full(S, self.config.eps_o_m)
+        eps[: self.config.relax_segments] = min(
+            self.config.eps_o_m, max(current_clearance(problem) - 1e-3, 0.0)
+        )
+        problem = replace(problem, eps_o_m=eps)
         if self._problem_sink is not None:
             self._problem_sink(problem)
         result = deform(
@@ -737,6 +746,11 @@ class Adapter:
             max_time_ms=self.config.max_solve_ms,
             prefilter=self.config.prefilter_pairs,
         )
+        if result.feasible:
+            grid = self._remaining_grid()
+            deviation = self.promp.positions(grid, result.w) - self.promp.positions(grid)
+            if float(np.max(np.linalg.norm(deviation, axis=1))) > self.config.max_deviation_m:
+                return False  # a path this far from the demonstrations is not a refill
         if result.feasible and self._bodies:
             moved = self.promp.positions(phases, result.w) - self.promp.positions(phases, self.w)
             if float(np.max(np.linalg.norm(moved, axis=1))) > self.config.prune_margin_m:

@@ -94,9 +94,9 @@ class AdapterConfig(Config, frozen=True, kw_only=True):
     predicted wrists, the thesis' setting).
     """
 
-    eps_o_m: NonNegative = 0.08  # eps_o: minimum clearance of each horizon segment
+    eps_o_m: NonNegative = 0.06  # eps_o: minimum clearance of each horizon segment
     eps_w_m: Positive = 0.03  # sqrt(eps_w): largest jump of the current point per replan
-    stop_distance_m: NonNegative = 0.10  # temporal: stop before the path comes this close
+    stop_distance_m: NonNegative = 0.08  # temporal: stop before the path comes this close
     link_geometry: bool = True  # constrain the robot's last links and the person's arm
     # eps_o is lowered to the clearance there is now only for the first segments (the
     # present); later segments keep the full eps_o
@@ -107,9 +107,14 @@ class AdapterConfig(Config, frozen=True, kw_only=True):
     # broad phase: pairs farther than eps_o + this from the current path are not
     # constrained; a deformation that moves the path more than this is not used
     prune_margin_m: Positive = 0.25
+    # a deformation farther than this from mu_w (squared diagonal Mahalanobis) is rejected
+    # as unbounded; the learned refill variance is a few cm, so clearing an arm's capsules
+    # takes thousands; the path itself may leave the mean's by at most max_deviation_m
+    max_mahalanobis: Positive = 1e5
+    max_deviation_m: Positive = 0.30
     # particles merged on a grid of this cell (their capsules grow by the half diagonal);
     # 0: every particle separately
-    cluster_cell_m: NonNegative = 0.03
+    cluster_cell_m: NonNegative = 0.02
     person: PersonConfig = PersonConfig()
     ssm: SSMConfig = SSMConfig()
     min_height_m: float = 0.03  # the deformed path stays above the table

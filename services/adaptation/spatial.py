@@ -71,6 +71,7 @@ __all__ = [
     "certainly_infeasible",
     "choose_warm_start",
     "constraint_values",
+    "current_clearance",
     "deform",
     "obstacle_constraint",
     "pair_distances",
@@ -471,6 +472,12 @@ def _point_clearances(
     if problem.clearance_offset_m is not None:
         d = d - problem.clearance_offset_m[segments]
     return d
+
+
+def current_clearance(problem: DeformationProblem) -> float:
+    """Clearance of the robot now (``w_curr`` at ``z_n``) to the obstacles of segment 1."""
+    current = _points(problem.phi_now[None, :], problem.w_curr)[0]
+    return float(_point_clearances(problem, current, np.array([0]), "start").min())
 
 
 def deform(
