@@ -72,7 +72,31 @@ from kobo.services.adaptation.spatial import DeformationProblem
 if TYPE_CHECKING:
     from kobo.services.perception import Perception
 
-__all__ = ["HumanMode", "SharedSpaceConfig", "SharedSpaceResult", "Trace", "run_sharedspace"]
+__all__ = [
+    "HumanMode",
+    "SharedSpaceConfig",
+    "SharedSpaceResult",
+    "Trace",
+    "run_sharedspace",
+    "summarise",
+]
+
+# Figures whose worst case is the smallest value (the others: the largest).
+_WORST_IS_MIN = ("min_separation_m", "min_distance_m", "robot_pieces")
+_SUMMARISED = (
+    "min_separation_m",
+    "contacts",
+    "time_below_margin_s",
+    "ssm_violation_s",
+    "robot_pieces",
+    "human_idle_s",
+    "robot_idle_s",
+    "replan_ms_p50",
+    "replan_ms_p95",
+    "min_distance_m",
+    "collisions",
+    "link_model_error_m_p95",
+)
 
 FloatArray = npt.NDArray[np.float64]
 HumanMode = Literal["oblivious", "reactive"]
@@ -375,3 +399,21 @@ def run_sharedspace(
         human=config.human,
         particle_filter=config.particle_filter,
     )
+
+
+def summarise(results: list[SharedSpaceResult]) -> dict[str, dict[str, float | int]]:
+    """Per mode over its seeds: ``<figure>_median`` and ``<figure>_worst`` (and ``seeds``).
+
+    The worst case is the minimum for separations and pieces, the maximum otherwise.
+    """
+    out: dict[str, dict[str, float | int]] = {}
+    for mode in dict.fromkeys(r.mode for r in results):
+        rows = [r.as_dict() for r in results if r.mode == mode]
+        figures: dict[str, float | int] = {"seeds": len(rows)}
+        for name in _SUMMARISED:
+            values = np.array([float(row[name]) for row in rows])
+            figures[f"{name}_median"] = float(np.median(values))
+            worst = values.min() if name in _WORST_IS_MIN else values.max()
+            figures[f"{name}_worst"] = float(worst)
+        out[mode] = figures
+    return out
