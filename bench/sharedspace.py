@@ -35,7 +35,9 @@ Figures (:class:`SharedSpaceResult`), body to body unless said otherwise:
   towards the person from the closest capsule point, its stopping time from the joint
   speeds and the Panda's limits, ``v_h`` = 1.6 m/s, the sensing latency);
 - ``robot_pieces`` (deliveries at E), ``robot_idle_s`` (grasping or stopped),
-  ``human_idle_s`` (waiting for the robot), ``replan_ms_p50`` / ``replan_ms_p95``;
+  ``human_idle_s`` (waiting for the robot), ``replan_ms_p50`` / ``replan_ms_p95`` (wall
+  time) and ``replan_cpu_ms_p50`` / ``replan_cpu_ms_p95`` (CPU time of the replanning
+  thread: on a shared, loaded machine the wall time mostly measures the other processes);
 - the point figures of the first version, wrist to TCP: ``min_distance_m``, ``collisions``
   (entries into distance < ``collision_m``);
 - ``link_model_error_m_p95``: how far the adapter's link spheres (a forward model,
@@ -93,6 +95,8 @@ _SUMMARISED = (
     "robot_idle_s",
     "replan_ms_p50",
     "replan_ms_p95",
+    "replan_cpu_ms_p50",
+    "replan_cpu_ms_p95",
     "min_distance_m",
     "collisions",
     "link_model_error_m_p95",
@@ -175,6 +179,8 @@ class SharedSpaceResult:
     replan_ms_p50: float
     replan_ms_p95: float
     min_distance_m: float
+    replan_cpu_ms_p50: float = 0.0
+    replan_cpu_ms_p95: float = 0.0
     collisions: int
     human_assemblies: int = 0
     infeasible_replans: int = 0
@@ -273,6 +279,7 @@ def run_sharedspace(
     min_separation = math.inf
     ssm_violation = 0.0
     replan_ms: list[float] = []
+    replan_cpu_ms: list[float] = []
     model_errors: list[float] = []
     infeasible = 0
     sigma = 1.0
@@ -345,6 +352,7 @@ def run_sharedspace(
         )
         plan = adapter.replan(t, [prediction], observed_tcp_m=tcp)
         replan_ms.append(plan.solve_time_ms)
+        replan_cpu_ms.append(plan.cpu_time_ms)
         infeasible += int(not plan.feasible)
         sigma = plan.phase_velocity
         model = adapter.links
@@ -378,6 +386,7 @@ def run_sharedspace(
             sigma = 1.0
 
     times = np.asarray(replan_ms) if replan_ms else np.zeros(1)
+    cpu = np.asarray(replan_cpu_ms) if replan_cpu_ms else np.zeros(1)
     return SharedSpaceResult(
         mode=config.mode,
         seed=config.seed,
@@ -392,6 +401,8 @@ def run_sharedspace(
         replan_ms_p50=float(np.percentile(times, 50)),
         replan_ms_p95=float(np.percentile(times, 95)),
         min_distance_m=min_distance,
+        replan_cpu_ms_p50=float(np.percentile(cpu, 50)),
+        replan_cpu_ms_p95=float(np.percentile(cpu, 95)),
         collisions=collisions,
         human_assemblies=human.stats.assemblies,
         infeasible_replans=infeasible,

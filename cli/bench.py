@@ -28,6 +28,7 @@ _FIGURES = (
     "robot_idle_s",
     "replan_ms_p50",
     "replan_ms_p95",
+    "replan_cpu_ms_p95",
     "min_distance_m",
     "collisions",
 )

@@ -71,7 +71,6 @@ from kobo.services.adaptation.config import AdapterConfig
 from kobo.services.adaptation.links import LinkModel, tcp_only
 from kobo.services.adaptation.spatial import (
     DeformationProblem,
-    constraint_values,
     current_clearance,
     deform,
 )
@@ -139,16 +138,15 @@ def cluster_particles(particles_m: FloatArray, cell_m: float) -> tuple[FloatArra
     """
     if cell_m <= 0.0:
         return particles_m, 0.0
-    S = particles_m.shape[0]
-    cells = np.floor(particles_m / cell_m)
-    rows = []
-    for step in range(S):
-        rows.append(np.unique(cells[step], axis=0))
-    width = max(r.shape[0] for r in rows)
-    out = np.empty((S, width, 3))
-    for step, r in enumerate(rows):
-        out[step, : r.shape[0]] = r
-        out[step, r.shape[0] :] = r[0]
+    S, P = particles_m.shape[:2]
+    cells = np.floor(particles_m / cell_m).astype(np.int64)
+    steps = np.broadcast_to(np.arange(S)[:, None, None], (S, P, 1))
+    unique = np.unique(np.concatenate([steps, cells], axis=2).reshape(-1, 4), axis=0)
+    counts = np.bincount(unique[:, 0], minlength=S)  # sorted by step, every step present
+    width = int(counts.max())
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])  # (S,) first row of each step
+    slot = np.minimum(np.arange(width)[None, :], counts[:, None] - 1)  # (S, width)
+    out = unique[first[:, None] + slot, 1:].astype(np.float64)
     return (out + 0.5) * cell_m, 0.5 * math.sqrt(3.0) * cell_m
 
 
@@ -365,6 +363,7 @@ class AdaptedPlan:
         min_predicted_distance_m: minimum distance of the plan to the time-matched particles
             over the horizon (``inf`` without predictions).
         solve_time_ms: wall time of the replan.
+        cpu_time_ms: CPU time of the replan's thread (what it costs on a loaded machine).
         feasible: the deformation (spatial / combined) was feasible.
         fallback: ``""``, ``"stop"`` or ``"temporal"``.
         done: the motion reached phase 1.
@@ -381,6 +380,7 @@ class AdaptedPlan:
     phase_velocity: float
     min_predicted_distance_m: float
     solve_time_ms: float
+    cpu_time_ms: float = 0.0
     feasible: bool = True
     fallback: str = ""
     done: bool = False
@@ -429,6 +429,7 @@ class Adapter:
         self._ssm = config.ssm.model()
         self._z_observed = 0.0
         self._safety_zbar = math.nan
+        self._relaxed_eps = config.eps_o_m
         a, j = PANDA_LIMITS.a_max, PANDA_LIMITS.j_max
         self._jerk_time_s = float(np.max(a / j))
 
@@ -466,6 +467,7 @@ class Adapter:
         reason to bring the robot to rest (``""``: none).
         """
         started = time.perf_counter()
+        cpu_started = time.thread_time()
         with _single_threaded():  # type: ignore[attr-defined]
             dt = max(now_s - self._last_s, 0.0)
             self._last_s = now_s
@@ -516,6 +518,7 @@ class Adapter:
             phase_velocity=sigma,
             min_predicted_distance_m=distance,
             solve_time_ms=(time.perf_counter() - started) * 1e3,
+            cpu_time_ms=(time.thread_time() - cpu_started) * 1e3,
             feasible=feasible,
             fallback=fallback,
             done=self.done,
@@ -687,6 +690,8 @@ class Adapter:
             person.ends_m[:, None], np.zeros(1), -math.inf,
         ).reshape(S, K * Q)  # fmt: skip
         J = max(int(np.max(np.sum(bound <= margin, axis=1))), 1) if prune else K * Q
+        if prune:  # the solver sees the nearest pairs; _spatial verifies all at the result
+            J = min(J, self.config.prefilter_pairs)
         order = np.argsort(bound, axis=1)[:, :J]  # (S, J)
         k_idx, q_idx = np.divmod(order, Q)
         rows = np.arange(S)[:, None]
@@ -698,6 +703,21 @@ class Adapter:
             "end_offsets_m": b[rows, k_idx],
             "rigid_pairs": True,
         }
+
+    def _verified(self, person: Person, phases: FloatArray, w: FloatArray) -> bool:
+        """Every pair (not only the solver's nearest) keeps eps_o at ``w`` (1 mm slack)."""
+        y = self.promp.positions(phases, w)
+        a, b = self.links.capsules(phases[1:])
+        sweep = 0.5 * float(np.max(np.linalg.norm(np.diff(y, axis=0), axis=1), initial=0.0))
+        tcp = y[1:, None, None, :]
+        gap = bounded_clearances(
+            tcp + a[:, :, None, :], tcp + b[:, :, None, :],
+            self.links.radii_m[None, :, None] + sweep, person.starts_m[:, None],
+            person.ends_m[:, None], person.radii_m[None, None, :], self.config.eps_o_m,
+        )  # (S, K, Q)  # fmt: skip
+        eps = np.full(gap.shape[0], self.config.eps_o_m)
+        eps[: self.config.relax_segments] = self._relaxed_eps
+        return bool(np.all(gap.reshape(gap.shape[0], -1).min(axis=1) >= eps - 1e-3))
 
     def _spatial(self, person: Person, now_s: float, separation_m: float) -> bool:
         tau = person.tau_s
@@ -734,9 +754,8 @@ class Adapter:
         )
         # The relaxation, on the same pairs the solver sees (radii, sweep, clusters).
         eps = np.full(S, self.config.eps_o_m)
-        eps[: self.config.relax_segments] = min(
-            self.config.eps_o_m, max(current_clearance(problem) - 1e-3, 0.0)
-        )
+        self._relaxed_eps = min(self.config.eps_o_m, max(current_clearance(problem) - 1e-3, 0.0))
+        eps[: self.config.relax_segments] = self._relaxed_eps
         problem = replace(problem, eps_o_m=eps)
         if self._problem_sink is not None:
             self._problem_sink(problem)
@@ -751,13 +770,8 @@ class Adapter:
             deviation = self.promp.positions(grid, result.w) - self.promp.positions(grid)
             if float(np.max(np.linalg.norm(deviation, axis=1))) > self.config.max_deviation_m:
                 return False  # a path this far from the demonstrations is not a refill
-        if result.feasible and self._bodies:
-            moved = self.promp.positions(phases, result.w) - self.promp.positions(phases, self.w)
-            if float(np.max(np.linalg.norm(moved, axis=1))) > self.config.prune_margin_m:
-                # Beyond the broad phase's margin: verify against every pair.
-                check = replace(problem, **self._pairs(person, phases, self.w, prune=False))  # type: ignore[arg-type]
-                if float(np.min(constraint_values(check, result.w, hard=True)[:S])) < -1e-3:
-                    return False
+        if result.feasible and self._bodies and not self._verified(person, phases, result.w):
+            return False
         if result.feasible:
             self.w = result.w
         return result.feasible
@@ -805,6 +819,6 @@ class Adapter:
         gap = bounded_clearances(
             y + a[:, :, None, :], y + b[:, :, None, :], self.links.radii_m[None, :, None],
             person.starts_m[:, None, :, :], person.ends_m[:, None, :, :],
-            person.radii_m[None, None, :], 0.5,
-        )  # (S, K, Q)  # fmt: skip
+            person.radii_m[None, None, :], 0.2,
+        )  # (S, K, Q); above 0.2 m a lower bound  # fmt: skip
         return float(gap.min())

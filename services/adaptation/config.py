@@ -103,7 +103,9 @@ class AdapterConfig(Config, frozen=True, kw_only=True):
     relax_segments: Annotated[int, msgspec.Meta(ge=1)] = 3
     max_phase_lead_s: Positive = 0.3  # the plan may run this far ahead of the observed robot
     safety_stop_s: Positive = 0.4  # time to rest on a safety stop (perception lost)
-    prefilter_pairs: Annotated[int, msgspec.Meta(ge=1)] = 64  # pairs per segment kept
+    # the solver sees at most this many pairs (robot capsule x person capsule) per segment,
+    # the nearest; every pair is checked at the result
+    prefilter_pairs: Annotated[int, msgspec.Meta(ge=1)] = 48
     # broad phase: pairs farther than eps_o + this from the current path are not
     # constrained; a deformation that moves the path more than this is not used
     prune_margin_m: Positive = 0.25

@@ -198,16 +198,17 @@ class DeformationProblem:
 def pair_distances(
     problem: DeformationProblem, y: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Clearances ``c_{t,j}`` (S, P), segment parameters ``s`` (S, P) and ``diff`` (S, P, 3).
+    """Clearances ``c_{t,j}`` (..., S, P), segment parameters ``s`` and ``diff`` (..., S, P, 3).
 
-    ``y`` is the TCP path (S + 1, 3); ``diff`` points from the obstacle's closest point to the
-    robot's (its norm is the axis distance, before the radii are subtracted).
+    ``y`` is the TCP path (S + 1, 3), or a batch of paths (B, S + 1, 3); ``diff`` points
+    from the obstacle's closest point to the robot's (its norm is the axis distance, before
+    the radii are subtracted).
     """
     if not problem.bodies:
-        d, s, (dx, dy, dz) = closest_points(y[:-1], y[1:], problem.obstacles_m)
+        d, s, (dx, dy, dz) = closest_points(y[..., :-1, :], y[..., 1:, :], problem.obstacles_m)
         return d, s, np.stack((dx, dy, dz), axis=-1)
-    starts = y[1:, None, :] if problem.rigid_pairs else y[:-1, None, :]
-    ends = y[1:, None, :]
+    ends = y[..., 1:, None, :]
+    starts = ends if problem.rigid_pairs else y[..., :-1, None, :]
     if problem.start_offsets_m is not None:
         starts = starts + problem.start_offsets_m
     if problem.end_offsets_m is not None:
@@ -223,9 +224,7 @@ def _hard_distances(problem: DeformationProblem, y: FloatArray) -> FloatArray:
     """Clearances (S, P) of path ``y`` (S + 1, 3), or of a batch (B, S + 1, 3) -> (B, S, P)."""
     if not problem.bodies:
         return segment_distance_values(y[..., :-1, :], y[..., 1:, :], problem.obstacles_m)
-    if y.ndim == 2:
-        return pair_distances(problem, y)[0]
-    return np.stack([pair_distances(problem, row)[0] for row in y])
+    return pair_distances(problem, y)[0]
 
 
 @dataclass(frozen=True)
