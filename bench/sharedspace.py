@@ -58,7 +58,7 @@ import numpy as np
 import numpy.typing as npt
 
 from kobo.common import messages as m
-from kobo.common.bodies import Capsules, PandaBodies, clearance
+from kobo.common.bodies import ArmModel, Capsules, PandaBodies, clearance
 from kobo.common.messages import AdaptationMode
 from kobo.common.promp.task import TaskProMP
 from kobo.common.ssm import SeparationModel, protective_distance_m, stopping_time_s, violated
@@ -179,9 +179,9 @@ class SharedSpaceResult:
     replan_ms_p50: float
     replan_ms_p95: float
     min_distance_m: float
+    collisions: int
     replan_cpu_ms_p50: float = 0.0
     replan_cpu_ms_p95: float = 0.0
-    collisions: int
     human_assemblies: int = 0
     infeasible_replans: int = 0
     link_model_error_m_p95: float = 0.0
@@ -217,6 +217,17 @@ def _links_for(promps: Mapping[Leg, TaskProMP], config: SharedSpaceConfig) -> di
     if not config.adapter.link_geometry:
         return {}
     return {leg: link_model(promps[leg]) for leg in LEGS}
+
+
+def _perceived_clearance(
+    perception: Perception, now_s: float, robot: Capsules, arm: ArmModel, config: AdapterConfig
+) -> float:
+    """The robot's clearance to the person as perceived (the next prediction step's arm)."""
+    predicted = perception.predict(now_s, 20, 1, 0.05)
+    wrists = np.asarray(predicted.particles_m)[:, 0, :]  # (M, 3)
+    a, b, r = arm.hand_capsules(wrists, np.asarray(config.person.shoulder_m))
+    person = Capsules(a.reshape(-1, 3), b.reshape(-1, 3), np.tile(r, wrists.shape[0]))
+    return clearance(robot, person).distance_m
 
 
 def run_sharedspace(
@@ -337,6 +348,16 @@ def run_sharedspace(
 
         if adapter is None:  # grasping at a station
             robot_idle += frame_dt
+            # A person reaching into the box the robot is grasping in: leave at once.
+            check = task.grasping and k % config.replan_every_frames == 0
+            near = (
+                check
+                and config.mode != "none"
+                and _perceived_clearance(perception, t_offset + t, robot, arm, adapter_config)
+                < adapter_config.retreat_below_m
+            )
+            if near:
+                task.end_grasp()
             if task.poll(t):
                 adapter = new_adapter(t)
             continue

@@ -195,6 +195,11 @@ class RefillTask:
         self._grasping = True
         self._grasp_until_s = now_s + self.grasp_s
 
+    def end_grasp(self) -> None:
+        """End the grasp now (a person reaches into the box): the next poll starts the leg."""
+        if self._grasping:
+            self._grasp_until_s = -math.inf
+
     def poll(self, now_s: float) -> bool:
         """True once (at the first call after) the grasp is over: ``leg`` is due now."""
         if self._grasping and now_s >= self._grasp_until_s:

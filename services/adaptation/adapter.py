@@ -359,13 +359,14 @@ class AdaptedPlan:
         times_s: sample times relative to the replan time, shape (T,), from 0.
         positions_m: planned end-effector positions, shape (T, 3).
         phase: current phase ``z``.
-        phase_velocity: current relative phase velocity ``sigma`` (eq. 3.4-3.5).
+        phase_velocity: current relative phase velocity ``sigma`` (eq. 3.4-3.5); negative
+            while the robot backs away (``fallback == "retreat"``).
         min_predicted_distance_m: minimum distance of the plan to the time-matched particles
             over the horizon (``inf`` without predictions).
         solve_time_ms: wall time of the replan.
         cpu_time_ms: CPU time of the replan's thread (what it costs on a loaded machine).
         feasible: the deformation (spatial / combined) was feasible.
-        fallback: ``""``, ``"stop"`` or ``"temporal"``.
+        fallback: ``""``, ``"stop"``, ``"temporal"`` or ``"retreat"``.
         done: the motion reached phase 1.
         separation_m: predicted clearance now (robot spheres to the first prediction
             step's capsules; ``inf`` without predictions).
@@ -483,7 +484,10 @@ class Adapter:
                 self._safety_zbar = math.nan
                 self.scaler.update(math.inf, now_s)  # perception back: accelerate again
             cap = 1.0
-            if safety or self.mode == "none" or self.done:
+            retreating = self._retreat(person, separation, safety)
+            if retreating:
+                fallback = "retreat"
+            if safety or retreating or self.mode == "none" or self.done:
                 pass
             elif self.mode == "temporal":
                 self._temporal(person, now_s)
@@ -511,6 +515,9 @@ class Adapter:
             distance = self._predicted_distance(person, now_s)
             sigma = min(self.scaler.state.sigma, cap)
             protective = self._protective(sigma, approach)
+            if self.scaler.reverse > 0.0:
+                sigma = -self.scaler.reverse
+                self._z_observed = min(self._z_observed, self.phase)
         return AdaptedPlan(
             times_s=times,
             positions_m=positions,
@@ -541,6 +548,39 @@ class Adapter:
         lead = self.config.max_phase_lead_s / self.promp.duration_s
         if z - self._z_observed > lead:
             self.scaler.state = replace(self.scaler.state, z=self._z_observed + lead)
+
+    def _retreat(self, person: Person | None, separation_m: float, safety: str) -> bool:
+        """Back away along the path while the person is closer than ``retreat_below_m``.
+
+        Adaptive modes only. Starts when the clearance now is below ``retreat_below_m`` and
+        the person is predicted to come closer still (the clearance at the current pose to
+        the next steps' capsules is smaller than now); ends when the clearance is back
+        above ``retreat_below_m + retreat_hysteresis_m`` or the motion is at its start.
+        """
+        cfg = self.config
+        active = self.scaler.reverse > 0.0
+        if self.mode == "none" or safety or person is None or cfg.retreat_speed <= 0.0:
+            self.scaler.set_reverse(0.0)
+            return False
+        if active:
+            done = separation_m > cfg.retreat_below_m + cfg.retreat_hysteresis_m
+            if done or self.phase <= 0.0:
+                self.scaler.set_reverse(0.0)
+                return False
+            return True
+        if separation_m >= cfg.retreat_below_m:
+            return False
+        r0, r1, radii = self._robot_now()
+        steps = min(cfg.retreat_lookahead_steps, person.starts_m.shape[0])
+        ahead = bounded_clearances(
+            r0[None, :, None, :], r1[None, :, None, :], radii[None, :, None],
+            person.starts_m[:steps, None], person.ends_m[:steps, None],
+            person.radii_m[None, None, :], cfg.retreat_below_m,
+        )  # fmt: skip
+        if float(ahead.min()) < separation_m - 0.01 and self.phase > 0.0:  # approaching
+            self.scaler.set_reverse(cfg.retreat_speed)
+            return True
+        return False
 
     def _safety_stop(self, now_s: float) -> None:
         """Temporal scaling to rest over about ``safety_stop_s`` (then hold)."""

@@ -1,0 +1,143 @@
+"""The adaptation against body geometry: link capsules, arm capsules, SSM, retreat."""
+
+from __future__ import annotations
+
+import msgspec
+import numpy as np
+import pytest
+
+from kobo.common.bodies import ArmModel, Capsules, PandaBodies, clearance
+from kobo.common.promp.task import TaskProMP
+from kobo.scenarios.pickplace import LAYOUT
+from kobo.scenarios.refill import learn_refill_promps
+from kobo.services.adaptation.adapter import (
+    Adapter,
+    Prediction,
+    bounded_clearances,
+    cluster_particles,
+)
+from kobo.services.adaptation.config import AdapterConfig
+from kobo.services.adaptation.links import LinkModel, link_model
+from kobo.services.adaptation.spatial import obstacle_constraint
+
+# Behaviour tests: no wall-time budget (see test_adapter.py).
+UNTIMED = AdapterConfig(max_solve_ms=1e6)
+
+
+@pytest.fixture(scope="module")
+def refill() -> tuple[TaskProMP, LinkModel]:
+    promp = learn_refill_promps(LAYOUT, np.random.default_rng(7))["F->E"]
+    return promp, link_model(promp)
+
+
+def _cloud(centre: np.ndarray, now_s: float, seed: int = 0) -> Prediction:
+    rng = np.random.default_rng(seed)
+    times = now_s + 0.1 * np.arange(1, 21, dtype=np.float64)
+    return Prediction(times, np.asarray(centre + 0.01 * rng.normal(size=(50, 20, 3))))
+
+
+def test_link_model_matches_forward_kinematics_at_its_grid(refill) -> None:  # type: ignore[no-untyped-def]
+    promp, links = refill
+    assert links.q_rad is not None and links.indices is not None
+    bodies = PandaBodies()
+    for g in (0, 10, 39):
+        caps = bodies.capsules(links.q_rad[g])
+        tcp = bodies.tcp()
+        assert np.allclose(caps.starts[links.indices], tcp + links.starts_m[g], atol=1e-9)
+        # the TCP of the IK solution is on the ProMP's mean path
+        assert np.allclose(tcp, promp.positions([links.phases[g]])[0], atol=1e-3)
+    assert set(links.names) >= {"hand_geom", "link7_geom", "link5_geom"}
+
+
+def test_clusters_are_conservative() -> None:
+    rng = np.random.default_rng(1)
+    particles = rng.normal(size=(5, 50, 3)) * 0.05
+    centres, grow = cluster_particles(particles, 0.02)
+    assert centres.shape[0] == 5 and centres.shape[1] <= 50
+    gap = np.linalg.norm(particles[:, :, None, :] - centres[:, None, :, :], axis=3).min(axis=2)
+    assert np.all(gap <= grow + 1e-12)
+
+
+def test_bounded_clearances_are_exact_below_the_threshold_and_bounds_above() -> None:
+    rng = np.random.default_rng(2)
+    r0, r1, h0, h1 = (rng.normal(size=(200, 3)) * 0.3 for _ in range(4))
+    rr, hr = np.full(200, 0.03), np.full(200, 0.05)
+    got = bounded_clearances(r0, r1, rr, h0, h1, hr, 0.1)
+    for i in range(200):
+        exact = clearance(
+            Capsules(r0[i : i + 1], r1[i : i + 1], rr[i : i + 1]),
+            Capsules(h0[i : i + 1], h1[i : i + 1], hr[i : i + 1]),
+        ).distance_m
+        if exact <= 0.1:
+            assert got[i] == pytest.approx(exact)
+        else:
+            assert got[i] <= exact + 1e-12 and (got[i] > 0.1 or got[i] == pytest.approx(exact))
+
+
+def test_rigid_pair_jacobian_matches_finite_differences(refill) -> None:  # type: ignore[no-untyped-def]
+    promp, links = refill
+    problems = []
+    adapter = Adapter(promp, UNTIMED, "spatial", 0.0, problem_sink=problems.append, links=links)
+    centre = promp.positions([0.8])[0] + np.array([0.08, -0.10, -0.02])
+    adapter.replan(0.05, [_cloud(centre, 0.05)])
+    assert problems and problems[0].rigid_pairs
+    problem = problems[0]
+    w = problem.mean_w + 0.01 * np.random.default_rng(3).normal(size=problem.mean_w.shape)
+    _, jac = obstacle_constraint(problem, w, hard=False)
+    h = 1e-6
+    for i in range(0, w.size, 3):
+        e = np.zeros_like(w)
+        e[i] = h
+        fd = (obstacle_constraint(problem, w + e)[0] - obstacle_constraint(problem, w - e)[0]) / (
+            2 * h
+        )
+        assert np.allclose(jac[:, i], fd, atol=1e-5)
+
+
+def _robot_clearance(adapter: Adapter, links: LinkModel, wrist: np.ndarray) -> float:
+    tcp = adapter.current_position()
+    a, b = links.capsules([adapter.phase])
+    robot = Capsules(tcp + a[0], tcp + b[0], links.radii_m)
+    return clearance(robot, ArmModel().capsules(wrist, LAYOUT.shoulder)).distance_m
+
+
+@pytest.mark.parametrize("mode", ["spatial", "temporal", "combined"])
+def test_adaptive_modes_keep_the_links_off_a_resting_arm(refill, mode) -> None:  # type: ignore[no-untyped-def]
+    promp, links = refill
+    wrist = promp.positions([0.8])[0] + np.array([0.08, -0.10, -0.02])
+    plain = Adapter(promp, UNTIMED, "none", 0.0, links=links)
+    adapter = Adapter(promp, UNTIMED, mode, 0.0, links=links)
+    closest_none, closest = np.inf, np.inf
+    t = 0.0
+    while t < 4.0:  # the arm is reached after ~2.4 s
+        t += 0.1
+        cloud = [_cloud(wrist, t, seed=int(t * 100))]
+        plain.replan(t, cloud)
+        adapter.replan(t, cloud)
+        closest_none = min(closest_none, _robot_clearance(plain, links, wrist))
+        closest = min(closest, _robot_clearance(adapter, links, wrist))
+    assert closest_none < 0.0  # the mean path runs through the arm
+    assert closest > 0.03  # eps_o 0.06 on the predicted (noisy) arm, 3 cm slack
+
+
+def test_a_person_coming_closer_makes_the_robot_back_away(refill) -> None:  # type: ignore[no-untyped-def]
+    promp, links = refill
+    config = msgspec.structs.replace(UNTIMED, eps_o_m=0.06)
+    adapter = Adapter(promp, config, "temporal", 0.0, links=links)
+    t = 0.0
+    while adapter.phase < 0.5:
+        t += 0.05
+        adapter.replan(t)
+    here = adapter.current_position()
+    start_phase = adapter.phase
+    # an arm whose hand comes straight at the gripper, 0.2 m/s
+    plans = []
+    for k in range(30):
+        t += 0.05
+        wrist = here + np.array([0.25 - 0.01 * k, 0.0, 0.0])
+        times = t + 0.1 * np.arange(1, 21)
+        future = wrist[None, :] - np.outer(0.02 * np.arange(1, 21), [1.0, 0.0, 0.0])
+        particles = np.repeat(future[None], 20, axis=0)
+        plans.append(adapter.replan(t, [Prediction(times, particles)]))
+    assert any(p.fallback == "retreat" and p.phase_velocity < 0.0 for p in plans)
+    assert adapter.phase < start_phase
