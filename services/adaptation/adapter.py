@@ -239,14 +239,14 @@ def bounded_clearances(
     comparison with a threshold up to it comes out the same). Most pairs are far apart:
     this keeps a replan to a few thousand exact pair distances.
     """
+    # Centres and half lengths on the inputs' own (small) shapes, then one broadcast.
     rc, hc = 0.5 * (r0 + r1), 0.5 * (h0 + h1)
-    gap = rc - hc
-    centre = np.sqrt(np.einsum("...k,...k->...", gap, gap))
-    half = 0.5 * (
-        np.sqrt(np.einsum("...k,...k->...", r1 - r0, r1 - r0))
-        + np.sqrt(np.einsum("...k,...k->...", h1 - h0, h1 - h0))
-    )
-    bound = centre - half - r_radius - h_radius
+    r_half = 0.5 * np.linalg.norm(r1 - r0, axis=-1)
+    h_half = 0.5 * np.linalg.norm(h1 - h0, axis=-1)
+    dx = rc[..., 0] - hc[..., 0]
+    dy = rc[..., 1] - hc[..., 1]
+    dz = rc[..., 2] - hc[..., 2]
+    bound = np.sqrt(dx * dx + dy * dy + dz * dz) - r_half - h_half - r_radius - h_radius
     near = bound <= exact_below_m
     if not np.any(near):
         out: FloatArray = bound
@@ -255,8 +255,12 @@ def bounded_clearances(
     idx = np.nonzero(near)
 
     def pick(x: FloatArray) -> FloatArray:
-        full = np.broadcast_to(x, (*shape, 3))
-        return full[idx]
+        """``x`` (broadcastable to ``shape`` + (3,)) at the near indices, (n, 3)."""
+        own = x.shape[:-1]
+        pad = (1,) * (len(shape) - len(own)) + own
+        parts = tuple(i if n > 1 else np.zeros_like(i) for i, n in zip(idx, pad, strict=True))
+        flat = np.ravel_multi_index(parts, pad)
+        return x.reshape(-1, 3)[flat]
 
     d = segment_distances(pick(r0), pick(r1), pick(h0), pick(h1))[0]
     rr = np.broadcast_to(r_radius, shape)[idx] + np.broadcast_to(h_radius, shape)[idx]
