@@ -60,8 +60,8 @@ from dataclasses import dataclass, replace
 import msgspec
 import numpy as np
 import numpy.typing as npt
-from threadpoolctl import ThreadpoolController
 
+from kobo.common.blas import one_blas_thread
 from kobo.common.bodies import segment_distances
 from kobo.common.messages import ADAPTATION_MODES, AdaptationMode
 from kobo.common.panda.limits import PANDA_LIMITS
@@ -113,18 +113,6 @@ class Prediction:
 
 
 _FAR_M = 1e3  # where discarded particles are parked (no constraint is ever active there)
-_POOLS: list[ThreadpoolController] = []
-
-
-def _single_threaded() -> object:
-    """BLAS on one thread for a replan (tiny matrices: threads only add latency).
-
-    The controller is made once: ``threadpool_limits(1)`` rescans the loaded libraries on
-    every call, which cost more than a replan.
-    """
-    if not _POOLS:
-        _POOLS.append(ThreadpoolController())
-    return _POOLS[0].limit(limits=1)
 
 
 def cluster_particles(particles_m: FloatArray, cell_m: float) -> tuple[FloatArray, float]:
@@ -473,7 +461,7 @@ class Adapter:
         """
         started = time.perf_counter()
         cpu_started = time.thread_time()
-        with _single_threaded():  # type: ignore[attr-defined]
+        with one_blas_thread():  # threadpool_limits(1) cost more than the replan
             dt = max(now_s - self._last_s, 0.0)
             self._last_s = now_s
             self.scaler.step(dt, now_s)

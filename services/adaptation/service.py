@@ -59,6 +59,7 @@ import structlog
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus
+from kobo.common.control import SimControl
 from kobo.common.errors import KoboError
 from kobo.common.messages import ADAPTATION_MODES, AdaptationMode
 from kobo.common.promp.task import TaskProMP, load_promps
@@ -328,8 +329,9 @@ class AdaptationService:
             self._plan_id = plan.plan_id
 
     def _command(self, command: m.SimCommand) -> None:
-        """Every command to the sim goes out here (one place for a control hand-over)."""
+        """Every command to the sim goes out here: take control, then command."""
         if self._bus is not None:
+            self._control.take()
             self._bus.publish(self._bus.keys.sim_command, command)
 
     def safety_reason(self, now_s: float) -> str:
@@ -395,7 +397,6 @@ class AdaptationService:
         if active.first_command_s == 0.0:
             active.first_command_s = now_s
         self._command_id += 1
-        self._control.take()
         keys = self._bus.keys
         times = m.NDArray.of(plan.times_s)
         positions = m.NDArray.of(plan.positions_m)
