@@ -167,7 +167,10 @@ class AdaptationConfig(Config, frozen=True, kw_only=True):
     n_basis: Annotated[int, msgspec.Meta(ge=3, le=40)] = 10
     plan_std_m: Positive = 0.08  # prior std of a fitted plan's weights (how far it may deform)
     # Fail safe: a person streams (a wrist sample within person_timeout_s) but perception's
-    # token is gone or its prediction older than prediction_max_age_s -> temporal scaling to
+    # token is gone or its prediction older than perception_timeout_s -> temporal scaling to
     # rest, until perception is back
     person_timeout_s: Positive = 1.0
+    # perception counts as lost when its newest prediction of a streaming person is older
+    # (it predicts at 10 Hz: three missed predictions); its token going counts at once
+    perception_timeout_s: Positive = 0.3
     adapter: AdapterConfig = AdapterConfig()

@@ -348,9 +348,9 @@ class AdaptationService:
             return f"perception lost (no liveliness token) while {present[0]} streams"
         for subject in present:
             age = ages.get(subject)
-            if age is None or age > self.config.prediction_max_age_s:
+            if age is None or age > self.config.perception_timeout_s:
                 return f"perception lost: no prediction of {subject} for the last " + (
-                    f"{self.config.prediction_max_age_s:g} s"
+                    f"{self.config.perception_timeout_s:g} s"
                 )
         return ""
 
