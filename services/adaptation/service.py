@@ -146,7 +146,7 @@ class AdaptationService:
         self._control = SimControl(bus)  # one voice commands the robot
         keys = bus.keys
         bus.subscribe(keys.adaptation_plan, self._on_plan)
-        bus.subscribe(keys.robot_trajectory, self._on_plan)
+        bus.subscribe(keys.robot_trajectory, self._on_skills_plan)
         bus.subscribe(keys.prediction_any, self._on_prediction)
         bus.subscribe(keys.wrist_any, self._on_wrist)
         bus.subscribe(keys.sim_joint_state, self._on_joint_state)
@@ -165,6 +165,15 @@ class AdaptationService:
             self._wrist_seen[pose.subject] = time.time()
             if pose.shoulder_m is not None:
                 self._shoulders[pose.subject] = pose.shoulder_m
+
+    def _on_skills_plan(self, plan: m.RobotTrajectory, key: str) -> None:
+        """The skills service's plans: task-space ones are executed; joint-space ones are
+        for the sim directly (counted, no PlanResult: they were not sent to us)."""
+        if plan.space != "task":
+            with self._lock:
+                self.plans_rejected += 1
+            return
+        self._on_plan(plan, key)
 
     def _on_plan(self, plan: m.RobotTrajectory, key: str) -> None:
         if plan.space != "task":
