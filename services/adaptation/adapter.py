@@ -351,8 +351,7 @@ class AdaptedPlan:
         times_s: sample times relative to the replan time, shape (T,), from 0.
         positions_m: planned end-effector positions, shape (T, 3).
         phase: current phase ``z``.
-        phase_velocity: current relative phase velocity ``sigma`` (eq. 3.4-3.5); negative
-            while the robot backs away (``fallback == "retreat"``).
+        phase_velocity: current relative phase velocity ``sigma`` (eq. 3.4-3.5).
         min_predicted_distance_m: minimum distance of the plan to the time-matched particles
             over the horizon (``inf`` without predictions).
         solve_time_ms: wall time of the replan.
@@ -423,6 +422,9 @@ class Adapter:
         self._z_observed = 0.0
         self._safety_zbar = math.nan
         self._relaxed_eps = config.eps_o_m
+        self._away = np.array([0.0, 0.0, 1.0])
+        self._retreating = False
+        self._dt_s = 0.0
         a, j = PANDA_LIMITS.a_max, PANDA_LIMITS.j_max
         self._jerk_time_s = float(np.max(a / j))
 
@@ -463,6 +465,7 @@ class Adapter:
         cpu_started = time.thread_time()
         with one_blas_thread():  # threadpool_limits(1) cost more than the replan
             dt = max(now_s - self._last_s, 0.0)
+            self._dt_s = dt
             self._last_s = now_s
             self.scaler.step(dt, now_s)
             if observed_tcp_m is not None:
@@ -482,6 +485,7 @@ class Adapter:
             if safety or retreating or self.mode == "none" or self.done:
                 pass
             elif self.mode == "temporal":
+                self._relax_to_mean()  # back onto the demonstrated path after a retreat
                 self._temporal(person, now_s)
                 cap = self._ssm_cap(separation, approach)
             elif person is None:
@@ -507,9 +511,6 @@ class Adapter:
             distance = self._predicted_distance(person, now_s)
             sigma = min(self.scaler.state.sigma, cap)
             protective = self._protective(sigma, approach)
-            if self.scaler.reverse > 0.0:
-                sigma = -self.scaler.reverse
-                self._z_observed = min(self._z_observed, self.phase)
         return AdaptedPlan(
             times_s=times,
             positions_m=positions,
@@ -542,37 +543,49 @@ class Adapter:
             self.scaler.state = replace(self.scaler.state, z=self._z_observed + lead)
 
     def _retreat(self, person: Person | None, separation_m: float, safety: str) -> bool:
-        """Back away along the path while the person is closer than ``retreat_below_m``.
+        """Back away from a person who comes closer than ``retreat_below_m``.
 
         Adaptive modes only. Starts when the clearance now is below ``retreat_below_m`` and
         the person is predicted to come closer still (the clearance at the current pose to
-        the next steps' capsules is smaller than now); ends when the clearance is back
-        above ``retreat_below_m + retreat_hysteresis_m`` or the motion is at its start.
+        the next steps' capsules is smaller than now by 1 cm); ends when the clearance is
+        back above ``retreat_below_m + retreat_hysteresis_m``. Meanwhile the phase stands
+        still and the path around the current phase is shifted away from the person's
+        closest point at ``retreat_speed_m_s`` (a local weight change, ``w_d += delta_d
+        phi(z_n) / |phi(z_n)|^2``, which moves ``y(z_n)`` by exactly ``delta`` and its
+        neighbours less; at most ``eps_w`` per replan). Not in the thesis: a person who
+        does not wait otherwise walks into a robot stopped in their way; a path shift
+        (unlike running the phase back) moves the robot even where the ProMP is slow.
         """
         cfg = self.config
-        active = self.scaler.reverse > 0.0
-        if self.mode == "none" or safety or person is None or cfg.retreat_speed <= 0.0:
-            self.scaler.set_reverse(0.0)
+        if self.mode == "none" or safety or person is None or cfg.retreat_speed_m_s <= 0.0:
+            self._retreating = False
             return False
-        if active:
-            done = separation_m > cfg.retreat_below_m + cfg.retreat_hysteresis_m
-            if done or self.phase <= 0.0:
-                self.scaler.set_reverse(0.0)
+        if self._retreating:
+            if separation_m > cfg.retreat_below_m + cfg.retreat_hysteresis_m:
+                self._retreating = False
                 return False
-            return True
-        if separation_m >= cfg.retreat_below_m:
+        elif separation_m >= cfg.retreat_below_m:
             return False
-        r0, r1, radii = self._robot_now()
-        steps = min(cfg.retreat_lookahead_steps, person.starts_m.shape[0])
-        ahead = bounded_clearances(
-            r0[None, :, None, :], r1[None, :, None, :], radii[None, :, None],
-            person.starts_m[:steps, None], person.ends_m[:steps, None],
-            person.radii_m[None, None, :], cfg.retreat_below_m,
-        )  # fmt: skip
-        if float(ahead.min()) < separation_m - 0.01 and self.phase > 0.0:  # approaching
-            self.scaler.set_reverse(cfg.retreat_speed)
-            return True
-        return False
+        else:
+            r0, r1, radii = self._robot_now()
+            steps = min(cfg.retreat_lookahead_steps, person.starts_m.shape[0])
+            ahead = bounded_clearances(
+                r0[None, :, None, :], r1[None, :, None, :], radii[None, :, None],
+                person.starts_m[:steps, None], person.ends_m[:steps, None],
+                person.radii_m[None, None, :], cfg.retreat_below_m,
+            )  # fmt: skip
+            if float(ahead.min()) >= separation_m - 0.01:
+                return False  # not approaching
+            self._retreating = True
+        away = np.array(self._away, dtype=np.float64)
+        if self.current_position()[2] < cfg.min_height_m + 0.02 and away[2] < 0.0:
+            away[2] = 0.0  # never into the table
+        step = min(cfg.retreat_speed_m_s * self._dt_s, cfg.eps_w_m)
+        phi = self.promp.basis(np.array([self.phase]))[0]
+        shift = np.outer(step * away, phi / float(phi @ phi)).reshape(-1)
+        self.w = self.w + shift
+        self.scaler.update(100.0 * self.phase, now_s=self._last_s)  # stand still
+        return True
 
     def _safety_stop(self, now_s: float) -> None:
         """Temporal scaling to rest over about ``safety_stop_s`` (then hold)."""
@@ -602,6 +615,7 @@ class Adapter:
         closest = person.starts_m[0, q] + t[k, q] * (person.ends_m[0, q] - person.starts_m[0, q])
         away = here - closest
         norm = float(np.linalg.norm(away))
+        self._away = away / norm if norm > 0.0 else np.array([0.0, 0.0, 1.0])
         h = 1e-3
         z0, z1 = max(self.phase - h, 0.0), min(self.phase + h, 1.0)
         if norm <= 0.0 or z1 <= z0:

@@ -101,10 +101,10 @@ class AdapterConfig(Config, frozen=True, kw_only=True):
     # eps_o is lowered to the clearance there is now only for the first segments (the
     # present); later segments keep the full eps_o
     relax_segments: Annotated[int, msgspec.Meta(ge=1)] = 3
-    # back away along the path while a person comes closer than this (0 speed: never)
+    # back away (a local path shift) while a person comes closer than this (0 speed: never)
     retreat_below_m: NonNegative = 0.08
     retreat_hysteresis_m: NonNegative = 0.04
-    retreat_speed: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.6  # relative speed
+    retreat_speed_m_s: NonNegative = 0.3
     retreat_lookahead_steps: Annotated[int, msgspec.Meta(ge=1)] = 5
     max_phase_lead_s: Positive = 0.3  # the plan may run this far ahead of the observed robot
     safety_stop_s: Positive = 0.4  # time to rest on a safety stop (perception lost)

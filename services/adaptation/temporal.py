@@ -32,9 +32,6 @@ Speed cap (speed and separation monitoring, :mod:`kobo.common.ssm`): :meth:`Temp
 set_speed_cap` bounds ``sigma`` from above on top of eq. 3.4 (``sigma = min(sigma(zbar),
 cap)``); the adapter sets it each replan so that the protective separation distance holds.
 
-Reverse (:meth:`TemporalScaler.set_reverse`): the phase may also run backwards, the robot
-backing away along its path from a person who comes closer; it ends stopped.
-
 Re-acceleration: a stopped robot's phase does not advance, so a profile over phase would
 never leave 0. The accelerating branch therefore uses the same eq. 3.4 with ``dz_0`` the
 current velocity, ``dz_N = 1`` and time (seconds since the path cleared, scaled by
@@ -208,13 +205,6 @@ class TemporalScaler:
         self.config = config
         self.state = TemporalState(z=z0, sigma=sigma0)
         self.speed_cap = 1.0
-        self.reverse = 0.0
-
-    def set_reverse(self, speed: float) -> None:
-        """Run the phase backwards at ``speed`` (relative, 0: not) -- a robot backing away
-        along the way it came (not in the thesis: a person who does not wait otherwise walks
-        into a robot stopped in their way). The robot is left stopped when it ends."""
-        self.reverse = float(max(speed, 0.0))
 
     def set_speed_cap(self, cap: float) -> None:
         """Bound the relative phase velocity by ``cap`` in [0, 1] (1: no bound)."""
@@ -287,12 +277,6 @@ class TemporalScaler:
             st = replace(st, regime="cruise", profile=None)
             sigma = 1.0
         sigma = min(sigma, self.speed_cap)
-        if self.reverse > 0.0:  # backing away along the path (see set_reverse)
-            z = max(st.z - dt_s * self.reverse / cfg.duration_s, 0.0)
-            self.state = replace(
-                st, z=z, sigma=0.0, regime="stopped", profile=None, zbar_stop=100.0 * z
-            )
-            return self.state
         z = min(st.z + dt_s * sigma / cfg.duration_s, 1.0)
         if st.regime == "decelerate" and 100.0 * z >= st.zbar_stop:
             z = max(st.z, st.zbar_stop / 100.0)

@@ -139,5 +139,7 @@ def test_a_person_coming_closer_makes_the_robot_back_away(refill) -> None:  # ty
         future = wrist[None, :] - np.outer(0.02 * np.arange(1, 21), [1.0, 0.0, 0.0])
         particles = np.repeat(future[None], 20, axis=0)
         plans.append(adapter.replan(t, [Prediction(times, particles)]))
-    assert any(p.fallback == "retreat" and p.phase_velocity < 0.0 for p in plans)
-    assert adapter.phase < start_phase
+    assert any(p.fallback == "retreat" for p in plans)
+    assert adapter.phase == pytest.approx(start_phase, abs=0.02)  # stands still on the phase
+    # and backs away from the hand (which comes along -x)
+    assert adapter.current_position()[0] < here[0] - 0.02
