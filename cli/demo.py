@@ -403,6 +403,12 @@ def service_config(node: Node, plan: DemoPlan, assist: bool = False) -> msgspec.
         )
     if node.name == "perception":
         return PerceptionServiceConfig(state_dir=str(state / "perception"))
+    if node.name == "adaptation" and assist:
+        # The adaptation service executes the learner's skills by name: the same library.
+        from kobo.services.adaptation.config import AdaptationConfig
+
+        _write_skills(plan)
+        return AdaptationConfig(skill_library_path=str(plan.skill_library))
     if node.name == "learner" and assist:
         # A simulated teacher answers at once; the windows close on its input.
         _write_skills(plan)

@@ -156,9 +156,9 @@ class AdaptationConfig(Config, frozen=True, kw_only=True):
     replan_on_prediction: bool = True  # also replan as soon as a new prediction arrives
     prediction_max_age_s: Positive = 0.5  # older predictions are ignored (stale person)
     stale_after_s: Positive = 0.3  # the sim brakes when no newer plan arrives in time
-    # The learned task-space ProMPs, by name (kobo.common.promp.task.save_promps); empty:
-    # the refill F->E / E->F learned from generated demonstrations (refill_seed)
-    task_library: str = ""
+    # The learned task-space ProMPs by name: the refill F->E / E->F learned from generated
+    # demonstrations (refill_seed), plus the skills of this file (save_promps), if given
+    skill_library_path: str = ""
     refill_seed: int = 0
     # A plan without a skill name: "refuse" it (PlanResult failed), or "fit" a ProMP to its
     # samples with the fixed weight spread below (no learned variance: it deforms like a

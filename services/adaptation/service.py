@@ -24,9 +24,10 @@ key                             type                   use
 ==============================  =====================  ===========================================
 
 Plans: a plan names a learned task-space skill (``RobotTrajectory.skill``), looked up in the
-task library (``task_library``: a file of :func:`kobo.common.promp.task.save_promps`; empty:
-the refill motions F->E and E->F learned from generated demonstrations, ``refill_seed``). Its
-samples are then only informative. A plan without a skill name is refused with a
+task library: the refill motions F->E and E->F learned from generated demonstrations
+(``refill_seed``) and the skills of ``skill_library_path`` (a file of
+:func:`kobo.common.promp.task.save_promps`, e.g. the learner's skill library). Its samples
+are then only informative. A plan without a skill name is refused with a
 ``PlanResult`` (``unnamed_plans = "refuse"``, the default) or, with ``"fit"``, becomes a ProMP
 fitted to its samples with the fixed weight spread ``plan_std_m`` (no learned variance; for
 tools and tests that send raw paths). An unknown skill, a joint-space plan or bad samples end
@@ -82,14 +83,21 @@ class TaskLibraryError(KoboError, ValueError):
 
 
 def load_task_library(path: str, refill_seed: int = 0) -> dict[str, TaskProMP]:
-    """The learned task-space ProMPs by name: from ``path``, or the refill motions."""
+    """The learned task-space ProMPs by name: the refill motions, and the skills in ``path``.
+
+    The refill motions F->E and E->F are learned from generated demonstrations
+    (``refill_seed``); a library file (``save_promps``) adds its skills (a skill of the same
+    name replaces the generated one).
+    """
+    learned = learn_refill_promps(LAYOUT, np.random.default_rng(refill_seed))
+    library = {str(name): promp for name, promp in learned.items()}
     if not path:
-        learned = learn_refill_promps(LAYOUT, np.random.default_rng(refill_seed))
-        return {str(name): promp for name, promp in learned.items()}
+        return library
     try:
-        return load_promps(path)
-    except (OSError, ValueError) as exc:
+        library.update(load_promps(path))
+    except (OSError, ValueError, KeyError, TypeError) as exc:
         raise TaskLibraryError(f"{path}: not a task-space library: {exc}") from exc
+    return library
 
 
 @dataclass(frozen=True)
@@ -128,7 +136,7 @@ class AdaptationService:
         self._adapter: Adapter | None = None
         self._active: _Active | None = None
         self._plan_id = -1
-        self.library = load_task_library(self.config.task_library, self.config.refill_seed)
+        self.library = load_task_library(self.config.skill_library_path, self.config.refill_seed)
         self._links: dict[str, LinkModel] = {}
         self.results: list[m.PlanResult] = []  # published, newest last (tests, status)
         self._command_id = 0

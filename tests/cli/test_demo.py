@@ -117,3 +117,22 @@ def test_sigterm_stops_the_demo_and_its_children(tmp_path: Path) -> None:
         for pid in children:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(pid, signal.SIGKILL)
+
+
+def test_the_assist_phase_points_adaptation_at_the_learners_skill_library(tmp_path: Path) -> None:
+    """Adaptation executes the learner's skills by name: both read the one library file."""
+    from kobo.cli.demo import DemoPlan, service_config
+    from kobo.services.adaptation.config import AdaptationConfig
+    from kobo.services.adaptation.service import load_task_library
+    from kobo.services.graph import nodes
+    from kobo.services.learner.config import LearnerConfig
+
+    plan = DemoPlan(tmp_path, tmp_path / "kobo.rrd", "assist", 0, 0)
+    by_name = {n.name: n for n in nodes()}
+    adaptation = service_config(by_name["adaptation"], plan, assist=True)
+    learner = service_config(by_name["learner"], plan, assist=True)
+    assert isinstance(adaptation, AdaptationConfig) and isinstance(learner, LearnerConfig)
+    assert adaptation.skill_library_path == learner.skill_library_path == str(plan.skill_library)
+    assert set(skill_names("sorting")) <= set(load_task_library(adaptation.skill_library_path))
+    # Outside the assist phase the adaptation service keeps its defaults.
+    assert service_config(by_name["adaptation"], plan) is None

@@ -13,7 +13,7 @@ import pytest
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus
-from kobo.common.promp.task import save_promps
+from kobo.common.promp.task import TaskProMP, save_promps
 from kobo.common.testing import client_bus, running, wait_for_subscriber, wait_until
 from kobo.scenarios.pickplace import LAYOUT
 from kobo.scenarios.refill import learn_refill_promps
@@ -48,11 +48,23 @@ def _results(bus: Bus) -> tuple[list[m.PlanResult], threading.Event]:
     return got, event
 
 
+def _demos() -> list[tuple[np.ndarray, np.ndarray]]:
+    from kobo.scenarios.refill import refill_demonstrations
+
+    return refill_demonstrations(
+        LAYOUT.position("E"), LAYOUT.position("F"), LAYOUT.position("A"),
+        np.random.default_rng(1),
+    )  # fmt: skip
+
+
 def test_the_library_is_read_from_disk_and_bad_files_are_one_line_errors(tmp_path: Path) -> None:
     promps = learn_refill_promps(LAYOUT, np.random.default_rng(5))
     path = tmp_path / "task.json"
-    save_promps(path, list(promps.values()))
-    assert set(load_task_library(str(path))) == {"F->E", "E->F"}
+    other = TaskProMP.fit("sorting/pick", [(t, x + 0.1) for t, x in _demos()])
+    save_promps(path, [promps["F->E"], other])
+    library = load_task_library(str(path))
+    assert set(library) == {"F->E", "E->F", "sorting/pick"}
+    assert np.allclose(library["F->E"].mean_w, promps["F->E"].mean_w)
     assert set(load_task_library("")) == {"F->E", "E->F"}
     (tmp_path / "bad.json").write_text("{")
     with pytest.raises(TaskLibraryError, match=r"bad\.json"):
