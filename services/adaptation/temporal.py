@@ -293,6 +293,45 @@ class TemporalScaler:
         Returns ``(times_s, phases)``, shapes (H,) and (H,), ``times_s`` from 0 (now).
         The scaler's own state is not changed.
         """
+        n = max(math.ceil(horizon_s / dt_s), 1)
+        times = np.arange(n + 1, dtype=np.float64) * dt_s
+        phases = np.empty(n + 1)
+        # The arithmetic of :meth:`step`, repeated on plain floats: one TemporalState copy
+        # per step (dataclasses.replace) and a NumPy call per scalar profile value were a
+        # quarter of a replan's CPU time. :meth:`_schedule_by_steps` is the reference
+        # (tests and benchmarks/adaptation_schedule.py compare both).
+        cfg, st = self.config, self.state
+        duration, cap = cfg.duration_s, self.speed_cap
+        z, regime, profile = st.z, st.regime, st.profile
+        zbar_stop, accel_start = st.zbar_stop, st.accel_start_s
+        phases[0] = z
+        for i in range(1, n + 1):
+            t = now_s + float(times[i])
+            if regime == "stopped":
+                phases[i:] = z  # nothing moves a stopped scaler
+                break
+            if regime == "decelerate" and profile is not None:
+                x = 100.0 * z
+                sigma = 0.0 if x >= profile.x_stop else _logistic(profile, x)
+            elif regime == "accelerate" and profile is not None:
+                sigma = _logistic(profile, (t - accel_start) * 100.0 / duration)
+            else:
+                sigma = 1.0
+            if regime == "accelerate" and sigma >= _CRUISE_SIGMA:
+                regime, profile, sigma = "cruise", None, 1.0
+            sigma = min(sigma, cap)
+            z_next = min(z + dt_s * sigma / duration, 1.0)
+            if regime == "decelerate" and 100.0 * z_next >= zbar_stop:
+                z_next = max(z, zbar_stop / 100.0)
+                regime, profile = "stopped", None
+            z = z_next
+            phases[i] = z
+        return times, phases
+
+    def _schedule_by_steps(
+        self, horizon_s: float, dt_s: float, now_s: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """:meth:`schedule` by repeated :meth:`step` (the reference; slow)."""
         saved = self.state
         n = max(math.ceil(horizon_s / dt_s), 1)
         times = np.arange(n + 1, dtype=np.float64) * dt_s
@@ -304,3 +343,12 @@ class TemporalScaler:
         finally:
             self.state = saved
         return times, phases
+
+
+def _logistic(profile: LogisticProfile, x: float) -> float:
+    """``profile(x)`` of eq. 3.4 for one float, without ``x_stop`` (see :meth:`schedule`)."""
+    try:
+        e = math.exp(profile.m * (profile.x_c - x))
+    except OverflowError:  # as in logistic_velocity: a steep slope far before x_c gives dz0
+        return profile.dz0
+    return profile.dz0 + (profile.dzN - profile.dz0) / (1.0 + e / profile.eps_start)

@@ -122,3 +122,28 @@ def test_stopped_robot_goes_again_when_the_stop_moves_a_slowdown_ahead() -> None
     assert scaler.update(30.2, 0.0).regime == "stopped"
     assert scaler.update(40.0, 0.1).regime == "stopped"  # only 10 ahead: stay
     assert scaler.update(70.0, 0.2).regime == "accelerate"  # 40 ahead: go
+
+
+def test_the_fast_schedule_is_the_schedule_of_repeated_steps() -> None:
+    """schedule() on plain floats against the reference loop of step(), in every regime."""
+    rng = np.random.default_rng(11)
+    config = TemporalConfig(duration_s=2.0)
+    regimes: set[str] = set()
+    for _ in range(300):
+        scaler = TemporalScaler(config, z0=float(rng.uniform(0.0, 0.9)))
+        now = 0.0
+        for _ in range(int(rng.integers(0, 6))):  # a random history of stops and clearings
+            now += float(rng.uniform(0.0, 0.6))
+            ahead = 100.0 * scaler.state.z + float(rng.uniform(-5.0, 40.0))
+            scaler.update(ahead if rng.random() < 0.6 else math.inf, now)
+            scaler.step(float(rng.uniform(0.0, 0.2)), now)
+        scaler.set_speed_cap(float(rng.choice([1.0, rng.uniform(0.0, 1.0)])))
+        regimes.add(scaler.state.regime)
+        before = scaler.state
+        dt = float(rng.uniform(0.005, 0.1))
+        times, phases = scaler.schedule(1.0, dt, now)
+        assert scaler.state == before
+        ref_times, ref_phases = scaler._schedule_by_steps(1.0, dt, now)
+        np.testing.assert_array_equal(times, ref_times)
+        np.testing.assert_allclose(phases, ref_phases, rtol=0.0, atol=1e-12)
+    assert regimes == {"cruise", "decelerate", "stopped", "accelerate"}
