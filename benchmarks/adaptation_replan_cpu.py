@@ -1,13 +1,17 @@
-"""Replan CPU time of the adapter, before and after the plain-float phase schedule.
+"""Replan CPU time of the adapter, before and after two hot spots were made cheaper.
 
-``TemporalScaler.schedule`` (the planned phases over the horizon, eq. 3.5 integrated
-forward) used to copy a ``TemporalState`` (``dataclasses.replace``) and call NumPy for one
-profile value per step: about a quarter of a replan's CPU time in a profile of the
-shared-space task. It now repeats :meth:`TemporalScaler.step`'s arithmetic on floats.
+- ``TemporalScaler.schedule`` (the planned phases over the horizon, eq. 3.5 integrated
+  forward) used to copy a ``TemporalState`` (``dataclasses.replace``) and call NumPy for
+  one profile value per step: about a quarter of a replan's CPU time in a profile of the
+  shared-space task. It now repeats :meth:`TemporalScaler.step`'s arithmetic on floats.
+- ``supported_particles`` (the density filter) built an (S, P, P, 3) difference array
+  reduced by einsum and replaced particles step by step; now per-axis planes and one
+  gather.
 
 Baseline in the same run: the same shared-space runs (``kobo bench sharedspace``, in
-process, seeds other than the reported 0-4) with the reference schedule
-(``TemporalScaler._schedule_by_steps``, the old code path) patched in. CPU time of the
+process, seeds other than the reported 0-4) with the old code paths patched in
+(``TemporalScaler._schedule_by_steps``; the old filter, :func:`_old_supported_particles`
+below). CPU time of the
 replanning thread (``time.thread_time``), so the machine's load matters less than for wall
 time. Behaviour must not change: the runs' figures (pieces, separations, contacts, idle
 times) must be identical.
@@ -25,7 +29,11 @@ import sys
 import time
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
+
 from kobo.bench.sharedspace import SharedSpaceConfig, run_sharedspace
+from kobo.services.adaptation import adapter
 from kobo.services.adaptation.temporal import TemporalScaler
 
 BEHAVIOUR = (
@@ -33,6 +41,28 @@ BEHAVIOUR = (
     "robot_idle_s", "human_idle_s", "min_distance_m", "collisions",
 )  # fmt: skip
 TARGET_SAVING = 0.10
+
+
+def _old_supported_particles(
+    obstacles_m: npt.NDArray[np.float64], radius_m: float, min_fraction: float
+) -> npt.NDArray[np.float64]:
+    """The density filter as it was (the baseline)."""
+    if min_fraction <= 0.0 or obstacles_m.shape[1] == 0:
+        return obstacles_m
+    S, P, _ = obstacles_m.shape
+    diff = obstacles_m[:, :, None, :] - obstacles_m[:, None, :, :]  # (S, P, P, 3)
+    close = np.einsum("sijd,sijd->sij", diff, diff) <= radius_m**2
+    keep = close.sum(axis=2) >= max(int(np.ceil(min_fraction * P)), 1)  # (S, P)
+    if np.all(keep):
+        return obstacles_m
+    out = np.array(obstacles_m, dtype=np.float64)
+    for step in range(S):
+        kept = np.flatnonzero(keep[step])
+        if kept.size == 0:
+            out[step] = 1e3
+        else:
+            out[step, ~keep[step]] = out[step, kept[0]]
+    return out
 
 
 def _schedule_micro(repeats: int) -> dict[str, float]:
@@ -51,14 +81,16 @@ def _schedule_micro(repeats: int) -> dict[str, float]:
 
 
 def _run(mode: str, duration_s: float, seed: int, reference: bool) -> dict[str, Any]:
-    current = TemporalScaler.schedule
+    current, current_filter = TemporalScaler.schedule, adapter.supported_particles
     if reference:
         TemporalScaler.schedule = TemporalScaler._schedule_by_steps  # type: ignore[method-assign]
+        adapter.supported_particles = _old_supported_particles
     try:
         config = SharedSpaceConfig(mode=mode, duration_s=duration_s, seed=seed, warmup_s=30.0)  # type: ignore[arg-type]
         return run_sharedspace(config).as_dict()
     finally:
         TemporalScaler.schedule = current  # type: ignore[method-assign]
+        adapter.supported_particles = current_filter
 
 
 def main() -> None:

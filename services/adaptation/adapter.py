@@ -155,18 +155,20 @@ def supported_particles(
     if min_fraction <= 0.0 or obstacles_m.shape[1] == 0:
         return obstacles_m
     S, P, _ = obstacles_m.shape
-    diff = obstacles_m[:, :, None, :] - obstacles_m[:, None, :, :]  # (S, P, P, 3)
-    close = np.einsum("sijd,sijd->sij", diff, diff) <= radius_m**2
-    keep = close.sum(axis=2) >= max(int(np.ceil(min_fraction * P)), 1)  # (S, P)
+    # Per-axis (S, P, P) planes: no (S, P, P, 3) difference array and no einsum (a
+    # reduction over a length-3 axis is several times slower, as in geometry.closest_points).
+    x, y, z = (obstacles_m[:, :, k] for k in range(3))
+    dx = x[:, :, None] - x[:, None, :]
+    dy = y[:, :, None] - y[:, None, :]
+    dz = z[:, :, None] - z[:, None, :]
+    close = dx * dx + dy * dy + dz * dz <= radius_m**2
+    keep = np.count_nonzero(close, axis=2) >= max(int(np.ceil(min_fraction * P)), 1)  # (S, P)
     if np.all(keep):
         return obstacles_m
-    out = np.array(obstacles_m, dtype=np.float64)
-    for step in range(S):
-        kept = np.flatnonzero(keep[step])
-        if kept.size == 0:
-            out[step] = _FAR_M
-        else:
-            out[step, ~keep[step]] = out[step, kept[0]]
+    first = np.argmax(keep, axis=1)  # the first kept particle of each step
+    stand_in = obstacles_m[np.arange(S), first]  # (S, 3)
+    out = np.where(keep[:, :, None], obstacles_m, stand_in[:, None, :]).astype(np.float64)
+    out[~keep.any(axis=1)] = _FAR_M
     return out
 
 

@@ -164,3 +164,32 @@ def test_a_person_coming_after_the_robot_left_the_goal_does_not_block_it(
     particles = np.broadcast_to(arriving, (50, 20, 3)).copy()
     plan = adapter.replan(0.0, [Prediction(times, particles)])
     assert plan.phase_velocity == 1.0 and adapter.scaler.state.regime == "cruise"
+
+
+def _supported_by_loops(obstacles: np.ndarray, radius_m: float, min_fraction: float) -> np.ndarray:
+    """The density filter written plainly (the reference of the vectorised one)."""
+    S, P, _ = obstacles.shape
+    out = np.array(obstacles, dtype=np.float64)
+    need = max(int(np.ceil(min_fraction * P)), 1)
+    for step in range(S):
+        pts = obstacles[step]
+        close = ((pts[:, None, :] - pts[None, :, :]) ** 2).sum(axis=2) <= radius_m**2
+        keep = close.sum(axis=1) >= need
+        kept = np.flatnonzero(keep)
+        if kept.size == 0:
+            out[step] = 1e3
+        elif kept.size < P:
+            out[step, ~keep] = obstacles[step, kept[0]]
+    return out
+
+
+def test_the_density_filter_matches_its_plain_reference() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        S, P = int(rng.integers(1, 12)), int(rng.integers(1, 40))
+        obstacles = rng.normal(0.0, float(rng.uniform(0.01, 0.3)), (S, P, 3))
+        radius, fraction = float(rng.uniform(0.01, 0.2)), float(rng.uniform(0.01, 0.6))
+        np.testing.assert_array_equal(
+            supported_particles(obstacles, radius, fraction),
+            _supported_by_loops(obstacles, radius, fraction),
+        )
