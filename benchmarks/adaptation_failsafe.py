@@ -15,7 +15,7 @@ the learned F->E / E->F refills by name. Each trial:
 Baseline in the same run: the same trials with the fail safe off (``person_timeout_s``
 tiny: a streaming person is never "seen"), where the robot keeps moving.
 
-    .venv/bin/python benchmarks/adaptation_failsafe.py [--trials N] [--json]
+    .venv/bin/python benchmarks/adaptation_failsafe.py [--quick] [--trials N] [--json]
 """
 
 from __future__ import annotations
@@ -145,8 +145,11 @@ def trial_set(trials: int, fail_safe: bool) -> list[dict[str, float | None]]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=3)
+    parser.add_argument("--quick", action="store_true", help="one trial (run_all passes it)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
+    if args.quick:
+        args.trials = 1
     with_safe = trial_set(args.trials, fail_safe=True)
     baseline = trial_set(max(args.trials // 2, 1), fail_safe=False)
     rests = [r["rest_s"] for r in with_safe]
