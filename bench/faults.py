@@ -363,6 +363,8 @@ def start_plan(watch: Watch, timeout_s: float = 30.0) -> None:
     start = np.array(state.ee_position_m)
     times = np.linspace(0.0, 6.0, 61)
     path = start + np.outer(np.sin(times / 6.0 * np.pi), [0.0, 0.1, 0.0])
+    # Adaptation executes learned skills by name (issue 10) and refuses unnamed plans: the
+    # refill motion F->E (3 s) is always in its library; the samples are only informative.
     plan = m.RobotTrajectory(
         source="faults",
         space="task",
@@ -370,6 +372,7 @@ def start_plan(watch: Watch, timeout_s: float = 30.0) -> None:
         positions=m.NDArray.of(path),
         stamp_s=time.time(),
         plan_id=7001,
+        skill="F->E",
     )
     deadline = time.monotonic() + timeout_s
     streamed = 0

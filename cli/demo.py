@@ -403,8 +403,9 @@ def service_config(node: Node, plan: DemoPlan, assist: bool = False) -> msgspec.
         )
     if node.name == "perception":
         return PerceptionServiceConfig(state_dir=str(state / "perception"))
-    if node.name == "adaptation" and assist:
+    if node.name == "adaptation" and (assist or "assist" in plan.phases):
         # The adaptation service executes the learner's skills by name: the same library.
+        # It starts with the other services (only the learner restarts for the assist phase).
         from kobo.services.adaptation.config import AdaptationConfig
 
         _write_skills(plan)

@@ -129,10 +129,12 @@ def test_the_assist_phase_points_adaptation_at_the_learners_skill_library(tmp_pa
 
     plan = DemoPlan(tmp_path, tmp_path / "kobo.rrd", "assist", 0, 0)
     by_name = {n.name: n for n in nodes()}
-    adaptation = service_config(by_name["adaptation"], plan, assist=True)
+    # Adaptation starts with the other services, before the assist phase.
+    adaptation = service_config(by_name["adaptation"], plan)
     learner = service_config(by_name["learner"], plan, assist=True)
     assert isinstance(adaptation, AdaptationConfig) and isinstance(learner, LearnerConfig)
     assert adaptation.skill_library_path == learner.skill_library_path == str(plan.skill_library)
     assert set(skill_names("sorting")) <= set(load_task_library(adaptation.skill_library_path))
-    # Outside the assist phase the adaptation service keeps its defaults.
-    assert service_config(by_name["adaptation"], plan) is None
+    # A demo without the assist phase keeps the adaptation service's defaults.
+    salad = DemoPlan(tmp_path, tmp_path / "kobo.rrd", "salad", 0, 0)
+    assert service_config(by_name["adaptation"], salad) is None
