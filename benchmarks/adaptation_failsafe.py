@@ -21,7 +21,8 @@ tiny: a streaming person is never "seen"), where the robot keeps moving.
 from __future__ import annotations
 
 import argparse
-import json
+import collections
+import math
 import os
 import signal
 import subprocess
@@ -33,7 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
+from kobo.bench.report import Report
 from kobo.common import messages as m
+from kobo.common.logs import configure_logging
 from kobo.common.testing import client_bus, in_process_router, running, wait_alive
 from kobo.services.adaptation.config import AdaptationConfig
 from kobo.services.adaptation.service import AdaptationService
@@ -43,25 +46,35 @@ from kobo.services.sim.service import SimService
 TARGET_S = 1.0
 MOVING_M_S = 0.05
 REST_M_S = 0.005
+WINDOW_S = 0.1  # sim time over which the TCP speed is measured
 
 
 class Probe:
-    """The robot's TCP speed and the adaptation's safety reason, as seen on the bus."""
+    """The robot's TCP speed and the adaptation's safety reason, as seen on the bus.
+
+    The speed is the TCP's displacement over the last ``WINDOW_S`` of sim time: from two
+    consecutive states (5 ms apart, wall-stamped) a sim tick that stalls under load reads as
+    a robot at rest.
+    """
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.speed = 0.0
         self.safety = ""
-        self._last: tuple[float, np.ndarray] | None = None
+        self._recent: collections.deque[tuple[float, np.ndarray]] = collections.deque()
 
     def on_state(self, state: m.JointState, _key: str) -> None:
         p = np.asarray(state.ee_position_m)
+        t = state.sim_time_s
         with self.lock:
-            if self._last is not None and state.stamp_s > self._last[0]:
-                self.speed = float(
-                    np.linalg.norm(p - self._last[1]) / (state.stamp_s - self._last[0])
-                )
-            self._last = (state.stamp_s, p)
+            if self._recent and t < self._recent[-1][0]:
+                self._recent.clear()  # the sim was reset
+            self._recent.append((t, p))
+            while len(self._recent) > 2 and t - self._recent[1][0] >= WINDOW_S:
+                self._recent.popleft()
+            t0, p0 = self._recent[0]
+            if t - t0 >= 0.5 * WINDOW_S:
+                self.speed = float(np.linalg.norm(p - p0) / (t - t0))
 
     def on_adapted(self, msg: m.AdaptedTrajectory, _key: str) -> None:
         with self.lock:
@@ -142,7 +155,7 @@ def trial_set(trials: int, fail_safe: bool) -> list[dict[str, float | None]]:
     return out
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=3)
     parser.add_argument("--quick", action="store_true", help="one trial (run_all passes it)")
@@ -150,31 +163,32 @@ def main() -> None:
     args = parser.parse_args()
     if args.quick:
         args.trials = 1
+    report = Report("adaptation_failsafe", json_output=args.json)
+    configure_logging("console", "warning")  # stderr: stdout is the report's
     with_safe = trial_set(args.trials, fail_safe=True)
     baseline = trial_set(max(args.trials // 2, 1), fail_safe=False)
-    rests = [r["rest_s"] for r in with_safe]
-    worst = max((r for r in rests if r is not None), default=float("inf"))
-    ok = bool(rests) and all(r is not None and r <= TARGET_S for r in rests)
-    ok = ok and all(r["moves_on_after_restart_s"] is not None for r in with_safe)
-    result = {
-        "fail_safe": with_safe,
-        "baseline_no_fail_safe": baseline,
-        "worst_time_to_rest_s": worst,
-        "target_s": TARGET_S,
-        "verdict": "PASS" if ok else "FAIL",
-    }
-    if args.json:
-        print(json.dumps(result))
-        return
-    print("time from kill -9 of perception to the robot at rest (target <= 1 s):")
+    report.figure("fail_safe", with_safe)
+    report.figure("baseline_no_fail_safe", baseline)
+    report.out("time from kill -9 of perception to the robot at rest:")
     for r in with_safe:
-        print(f"  reason after {r['reason_s']} s, at rest after {r['rest_s']} s, "
-              f"moves again {r['moves_on_after_restart_s']} s after the restart")  # fmt: skip
-    print("baseline, fail safe off (robot keeps moving: rest = None):")
+        report.out(
+            f"  reason after {_s(r['reason_s'])}, at rest after {_s(r['rest_s'])}, "
+            f"moves again {_s(r['moves_on_after_restart_s'])} after the restart"
+        )
+    report.out("baseline, fail safe off (the robot moves on until its motion ends):")
     for r in baseline:
-        print(f"  at rest after {r['rest_s']} s")
-    print(f"worst {worst:.3f} s vs target {TARGET_S} s: {result['verdict']}")
+        report.out(f"  at rest after {_s(r['rest_s'])}")
+    rests = [r["rest_s"] for r in with_safe]
+    worst = max((r if r is not None else math.inf for r in rests), default=math.inf)
+    resumed = sum(r["moves_on_after_restart_s"] is not None for r in with_safe)
+    report.target("worst time to rest", worst, "<=", TARGET_S, "s", "issue 11")
+    report.target("trials that moved on after perception came back", resumed, "==", len(rests))
+    return report.finish()
+
+
+def _s(value: float | None) -> str:
+    return "never" if value is None else f"{value:.3f} s"
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
