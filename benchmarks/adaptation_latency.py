@@ -102,7 +102,12 @@ def _stack(layout: str, state_dir: Path, duration_s: float) -> Iterator[str]:
     )
     adaptation = write_config(
         state_dir / "adaptation.toml",
-        AdaptationConfig(mode="spatial", replan_rate_hz=20.0, replan_on_prediction=True),
+        AdaptationConfig(
+            mode="spatial",
+            replan_rate_hz=20.0,
+            replan_on_prediction=True,
+            unnamed_plans="fit",  # the slow back-and-forth below, not a learned skill
+        ),
         "adaptation",
     )
     flags = ["--connect", endpoint, "--log-level", "warning"]

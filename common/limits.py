@@ -60,6 +60,7 @@ __all__ = [
     "Quat",
     "Real",
     "Shape",
+    "SignedDistance",
     "Stamp",
     "Subject",
     "Text",
@@ -98,6 +99,8 @@ Stamp = Annotated[float, msgspec.Meta(ge=-_MAX_STAMP_S, le=_MAX_STAMP_S)]
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0, le=_MAX_REAL)]
 Unit = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 Distance = Annotated[float, msgspec.Meta(ge=0.0)]  # inf: nothing near; NaN refused
+# A clearance between bodies: negative when they overlap (the depth), inf: nothing near
+SignedDistance = Annotated[float, msgspec.Meta(ge=-_MAX_REAL)]
 Int = Annotated[int, msgspec.Meta(ge=-_MAX_INT, le=_MAX_INT)]
 Count = Annotated[int, msgspec.Meta(ge=0, le=_MAX_INT)]
 Index = Annotated[int, msgspec.Meta(ge=-1, le=_MAX_INT)]

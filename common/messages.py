@@ -36,6 +36,7 @@ from kobo.common.limits import (
     OptionalSubject,
     Quat,
     Real,
+    SignedDistance,
     Stamp,
     Subject,
     Text,
@@ -415,13 +416,13 @@ class AdaptedTrajectory(_Msg, frozen=True, kw_only=True, tag="adapted_trajectory
     positions_m: Annotated[NDArray, shape("T", 3)]  # (T, 3)
     phase: Real = 0.0  # current phase z
     phase_velocity: Real = 1.0  # dz/dt relative to nominal (eq. 3.4)
-    min_predicted_distance_m: Distance = float("inf")
+    min_predicted_distance_m: SignedDistance = float("inf")  # < 0: the bodies overlap
     solve_time_ms: NonNegative = 0.0
     feasible: bool = True
     fallback: Name = ""  # "", "temporal", "stop"
     plan_id: Int = 0
     prediction_stamp_s: Stamp = 0.0  # stamp_s of the newest HumanPrediction used (0: none)
-    min_separation_m: Distance = float("inf")  # body-to-body clearance robot / person now
+    min_separation_m: SignedDistance = float("inf")  # body-to-body clearance now (< 0: contact)
     protective_distance_m: Distance = 0.0  # ISO/TS 15066 S_p now (0: not computed)
     safety: Text = ""  # why the robot is slowed or stopped for safety ("" when it is not)
 

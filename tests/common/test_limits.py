@@ -118,6 +118,22 @@ def test_values_outside_the_limits_are_malformed(changes: dict[str, Any]) -> Non
     assert decode_sample(KEY, _wire(POSE), m.WristPose) == POSE
 
 
+def test_bodies_that_overlap_are_a_negative_clearance_not_a_malformed_message() -> None:
+    """What adaptation publishes while a person's arm is inside the robot's capsules."""
+    adapted = m.AdaptedTrajectory(
+        stamp_s=1.0,
+        mode="combined",
+        times_s=m.NDArray.of(np.zeros(1)),
+        positions_m=m.NDArray.of(np.zeros((1, 3))),
+        min_predicted_distance_m=-0.03,
+        min_separation_m=-0.01,
+    )
+    key = Keys().adapted_trajectory.key
+    assert decode_sample(key, m.encode(adapted), m.AdaptedTrajectory) == adapted
+    with pytest.raises(MalformedError):
+        decode_sample(key, _wire(adapted, min_separation_m=float("nan")), m.AdaptedTrajectory)
+
+
 def _prediction(particles: np.ndarray, steps: int) -> m.HumanPrediction:
     return m.HumanPrediction(
         subject="alice",
