@@ -75,23 +75,12 @@ from kobo.common import messages as m
 from kobo.common.config import write_config
 from kobo.common.keys import Keys
 from kobo.common.net import free_port
-from kobo.common.testing import client_bus, in_process_router, wait_alive
+from kobo.common.testing import CHROMIUM, CHROMIUM_ARGS, client_bus, in_process_router, wait_alive
 from kobo.services.bridge.config import BridgeConfig, MappingConfig
 from kobo.services.bridge.recording import compact
 from kobo.services.bridge.viewer import grpc_url, web_url
 from kobo.services.bridge.viewer_state import STATE_JS, newest_times
 
-CHROMIUM = "/usr/bin/chromium"
-BROWSER_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 TARGET_LAG_S = 1.0
 MODES = ("auto layout, per-message", "blueprint, per-message", "batched", "batched, view rates")
 KOBO = [sys.executable, "-c", "from kobo.cli.main import main; main()"]
@@ -319,7 +308,7 @@ def probe(
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=BROWSER_ARGS, headless=True)
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
         page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
         page.goto(url)
         page.wait_for_function("window._handle !== undefined", timeout=60_000)

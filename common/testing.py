@@ -26,6 +26,8 @@ from kobo.common.net import free_endpoint
 from kobo.common.service import Service
 
 __all__ = [
+    "CHROMIUM",
+    "CHROMIUM_ARGS",
     "client_bus",
     "free_endpoint",
     "in_process_router",
@@ -36,6 +38,20 @@ __all__ = [
 ]
 
 S = TypeVar("S", bound=Service)
+
+# Debian's headless Chromium (deploy/install-system-deps.sh) for the browser tests and the
+# viewer-lag benchmark: no GPU here, and nothing that reaches for the network.
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 
 
 @contextmanager

@@ -26,23 +26,13 @@ import pytest
 
 from kobo.common import messages as m
 from kobo.common.keys import Keys
+from kobo.common.testing import CHROMIUM, CHROMIUM_ARGS
 from kobo.services.bridge.blueprint import VIEW_NAMES, kobo_blueprint
 from kobo.services.bridge.mapping import RerunMapper, static_entries
 from kobo.services.bridge.recording import Recorder, entity_paths
 from kobo.services.bridge.viewer import LiveViewer, free_port
 from kobo.services.bridge.viewer_state import STATE_JS, newest_times, view_names
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 TIMEOUT_MS = 60_000
 KEYS = Keys()
 T0_S = float(int(time.time()))  # stamps in the future would be taken for bad clocks
@@ -234,7 +224,9 @@ def test_the_blueprint_shows_robot_people_and_panels(tmp_path: Path) -> None:
     shot = Path(os.environ.get("KOBO_SCREENSHOT", tmp_path / "blueprint.png"))
     try:
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+            browser = pw.chromium.launch(
+                executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True
+            )
             try:
                 page = browser.new_page(viewport={"width": 1024, "height": 576})
                 page.goto(viewer.url)

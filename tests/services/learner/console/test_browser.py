@@ -13,22 +13,11 @@ from pathlib import Path
 import httpx
 import pytest
 
-from kobo.common.testing import client_bus, running, wait_until
+from kobo.common.testing import CHROMIUM, CHROMIUM_ARGS, client_bus, running, wait_until
 from kobo.services.learner.config import LearnerConfig
 from kobo.services.learner.console.app import ConsoleHub, create_app
 from kobo.services.learner.service import LearnerService
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 TIMEOUT_MS = 15_000
 
 pytestmark = [
@@ -79,7 +68,7 @@ def test_console_shows_proposal_and_sends_advice_and_feedback(router: str, tmp_p
     )
     service = LearnerService(config)
     with running(service, router), console(router, "AB") as url, sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
         try:
             page = browser.new_page(viewport={"width": 800, "height": 1280}, has_touch=True)
             page.goto(url)
@@ -127,7 +116,7 @@ def test_console_shows_the_robots_question_with_q_values(router: str) -> None:
     service.live.learner.beta[:] = 1.0  # a confident robot
     service.live.learner.q[0, 0] = [0.0, 5.0, -1.0, -1.0, 0.0, 0.0]  # home: GO-TO-OBJECT
     with running(service, router), console(router, "A") as url, sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.goto(url)
@@ -176,7 +165,7 @@ def test_a_person_who_does_nothing_sees_no_error_and_the_learners_numbers(router
             listener.keys.learner_input,
             lambda i, _k: sent.append((i.episode, i.step)) if i.kind == "feedback" else None,
         )
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.goto(url)
@@ -216,7 +205,7 @@ def test_the_greyed_feedback_panel_shows_no_frozen_countdown(router: str) -> Non
     )
     service = LearnerService(config)
     with running(service, router), console(router, "AB") as url, sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
         try:
             page = browser.new_page(viewport={"width": 800, "height": 1280})
             page.goto(url)
