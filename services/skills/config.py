@@ -20,6 +20,11 @@ coupled seeds 100-104 and 200-202 (half sensitivity) at observed fractions 0.3, 
 doubled (3 rad/m), checked on seeds 100-104 and 300-302 of the default generator; on the
 same seeds ``sigma_init_nu`` 0.8 and 1.2 merged distinct skills (recognition 0.4-0.6) and
 ``novelty_p`` 1e-6 was worse, so they stay.
+The merge test on the pooled within-skill covariance (``merge_pool_prior_weight`` 48;
+24, 96 compared, and ``merge_p`` 0.02, 0.05, 0.1) and the Student-t gate
+(``gate_predictive``) were chosen on coupled seeds 100-104 (default generator),
+seeds 200-202 with ``--skills 8`` and seeds 200-202 with ``--goal-std 0.08``; the
+issue's figures are on seeds 0-4 and on seeds 300-302 of the same three generators.
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 
@@ -32,9 +37,11 @@ Mapping of the thesis' thresholds to dimension-aware tests
   We therefore call ``w`` novel for ``k`` when ``P(chi^2_D >= d^2) < novelty_p``, i.e. when
   ``w`` lies outside the ``1 - novelty_p`` highest-density region of ``k``:
   ``T_nov`` <-> ``novelty_p`` (a tail probability, the same meaning at every D).
-- ``T_merge^k = T_merge s_k^beta`` (eq. 2.10-2.11): ``j`` merges into ``i`` when
-  ``P(chi^2_D >= d^2(mu_j | i)) > merge_p * s_i^merge_beta``; consolidated components
-  (large ``s_i``) need ever closer means, and never merge once ``merge_p s_i^beta >= 1``.
+- ``T_merge^k = T_merge s_k^beta`` (eq. 2.10-2.11): the smaller ``j`` merges into ``i``
+  when ``P(chi^2_D >= T^2_ij) > merge_p * s_j^merge_beta``, ``T^2_ij`` the two-sample
+  statistic of the gate means under the pooled within-skill covariance (mixture.py);
+  consolidated components (large ``s_j``) need ever closer means, and never merge once
+  ``merge_p s_j^beta >= 1``.
 """
 
 from __future__ import annotations
@@ -88,12 +95,18 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     # --- novelty, merging, aging (Algorithm 1, eq. 2.10-2.12) -------------------------------
     novelty_p: Probability = 1e-4  # T_nov as a chi^2 tail probability (see module doc)
     merge_p: Probability = 0.05  # T_merge as a chi^2 tail probability
+    # nu_p: Sigma_init's weight, in demonstrations, in the pooled within-skill gate
+    # covariance of the merge test (mixture.py).
+    merge_pool_prior_weight: Positive = 48.0
     merge_beta: Annotated[float, msgspec.Meta(ge=0.0)] = 1.0  # consolidation exponent beta
     merge_min_age: Annotated[int, msgspec.Meta(ge=0)] = 3  # v_min^merge
     prune_min_support: Annotated[float, msgspec.Meta(ge=0.0)] = 1.5  # s_min
     prune_min_age: Annotated[int, msgspec.Meta(ge=1)] = 40  # v_min^del
     # --- run time (eq. 2.13-2.14) ---------------------------------------------------------
     observation_noise_var_nu2: Positive = 0.3  # Sigma_o = I sigma_o
+    # The gate's evidence: the Student-t posterior predictive of each component (True) or
+    # the Gaussian with the plug-in covariance (False; mixture.py).
+    gate_predictive: bool = True
     runtime_novelty_p: Probability = 1e-4  # "unknown" when the observation is novel for all k
     # Candidate phase ends: a grid on [phase_grid_min, 1]; the leading component's best is
     # refined to the vertex of the parabola through it and its neighbours.

@@ -10,7 +10,10 @@ squared Mahalanobis distance :math:`r^T S^{-1} r` (``r = o - H mu``) are compute
 space with the Woodbury identity, :math:`A = \\Sigma^{-1} + \\sigma_o^{-1} H^T H` (``P x P``
 instead of ``M x M``), batched over all ``G K`` pairs in one factorisation. The phase end of
 each component is the best candidate (profile likelihood); the leading component's is
-refined to the vertex of the parabola through its best candidates. When
+refined to the vertex of the parabola through its best candidates. With degrees of
+freedom in the cache (``GateCache.dofs``, the library's ``gate_predictive``) the evidence is
+the Student-t posterior predictive with the same location and scale,
+:math:`\\log t_{\\nu_k}(o \\mid H\\mu^g_k, S)` (see :mod:`kobo.services.skills.mixture`). When
 the motion is known to be complete the only candidate is 1. The responsibilities are
 eq. (2.5) on these evidences, ``k* = argmax`` (eq. 2.13), and the answer is "unknown" when
 the observation is novel for every component: :math:`r^T S^{-1} r` above the chi-square
@@ -25,7 +28,7 @@ computed once per library change, never per decision.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -62,13 +65,22 @@ class GateCache:
     log_dets: Array
     log_alphas: Array
     ids: tuple[int, ...]
+    # Student-t degrees of freedom ``(K,)`` of the posterior predictive (mixture.py); empty:
+    # the Gaussian evidence.
+    dofs: Array = field(default_factory=lambda: np.zeros(0))
 
     @classmethod
     def build(
-        cls, means: Array, chols: Array, log_alphas: Array, ids: tuple[int, ...]
+        cls,
+        means: Array,
+        chols: Array,
+        log_alphas: Array,
+        ids: tuple[int, ...],
+        dofs: Array | None = None,
     ) -> GateCache:
         precisions, log_dets = _precisions(chols)
-        return cls(means.copy(), precisions, log_dets, log_alphas.copy(), ids)
+        d = np.zeros(0) if dofs is None else np.asarray(dofs, dtype=np.float64).copy()
+        return cls(means.copy(), precisions, log_dets, log_alphas.copy(), ids, d)
 
     def select(self, k: int, log_alpha: float | None = None) -> GateCache:
         """The one-component cache of component index ``k``."""
@@ -79,6 +91,7 @@ class GateCache:
             self.log_dets[k : k + 1],
             la,
             (self.ids[k],),
+            self.dofs[k : k + 1],
         )
 
 
@@ -206,7 +219,19 @@ def score_observation(
     log_det_a = 2.0 * np.log(diag[..., :P]).sum(axis=2)
     d2: Array = diag[..., P] ** 2
     m = T * n_human
-    log_ml = -0.5 * (m * (_LOG_2PI + math.log(noise_var)) + cache.log_dets + log_det_a + d2)
+    log_det_s = m * math.log(noise_var) + cache.log_dets + log_det_a
+    if cache.dofs.size:
+        # Student-t marginal of the observation (same location and scale as the Gaussian).
+        nu = cache.dofs
+        log_ml = (
+            special.gammaln(0.5 * (nu + m))
+            - special.gammaln(0.5 * nu)
+            - 0.5 * m * np.log(nu * math.pi)
+            - 0.5 * log_det_s
+            - 0.5 * (nu + m) * np.log1p(d2 / nu)
+        )
+        return log_ml, d2
+    log_ml = -0.5 * (m * _LOG_2PI + log_det_s + d2)
     return log_ml, d2
 
 

@@ -283,12 +283,16 @@ class SkillLibrary:
             p, q, k = self.mixture.n_gate, self.mixture.n_total, len(comps)
             ids = tuple(c.id for c in comps)
             log_alphas = np.log(self.mixture.alphas) if comps else np.zeros(0)
-            gate = GateCache.build(
-                np.array([c.gating.mean for c in comps]).reshape(k, p),
-                np.array([c.gating.chol for c in comps]).reshape(k, p, p),
-                log_alphas,
-                ids,
-            )
+            means = np.array([c.gating.mean for c in comps]).reshape(k, p)
+            if self.config.gate_predictive and comps:
+                # The Student-t posterior predictive of each gate (mixture.py).
+                preds = [self.mixture.gate_predictive(c) for c in comps]
+                chols = np.array([chol for chol, _ in preds]).reshape(k, p, p)
+                dofs = np.array([dof for _, dof in preds])
+                gate = GateCache.build(means, chols, log_alphas, ids, dofs)
+            else:
+                chols = np.array([c.gating.chol for c in comps]).reshape(k, p, p)
+                gate = GateCache.build(means, chols, log_alphas, ids)
             experts = ExpertCache.build(
                 np.array([c.expert.mean for c in comps]).reshape(k, q),
                 np.array([c.expert.chol for c in comps]).reshape(k, q, q),

@@ -36,18 +36,50 @@ human block (:math:`w^g_n = \\bar w_n[:P]`).
   (the gate's :math:`\\mathcal{N}(w^g_n|\\mu^g_k,\\Sigma^g_k)` without robot dimensions, and
   always at run time, where only the person is seen).
 - Novelty (Algorithm 1, "p(w|k) < T_nov for all k"): dimension-aware, the squared
-  Mahalanobis distance against the chi-square quantile, see :mod:`kobo.services.skills.config`.
-  A novel demonstration starts a component (eq. 2.9).
+  Mahalanobis distance to the gate :math:`\\mathcal{N}(\\mu^g_k, \\Sigma^g_k)` against the
+  chi-square quantile, see :mod:`kobo.services.skills.config`. A novel demonstration
+  starts a component (eq. 2.9). This test deliberately errs towards a new component: a
+  stray split is repaired by the merge below once the library knows the within-skill
+  spread, a wrong absorption never is (there is no split).
 - M-step, eq. (2.6)-(2.8): :math:`s' = s + \\lambda`, :math:`\\gamma = \\lambda / s'`,
   :math:`\\mu' = \\mu + \\gamma(\\bar w - \\mu)` (the thesis' mean update, unchanged), and
   :math:`M' = M + \\lambda (\\bar w - \\mu)(\\bar w - \\mu')^T` (weighted Welford). Components
   with :math:`\\lambda_{kn} < 10^{-12}` only age.
-- Merging, eq. (2.10)-(2.12), with the consolidating threshold :math:`T_{merge} s_i^\\beta`
-  on the gate: the pooled statistics (gate and expert alike) :math:`s = s_i + s_j`,
+- Merging, eq. (2.10)-(2.12), as a two-sample test of equal gate means under a covariance
+  shared by the library. The within-skill gate covariance pooled over all components,
+  with :math:`\\Sigma^g_{init}` as a prior worth :math:`\\nu_p` demonstrations
+  (``merge_pool_prior_weight``),
+
+  .. math:: \\Sigma_{pool} = \\frac{\\nu_p \\Sigma^g_{init} + \\sum_k M^g_k}
+            {\\nu_p + \\sum_k (s_k - 1)} + \\mathrm{diag}(f_h),
+
+  gives the statistic :math:`T^2_{ij} = (\\mu^g_i - \\mu^g_j)^T \\Sigma_{pool}^{-1}
+  (\\mu^g_i - \\mu^g_j) / (1/s_i + 1/s_j)`, :math:`\\chi^2_P` under "the same skill"
+  (Hotelling's two-sample test with a known covariance; :math:`1/s_i + 1/s_j` is the
+  variance of the difference of two means, so a singleton is tested as one sample of its
+  neighbour's predictive distribution). The smaller component ``j`` merges into ``i``
+  (age :math:`> v^{merge}_{min}`, support :math:`\\ge 2`) when
+  :math:`P(\\chi^2_P \\ge T^2_{ij}) > T_{merge} s_j^\\beta`, the thesis' consolidating
+  threshold on the absorbed component's support: two consolidated skills never merge,
+  a stray singleton merges when it is a plausible sample of its neighbour. The pooled
+  statistics (gate and expert alike) :math:`s = s_i + s_j`,
   :math:`\\mu = (s_i\\mu_i + s_j\\mu_j)/s`,
   :math:`M = M_i + M_j + \\frac{s_i s_j}{s}(\\mu_i - \\mu_j)(\\mu_i - \\mu_j)^T`: exactly the
   statistics one component would have had after absorbing both sets, and the prior counted
   once, so a merge changes nothing that later updates or age-out rely on.
+- Run-time gate, eq. (2.13): the evidence of a (partial) observation under each component
+  is the marginal of its posterior predictive, not of the plug-in Gaussian. Under the
+  conjugate normal-inverse-Wishart reading of :math:`\\Sigma^g_k` above (flat prior on the
+  mean, Wishart dof :math:`\\nu_0 + P + 1`, scale :math:`\\nu_0\\Sigma^g_{init}`, whose
+  posterior mean is exactly :math:`\\Sigma^g_k`), the predictive of a new gate vector is a
+  Student-t with :math:`\\nu_t = \\nu_0 + s_k + 1` degrees of freedom and scale
+  :math:`\\Lambda_k = \\Sigma^g_k (s_k + 1)(\\nu_0 + s_k - 1) / (s_k \\nu_t)` (floor
+  added). A linear map of a Student-t is a Student-t with the same dof, so the observation's
+  evidence is :math:`t_{\\nu_t}(y | H\\mu^g_k, H\\Lambda_k H^T + \\Sigma_o)`: with 8
+  demonstrations in 24 dimensions the Gaussian is overconfident along the few directions
+  the demonstrations spread in, and the heavier tails keep one such direction from
+  deciding the skill (:func:`kobo.services.skills.decision.score_observation`). "Unknown"
+  keeps the chi-square test.
 - Aging out: components with :math:`v_k > v^{del}_{min}` and :math:`s_k < s_{min}` are removed.
 
 Where this departs from the thesis, and why:
@@ -74,6 +106,20 @@ Where this departs from the thesis, and why:
   motion it never makes, which spoils its human-robot regression for good (seen on the
   coupled generator: 0.065 rad instead of 0.024 on that skill). Novelty and merging stay on
   the gate, as in Algorithm 1.
+- The merge test (eq. 2.10-2.11) uses the pooled within-skill covariance, not
+  :math:`\\Sigma^g_i` of one component: with 8 demonstrations in 24 dimensions a
+  component's own covariance is mostly prior along the directions a stray lies in, and the
+  chi-square test on it left stray singletons for good (coupled generator, tuning seeds:
+  8 skills gave 9.7 components for 8, goal std 8 cm 9 for 5). The pooled covariance is
+  the empirical Bayes estimate of the shared within-skill spread (eq. 2.9 starts
+  every component from the same :math:`\\Sigma_{init}` too).
+- Novelty by the predictive distribution (a Student-t / F bound, which grows with the
+  estimation uncertainty) was tried and rejected: with :math:`\\nu_0 = 1` a singleton's
+  predictive has 3 degrees of freedom and accepts nearly anything (the 1e-4 bound at
+  24-D is about 160 times the chi-square one), and with a separate, larger prior weight
+  for the gate (10-1000) or the pooled covariance the first demonstrations of two close
+  skills already fall inside each other's predictive, so they merge and never split:
+  2-4 components for 5-8 skills, recognition 0.2-0.8 on the tuning seeds.
 - Eq. (2.12) as printed reduces to :math:`(s_i^2\\Sigma_i + s_j^2\\Sigma_j)/(s_i+s_j)^2`
   (its outer-product term equals :math:`\\mu_{ij}\\mu_{ij}^T`), which shrinks the merged
   covariance; the pooled scatter above is the moment-matched merge it is meant to be.
@@ -87,7 +133,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
-from scipy import special
+from scipy import linalg, special
 
 from kobo.common.gaussian import Gaussian, psd_floor, robust_cholesky
 from kobo.services.skills.config import LibraryConfig
@@ -96,6 +142,8 @@ __all__ = ["Component", "IncrementalMixture", "LearnResult", "pooled_statistics"
 
 Array = npt.NDArray[np.float64]
 _SKIP_RESPONSIBILITY = 1e-12
+# A singleton's spread is the prior's alone: it never absorbs another component.
+_MIN_ABSORBING_SUPPORT = 2.0
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
@@ -395,40 +443,67 @@ class IncrementalMixture:
             comp.id, mean, scatter, support, age, ids, duration, tau, g_mean, g_scatter, t_scatter
         )
 
+    def pooled_gate(self) -> tuple[Array, float]:
+        """Lower Cholesky factor ``(P, P)`` of :math:`\\Sigma_{pool} + \\mathrm{diag}(f_h)`
+        and its count :math:`\\nu_p + \\sum_k (s_k - 1)` (module doc, merging)."""
+        nu = self.config.merge_pool_prior_weight
+        scatter = np.zeros((self.n_gate, self.n_gate))
+        count = 0.0
+        for c in self.components:
+            scatter += c.gate_scatter
+            count += max(c.support - 1.0, 0.0)
+        cov = (nu * np.diag(self._gate_init) + scatter) / (nu + count)
+        return robust_cholesky(cov + np.diag(self._gate_floor)), nu + count
+
+    def equal_means_tail(self, a: Component, b: Component, pool_chol: Array) -> float:
+        """:math:`P(\\chi^2_P \\ge T^2)` of the two-sample statistic of the gate means."""
+        z = linalg.solve_triangular(pool_chol, a.gate_mean - b.gate_mean, lower=True)
+        t2 = float(z @ z) / (1.0 / a.support + 1.0 / b.support)
+        return float(special.chdtrc(self.n_gate, t2))
+
     def _merge_all(self) -> tuple[tuple[int, int], ...]:
-        """Eq. (2.10)-(2.12): merge pairs until none passes the consolidating threshold."""
+        """Eq. (2.10)-(2.12) with the two-sample test (module doc): merge pairs until none
+        passes the consolidating threshold."""
         merged: list[tuple[int, int]] = []
         log_p = math.log(self.config.merge_p)
         while True:
+            chol, _ = self.pooled_gate()
             best: tuple[float, int, int] | None = None
-            means = np.array([c.gate_mean for c in self.components])
             for i, ci in enumerate(self.components):
-                if ci.age <= self.config.merge_min_age:
+                # The absorbing component: old enough, and with a spread of its own.
+                if ci.age <= self.config.merge_min_age or ci.support < _MIN_ABSORBING_SUPPORT:
                     continue
-                threshold = log_p + self.config.merge_beta * math.log(ci.support)
-                if threshold >= 0.0:
-                    continue  # consolidated: a tail probability never exceeds 1
-                # P(chi2 >= d2) > e^threshold  <=>  d2 < chi2 quantile: one quantile per i,
-                # one batched solve for all j, and the tail only for the few candidates.
-                d2_max = float(special.chdtri(self.n_gate, math.exp(threshold)))
-                d2 = np.atleast_1d(ci.gating.mahalanobis_sq(means))
-                for candidate in np.nonzero(d2 < d2_max)[0]:
-                    if candidate == i:
+                for j, cj in enumerate(self.components):
+                    if j == i or cj.support > ci.support:
+                        continue  # the smaller one is absorbed (ties: both orders tried)
+                    threshold = log_p + self.config.merge_beta * math.log(cj.support)
+                    if threshold >= 0.0:
+                        continue  # consolidated: a tail probability never exceeds 1
+                    tail = self.equal_means_tail(ci, cj, chol)
+                    if tail <= 0.0:
                         continue
-                    tail = float(special.chdtrc(self.n_gate, d2[candidate]))
                     margin = math.log(tail) - threshold
                     if margin > 0.0 and (best is None or margin > best[0]):
-                        best = (margin, i, int(candidate))
+                        best = (margin, i, j)
             if best is None:
                 return tuple(merged)
             _, i, j = best
-            a, b = self.components[i], self.components[j]
-            keep, gone = (a, b) if a.support >= b.support else (b, a)
+            keep, gone = self.components[i], self.components[j]
             joined = self._merge_pair(keep, gone)
             self.components = [
                 joined if c.id == keep.id else c for c in self.components if c.id != gone.id
             ]
             merged.append((keep.id, gone.id))
+
+    def gate_predictive(self, c: Component) -> tuple[Array, float]:
+        """The gate's Student-t posterior predictive (module doc): the lower Cholesky factor
+        ``(P, P)`` of its scale :math:`\\Lambda_k` (with the floor) and its dof
+        :math:`\\nu_0 + s_k + 1`."""
+        nu, s = self.config.prior_weight, max(c.support, 1.0)
+        dof = nu + s + 1.0
+        factor = (s + 1.0) * (nu + s - 1.0) / (s * dof)
+        scale = factor * self.covariance(c.gate_scatter, c.support, gate=True)
+        return self._gaussian(c.gate_mean, scale, self._gate_floor).chol, dof
 
     def _merge_pair(self, a: Component, b: Component) -> Component:
         s = a.support + b.support

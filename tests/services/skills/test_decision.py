@@ -124,3 +124,41 @@ def test_decide_picks_generating_component_and_phase() -> None:
         1e-4,
     )  # fmt: skip
     assert known.phase_end == 0.55 and known.component_id == 12
+
+
+def test_student_t_evidence_is_the_multivariate_t_of_the_observation() -> None:
+    # The gate's posterior predictive (mixture.py): same location and scale as the Gaussian,
+    # the log density of a multivariate t with the component's dof; a huge dof is the
+    # Gaussian again.
+    from scipy import stats
+
+    rng = np.random.default_rng(7)
+    basis, dh = RBFBasis(5), 2
+    experts = _experts(rng, 2, 5, 2)
+    p = dh * 5
+    args = (
+        np.array([g.mean[:p] for g in experts]),
+        np.array([g.chol[:p, :p] for g in experts]),
+        np.log(np.full(2, 0.5)),
+        (0, 1),
+    )
+    u = np.linspace(0, 1, 6)
+    y = rng.standard_normal((6, dh))
+    grid = np.array([0.5, 1.0])
+    gauss, d2 = score_observation(GateCache.build(*args), basis, dh, u, y, 0.1, grid)
+    dofs = np.array([4.0, 10.0])
+    t_ml, t_d2 = score_observation(GateCache.build(*args, dofs), basis, dh, u, y, 0.1, grid)
+    np.testing.assert_allclose(t_d2, d2)
+    for gi, z in enumerate(grid):
+        for k, g in enumerate(experts):
+            human = ProMP(basis, dh, g.marginal(np.arange(p))).marginal(np.arange(dh))
+            H = human.observation_matrix(z * u, np.arange(dh))
+            S = H @ human.weights.cov @ H.T + 0.1 * np.eye(H.shape[0])
+            ref = stats.multivariate_t(H @ human.weights.mean, S, df=dofs[k]).logpdf(
+                stack_observation(y)
+            )
+            assert abs(t_ml[gi, k] - ref) < 1e-8
+    near_gauss, _ = score_observation(
+        GateCache.build(*args, np.full(2, 1e6)), basis, dh, u, y, 0.1, grid
+    )
+    np.testing.assert_allclose(near_gauss, gauss, atol=1e-3)

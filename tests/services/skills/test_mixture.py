@@ -185,3 +185,49 @@ def test_learning_responsibilities_use_the_robot_part() -> None:
     result = mix.learn(w, "x")
     assert result.kind == "update" and result.component_id == 1
     assert result.responsibilities[1] > 0.99
+
+
+def test_stray_singleton_merges_under_the_pooled_within_skill_covariance() -> None:
+    # Two skills that spread along the same 4 of 16 gate dimensions (std 1, Sigma_init's
+    # std is 0.5), and a stray demonstration of the first at 1.5 std along them: too far
+    # for the former test (chi-square on the first skill's own covariance against
+    # merge_p * s_i, the absorbing support), a plausible sample of that skill under the
+    # covariance the library's skills share (against merge_p * s_j, the stray's).
+    from scipy import special
+
+    rng = np.random.default_rng(11)
+    mix = _mixture()
+    spread = np.r_[np.ones(4), np.full(12, 0.05)]
+
+    def skill(centre: float, k: int) -> None:
+        w = centre + rng.standard_normal((8, 16)) * spread
+        w = np.hstack([w, rng.normal(0.0, 0.01, (8, 8))])
+        m, c = w.mean(0), (w - w.mean(0)).T @ (w - w.mean(0))
+        mix.components.append(mix.make_component(k, m, c, 8.0, 10))
+
+    skill(0.0, 0)
+    skill(6.0, 1)
+    stray = np.r_[np.full(4, 1.5), np.zeros(20)]
+    mix.components.append(mix.make_component(2, stray, np.zeros((24, 24)), 1.0, 5))
+    mix.next_id = 3
+    own = float(mix.components[0].gating.mahalanobis_sq(stray[:16]))
+    assert special.chdtrc(16, own) < mix.config.merge_p * 8.0  # the former test kept it
+    merged = mix._merge_all()
+    assert merged == ((0, 2),)
+    assert [c.id for c in mix.components] == [0, 1]
+    assert mix.component(0).support == pytest.approx(9.0)
+
+
+def test_gate_predictive_is_wider_with_fewer_demonstrations() -> None:
+    # Student-t dof nu_0 + s + 1; the scale factor (s + 1)(nu_0 + s - 1) / (s (nu_0 + s + 1))
+    # times Sigma^g_k tends to 1 as s grows.
+    mix = _mixture()
+    rng = np.random.default_rng(12)
+    for x in rng.normal(0, 0.1, (8, 24)):
+        mix.learn(x)
+    comp = mix.components[0]
+    chol, dof = mix.gate_predictive(comp)
+    assert dof == pytest.approx(mix.config.prior_weight + 8.0 + 1.0)
+    scale = chol @ chol.T - np.diag(mix._gate_floor)
+    cov = mix.covariance(comp.gate_scatter, comp.support, gate=True)
+    np.testing.assert_allclose(scale, cov * (9.0 * 8.0) / (8.0 * 10.0), atol=1e-10)
