@@ -198,16 +198,23 @@ def test_show_me_then_recognise_and_answer_with_the_taught_motion(
 
         # Bring the arm to where the guide starts, then teach.
         control = SimControl(bus)
-        assert control.take(force=True)
-        bus.publish(bus.keys.sim_command, m.TaskTarget(position_m=_vec(bob[0]), command_id=1))
         joints = bus.latest(bus.keys.sim_joint_state)
-        assert wait_until(
-            lambda: (
-                (s := joints.get()) is not None
-                and np.linalg.norm(np.subtract(s.ee_position_m, bob[0])) < 0.01
-            ),
-            timeout_s=10.0,
-        )
+
+        def at_guide_start() -> bool:
+            s = joints.get()
+            return s is not None and bool(
+                np.linalg.norm(np.subtract(s.ee_position_m, bob[0])) < 0.01
+            )
+
+        # Asked again while not there: on a loaded machine the skills service may still hold
+        # or retake control for its last answer, and a target sent meanwhile is refused.
+        for attempt in range(1, 11):
+            assert control.take(force=True)
+            target = m.TaskTarget(position_m=_vec(bob[0]), command_id=attempt)
+            bus.publish(bus.keys.sim_command, target)
+            if wait_until(at_guide_start, timeout_s=5.0):
+                break
+        assert at_guide_start()
         result: list[object] = []
         recorder = threading.Thread(
             target=lambda: result.append(
