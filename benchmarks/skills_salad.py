@@ -235,9 +235,12 @@ def _checks(rows_full, rows_part) -> dict[str, bool]:  # type: ignore[no-untyped
         )
         wrong = max(np.mean([c["wrong"] for c in cells.values()]) for cells, *_ in rows.values())
         worse = max(rc / ru for _, _, rc, ru in rows.values() if ru == ru and ru > 0)
-        out[f"{title}: recognition correct >= 0.9 (worst subject {correct:.2f})"] = correct >= 0.9
-        out[f"{title}: recognition wrong <= 0.05 (worst subject {wrong:.2f})"] = wrong <= 0.05
-        out[f"{title}: conditioned / prior <= 1 (worst subject {worse:.2f})"] = worse <= 1.0
+        # plain bools: numpy's bool_ is not JSON
+        out[f"{title}: recognition correct >= 0.9 (worst subject {correct:.2f})"] = bool(
+            correct >= 0.9
+        )
+        out[f"{title}: recognition wrong <= 0.05 (worst subject {wrong:.2f})"] = bool(wrong <= 0.05)
+        out[f"{title}: conditioned / prior <= 1 (worst subject {worse:.2f})"] = bool(worse <= 1.0)
     return out
 
 
