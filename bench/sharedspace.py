@@ -40,8 +40,9 @@ Figures (:class:`SharedSpaceResult`), body to body unless said otherwise:
   thread: on a shared, loaded machine the wall time mostly measures the other processes);
 - the point figures of the first version, wrist to TCP: ``min_distance_m``, ``collisions``
   (entries into distance < ``collision_m``);
-- ``link_model_error_m_p95``: how far the adapter's link spheres (a forward model,
-  :mod:`kobo.services.adaptation.links`) are from the same body points of the real robot.
+- ``link_model_error_m_p95``: how far the adapter's link capsules (a forward model,
+  :mod:`kobo.services.adaptation.links`, corrected by the joints observed at the previous
+  replan) are from the same body points of the real robot, measured before each replan.
 
 ``--particle-filter off`` constrains every particle (the thesis' setting; no density filter).
 """
@@ -222,9 +223,15 @@ def _links_for(promps: Mapping[Leg, TaskProMP], config: SharedSpaceConfig) -> di
 def _perceived_clearance(
     perception: Perception, now_s: float, robot: Capsules, arm: ArmModel, config: AdapterConfig
 ) -> float:
-    """The robot's clearance to the person as perceived (the next prediction step's arm)."""
-    predicted = perception.predict(now_s, 20, 1, 0.05)
-    wrists = np.asarray(predicted.particles_m)[:, 0, :]  # (M, 3)
+    """The robot's clearance to the person as perceived (the arm over the retreat lookahead).
+
+    Predicted as far ahead as the adapter's retreat looks, so that a grasp ends when the
+    adapter's retreat would start (a person closing at 0.8 m/s is inside the threshold
+    before one step's prediction says so).
+    """
+    steps = config.retreat_lookahead_steps
+    predicted = perception.predict(now_s, 20, steps, 0.1)
+    wrists = np.asarray(predicted.particles_m).reshape(-1, 3)  # (M * steps, 3)
     a, b, r = arm.hand_capsules(wrists, np.asarray(config.person.shoulder_m))
     person = Capsules(a.reshape(-1, 3), b.reshape(-1, 3), np.tile(r, wrists.shape[0]))
     return clearance(robot, person).distance_m
@@ -278,7 +285,9 @@ def run_sharedspace(
         )
 
     task = RefillTask(grasp_s=config.grasp_s)
-    adapter: Adapter | None = new_adapter(0.0)
+    first = new_adapter(0.0)
+    retreat_threshold_m = first.retreat_threshold_m()  # the grasp ends as a retreat starts
+    adapter: Adapter | None = first
     command_id = 1
     robot_idle = 0.0
     below = 0.0
@@ -354,7 +363,7 @@ def run_sharedspace(
                 check
                 and config.mode != "none"
                 and _perceived_clearance(perception, t_offset + t, robot, arm, adapter_config)
-                < adapter_config.retreat_below_m
+                < retreat_threshold_m
             )
             if near:
                 task.end_grasp()
@@ -371,19 +380,21 @@ def run_sharedspace(
         prediction = Prediction(
             np.asarray(predicted.times_s) - t_offset, np.asarray(predicted.particles_m)
         )
-        plan = adapter.replan(t, [prediction], observed_tcp_m=tcp)
-        replan_ms.append(plan.solve_time_ms)
-        replan_cpu_ms.append(plan.cpu_time_ms)
-        infeasible += int(not plan.feasible)
-        sigma = plan.phase_velocity
         model = adapter.links
-        if model.indices is not None:  # model capsules at the robot's TCP vs the real ones
-            a, b = model.capsules([adapter.phase])
+        if model.indices is not None:
+            # The adapter's link capsules (corrected by the joints of the previous replan)
+            # at the robot's TCP vs the real ones, before this replan observes the joints
+            a, b = adapter.link_offsets([adapter.phase])
             error = np.maximum(
                 np.linalg.norm(robot.starts[model.indices] - (tcp + a[0]), axis=1),
                 np.linalg.norm(robot.ends[model.indices] - (tcp + b[0]), axis=1),
             )
             model_errors.append(float(error.max()))
+        plan = adapter.replan(t, [prediction], observed_tcp_m=tcp, observed_q_rad=q)
+        replan_ms.append(plan.solve_time_ms)
+        replan_cpu_ms.append(plan.cpu_time_ms)
+        infeasible += int(not plan.feasible)
+        sigma = plan.phase_velocity
         sim.command(
             m.TaskTrajectory(
                 times_s=m.NDArray.of(plan.times_s),

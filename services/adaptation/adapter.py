@@ -427,6 +427,11 @@ class Adapter:
         self._away = np.array([0.0, 0.0, 1.0])
         self._retreating = False
         self._dt_s = 0.0
+        # Posture correction of the link model (K, 3) each: observed offsets minus the
+        # model's at the current phase (zero until joints are observed), and the observed TCP
+        k = self.links.n_capsules
+        self._fix_a, self._fix_b = np.zeros((k, 3)), np.zeros((k, 3))
+        self._tcp_observed: FloatArray | None = None
         a, j = PANDA_LIMITS.a_max, PANDA_LIMITS.j_max
         self._jerk_time_s = float(np.max(a / j))
 
@@ -457,11 +462,13 @@ class Adapter:
         predictions: Sequence[Prediction] = (),
         observed_tcp_m: npt.ArrayLike | None = None,
         safety: str = "",
+        observed_q_rad: npt.ArrayLike | None = None,
     ) -> AdaptedPlan:
         """Advance to ``now_s`` and adapt to ``predictions`` (see the module docstring).
 
         ``observed_tcp_m`` (3,): the robot's TCP now (closes the phase loop); ``safety``: a
-        reason to bring the robot to rest (``""``: none).
+        reason to bring the robot to rest (``""``: none); ``observed_q_rad`` (7,): the
+        robot's joints now, which correct the link model's posture (:meth:`_observe`).
         """
         started = time.perf_counter()
         cpu_started = time.thread_time()
@@ -472,6 +479,7 @@ class Adapter:
             self.scaler.step(dt, now_s)
             if observed_tcp_m is not None:
                 self._follow_observed(np.asarray(observed_tcp_m, dtype=np.float64).reshape(3))
+            self._observe(observed_tcp_m, observed_q_rad)
             person = self._person(predictions, now_s)
             separation, approach = self._separation_now(person)
             feasible, fallback = True, ""
@@ -487,7 +495,7 @@ class Adapter:
             if safety or retreating or self.mode == "none" or self.done:
                 pass
             elif self.mode == "temporal":
-                self._relax_to_mean()  # back onto the demonstrated path after a retreat
+                self._relax_to_mean(person)  # back onto the demonstrated path after a retreat
                 self._temporal(person, now_s)
                 cap = self._ssm_cap(separation, approach)
             elif person is None:
@@ -544,50 +552,106 @@ class Adapter:
         if z - self._z_observed > lead:
             self.scaler.state = replace(self.scaler.state, z=self._z_observed + lead)
 
-    def _retreat(self, person: Person | None, separation_m: float, safety: str) -> bool:
-        """Back away from a person who comes closer than ``retreat_below_m``.
+    def _observe(self, tcp_m: npt.ArrayLike | None, q_rad: npt.ArrayLike | None) -> None:
+        """Correct the link model by the robot's observed posture.
 
-        Adaptive modes only. Starts when the clearance now is below ``retreat_below_m`` and
-        the person is predicted to come closer still (the clearance at the current pose to
-        the next steps' capsules is smaller than now by 1 cm); ends when the clearance is
-        back above ``retreat_below_m + retreat_hysteresis_m``. Meanwhile the phase stands
-        still and the path around the current phase is shifted away from the person's
-        closest point at ``retreat_speed_m_s`` (a local weight change, ``w_d += delta_d
-        phi(z_n) / |phi(z_n)|^2``, which moves ``y(z_n)`` by exactly ``delta`` and its
-        neighbours less; at most ``eps_w`` per replan). Not in the thesis: a person who
-        does not wait otherwise walks into a robot stopped in their way; a path shift
-        (unlike running the phase back) moves the robot even where the ProMP is slow.
+        The model's offsets come from IK of the mean path from the rest pose; the robot's
+        IK carries its posture history (stops, retreats, deformed paths), so its links can
+        be 10-17 cm from the model's while the TCP is on the path. The clearance *now* uses
+        the observed links (TCP + observed offsets); the horizon uses the model's offsets
+        plus the present correction (the posture drifts slowly along a motion), which does
+        not depend on ``w`` and keeps the constraint Jacobians analytic.
+        """
+        self._tcp_observed = None if tcp_m is None else np.asarray(tcp_m, dtype=np.float64)
+        if q_rad is None or not self._bodies:
+            return
+        a_real, b_real = self.links.observed_offsets(q_rad)
+        a, b = self.links.capsules([self.phase])
+        self._fix_a, self._fix_b = a_real - a[0], b_real - b[0]
+
+    def link_offsets(self, z: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """The link model's axis offsets at phases ``z`` as used, posture-corrected."""
+        return self._capsules(z)
+
+    def _capsules(self, z: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """The link model's axis offsets at phases ``z``, posture-corrected (T, K, 3) each."""
+        a, b = self.links.capsules(z)
+        return a + self._fix_a, b + self._fix_b
+
+    def retreat_threshold_m(self) -> float:
+        """Clearance below which a person approaching the robot makes it back away.
+
+        ``S_p`` of a robot at rest (ISO/TS 15066, :mod:`kobo.common.ssm`: the person moves
+        on at ``v_h`` while the system reacts), at least ``retreat_below_m``. A fixed 8 cm
+        left a person closing at 0.5-0.8 m/s 0.1-0.15 s, less than the robot needs to move
+        out of the way (issue 10).
+        """
+        return max(self.config.retreat_below_m, self._protective(0.0, 0.0))
+
+    def _retreat(self, person: Person | None, separation_m: float, safety: str) -> bool:
+        """Back away from a person who comes closer than :meth:`retreat_threshold_m`.
+
+        Adaptive modes only. Starts when the clearance at the current pose to the next
+        ``retreat_lookahead_steps`` steps' capsules is below the threshold and the person
+        comes closer (the last of those steps 1 cm closer than the first); ends when the
+        clearance now and predicted is back above the threshold + ``retreat_hysteresis_m``.
+        Meanwhile the phase stands still and the path around the current phase is shifted
+        away from the person's closest point, at least at ``retreat_speed_m_s`` and as fast
+        as the person is predicted to close in on the current pose (at most ``eps_w`` per
+        replan): a local weight change, ``w_d += delta_d phi(z_n) / |phi(z_n)|^2``, which
+        moves ``y(z_n)`` by exactly ``delta`` and its neighbours less. Not in the thesis: a
+        person who does not wait otherwise walks into a robot stopped in their way; a path
+        shift (unlike running the phase back) moves the robot even where the ProMP is slow.
         """
         cfg = self.config
         if self.mode == "none" or safety or person is None or cfg.retreat_speed_m_s <= 0.0:
             self._retreating = False
             return False
-        if self._retreating:
-            if separation_m > cfg.retreat_below_m + cfg.retreat_hysteresis_m:
-                self._retreating = False
-                return False
-        elif separation_m >= cfg.retreat_below_m:
+        threshold = self.retreat_threshold_m()
+        ahead = self._ahead(self.w, person)
+        # Predicted, not only present: a person reaching for the spot the robot stands on
+        # (their goal, the box it grasps in) closes faster than the robot can back away
+        # once they are within the threshold.
+        nearest = min(separation_m, float(ahead.min()))
+        if self._retreating and nearest > threshold + cfg.retreat_hysteresis_m:
+            self._retreating = False
             return False
-        else:
-            r0, r1, radii = self._robot_now()
-            steps = min(cfg.retreat_lookahead_steps, person.starts_m.shape[0])
-            ahead = bounded_clearances(
-                r0[None, :, None, :], r1[None, :, None, :], radii[None, :, None],
-                person.starts_m[:steps, None], person.ends_m[:steps, None],
-                person.radii_m[None, None, :], cfg.retreat_below_m,
-            )  # fmt: skip
-            if float(ahead.min()) >= separation_m - 0.01:
-                return False  # not approaching
+        if not self._retreating and nearest >= threshold:
+            return False
+        if not self._retreating:
+            # Approaching: the last lookahead step's clearance is 1 cm below the first's
+            # (the same number of particles on both sides, so marker noise does not count)
+            if ahead.size < 2 or float(ahead[-1]) >= float(ahead[0]) - 0.01:
+                return False
             self._retreating = True
+        closing = (separation_m - ahead) / np.maximum(person.tau_s[: ahead.size], 1e-3)
+        speed = max(cfg.retreat_speed_m_s, float(closing.max(initial=0.0)))
         away = np.array(self._away, dtype=np.float64)
         if self.current_position()[2] < cfg.min_height_m + 0.02 and away[2] < 0.0:
             away[2] = 0.0  # never into the table
-        step = min(cfg.retreat_speed_m_s * self._dt_s, cfg.eps_w_m)
+        step = min(speed * self._dt_s, cfg.eps_w_m)
         phi = self.promp.basis(np.array([self.phase]))[0]
         shift = np.outer(step * away, phi / float(phi @ phi)).reshape(-1)
         self.w = self.w + shift
         self.scaler.update(100.0 * self.phase, now_s=self._last_s)  # stand still
         return True
+
+    def _ahead(self, w: FloatArray, person: Person) -> FloatArray:
+        """Clearance of the pose at the current phase under ``w`` to the next steps' person.
+
+        Shape (L,), ``L = min(retreat_lookahead_steps, S)``; the observed TCP is moved by
+        the path change ``y(z; w) - y(z; self.w)``.
+        """
+        r0, r1, radii = self._robot_now()
+        shift = self.promp.positions([self.phase], w)[0] - self.current_position()
+        r0, r1 = r0 + shift, r1 + shift
+        steps = min(self.config.retreat_lookahead_steps, person.starts_m.shape[0])
+        out: FloatArray = bounded_clearances(
+            r0[None, :, None, :], r1[None, :, None, :], radii[None, :, None],
+            person.starts_m[:steps, None], person.ends_m[:steps, None],
+            person.radii_m[None, None, :], self.retreat_threshold_m() + 0.1,
+        ).reshape(steps, -1).min(axis=1)  # fmt: skip
+        return out
 
     def _safety_stop(self, now_s: float) -> None:
         """Temporal scaling to rest over about ``safety_stop_s`` (then hold)."""
@@ -599,8 +663,8 @@ class Adapter:
 
     def _robot_now(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Link capsule axes ``(a, b)`` (K, 3) each, at the current phase, and radii (K,)."""
-        tcp = self.current_position()
-        a, b = self.links.capsules([self.phase])
+        tcp = self.current_position() if self._tcp_observed is None else self._tcp_observed
+        a, b = self._capsules([self.phase])
         return tcp + a[0], tcp + b[0], self.links.radii_m
 
     def _separation_now(self, person: Person | None) -> tuple[float, float]:
@@ -624,7 +688,7 @@ class Adapter:
             return float(gap[k, q]), 0.0
         # Velocity of that point of capsule k at full speed: d(y + a + s (b - a))/dz dz/dt.
         y = self.promp.positions([z0, z1], self.w)
-        a, b = self.links.capsules([z0, z1])
+        a, b = self._capsules([z0, z1])
         p = y + a[:, k] + s[k, q] * (b[:, k] - a[:, k])
         velocity = (p[1] - p[0]) / (z1 - z0) / self.promp.duration_s
         return float(gap[k, q]), float(-(velocity @ away) / norm)
@@ -721,7 +785,7 @@ class Adapter:
         """
         if not self._bodies:
             return {"obstacles_m": person.wrists_m}
-        a, b = self.links.capsules(phases[1:])  # (S, K, 3) each
+        a, b = self._capsules(phases[1:])  # (S, K, 3) each
         S, Q = person.starts_m.shape[:2]
         K = a.shape[1]
         y = self.promp.positions(phases, w)
@@ -755,7 +819,7 @@ class Adapter:
     def _verified(self, person: Person, phases: FloatArray, w: FloatArray) -> bool:
         """Every pair (not only the solver's nearest) keeps eps_o at ``w`` (1 mm slack)."""
         y = self.promp.positions(phases, w)
-        a, b = self.links.capsules(phases[1:])
+        a, b = self._capsules(phases[1:])
         sweep = 0.5 * float(np.max(np.linalg.norm(np.diff(y, axis=0), axis=1), initial=0.0))
         tcp = y[1:, None, None, :]
         gap = bounded_clearances(
@@ -824,13 +888,26 @@ class Adapter:
             self.w = result.w
         return result.feasible
 
-    def _relax_to_mean(self) -> None:
-        """Move back towards ``mu_w`` as far as the jump bound allows (no obstacles known)."""
+    def _relax_to_mean(self, person: Person | None = None) -> None:
+        """Move back towards ``mu_w`` as far as the jump bound allows.
+
+        With a ``person``, not while that would bring the current pose within the retreat
+        threshold + hysteresis of the next steps' person: after a retreat the mean path
+        leads back into the spot the person is reaching for (often their goal, the box the
+        robot grasps in), and the robot would oscillate between retreating and returning.
+        """
         phi = self.promp.basis(np.array([self.phase]))[0]
         delta = self.promp.mean_w - self.w
         jump = float(np.linalg.norm(delta.reshape(3, -1) @ phi))
+        if jump <= 1e-9:
+            return
         alpha = 1.0 if jump <= self.config.eps_w_m else self.config.eps_w_m / jump
-        self.w = self.w + alpha * delta
+        w = self.w + alpha * delta
+        if person is not None and self.mode != "none":
+            keep = self.retreat_threshold_m() + self.config.retreat_hysteresis_m
+            if float(self._ahead(w, person).min()) < keep:
+                return
+        self.w = w
 
     def _temporal(self, person: Person | None, now_s: float) -> None:
         if person is None:
@@ -851,7 +928,7 @@ class Adapter:
         path = self.promp.positions(phases, self.w)  # (S + 1, 3)
         if not self._bodies:
             return timed_distances(path, person.wrists_m, self.config.time_window_steps)
-        a, b = self.links.capsules(phases)
+        a, b = self._capsules(phases)
         return timed_clearances(
             path[:, None, :] + a, path[:, None, :] + b, self.links.radii_m, person,
             self.config.time_window_steps, exact_below=self.config.stop_distance_m + 0.05,
@@ -863,7 +940,7 @@ class Adapter:
             return math.inf
         phases = self._horizon_phases(person.tau_s, now_s)[1:]  # (S,)
         y = self.promp.positions(phases, self.w)[:, None, None, :]
-        a, b = self.links.capsules(phases)  # (S, K, 3)
+        a, b = self._capsules(phases)  # (S, K, 3)
         gap = bounded_clearances(
             y + a[:, :, None, :], y + b[:, :, None, :], self.links.radii_m[None, :, None],
             person.starts_m[:, None, :, :], person.ends_m[:, None, :, :],

@@ -27,6 +27,7 @@ Shapes: ``phases`` (G,), ``starts_m`` / ``ends_m`` (G, K, 3), ``radii_m`` (K,), 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 import numpy.typing as npt
@@ -74,12 +75,33 @@ class LinkModel:
         b: FloatArray = (1.0 - f) * self.ends_m[idx] + f * self.ends_m[idx + 1]
         return a, b
 
+    def observed_offsets(self, q_rad: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Axis offsets ``(a, b)`` (K, 3) of the *real* robot at joints ``q_rad`` (7,).
+
+        The same capsules as the model's, from the robot's actual posture relative to its
+        actual TCP: the sim's (and a real Panda's) position-only IK carries its posture
+        history, so after stops and retreats the arm is not where IK of the mean path puts
+        it (measured: up to 17 cm on the last links, ``runs/`` in issue 10's branch).
+        """
+        if self.indices is None:
+            return self.starts_m[0].copy(), self.ends_m[0].copy()
+        robot = _shared_bodies()
+        caps = robot.capsules(q_rad)
+        tcp = robot.tcp()
+        return caps.starts[self.indices] - tcp, caps.ends[self.indices] - tcp
+
     def joint_speed_per_phase(self, z: float) -> FloatArray:
         """``|dq/dz|`` (7,) at phase ``z`` (rad per unit phase)."""
         out: FloatArray = np.abs(
             np.array([np.interp(z, self.phases, self.dq_dz[:, j]) for j in range(7)])
         )
         return out
+
+
+@cache
+def _shared_bodies() -> PandaBodies:
+    """One MJCF model for the observed postures (loading it costs about 0.4 s)."""
+    return PandaBodies()
 
 
 def tcp_only() -> LinkModel:

@@ -407,9 +407,10 @@ class AdaptationService:
             state = self._joint_state
         newest = max(stamps, default=0.0)
         tcp = None if state is None else np.asarray(state.ee_position_m, dtype=np.float64)
+        q = None if state is None or len(state.position_rad) != 7 else state.position_rad
         plan = adapter.replan(
             now_s, self._current_predictions(now_s), observed_tcp_m=tcp,
-            safety=self.safety_reason(now_s),
+            safety=self.safety_reason(now_s), observed_q_rad=q,
         )  # fmt: skip
         if active.first_command_s == 0.0:
             active.first_command_s = now_s
