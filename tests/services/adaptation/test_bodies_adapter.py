@@ -143,3 +143,26 @@ def test_a_person_coming_closer_makes_the_robot_back_away(refill) -> None:  # ty
     assert adapter.phase == pytest.approx(start_phase, abs=0.02)  # stands still on the phase
     # and backs away from the hand (which comes along -x)
     assert adapter.current_position()[0] < here[0] - 0.02
+
+
+def test_observed_joints_correct_the_link_model(refill) -> None:  # type: ignore[no-untyped-def]
+    """A robot whose posture drifted (same TCP path, other elbow) is protected as it is."""
+    promp, links = refill
+    adapter = Adapter(promp, UNTIMED, "temporal", 0.0, links=links)
+    q = np.array(links.q_rad[0]) + np.array([0.3, 0.0, -0.3, 0.0, 0.0, 0.0, 0.0])
+    real_a, real_b = links.observed_offsets(q)
+    model_a, _ = adapter.link_offsets([adapter.phase])
+    assert float(np.max(np.linalg.norm(model_a[0] - real_a, axis=1))) > 0.01  # the drift
+    adapter.replan(0.05, observed_tcp_m=promp.positions([0.0])[0], observed_q_rad=q)
+    a, b = adapter.link_offsets([adapter.phase])
+    np.testing.assert_allclose(a[0], real_a, atol=1e-6)
+    np.testing.assert_allclose(b[0], real_b, atol=1e-6)
+
+
+def test_retreat_threshold_is_the_protective_distance_at_rest(refill) -> None:  # type: ignore[no-untyped-def]
+    promp, links = refill
+    adapter = Adapter(promp, UNTIMED, "temporal", 0.0, links=links)
+    ssm = UNTIMED.ssm
+    at_rest = ssm.human_speed_m_s * ssm.reaction_time_s + ssm.uncertainty_m
+    assert adapter.retreat_threshold_m() >= max(at_rest, UNTIMED.retreat_below_m)
+    assert adapter.retreat_threshold_m() < at_rest + 0.02  # t_j of the Panda is small
