@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import stat
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -169,9 +170,17 @@ def test_each_principal_does_what_the_acl_allows_and_nothing_else(
                 got.notify_all()
 
         operator.subscribe(operator.keys.sim_joint_state, on_state)
-        assert observer.wait_for_subscriber(observer.keys.sim_joint_state, 5.0)
+        # the operator's subscription reaches the router (and, from it, the sim and the
+        # observer) some time after subscribe() returns: the sim repeats until it is heard
+        deadline = time.monotonic() + 5.0
+        while not stamps and time.monotonic() < deadline:
+            sim.publish(sim.keys.sim_joint_state, joint_state(1.0))
+            with got:
+                got.wait_for(lambda: bool(stamps), 0.1)
+        assert stamps, "the operator never heard the sim"
         observer.publish(observer.keys.sim_joint_state, joint_state(99.0))
-        sim.publish(sim.keys.sim_joint_state, joint_state(1.0))
+        sim.publish(sim.keys.sim_joint_state, joint_state(2.0))
         with got:
-            assert got.wait_for(lambda: 1.0 in stamps, 5.0)
+            assert got.wait_for(lambda: 2.0 in stamps, 5.0)
+        time.sleep(0.3)  # the observer's sample travels another path: give it time to arrive
         assert 99.0 not in stamps
