@@ -37,6 +37,7 @@ import msgspec
 import structlog
 
 from kobo.cli.supervise import injector_node, kobo_executable, node_command
+from kobo.common.bodies import ArmModel, PandaBodies, clearance
 from kobo.common.bus import DEFAULT_ENDPOINT, Bus, BusConfig, BusError, open_session
 from kobo.common.config import write_config
 from kobo.common.keys import Keys
@@ -52,6 +53,7 @@ from kobo.common.messages import (
     WristPose,
 )
 from kobo.common.net import free_port
+from kobo.services.adaptation.config import PersonConfig
 from kobo.services.graph import Node, nodes
 
 __all__ = ["demo"]
@@ -459,26 +461,30 @@ class AssistStats:
     plan_outcomes: collections.Counter[str] = field(default_factory=collections.Counter)
     episodes: int = 0  # finished learner episodes
     teacher_inputs: int = 0
-    min_separation_m: float = math.inf  # body-to-body, from the adaptation service
-    min_ee_wrist_m: float = math.inf  # end effector to wrist marker (always measurable)
+    # body to body, measured: the Panda's links posed from the sim's joint states against
+    # the person's arm from their wrist stream (its shoulder/elbow markers, or the
+    # adaptation service's two-link arm from the default shoulder)
+    min_separation_m: float = math.inf
+    contacts: int = 0  # entries into separation <= 0
+    # the adaptation service's own figure: its robot spheres against the predicted person
+    min_predicted_separation_m: float = math.inf
+    min_ee_wrist_m: float = math.inf  # end effector to wrist marker
     skills: collections.Counter[str] = field(default_factory=collections.Counter)
 
     def to_json(self) -> dict[str, object]:
-        body = math.isfinite(self.min_separation_m)
-        separation = self.min_separation_m if body else self.min_ee_wrist_m
+        def metres(value: float) -> float | None:
+            return round(value, 4) if math.isfinite(value) else None
+
         return {
             "skill_executions": self.skill_executions,
             "adapted_plans": self.adapted_plans,
             "plan_outcomes": dict(self.plan_outcomes),
             "episodes": self.episodes,
             "teacher_inputs": self.teacher_inputs,
-            "min_separation_m": round(separation, 4) if math.isfinite(separation) else None,
-            # body-to-body clearance when the adaptation service reports it, else the
-            # end effector to the wrist marker
-            "separation": "body" if body else "ee-wrist",
-            "min_ee_wrist_m": round(self.min_ee_wrist_m, 4)
-            if math.isfinite(self.min_ee_wrist_m)
-            else None,
+            "min_separation_m": metres(self.min_separation_m),
+            "contacts": self.contacts,
+            "min_predicted_separation_m": metres(self.min_predicted_separation_m),
+            "min_ee_wrist_m": metres(self.min_ee_wrist_m),
             "skills": dict(self.skills),
         }
 
@@ -501,7 +507,12 @@ class Activity:
         self.assisting = False
         self._learner_plans: set[int] = set()
         self._adapted_plans: set[int] = set()
-        self._wrist: dict[str, tuple[float, float, float]] = {}
+        self._wrist: dict[str, WristPose] = {}
+        person = PersonConfig()
+        self._arm: ArmModel = person.arm()
+        self._default_shoulder_m = person.shoulder_m
+        self._robot_bodies = PandaBodies()
+        self._in_contact = False
         bus.subscribe(bus.keys.adaptation_plan, self._on_plan)
         bus.subscribe(bus.keys.plan_result, self._on_plan_result)
         bus.subscribe(bus.keys.wrist_any, self._on_wrist)
@@ -534,16 +545,31 @@ class Activity:
     def _on_wrist(self, message: WristPose, key: str) -> None:
         if self.assisting:
             with self.lock:
-                self._wrist[key] = message.position_m
+                self._wrist[key] = message
 
     def _on_joint_state(self, message: JointState, _key: str) -> None:
         if not self.assisting:
             return
         ee = message.ee_position_m
         with self.lock:
-            for wrist in self._wrist.values():
-                d = math.dist(ee, wrist)
+            poses = list(self._wrist.values())
+        if not poses:
+            return
+        robot = self._robot_bodies.capsules(message.position_rad)
+        separations: list[float] = []
+        for pose in poses:
+            shoulder = pose.shoulder_m if pose.shoulder_m is not None else self._default_shoulder_m
+            person = self._arm.capsules(pose.position_m, shoulder, pose.elbow_m)
+            separations.append(clearance(robot, person).distance_m)
+        nearest = min(separations)
+        with self.lock:
+            for pose in poses:
+                d = math.dist(ee, pose.position_m)
                 self.assist.min_ee_wrist_m = min(self.assist.min_ee_wrist_m, d)
+            self.assist.min_separation_m = min(self.assist.min_separation_m, nearest)
+            if nearest <= 0.0 and not self._in_contact:
+                self.assist.contacts += 1
+            self._in_contact = nearest <= 0.0
 
     def _on_adapted(self, message: AdaptedTrajectory, _key: str) -> None:
         with self.lock:
@@ -551,8 +577,8 @@ class Activity:
                 if message.plan_id not in self._adapted_plans:
                     self._adapted_plans.add(message.plan_id)
                     self.assist.adapted_plans += 1
-                self.assist.min_separation_m = min(
-                    self.assist.min_separation_m, message.min_separation_m
+                self.assist.min_predicted_separation_m = min(
+                    self.assist.min_predicted_separation_m, message.min_separation_m
                 )
             self.adapted += 1
             self.modes.add(message.mode)
@@ -653,7 +679,8 @@ def summarise(
                 f"  assist: {a['skill_executions']} skill executions, {a['adapted_plans']} "
                 f"adapted, outcomes {a['plan_outcomes']}, {a['episodes']} episodes, "
                 f"{a['teacher_inputs']} teacher inputs, min separation {a['min_separation_m']} m "
-                f"({a['separation']})"
+                f"body to body ({a['contacts']} contacts; predicted "
+                f"{a['min_predicted_separation_m']} m)"
             )
     text.append(
         f"  recording {record}: {len(paths)} entities (wrist: {wrist}, joint state: {joints})"

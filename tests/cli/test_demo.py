@@ -57,7 +57,9 @@ def test_the_assist_phase_executes_adapted_skills_taught_by_a_simulated_teacher(
     assert assist["skill_executions"] >= 1 and assist["teacher_inputs"] > 0
     # every skill went through the adaptation service (the last may still be on its way)
     assert assist["adapted_plans"] >= assist["skill_executions"] - 1
+    # body to body, measured from the joint states and the wrist stream
     assert assist["min_separation_m"] is not None and assist["min_separation_m"] > 0
+    assert assist["contacts"] == 0
     assert set(assist["skills"]) <= set(skill_names("sorting"))
 
 

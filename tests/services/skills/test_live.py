@@ -241,11 +241,25 @@ def test_show_me_then_recognise_and_answer_with_the_taught_motion(
         )
         activations: list[m.SkillActivation] = []
         bus.subscribe(bus.keys.activation("s1"), lambda a, _k: activations.append(a))
+        responses: list[m.JointTrajectory] = []
+        bus.subscribe(
+            bus.keys.sim_command,
+            lambda c, _k: responses.append(c) if isinstance(c, m.JointTrajectory) else None,
+        )
         states = bus.queue(bus.keys.sim_joint_state, maxsize=100_000)
         asked = len(requests)  # the first motion, and the one shown while recording
         _stream(bus, "s1", alice_path, 30.0)
         assert wait_until(lambda: any(a.state == "done" for a in activations), timeout_s=5.0)
-        time.sleep(0.5)  # the robot finishes its response after the hand has stopped
+
+        def response_finished() -> bool:
+            # the robot finishes its response after the hand has stopped: the sim holds
+            # (idle) under the id of the last revision it was sent
+            s = joints.get()
+            return bool(responses) and s is not None and s.mode == "idle" and (
+                s.command_id == responses[-1].command_id
+            )
+
+        assert wait_until(response_finished, timeout_s=15.0)
         ee = []
         while (item := states.get(0.0)) is not None:
             ee.append(item[0].ee_position_m)
