@@ -255,8 +255,11 @@ def test_show_me_then_recognise_and_answer_with_the_taught_motion(
             # the robot finishes its response after the hand has stopped: the sim holds
             # (idle) under the id of the last revision it was sent
             s = joints.get()
-            return bool(responses) and s is not None and s.mode == "idle" and (
-                s.command_id == responses[-1].command_id
+            return (
+                bool(responses)
+                and s is not None
+                and s.mode == "idle"
+                and (s.command_id == responses[-1].command_id)
             )
 
         assert wait_until(response_finished, timeout_s=15.0)
