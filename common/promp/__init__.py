@@ -23,6 +23,7 @@ Stable API (also used by the task-space ProMPs of ch. 3)::
     resample_equidistant(path, n)               # equidistant spatial re-sampling (2.3.1)
     arclength_progress(path, min_step)          # (T,) arc-length fraction (dead band)
     arclength(path, min_step)                   # (T,) cumulative arc length (dead band)
+    GrowingArclength(min_step)(path)            # the same, walking only appended samples
     H = observation_matrix(Phi, D, dims); o = stack_observation(values)   # o = H w
 
 Weight layout (eq. 2.4): ``w[d*N:(d+1)*N]`` is dimension ``d``; the observation matrix
@@ -34,9 +35,15 @@ Cholesky). Nothing here mutates its inputs.
 from kobo.common.promp.basis import RBFBasis, phase_from_times
 from kobo.common.promp.promp import InteractionProMP, PhaseEstimate, ProMP, estimate_phase_end
 from kobo.common.promp.regression import observation_matrix, ridge_weights, stack_observation
-from kobo.common.promp.resample import arclength, arclength_progress, resample_equidistant
+from kobo.common.promp.resample import (
+    GrowingArclength,
+    arclength,
+    arclength_progress,
+    resample_equidistant,
+)
 
 __all__ = [
+    "GrowingArclength",
     "InteractionProMP",
     "PhaseEstimate",
     "ProMP",

@@ -47,27 +47,52 @@ class RBFBasis:
         """Width :math:`h` in phase units."""
         return self.width / (self.n_basis - 1)
 
+    @cached_property
+    def _steps(self) -> Array:
+        """:math:`\\exp(-(c_i^2 - c_{i-1}^2) / (2 h^2))`, shape ``(N,)`` (first entry 1), the
+        constant factors of the recurrence in :meth:`__call__`."""
+        c2 = self.centres**2
+        out = np.exp(-0.5 * np.diff(c2, prepend=0.0) / self.h**2)
+        out.setflags(write=False)
+        return out
+
     def __call__(self, phase: npt.ArrayLike) -> Array:
         """:math:`\\Phi`, shape ``(T, N)`` for phase values ``(T,)`` (the thesis' Phi^T)."""
         z = np.asarray(phase, dtype=np.float64)
         if z.ndim != 1:
             raise ValueError(f"phase must have shape (T,), got {z.shape}")
+        inv_h2 = 1.0 / (self.h * self.h)
+        if z.size:
+            lo, hi = float(z.min()), float(z.max())
+        else:
+            lo = hi = 0.0
+        if lo >= -1.0 and hi <= 2.0 and 2.0 * inv_h2 < 600.0:
+            # The row factor exp(-z^2 / 2h^2) cancels in the normalisation, so b_i(z) can be
+            # taken as exp((z c_i - c_i^2 / 2) / h^2); with evenly spaced centres that is
+            # b_{i-1}(z) q(z) exp(-(c_i^2 - c_{i-1}^2) / 2h^2) with q = exp(z dc / h^2): one
+            # exp per sample instead of N (the basis runs at every decision, on G K T phases).
+            # Every factor stays within exp(+-600) on this range, so nothing over- or
+            # underflows.
+            # Basis-major layout: the recurrence runs over N rows of T contiguous values.
+            dc = float(self.centres[1] - self.centres[0])
+            bt = np.empty((self.n_basis, z.size))
+            bt[0] = 1.0
+            bt[1:] = np.exp(z * (dc * inv_h2))
+            bt *= self._steps[:, None]
+            np.cumprod(bt, axis=0, out=bt)
+            bt /= bt.sum(axis=0)
+            fast: Array = np.ascontiguousarray(bt.T)
+            return fast
         d = (z[:, None] - self.centres[None, :]) * (1.0 / self.h)
         e = -0.5 * d * d
         # Far from every centre all exps underflow (0 / 0): subtract the row maximum of
         # the exponent there. Within 30 h of [0, 1] (and centres closer than 20 h apart)
-        # the largest term stays above exp(-450), so the shift is skipped: it is most of
-        # the cost of the call, which runs at every decision.
+        # the largest term stays above exp(-450), so the shift is skipped.
         margin = 30.0 * self.h
-        if not (
-            self.width >= 0.05
-            and z.size
-            and float(z.min()) > -margin
-            and float(z.max()) < 1.0 + margin
-        ):
+        if not (self.width >= 0.05 and z.size and lo > -margin and hi < 1.0 + margin):
             e -= e.max(axis=1, keepdims=True)
-        b = np.exp(e)
-        out: Array = b / b.sum(axis=1, keepdims=True)
+        out: Array = np.exp(e)
+        out /= out.sum(axis=1, keepdims=True)
         return out
 
 

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["arclength_progress", "resample_equidistant"]
+__all__ = ["GrowingArclength", "arclength", "arclength_progress", "resample_equidistant"]
 
 Array = npt.NDArray[np.float64]
 
@@ -56,6 +56,45 @@ def arclength(path: npt.ArrayLike, min_step: float = 0.0) -> Array:
         cum = np.concatenate([[0.0], np.cumsum(steps)])
     out: Array = cum
     return out
+
+
+class GrowingArclength:
+    """:func:`arclength` of a path that grows between calls (a motion observed as it unfolds).
+
+    The dead band is sequential from the first sample, so the cumulative length of a prefix
+    never changes as samples are appended: a call whose path starts with the previous
+    call's path (compared exactly) only walks the new samples; any other path starts over.
+    Results are identical to :func:`arclength` with the same ``min_step`` (> 0).
+    """
+
+    def __init__(self, min_step: float) -> None:
+        if not min_step > 0.0:
+            raise ValueError("GrowingArclength needs min_step > 0")
+        self.min_step = float(min_step)
+        # (path, cumulative lengths, last kept sample, length), replaced as one tuple so a
+        # call always reads a consistent snapshot (callers may share one across threads).
+        self._state: tuple[Array, list[float], list[float], float] = (np.zeros((0, 0)), [], [], 0.0)
+
+    def __call__(self, path: npt.ArrayLike) -> Array:
+        """Cumulative (dead-banded) arc length of ``path`` ``(T, D)``, shape ``(T,)``."""
+        p = np.asarray(path, dtype=np.float64)
+        if p.ndim != 2 or p.shape[0] < 2:
+            raise ValueError(f"path must have shape (T, D) with T >= 2, got {p.shape}")
+        prev, cum, anchor, length = self._state
+        n = prev.shape[0]
+        if 0 < n <= p.shape[0] and prev.shape[1] == p.shape[1] and np.array_equal(p[:n], prev):
+            cum = cum[:n]
+        else:
+            n, cum, anchor, length = 1, [0.0], p[0].tolist(), 0.0
+        step_min = self.min_step
+        for row in p[n:].tolist():
+            step = math.dist(row, anchor)
+            if step >= step_min:
+                length += step
+                anchor = row
+            cum.append(length)
+        self._state = (p.copy(), cum, anchor, length)
+        return np.array(cum)
 
 
 def resample_equidistant(path: npt.ArrayLike, n_samples: int) -> Array:

@@ -27,6 +27,7 @@ computed once per library change, never per decision.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -68,6 +69,8 @@ class GateCache:
     # Student-t degrees of freedom ``(K,)`` of the posterior predictive (mixture.py); empty:
     # the Gaussian evidence.
     dofs: Array = field(default_factory=lambda: np.zeros(0))
+    # student_constant per observation dimension M (the same few recur as a motion grows).
+    _student: dict[int, Array] = field(default_factory=dict, repr=False)
 
     @classmethod
     def build(
@@ -81,6 +84,21 @@ class GateCache:
         precisions, log_dets = _precisions(chols)
         d = np.zeros(0) if dofs is None else np.asarray(dofs, dtype=np.float64).copy()
         return cls(means.copy(), precisions, log_dets, log_alphas.copy(), ids, d)
+
+    def student_constant(self, m: int) -> Array:
+        """:math:`\\log\\Gamma((\\nu + M)/2) - \\log\\Gamma(\\nu/2) - (M/2)\\log(\\nu\\pi)`,
+        ``(K,)``, of the Student-t evidence of an ``M``-dimensional observation (cached)."""
+        out = self._student.get(m)
+        if out is None:
+            nu = self.dofs
+            out = (
+                special.gammaln(0.5 * (nu + m))
+                - special.gammaln(0.5 * nu)
+                - 0.5 * m * np.log(nu * math.pi)
+            )
+            if len(self._student) < 1024:
+                self._student[m] = out
+        return out
 
     def select(self, k: int, log_alpha: float | None = None) -> GateCache:
         """The one-component cache of component index ``k``."""
@@ -193,20 +211,23 @@ def score_observation(
     else:
         phi = basis((g[..., None] * u).reshape(-1)).reshape(G, K, T, n)
     phi_t = phi.transpose(0, 1, 3, 2)  # (G, 1|K, N, T)
-    gram = (phi_t @ phi) / noise_var  # (G, 1|K, N, N)
+    gram = phi_t @ phi  # (G, 1|K, N, N)
+    gram *= 1.0 / noise_var
     mu_t = cache.means.reshape(K, n_human, n).transpose(0, 2, 1)  # (K, N, Dh)
     r = y - phi @ mu_t  # (G, K, T, Dh)
-    # A = Sigma^-1 + I_Dh (x) gram: the block-diagonal term once per candidate (or pair),
-    # added to the precisions in one broadcast into the bordered matrix.
-    hth = np.zeros((G, gram.shape[1], P, P))
-    for d in range(n_human):
-        hth[:, :, d * n : (d + 1) * n, d * n : (d + 1) * n] = gram
+    # The bordered matrix, filled in place: A = Sigma^-1 + I_Dh (x) gram, the block-diagonal
+    # term added to the precisions block by block (no (G, K, P, P) temporary).
     B = np.empty((G, K, P + 1, P + 1))
-    np.add(cache.precisions, hth, out=B[:, :, :P, :P])
-    b = (phi_t @ r).transpose(0, 1, 3, 2).reshape(G, K, P) / noise_var  # H^T r / sigma
+    A = B[:, :, :P, :P]
+    A[...] = cache.precisions
+    for d in range(n_human):
+        A[:, :, d * n : (d + 1) * n, d * n : (d + 1) * n] += gram
+    b = (phi_t @ r).transpose(0, 1, 3, 2).reshape(G, K, P)  # H^T r
+    b *= 1.0 / noise_var
     B[:, :, :P, P] = b
     B[:, :, P, :P] = b
-    B[:, :, P, P] = (r * r).sum(axis=(2, 3)) / noise_var
+    rr = np.einsum("gktd,gktd->gk", r, r)
+    B[:, :, P, P] = rr * (1.0 / noise_var)
     try:
         L = np.linalg.cholesky(B)
     except np.linalg.LinAlgError:
@@ -216,20 +237,22 @@ def score_observation(
         B[:, :, P, P] += 1e-12
         L = np.linalg.cholesky(B)
     diag = np.asarray(L, dtype=np.float64).reshape(G, K, -1)[..., :: P + 2]  # (G, K, P + 1), a view
-    log_det_a = 2.0 * np.log(diag[..., :P]).sum(axis=2)
+    # log|A| from the product of the pivots: one log per pair instead of P (the pivots of
+    # these P x P factors stay far inside the float range; the sum of logs otherwise).
+    pivots = diag[..., :P].prod(axis=2)
+    if np.all(pivots > 1e-280) and np.all(pivots < 1e280):
+        log_det_a = 2.0 * np.log(pivots)
+    else:
+        log_det_a = 2.0 * np.log(diag[..., :P]).sum(axis=2)
     d2: Array = diag[..., P] ** 2
     m = T * n_human
     log_det_s = m * math.log(noise_var) + cache.log_dets + log_det_a
     if cache.dofs.size:
-        # Student-t marginal of the observation (same location and scale as the Gaussian).
+        # Student-t marginal of the observation (same location and scale as the Gaussian);
+        # its normalising constant depends on M only (cached per M).
         nu = cache.dofs
-        log_ml = (
-            special.gammaln(0.5 * (nu + m))
-            - special.gammaln(0.5 * nu)
-            - 0.5 * m * np.log(nu * math.pi)
-            - 0.5 * log_det_s
-            - 0.5 * (nu + m) * np.log1p(d2 / nu)
-        )
+        log_ml = cache.student_constant(m) - 0.5 * log_det_s
+        log_ml -= (0.5 * (nu + m)) * np.log1p(d2 / nu)
         return log_ml, d2
     log_ml = -0.5 * (m * _LOG_2PI + log_det_s + d2)
     return log_ml, d2
@@ -256,9 +279,10 @@ def condition_response(
     r = values - phi @ experts.means_h[k].reshape(n_human, n).T  # (T, Dh)
     b = (phi.T @ r).T.reshape(p)  # H^T r
     gram = phi.T @ phi
+    gram_s = gram * (1.0 / noise_var)
     A = experts.precisions_h[k].copy()
     for d in range(n_human):
-        A[d * n : (d + 1) * n, d * n : (d + 1) * n] += gram / noise_var
+        A[d * n : (d + 1) * n, d * n : (d + 1) * n] += gram_s
     # LAPACK posv directly: scipy's cho_factor + cho_solve wrappers cost 3x the solve here.
     _, a, info = linalg.lapack.dposv(A, b, lower=1)
     if info != 0:
@@ -395,10 +419,10 @@ def decide(
     lg = cache.log_alphas + ev
     e = np.exp(lg - lg.max())  # log-sum-exp (scipy's costs ~0.2 ms per call here)
     resp = e / e.sum()
-    threshold = float(special.chdtri(u.size * n_human, novelty_p))  # chi2.isf, as a ufunc
+    threshold = _chi2_isf(u.size * n_human, novelty_p)
     k = int(np.argmax(resp))
     phase_end = float(z_best[k])
-    if not force and bool(np.all(maha > threshold)):
+    if not force and float(maha.min()) > threshold:
         return Decision("unknown", -1, resp, ev, maha, threshold, phase_end, int(u.size), cache.ids)
     cid = cache.ids[k]
     robot = prior = None
@@ -422,14 +446,23 @@ def decide(
     )
 
 
+@functools.lru_cache(maxsize=1024)
+def _chi2_isf(dof: int, p: float) -> float:
+    """``chi2.isf(p, dof)``; the same few observation sizes recur as a motion grows."""
+    return float(special.chdtri(dof, p))
+
+
 def _parabola_vertex(grid: Array, values: Array, i: int) -> float | None:
     """Phase of the vertex of the parabola through the best candidate ``grid[i]`` and its
     neighbours (the two inner ones at an end of the grid), kept within one grid step of
     ``grid[i]`` and inside the grid; None when it is not a maximum or is ``grid[i]``."""
-    order = np.argsort(grid)
-    z, f = grid[order], values[order]
-    j = int(np.nonzero(order == i)[0][0])
-    c = min(max(j, 1), z.size - 2)
+    # A handful of candidates: plain floats (numpy's per-call overhead dominates here).
+    zs, fs = grid.tolist(), values.tolist()
+    order = sorted(range(len(zs)), key=zs.__getitem__)
+    z = [zs[o] for o in order]
+    f = [fs[o] for o in order]
+    j = order.index(i)
+    c = min(max(j, 1), len(z) - 2)
     z0, z1, z2 = z[c - 1 : c + 2]
     f0, f1, f2 = f[c - 1 : c + 2]
     denom = (z0 - z1) * (z0 - z2) * (z1 - z2)
@@ -439,6 +472,6 @@ def _parabola_vertex(grid: Array, values: Array, i: int) -> float | None:
     if not a < 0.0:
         return None
     bq = (z2 * z2 * (f0 - f1) + z1 * z1 * (f2 - f0) + z0 * z0 * (f1 - f2)) / denom
-    lo, hi = z[max(j - 1, 0)], z[min(j + 1, z.size - 1)]
-    vertex = float(np.clip(-bq / (2.0 * a), lo, hi))
-    return None if vertex == float(z[j]) else vertex
+    lo, hi = z[max(j - 1, 0)], z[min(j + 1, len(z) - 1)]
+    vertex = min(max(-bq / (2.0 * a), lo), hi)
+    return None if vertex == z[j] else vertex

@@ -46,7 +46,7 @@ pickle), written atomically with :func:`kobo.common.persist.atomic_write_bytes`.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import msgspec
@@ -58,6 +58,7 @@ from kobo.common.formats import Demonstration
 from kobo.common.messages import NDArray
 from kobo.common.persist import atomic_write_bytes
 from kobo.common.promp import (
+    GrowingArclength,
     ProMP,
     RBFBasis,
     arclength,
@@ -76,6 +77,7 @@ Array = npt.NDArray[np.float64]
 FORMAT = "kobo-skill-library@2"  # @2: sufficient statistics (scatter), timing
 TIMING_LEVELS = np.linspace(0.1, 1.0, 10)  # human progress levels of the timing profile
 _TIMING_TOP = 0.8  # highest level used to estimate the timing (estimate_timing)
+_LEVEL_INDICES = np.arange(TIMING_LEVELS.size)
 
 
 @dataclass(frozen=True)
@@ -138,6 +140,9 @@ class SkillLibrary:
         self._timings: dict[int, _Timing] | None = None
         self._keep: dict[int, npt.NDArray[np.intp]] = {}  # sub-sample indices per length
         self._grid = np.linspace(self.config.phase_grid_min, 1.0, self.config.phase_grid_size)
+        # The observed motion's arc length, extended sample by sample as it grows (decide).
+        step = self.config.arclength_min_step_nu
+        self._arclength = GrowingArclength(step) if step > 0.0 else None
 
     # --- shape ---------------------------------------------------------------------------
     @property
@@ -318,7 +323,7 @@ class SkillLibrary:
     def _phase_candidates(self, observed_nu: float, lengths: Array) -> Array:
         """Candidate phase ends ``(3, K)`` around ``observed / length`` per component."""
         lo_z, w = self.config.phase_grid_min, self.config.phase_window
-        centre = np.clip(observed_nu / np.maximum(lengths, 1e-9), lo_z, 1.0)
+        centre = np.minimum(np.maximum(observed_nu / np.maximum(lengths, 1e-9), lo_z), 1.0)
         lo = np.maximum(lo_z, centre * (1.0 - w))
         hi = np.minimum(1.0, centre * (1.0 + w))
         out: Array = np.stack([lo, 0.5 * (lo + hi), hi])
@@ -373,7 +378,10 @@ class SkillLibrary:
         absolute = self.normalise_human(h, subject, start_relative=False)
         norm = absolute - absolute[:1] if self.config.start_relative else absolute
         if self.config.phase_mode == "arclength":
-            cum = arclength(norm, self.config.arclength_min_step_nu)
+            if self._arclength is not None:
+                cum = self._arclength(norm)
+            else:
+                cum = arclength(norm, self.config.arclength_min_step_nu)
             u = cum / cum[-1] if cum[-1] > 0.0 else np.linspace(0.0, 1.0, t.size)
         else:
             u = phase_from_times(t)
@@ -428,7 +436,23 @@ class SkillLibrary:
             )
         else:
             duration = 0.0
-        return replace(dec, duration_s=duration, onset_s=onset)
+        # Positional construction: dataclasses.replace costs as much as the timing estimate.
+        return Decision(
+            dec.state,
+            dec.component_id,
+            dec.responsibilities,
+            dec.log_evidence,
+            dec.mahalanobis_sq,
+            dec.threshold,
+            dec.phase_end,
+            dec.observed_samples,
+            dec.component_ids,
+            dec.trajectory_phase,
+            dec.robot_trajectory,
+            dec.robot_prior,
+            duration,
+            onset,
+        )
 
     # --- persistence ---------------------------------------------------------------------
     def to_file(self) -> LibraryFile:
@@ -645,7 +669,8 @@ def estimate_timing(
     if mu.size != TIMING_LEVELS.size + 1:
         return max(fallback_s, elapsed), 0.0
     top = 1.0 if complete else min(max(phase, 0.0), _TIMING_TOP)
-    use = np.nonzero(top + 1e-9 >= TIMING_LEVELS)[0]
+    # TIMING_LEVELS ascend: the levels used are a leading run of them.
+    use = _LEVEL_INDICES[: int(np.searchsorted(TIMING_LEVELS, top + 1e-9, side="right"))]
     if use.size == 0:
         return max(float(np.exp(mu[0])), elapsed), 0.0
     # The progress is a cumulative fraction (non-decreasing): the first sample at or above

@@ -7,9 +7,11 @@ import pytest
 
 from kobo.common.gaussian import Gaussian, condition_on_dims
 from kobo.common.promp import (
+    GrowingArclength,
     InteractionProMP,
     ProMP,
     RBFBasis,
+    arclength,
     arclength_progress,
     estimate_phase_end,
     observation_matrix,
@@ -27,6 +29,18 @@ def test_basis_is_normalised_and_takes_phase() -> None:
     np.testing.assert_allclose(phi.sum(axis=1), 1.0)
     # A partial observation is not stretched: phase 0.4 puts mass on early bases only.
     assert phi[-1, 6:].sum() < 0.01
+
+
+@pytest.mark.parametrize(("n_basis", "width"), [(8, 1.0), (5, 0.5), (20, 1.5), (8, 0.04)])
+def test_basis_matches_the_definition_everywhere(n_basis: int, width: float) -> None:
+    # The one-exp recurrence (inside [-1, 2]) and the shifted form (outside, or narrow
+    # bases) both equal eq. 1.1-1.2 evaluated directly with the row maximum removed.
+    basis = RBFBasis(n_basis, width)
+    for z in (np.linspace(-1.0, 2.0, 301), np.linspace(-3.0, 4.0, 71), np.array([0.5])):
+        d = (z[:, None] - basis.centres[None, :]) / basis.h
+        e = -0.5 * d * d
+        b = np.exp(e - e.max(axis=1, keepdims=True))
+        np.testing.assert_allclose(basis(z), b / b.sum(axis=1, keepdims=True), atol=1e-13)
 
 
 def test_ridge_recovers_weights_and_keeps_inputs() -> None:
@@ -108,6 +122,19 @@ def test_resample_equidistant_spacing() -> None:
     r = resample_equidistant(path, 11)
     np.testing.assert_allclose(r[:, 0], np.linspace(0, 1, 11), atol=1e-3)
     np.testing.assert_allclose(arclength_progress(path), t, atol=1e-12)
+
+
+def test_growing_arclength_equals_arclength_as_a_path_grows_or_changes() -> None:
+    rng = np.random.default_rng(3)
+    path = np.cumsum(rng.normal(0.0, 0.03, (120, 3)), axis=0)
+    grow = GrowingArclength(0.04)
+    for n in (2, 3, 40, 40, 41, 120, 10):  # growing, repeated, then a shorter prefix
+        np.testing.assert_array_equal(grow(path[:n]), arclength(path[:n], 0.04))
+    other = path.copy()
+    other[5] += 0.5  # the same length, an earlier sample changed: starts over
+    np.testing.assert_array_equal(grow(other), arclength(other, 0.04))
+    with pytest.raises(ValueError):
+        GrowingArclength(0.0)
 
 
 def test_phase_from_times_rejects_unsorted() -> None:
