@@ -19,6 +19,11 @@ fraction, conditioning), recognition. Targets (issue 9):
 - at observe 0.5: conditioning never worse than the prior (ratio <= 1);
 - recognition correct >= 0.9, wrong <= 0.05.
 
+``goal_separation_min_std`` is the closest two skills' goal centres apart in goal std:
+below about 4 (``--goal-std 0.08``: 3.9-4.7; ``--skills 8 --seed-offset 300``: 3.9-5.3;
+the default: 6.3-7.6) even a gate from the true labels errs on a few percent of the tests
+of that pair, and "wrong <= 0.05" on 20-32 tests per seed is one or two of them.
+
 Hyperparameters were chosen on seeds 100-104 of this generator and on salad seeds 100-102
 (see ``kobo.services.skills.config``); the reported seeds are 0 .. seeds-1.
 
@@ -129,6 +134,18 @@ def dataset(
     return train, test
 
 
+def goal_separation(seed: int, n_skills: int, sensitivity: float, goal_std_m: float) -> float:
+    """The closest two skills' goal centres apart, in units of the goal std (per axis).
+
+    Two isotropic Gaussians of hand end points that far apart are told apart from the end
+    point alone with error Phi(-sep / 2) at best (2 % at 4, 7 % at 3): below about 4 a
+    "wrong" answer at the 0.05 limit is the data's ambiguity, not the estimator's."""
+    skills = make_skills(n_skills, np.random.default_rng(seed).spawn(2)[0], sensitivity)
+    goals = np.array([sk["goal"] for sk in skills])
+    d = np.linalg.norm(goals[:, None] - goals[None], axis=2)
+    return float(d[np.triu_indices(n_skills, 1)].min() / goal_std_m)
+
+
 def workspace() -> Workspace:
     lo, hi = WORKSPACE_M
     return Workspace(tuple(float(x) for x in lo), tuple(float(x) for x in hi))
@@ -188,6 +205,10 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
         ),
         "wrong_max": max(max(r[0]["overall"]["wrong"], r[1]["overall"]["wrong"]) for r in rows),
         "components_mean": float(np.mean([r[0]["components"] for r in rows])),
+        "goal_separation_min_std": min(
+            goal_separation(seed, args.skills, args.sensitivity, args.goal_std)
+            for seed in range(first, first + args.seeds)
+        ),
     }
     checks = {
         "observe 1.0: robot_rmse / unconditioned <= 0.6": out["ratio_conditioned_prior_max"] <= 0.6,  # type: ignore[operator]
@@ -274,6 +295,10 @@ def main() -> int:
             f"{out['robot_rmse_unconditioned']:.4f} prior, {out['robot_rmse_labeled']:.4f} labeled"
         )
         print(f"  components {out['components_mean']:.1f} (true {args.skills})")
+        print(
+            f"  closest goals {out['goal_separation_min_std']:.1f} goal std apart "
+            "(below ~4 the end point alone is ambiguous at the 0.05 level)"
+        )
         targets = {
             "observe 1.0: robot_rmse / unconditioned <= 0.6": out["ratio_conditioned_prior_max"],
             "observe 1.0: robot_rmse <= 1.1 x labeled": out["ratio_labeled_max"],

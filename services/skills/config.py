@@ -25,6 +25,19 @@ The merge test on the pooled within-skill covariance (``merge_pool_prior_weight`
 (``gate_predictive``) were chosen on coupled seeds 100-104 (default generator),
 seeds 200-202 with ``--skills 8`` and seeds 200-202 with ``--goal-std 0.08``; the
 issue's figures are on seeds 0-4 and on seeds 300-302 of the same three generators.
+The reject option ``ambiguity_log_odds`` (1.0; 2.0 compared) was chosen on coupled seeds
+202-211 (3, 5, 8 and 10 skills, goal std 0.05 and 0.08, 4, 8 and 12 demonstrations per
+skill): at 1.0 it turned a third of the wrong answers into "unknown" and kept correct >= 0.9
+except at 8 skills with goal std 0.08 at half observation, where a gate from the true
+labels errs as often (0.28 wrong): those goals are closer than the noise lets a half
+motion tell apart. 2.0 cost up to 0.06 correct for little. ``learn_on_expert`` with
+``merge_pool_prior_weight_expert`` 4 (8, 16, 48 compared), ``gate_pool_weight`` 8 (4, 16
+compared) and ``merge_new`` were tried on the same seeds: together they removed every
+component that mixed two skills (coupled seeds 202-213; 8 skills at goal std 0.08 had three
+such pairs) and lowered wrong answers there, but they leave a stray singleton on some seeds
+(seeds 0-4 of the default generator: 5.2 components, labeled ratio 1.11) and did not help
+the salad subjects, so they stay off by default. That last look was at reported seeds: it
+decided only to keep the shipped behaviour, not a value.
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 
@@ -107,7 +120,22 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     # The gate's evidence: the Student-t posterior predictive of each component (True) or
     # the Gaussian with the plug-in covariance (False; mixture.py).
     gate_predictive: bool = True
+    # nu_g > 0: the run-time gate's covariance prior is the pooled within-skill covariance
+    # worth nu_g demonstrations instead of Sigma_init worth nu_0 (mixture.gate_predictive);
+    # 0: off (opt-in, see the module doc).
+    gate_pool_weight: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
+    # Novelty on the gate and the expert (a component explains a demonstration only if both
+    # accept it) and, with merge_on_expert, merging only when the expert means agree too
+    # (pooled expert covariance, Sigma_init worth merge_pool_prior_weight_expert); opt-in.
+    learn_on_expert: bool = False
+    merge_on_expert: bool = True
+    merge_pool_prior_weight_expert: Positive = 4.0
+    # Try the merge at once after a new component too (not only after updates); opt-in.
+    merge_new: bool = False
     runtime_novelty_p: Probability = 1e-4  # "unknown" when the observation is novel for all k
+    # "unknown" too when the best skill's posterior log-odds against the runner-up are below
+    # this (a reject option for ambiguous motions); 0: off.
+    ambiguity_log_odds: Annotated[float, msgspec.Meta(ge=0.0)] = 1.0
     # Candidate phase ends: a grid on [phase_grid_min, 1]; the leading component's best is
     # refined to the vertex of the parabola through it and its neighbours.
     phase_grid_size: Annotated[int, msgspec.Meta(ge=1, le=200)] = 7

@@ -385,6 +385,7 @@ def decide(
     *,
     expert_values: npt.ArrayLike | None = None,
     force: bool = False,
+    ambiguity_log_odds: float = 0.0,
 ) -> Decision:
     """Eq. (2.13) with "unknown", then eq. (2.14) on the chosen expert (see module doc).
 
@@ -424,6 +425,14 @@ def decide(
     phase_end = float(z_best[k])
     if not force and float(maha.min()) > threshold:
         return Decision("unknown", -1, resp, ev, maha, threshold, phase_end, int(u.size), cache.ids)
+    if not force and ambiguity_log_odds > 0.0 and K > 1:
+        # Reject option: two skills explain the observation about equally well (posterior
+        # odds of the best against the runner-up below the bound): "unknown", not a guess.
+        second = float(np.partition(lg, K - 2)[K - 2])
+        if float(lg[k]) - second < ambiguity_log_odds:
+            return Decision(
+                "unknown", -1, resp, ev, maha, threshold, phase_end, int(u.size), cache.ids
+            )
     cid = cache.ids[k]
     robot = prior = None
     ke = experts.ids.index(cid)

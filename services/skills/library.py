@@ -291,7 +291,8 @@ class SkillLibrary:
             means = np.array([c.gating.mean for c in comps]).reshape(k, p)
             if self.config.gate_predictive and comps:
                 # The Student-t posterior predictive of each gate (mixture.py).
-                preds = [self.mixture.gate_predictive(c) for c in comps]
+                pool = self.mixture.pooled_gate_covariance()
+                preds = [self.mixture.gate_predictive(c, pool) for c in comps]
                 chols = np.array([chol for chol, _ in preds]).reshape(k, p, p)
                 dofs = np.array([dof for _, dof in preds])
                 gate = GateCache.build(means, chols, log_alphas, ids, dofs)
@@ -417,6 +418,7 @@ class SkillLibrary:
             self.config.runtime_novelty_p,
             expert_values=absolute[keep],
             force=component_id is not None,
+            ambiguity_log_odds=self.config.ambiguity_log_odds,
         )
         elapsed = float(t[-1] - t[0])
         onset = 0.0

@@ -81,6 +81,30 @@ human block (:math:`w^g_n = \\bar w_n[:P]`).
   deciding the skill (:func:`kobo.services.skills.decision.score_observation`). "Unknown"
   keeps the chi-square test.
 - Aging out: components with :math:`v_k > v^{del}_{min}` and :math:`s_k < s_{min}` are removed.
+- Reject option (``ambiguity_log_odds``, :func:`kobo.services.skills.decision.decide`): the
+  answer is "unknown" also when the posterior log-odds of ``k*`` against the runner-up are
+  below the bound, so a motion two skills explain about equally well is not guessed.
+
+Opt-in variants (``LibraryConfig``; off by default, see :mod:`kobo.services.skills.config`
+for where they were tried):
+
+- ``learn_on_expert``: novelty asks the expert too, :math:`d^2_k` of :math:`\\bar w_n` under
+  :math:`\\mathcal{N}(\\mu_k, \\Sigma_k)` against the chi-square quantile on ``Q`` dims, and
+  a component explains the demonstration only if gate and expert both accept it; with
+  ``merge_on_expert`` a merge also needs the two-sample test of the expert means under the
+  pooled expert covariance (prior :math:`\\Sigma_{init}` worth
+  ``merge_pool_prior_weight_expert`` demonstrations). Two skills whose human motions are
+  within the omnibus test's reach in ``P`` dims (about 4 within-skill std apart in 24-D:
+  :math:`d^2 \\approx P + \\delta^2` stays under the quantile) but whose robot responses
+  differ are then kept apart; it assumes the robot's within-skill spread is of the order
+  of ``sigma_init_robot_rad`` (a far larger one makes every demonstration novel).
+- ``gate_pool_weight`` :math:`\\nu_g > 0`: the run-time gate's covariance prior is
+  :math:`\\Sigma_{pool}` worth :math:`\\nu_g` demonstrations, :math:`\\Sigma^g_k =
+  (\\nu_g\\Sigma_{pool} + M^g_k)/(\\nu_g + s_k - 1)`, the Student-t dof
+  :math:`\\nu_g + s_k + 1` (a shared within-skill spread, as linear discriminant analysis
+  assumes, estimated from every component instead of 8 demonstrations in 24 dims).
+- ``merge_new``: the merge pass also runs right after a new component (eq. 2.9), so a stray
+  split is repaired at once rather than at the next update.
 
 Where this departs from the thesis, and why:
 
@@ -210,6 +234,10 @@ class IncrementalMixture:
         self._gate_floor = np.full(self.n_gate, self.config.floor_var_nu2)
         self._gate_init = np.full(self.n_gate, self.config.sigma_init_nu**2)
         self._novelty_d2 = float(special.chdtri(self.n_gate, self.config.novelty_p))
+        self._novelty_d2_expert = float(special.chdtri(self.n_total, self.config.novelty_p))
+        # Novelty and merging also on the whole demonstration (human and robot): see the
+        # module doc ("learning on the expert").
+        self._joint = self.config.learn_on_expert and self.n_total > self.n_gate
 
     # --- derived quantities ----------------------------------------------------------------
     @property
@@ -382,7 +410,12 @@ class IncrementalMixture:
         self.demonstrations += 1
         d2 = self.mahalanobis_sq(w_h) if self.components else np.array([])
         min_d2 = float(d2.min()) if d2.size else math.inf
-        if not self.components or bool(np.all(d2 > self._novelty_d2)):
+        novel = d2 > self._novelty_d2
+        if self._joint and self.components:
+            # A component explains the demonstration only if its gate and its expert both do.
+            d2e = np.array([float(c.expert.mahalanobis_sq(w)) for c in self.components])
+            novel |= d2e > self._novelty_d2_expert
+        if not self.components or bool(np.all(novel)):
             new = self.make_component(
                 self.next_id,
                 w,
@@ -397,8 +430,15 @@ class IncrementalMixture:
             )  # eq. (2.9)
             self.next_id += 1
             self.components.append(new)
+            # The novelty test errs towards a new component (module doc): a stray is
+            # repaired at once when the pooled tests take it for a neighbour's sample.
+            merged = self._merge_all() if self.config.merge_new else ()
+            cid = new.id
+            for keep, gone in merged:
+                cid = keep if gone == cid else cid
             removed = self._age_out()
-            return LearnResult("new", new.id, (), (), removed, min_d2)
+            kind = "new" if cid == new.id else "update"
+            return LearnResult(kind, cid, (), merged, removed, min_d2)
         lam = self.training_responsibilities(w, w_h, d2)
         best = self.components[int(np.argmax(lam))].id
         updated = []
@@ -447,19 +487,31 @@ class IncrementalMixture:
         """Lower Cholesky factor ``(P, P)`` of :math:`\\Sigma_{pool} + \\mathrm{diag}(f_h)`
         and its count :math:`\\nu_p + \\sum_k (s_k - 1)` (module doc, merging)."""
         nu = self.config.merge_pool_prior_weight
-        scatter = np.zeros((self.n_gate, self.n_gate))
-        count = 0.0
-        for c in self.components:
-            scatter += c.gate_scatter
-            count += max(c.support - 1.0, 0.0)
-        cov = (nu * np.diag(self._gate_init) + scatter) / (nu + count)
+        count = sum(max(c.support - 1.0, 0.0) for c in self.components)
+        cov = self.pooled_gate_covariance()
         return robust_cholesky(cov + np.diag(self._gate_floor)), nu + count
 
-    def equal_means_tail(self, a: Component, b: Component, pool_chol: Array) -> float:
-        """:math:`P(\\chi^2_P \\ge T^2)` of the two-sample statistic of the gate means."""
-        z = linalg.solve_triangular(pool_chol, a.gate_mean - b.gate_mean, lower=True)
+    def equal_means_tail(
+        self, a: Component, b: Component, pool_chol: Array, *, expert: bool = False
+    ) -> float:
+        """:math:`P(\\chi^2_P \\ge T^2)` of the two-sample statistic of the gate means (of the
+        expert means, ``Q`` dims, with ``expert``)."""
+        diff = a.mean - b.mean if expert else a.gate_mean - b.gate_mean
+        z = linalg.solve_triangular(pool_chol, diff, lower=True)
         t2 = float(z @ z) / (1.0 / a.support + 1.0 / b.support)
-        return float(special.chdtrc(self.n_gate, t2))
+        return float(special.chdtrc(diff.size, t2))
+
+    def pooled_expert(self) -> Array:
+        """Lower Cholesky factor ``(Q, Q)`` of the pooled within-skill expert covariance
+        (the gate's rule on the expert statistics, with the expert floor)."""
+        nu = self.config.merge_pool_prior_weight_expert
+        scatter = np.zeros((self.n_total, self.n_total))
+        count = 0.0
+        for c in self.components:
+            scatter += c.scatter
+            count += max(c.support - 1.0, 0.0)
+        cov = (nu * np.diag(self._init) + scatter) / (nu + count)
+        return robust_cholesky(cov + np.diag(self._floor))
 
     def _merge_all(self) -> tuple[tuple[int, int], ...]:
         """Eq. (2.10)-(2.12) with the two-sample test (module doc): merge pairs until none
@@ -468,6 +520,7 @@ class IncrementalMixture:
         log_p = math.log(self.config.merge_p)
         while True:
             chol, _ = self.pooled_gate()
+            chol_e = self.pooled_expert() if self._joint and self.config.merge_on_expert else None
             best: tuple[float, int, int] | None = None
             for i, ci in enumerate(self.components):
                 # The absorbing component: old enough, and with a spread of its own.
@@ -480,6 +533,9 @@ class IncrementalMixture:
                     if threshold >= 0.0:
                         continue  # consolidated: a tail probability never exceeds 1
                     tail = self.equal_means_tail(ci, cj, chol)
+                    if chol_e is not None and tail > 0.0:
+                        # The same skill: the same human motion and the same robot response.
+                        tail = min(tail, self.equal_means_tail(ci, cj, chol_e, expert=True))
                     if tail <= 0.0:
                         continue
                     margin = math.log(tail) - threshold
@@ -495,15 +551,36 @@ class IncrementalMixture:
             ]
             merged.append((keep.id, gone.id))
 
-    def gate_predictive(self, c: Component) -> tuple[Array, float]:
+    def pooled_gate_covariance(self) -> Array:
+        """:math:`\\Sigma_{pool}` ``(P, P)`` without the floor (module doc, merging)."""
+        nu = self.config.merge_pool_prior_weight
+        scatter = np.zeros((self.n_gate, self.n_gate))
+        count = 0.0
+        for c in self.components:
+            scatter += c.gate_scatter
+            count += max(c.support - 1.0, 0.0)
+        out: Array = (nu * np.diag(self._gate_init) + scatter) / (nu + count)
+        return out
+
+    def gate_predictive(self, c: Component, pool: Array | None = None) -> tuple[Array, float]:
         """The gate's Student-t posterior predictive (module doc): the lower Cholesky factor
-        ``(P, P)`` of its scale :math:`\\Lambda_k` (with the floor) and its dof
-        :math:`\\nu_0 + s_k + 1`."""
-        nu, s = self.config.prior_weight, max(c.support, 1.0)
+        ``(P, P)`` of its scale :math:`\\Lambda_k` (with the floor) and its dof.
+
+        ``pool``: :math:`\\Sigma_{pool}` ``(P, P)``; given (and ``gate_pool_weight`` > 0),
+        the prior of the component's covariance is the pooled within-skill covariance worth
+        :math:`\\nu_g` demonstrations instead of :math:`\\Sigma^g_{init}` worth
+        :math:`\\nu_0` (module doc, run-time gate)."""
+        s = max(c.support, 1.0)
+        nu_g = self.config.gate_pool_weight
+        if pool is not None and nu_g > 0.0:
+            nu = nu_g
+            cov = (nu * pool + c.gate_scatter) / (nu + s - 1.0)
+        else:
+            nu = self.config.prior_weight
+            cov = self.covariance(c.gate_scatter, c.support, gate=True)
         dof = nu + s + 1.0
         factor = (s + 1.0) * (nu + s - 1.0) / (s * dof)
-        scale = factor * self.covariance(c.gate_scatter, c.support, gate=True)
-        return self._gaussian(c.gate_mean, scale, self._gate_floor).chol, dof
+        return self._gaussian(c.gate_mean, factor * cov, self._gate_floor).chol, dof
 
     def _merge_pair(self, a: Component, b: Component) -> Component:
         s = a.support + b.support

@@ -126,6 +126,29 @@ def test_decide_picks_generating_component_and_phase() -> None:
     assert known.phase_end == 0.55 and known.component_id == 12
 
 
+def test_ambiguous_observation_is_unknown_with_the_reject_option() -> None:
+    # Two components with the same gate: the odds between them are 1, so with the reject
+    # option the answer is "unknown" (not a coin toss); without it, one of the two.
+    rng = np.random.default_rng(12)
+    basis = RBFBasis(6)
+    g = _experts(rng, 1, 6, 5)[0]
+    experts = [g, Gaussian(g.mean.copy(), g.chol.copy())]
+    p, ids = 12, (1, 2)
+    cache = GateCache.build(
+        np.array([e.mean[:p] for e in experts]),
+        np.array([e.chol[:p, :p] for e in experts]),
+        np.log(np.full(2, 0.5)),
+        ids,
+    )
+    u = np.linspace(0, 1, 20)
+    y = ProMP(basis, 5, g).mean_trajectory(0.5 * u)[:, :2]
+    args = (cache, _experts_cache(experts, basis, 2, ids), basis, 2, u, y, 0.01, np.ones(1), 1e-4)
+    assert decide(*args).state == "skill"
+    rejected = decide(*args, ambiguity_log_odds=1.0)
+    assert rejected.state == "unknown" and rejected.component_id == -1
+    assert decide(*args, ambiguity_log_odds=1.0, force=True).state == "skill"
+
+
 def test_student_t_evidence_is_the_multivariate_t_of_the_observation() -> None:
     # The gate's posterior predictive (mixture.py): same location and scale as the Gaussian,
     # the log density of a multivariate t with the component's dof; a huge dof is the

@@ -48,9 +48,13 @@ def test_update_keeps_the_weighted_sufficient_statistics() -> None:
 
 def test_the_prior_share_falls_and_the_coupling_appears() -> None:
     # Human weight h and robot weight r = 2 h: the expert's cross-covariance must approach
-    # the empirical one as demonstrations arrive (Sigma_init carries no coupling).
+    # the empirical one as demonstrations arrive (Sigma_init carries no coupling). The robot
+    # part spreads 3x sigma_init_robot_rad here, so novelty is left to the gate (with the
+    # expert's test every demonstration would start a component of its own).
     rng = np.random.default_rng(4)
-    cfg = LibraryConfig(novelty_p=1e-9, floor_var_nu2=1e-4, floor_var_robot_rad2=1e-6)
+    cfg = LibraryConfig(
+        novelty_p=1e-9, floor_var_nu2=1e-4, floor_var_robot_rad2=1e-6, learn_on_expert=False
+    )
     mix = IncrementalMixture(cfg, n_gate=8, n_total=16)
     h = rng.normal(0, 0.3, (40, 8))
     shares = []
@@ -231,3 +235,21 @@ def test_gate_predictive_is_wider_with_fewer_demonstrations() -> None:
     scale = chol @ chol.T - np.diag(mix._gate_floor)
     cov = mix.covariance(comp.gate_scatter, comp.support, gate=True)
     np.testing.assert_allclose(scale, cov * (9.0 * 8.0) / (8.0 * 10.0), atol=1e-10)
+
+
+def test_close_human_motions_with_different_robot_responses_stay_apart() -> None:
+    # Two skills whose human weights differ by about one within-skill std (the gate alone
+    # takes them for one) but whose robot responses are far apart: novelty and merging on
+    # the whole demonstration keep two components; on the gate alone they become one.
+    rng = np.random.default_rng(6)
+    a = np.concatenate([np.zeros(8), np.full(8, -0.6)])
+    b = np.concatenate([np.full(8, 0.15), np.full(8, 0.6)])
+    demos = [c + rng.normal(0.0, 0.1, 16) for _ in range(8) for c in (a, b)]
+    out = {}
+    for joint in (True, False):
+        mix = IncrementalMixture(LibraryConfig(learn_on_expert=joint), n_gate=8, n_total=16)
+        for i, x in enumerate(demos):
+            mix.learn(x, f"{'ab'[i % 2]}{i}")
+        out[joint] = sorted(sorted({d[0] for d in c.demo_ids}) for c in mix.components)
+    assert out[True] == [["a"], ["b"]]
+    assert ["a", "b"] in out[False]
