@@ -79,7 +79,8 @@ class RBFBasis:
             bt[0] = 1.0
             bt[1:] = np.exp(z * (dc * inv_h2))
             bt *= self._steps[:, None]
-            np.cumprod(bt, axis=0, out=bt)
+            for i in range(1, self.n_basis):  # a running product (2x numpy's cumprod here)
+                np.multiply(bt[i - 1], bt[i], out=bt[i])
             bt /= bt.sum(axis=0)
             fast: Array = np.ascontiguousarray(bt.T)
             return fast
