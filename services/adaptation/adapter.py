@@ -126,16 +126,27 @@ def cluster_particles(particles_m: FloatArray, cell_m: float) -> tuple[FloatArra
     """
     if cell_m <= 0.0:
         return particles_m, 0.0
-    S, P = particles_m.shape[:2]
-    cells = np.floor(particles_m / cell_m).astype(np.int64)
-    steps = np.broadcast_to(np.arange(S)[:, None, None], (S, P, 1))
-    unique = np.unique(np.concatenate([steps, cells], axis=2).reshape(-1, 4), axis=0)
-    counts = np.bincount(unique[:, 0], minlength=S)  # sorted by step, every step present
+    S = particles_m.shape[0]
+    cells = np.floor(particles_m / cell_m).astype(np.int64)  # (S, P, 3)
+    # One int64 key per (step, cell), ordered as the rows (step, cx, cy, cz): a 1-D unique
+    # (a sort of S P numbers) instead of np.unique(axis=0) on rows, several times dearer.
+    low = cells.reshape(-1, 3).min(axis=0)
+    span = cells.reshape(-1, 3).max(axis=0) - low + 1  # (3,)
+    rel = cells - low
+    key = ((np.arange(S)[:, None] * span[0] + rel[..., 0]) * span[1] + rel[..., 1]) * span[2] + rel[
+        ..., 2
+    ]
+    ordered = np.sort(key.reshape(-1))  # numpy 2's hash-based np.unique costs 10x a sort here
+    unique = ordered[np.concatenate([[True], ordered[1:] != ordered[:-1]])]
+    unique, cz = np.divmod(unique, span[2])
+    unique, cy = np.divmod(unique, span[1])
+    step, cx = np.divmod(unique, span[0])
+    counts = np.bincount(step, minlength=S)  # sorted by step, every step present
     width = int(counts.max())
     first = np.concatenate([[0], np.cumsum(counts)[:-1]])  # (S,) first row of each step
-    slot = np.minimum(np.arange(width)[None, :], counts[:, None] - 1)  # (S, width)
-    out = unique[first[:, None] + slot, 1:].astype(np.float64)
-    return (out + 0.5) * cell_m, 0.5 * math.sqrt(3.0) * cell_m
+    slot = first[:, None] + np.minimum(np.arange(width)[None, :], counts[:, None] - 1)
+    out = np.stack([cx[slot], cy[slot], cz[slot]], axis=-1) + low  # (S, width, 3)
+    return (out.astype(np.float64) + 0.5) * cell_m, 0.5 * math.sqrt(3.0) * cell_m
 
 
 def supported_particles(
@@ -220,6 +231,7 @@ def bounded_clearances(
     h1: FloatArray,
     h_radius: FloatArray,
     exact_below_m: float,
+    exact_min: bool = False,
 ) -> FloatArray:
     """Capsule clearances, exact where they may lie below ``exact_below_m``, shape (...).
 
@@ -228,6 +240,11 @@ def bounded_clearances(
     elsewhere the bound itself is returned, which is above ``exact_below_m`` (so every
     comparison with a threshold up to it comes out the same). Most pairs are far apart:
     this keeps a replan to a few thousand exact pair distances.
+
+    ``exact_min``: only the overall minimum is wanted exactly. The threshold is lowered to
+    the exact clearance of the pair with the smallest bound (no pair whose bound is above
+    it can be closer), which leaves a handful of exact pairs instead of every pair within
+    ``exact_below_m``.
     """
     # Centres and half lengths on the inputs' own (small) shapes, then one broadcast.
     rc, hc = 0.5 * (r0 + r1), 0.5 * (h0 + h1)
@@ -237,25 +254,33 @@ def bounded_clearances(
     dy = rc[..., 1] - hc[..., 1]
     dz = rc[..., 2] - hc[..., 2]
     bound = np.sqrt(dx * dx + dy * dy + dz * dz) - r_half - h_half - r_radius - h_radius
-    near = bound <= exact_below_m
-    if not np.any(near):
-        out: FloatArray = bound
-        return out
     shape = bound.shape
-    idx = np.nonzero(near)
 
-    def pick(x: FloatArray) -> FloatArray:
-        """``x`` (broadcastable to ``shape`` + (3,)) at the near indices, (n, 3)."""
+    def pick(x: FloatArray, idx: tuple[npt.NDArray[np.intp], ...]) -> FloatArray:
+        """``x`` (broadcastable to ``shape`` + (3,)) at the indices ``idx``, (n, 3)."""
         own = x.shape[:-1]
         pad = (1,) * (len(shape) - len(own)) + own
         parts = tuple(i if n > 1 else np.zeros_like(i) for i, n in zip(idx, pad, strict=True))
         flat = np.ravel_multi_index(parts, pad)
         return x.reshape(-1, 3)[flat]
 
-    d = segment_distances(pick(r0), pick(r1), pick(h0), pick(h1))[0]
-    rr = np.broadcast_to(r_radius, shape)[idx] + np.broadcast_to(h_radius, shape)[idx]
+    def exact(idx: tuple[npt.NDArray[np.intp], ...]) -> FloatArray:
+        d = segment_distances(pick(r0, idx), pick(r1, idx), pick(h0, idx), pick(h1, idx))[0]
+        rr = np.broadcast_to(r_radius, shape)[idx] + np.broadcast_to(h_radius, shape)[idx]
+        out: FloatArray = d - rr
+        return out
+
+    if exact_min and bound.size:
+        best = np.unravel_index(np.argmin(bound), shape)
+        lowest = float(exact(tuple(np.atleast_1d(i) for i in best))[0])
+        exact_below_m = min(exact_below_m, lowest)
+    near = bound <= exact_below_m
+    if not np.any(near):
+        out: FloatArray = bound
+        return out
+    idx = np.nonzero(near)
     bound = np.array(bound)
-    bound[idx] = d - rr
+    bound[idx] = exact(idx)
     return bound
 
 
@@ -434,6 +459,7 @@ class Adapter:
         self._tcp_observed: FloatArray | None = None
         a, j = PANDA_LIMITS.a_max, PANDA_LIMITS.j_max
         self._jerk_time_s = float(np.max(a / j))
+        self._stop_phase, self._stop_k = math.nan, 0.0  # _stop_per_speed_s at that phase
 
     @property
     def phase(self) -> float:
@@ -698,8 +724,11 @@ class Adapter:
         if not self._bodies:
             # No joint model: a conservative Cartesian bound (1 m/s stops in 0.2 s).
             return 0.2
-        qd = self.links.joint_speed_per_phase(self.phase) / self.promp.duration_s
-        return float(np.max(qd / PANDA_LIMITS.a_max))
+        z = self.phase
+        if z != self._stop_phase:  # asked several times per replan at the same phase
+            qd = self.links.joint_speed_per_phase(z) / self.promp.duration_s
+            self._stop_phase, self._stop_k = z, float(np.max(qd / PANDA_LIMITS.a_max))
+        return self._stop_k
 
     def _protective(self, sigma: float, approach_m_s: float) -> float:
         if not math.isfinite(approach_m_s):
@@ -804,7 +833,10 @@ class Adapter:
         J = max(int(np.max(np.sum(bound <= margin, axis=1))), 1) if prune else K * Q
         if prune:  # the solver sees the nearest pairs; _spatial verifies all at the result
             J = min(J, self.config.prefilter_pairs)
-        order = np.argsort(bound, axis=1)[:, :J]  # (S, J)
+        # the J nearest by bound, in any order (a partition, not a sort of all K Q pairs)
+        order = (
+            np.argpartition(bound, J - 1, axis=1)[:, :J] if J < K * Q else np.argsort(bound, axis=1)
+        )  # (S, J)
         k_idx, q_idx = np.divmod(order, Q)
         rows = np.arange(S)[:, None]
         return {
@@ -876,6 +908,7 @@ class Adapter:
             max_iterations=self.config.max_iterations,
             max_time_ms=self.config.max_solve_ms,
             prefilter=self.config.prefilter_pairs,
+            reference=self.config.solver == "reference",
         )
         if result.feasible:
             grid = self._remaining_grid()
@@ -944,6 +977,6 @@ class Adapter:
         gap = bounded_clearances(
             y + a[:, :, None, :], y + b[:, :, None, :], self.links.radii_m[None, :, None],
             person.starts_m[:, None, :, :], person.ends_m[:, None, :, :],
-            person.radii_m[None, None, :], 0.2,
-        )  # (S, K, Q); above 0.2 m a lower bound  # fmt: skip
+            person.radii_m[None, None, :], 0.2, exact_min=True,
+        )  # (S, K, Q); the minimum exact up to 0.2 m, a lower bound above  # fmt: skip
         return float(gap.min())

@@ -131,6 +131,10 @@ class AdapterConfig(Config, frozen=True, kw_only=True):
     # SLSQP wall-time budget per replan (an unfinished solve is used only when it passes
     # the hard constraint check)
     max_solve_ms: Positive = 8.0
+    # "vectorised": precomputed pair geometry, one SLSQP constraint (issue 10/12's speed-up);
+    # "reference": the generic per-pair formulation before it, kept as the benchmarks'
+    # same-run baseline (benchmarks/adaptation_speed.py)
+    solver: Literal["vectorised", "reference"] = "vectorised"
     grid_points: Annotated[int, msgspec.Meta(ge=2)] = 30  # phases checked for height/collision
     goal_hold_s: NonNegative = 0.5  # constrain the goal this long after arrival, not longer
     time_window_steps: Annotated[int, msgspec.Meta(ge=0)] = 3  # temporal: +- steps compared

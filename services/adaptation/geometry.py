@@ -31,7 +31,13 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["closest_points", "segment_distance_values", "segment_distances", "soft_min"]
+__all__ = [
+    "TranslatedPairs",
+    "closest_points",
+    "segment_distance_values",
+    "segment_distances",
+    "soft_min",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -117,3 +123,118 @@ def soft_min(d: FloatArray, tau: float) -> tuple[FloatArray, FloatArray]:
     total = z.sum(axis=1)
     m = hard - tau * np.log(total)
     return m, z / total[:, None]
+
+
+class TranslatedPairs:
+    """Capsule-axis pairs of which one side only translates: the fast path of eq. 3.1.
+
+    Pair ``j`` of segment ``t`` joins the robot's link axis ``(y_t + o^a_{t,j}, y_t +
+    o^b_{t,j})`` -- a capsule that moves with the TCP ``y_t`` as a whole (``rigid_pairs``
+    in :mod:`.spatial`) -- and a fixed human axis ``(h^a_{t,j}, h^b_{t,j})``. In the
+    closest-point solution of two segments (Ericson, Real-Time Collision Detection,
+    5.1.9; :func:`kobo.common.bodies.segment_distances`) only the dot products with
+    ``r = y_t + o^a - h^a`` depend on ``y_t``, and those are affine in ``y_t``. Everything
+    else (directions, their products, the denominator, the degenerate cases) is computed
+    once per replan here, so each of the solver's evaluations is a few dozen element-wise
+    operations on (S, J) planes -- the same numbers as ``segment_distances`` (tested), at a
+    fraction of the cost.
+
+    Shapes: offsets and human ends (S, J, 3); ``y`` (..., S, 3); outputs (..., S, J).
+    """
+
+    def __init__(
+        self,
+        robot_starts_m: FloatArray,
+        robot_ends_m: FloatArray,
+        human_starts_m: FloatArray,
+        human_ends_m: FloatArray,
+    ) -> None:
+        S, J = robot_starts_m.shape[:2]
+        self.shape = (S, J)
+        # Flat, axis-first layout: per component one contiguous (S J,) plane, so that every
+        # operation of closest() is a plain element-wise one (numpy's broadcasting setup costs
+        # several times the arithmetic at these sizes).
+        n = S * J
+        d1 = (robot_ends_m - robot_starts_m).reshape(n, 3).T.copy()  # robot axis direction
+        d2 = (human_ends_m - human_starts_m).reshape(n, 3).T.copy()  # human axis direction
+        r0 = (robot_starts_m - human_starts_m).reshape(n, 3).T.copy()  # r at y = 0
+        self._seg = np.repeat(np.arange(S), J)  # the segment of each pair
+        a = d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2]
+        e = d2[0] * d2[0] + d2[1] * d2[1] + d2[2] * d2[2]
+        b = d1[0] * d2[0] + d1[1] * d2[1] + d1[2] * d2[2]
+        self._d1, self._d2, self._r0 = d1, d2, r0
+        # c = d1 . r and f = d2 . r are affine in y: c0 + d1 . y, f0 + d2 . y.
+        self._c0 = d1[0] * r0[0] + d1[1] * r0[1] + d1[2] * r0[2]
+        self._f0 = d2[0] * r0[0] + d2[1] * r0[1] + d2[2] * r0[2]
+        a_pt = a <= _TINY_M2
+        e_pt = e <= _TINY_M2
+        self._a_pt, self._e_pt = a_pt, e_pt
+        self._degenerate = bool(np.any(a_pt) or np.any(e_pt))
+        self._inv_a = 1.0 / np.where(a_pt, 1.0, a)
+        self._inv_e = 1.0 / np.where(e_pt, 1.0, e)
+        denom = a * e - b * b
+        parallel = denom <= 1e-12 * np.maximum(a * e, _TINY_M2)
+        # 0 for parallel axes: their unclamped s is 0 (Ericson's choice)
+        inv_denom = np.where(parallel, 0.0, 1.0 / np.where(parallel, 1.0, denom))
+        self._b = b
+        # s (unclamped) = (b f - e c) / denom = sb f - se c
+        self._sb, self._se = b * inv_denom, e * inv_denom
+        self._b_inv_e, self._f_inv_e = b * self._inv_e, self._inv_e
+        self._zero, self._one = np.zeros(n), np.ones(n)
+
+    def closest(self, y: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Axis distances (..., S, J), the robot-side parameter ``s`` and ``diff`` (3, ..., S, J).
+
+        ``diff`` points from the human axis' closest point to the robot's; for the robot
+        moving with ``y_t``, ``d dist / d y_t = diff / dist`` (envelope theorem).
+        """
+        # y of each pair's segment, axis first: (3, ..., S J). At these sizes (a few hundred
+        # pairs) every numpy call costs about a microsecond whatever it does: the arithmetic
+        # below is written for few calls (in place, no Python-float operands, no stack).
+        yt = y.T if y.ndim == 2 else np.moveaxis(y, -1, 0)
+        yp = np.take(yt, self._seg, axis=-1)
+        yx, yy, yz = yp[0], yp[1], yp[2]
+        d1, d2 = self._d1, self._d2
+        c = d1[0] * yx
+        c += d1[1] * yy
+        c += d1[2] * yz
+        c += self._c0
+        f = d2[0] * yx
+        f += d2[1] * yy
+        f += d2[2] * yz
+        f += self._f0
+        zero, one = self._zero, self._one
+        s = self._sb * f
+        s -= self._se * c
+        np.maximum(s, zero, out=s)
+        np.minimum(s, one, out=s)
+        t = self._b_inv_e * s
+        t += self._f_inv_e * f
+        # t outside [0, 1]: clamp it and recompute s for the clamped t (Ericson 5.1.9).
+        tc = np.minimum(np.maximum(t, zero), one)
+        s_out = self._b * tc
+        s_out -= c
+        s_out *= self._inv_a
+        np.maximum(s_out, zero, out=s_out)
+        np.minimum(s_out, one, out=s_out)
+        s = np.where(t != tc, s_out, s)
+        t = tc
+        if self._degenerate:
+            e_pt, a_pt, inv_a = self._e_pt, self._a_pt, self._inv_a
+            s = np.where(e_pt, np.clip(-c * inv_a, 0.0, 1.0), s)
+            t = np.where(e_pt, 0.0, t)
+            t = np.where(a_pt, np.clip(f * self._inv_e, 0.0, 1.0), t)
+            s = np.where(a_pt, 0.0, s)
+            t = np.where(a_pt & e_pt, 0.0, t)
+        if y.ndim == 2:
+            r0, d1, d2 = self._r0, self._d1, self._d2
+        else:  # (3, 1, ..., n) against the batch axes
+            lead1 = (3,) + (1,) * (y.ndim - 2) + (self._seg.size,)
+            r0, d1, d2 = self._r0.reshape(lead1), self._d1.reshape(lead1), self._d2.reshape(lead1)
+        diff = yp + r0
+        diff += s * d1
+        diff -= t * d2
+        squared = diff * diff
+        d: FloatArray = np.sqrt(squared[0] + squared[1] + squared[2])
+        lead = y.shape[:-2] + self.shape
+        return d.reshape(lead), s.reshape(lead), diff.reshape((3, *lead))

@@ -55,6 +55,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from contextvars import ContextVar
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -63,7 +64,12 @@ import numpy.typing as npt
 from scipy import optimize
 
 from kobo.common.bodies import segment_distances as capsule_segment_distances
-from kobo.services.adaptation.geometry import closest_points, segment_distance_values, soft_min
+from kobo.services.adaptation.geometry import (
+    TranslatedPairs,
+    closest_points,
+    segment_distance_values,
+    soft_min,
+)
 
 __all__ = [
     "DeformationProblem",
@@ -80,6 +86,10 @@ __all__ = [
 FloatArray = npt.NDArray[np.float64]
 
 DIM = 3  # task space x, y, z
+
+# deform(reference=True): the generic per-pair path throughout (the benchmarks' baseline);
+# a context variable, so that colocated services' threads do not see each other's choice
+_use_reference: ContextVar[bool] = ContextVar("spatial_reference", default=False)
 
 
 @dataclass(frozen=True)
@@ -220,11 +230,37 @@ def pair_distances(
     return d, s, diff
 
 
+def _pair_kernel(problem: DeformationProblem) -> TranslatedPairs | None:
+    """The precomputed pair geometry of a ``rigid_pairs`` problem (built once, kept on it).
+
+    ``None`` for the other forms (points, swept robot points), which take the generic path.
+    """
+    if not (problem.rigid_pairs and problem.bodies):
+        return None
+    cached: TranslatedPairs | None = problem.__dict__.get("_kernel")
+    if cached is None:
+        zero = np.zeros_like(problem.obstacles_m)
+        oa = problem.start_offsets_m if problem.start_offsets_m is not None else zero
+        ob = problem.end_offsets_m if problem.end_offsets_m is not None else zero
+        hb = problem.obstacle_ends_m
+        cached = TranslatedPairs(
+            oa, ob, problem.obstacles_m, problem.obstacles_m if hb is None else hb
+        )
+        object.__setattr__(problem, "_kernel", cached)  # frozen: a derived cache only
+    return cached
+
+
 def _hard_distances(problem: DeformationProblem, y: FloatArray) -> FloatArray:
     """Clearances (S, P) of path ``y`` (S + 1, 3), or of a batch (B, S + 1, 3) -> (B, S, P)."""
     if not problem.bodies:
         return segment_distance_values(y[..., :-1, :], y[..., 1:, :], problem.obstacles_m)
-    return pair_distances(problem, y)[0]
+    kernel = _pair_kernel(problem)
+    if kernel is None or _use_reference.get():
+        return pair_distances(problem, y)[0]
+    d = kernel.closest(y[..., 1:, :])[0]
+    if problem.clearance_offset_m is not None:
+        d = d - problem.clearance_offset_m
+    return d
 
 
 @dataclass(frozen=True)
@@ -257,13 +293,21 @@ def _points(Phi: FloatArray, w: FloatArray) -> FloatArray:
 
 
 def obstacle_constraint(
-    problem: DeformationProblem, w: FloatArray, hard: bool = False
+    problem: DeformationProblem, w: FloatArray, hard: bool = False, reference: bool = False
 ) -> tuple[FloatArray, FloatArray]:
     """``Delta_t(w) - eps_o`` per segment and its Jacobian (eq. 3.2-3.3).
 
     Returns values shape (S,) and Jacobian shape (S, 3 N). ``hard`` uses the plain minimum
     of eq. 3.3 (sub-gradient of the closest obstacle) instead of the soft minimum.
+    ``reference``: the generic per-pair formulation (the baseline of the fast path
+    :class:`_Constraints`, which the solver uses; both are tested against each other and
+    against finite differences).
     """
+    if not (reference or _use_reference.get()) and _pair_kernel(problem) is not None:
+        evaluator = _Constraints(problem, hard=hard)
+        evaluator.at(w)
+        s = problem.Phi_path.shape[0] - 1
+        return evaluator.values[:s], evaluator.jacobian_w()[:s]
     Phi = problem.Phi_path
     y = _points(Phi, w)  # (S + 1, 3)
     d, s, diff = pair_distances(problem, y)
@@ -346,11 +390,20 @@ def _height_constraint(
     return value, jac
 
 
-def constraint_values(problem: DeformationProblem, w: FloatArray, hard: bool = True) -> FloatArray:
-    """All inequality constraints ``c(w) >= 0``: obstacles (S), jump (1), goal (1), height (G)."""
+def constraint_values(
+    problem: DeformationProblem,
+    w: FloatArray,
+    hard: bool = True,
+    distances: FloatArray | None = None,
+) -> FloatArray:
+    """All inequality constraints ``c(w) >= 0``: obstacles (S), jump (1), goal (1), height (G).
+
+    ``distances``: the hard pair clearances (S, P) at ``w``, when already computed.
+    """
     if hard:
-        y = _points(problem.Phi_path, w)
-        obstacle = _hard_distances(problem, y).min(axis=1) - problem.eps_o
+        if distances is None:
+            distances = _hard_distances(problem, _points(problem.Phi_path, w))
+        obstacle = distances.min(axis=1) - problem.eps_o
     else:
         obstacle = obstacle_values(problem, w)
     parts = [
@@ -362,6 +415,108 @@ def constraint_values(problem: DeformationProblem, w: FloatArray, hard: bool = T
     if height is not None:
         parts.append(height[0])
     return np.concatenate(parts)
+
+
+class _Constraints:
+    """Every inequality of eq. 3.1 at one ``w``: values and Jacobian from one evaluation.
+
+    Rows: the obstacles (S, soft or hard minimum of eq. 3.3), the jump bound (1), the goal
+    bound (1, only with ``phi_goal``), the height bound (G, affine: its Jacobian is constant
+    and its value at the mean is computed once). SLSQP asks for the values and then the
+    Jacobian at the same point; the pair distances are computed once for both, and the
+    Jacobian only when asked for (line searches need values only). With ``rigid_pairs`` the
+    pair geometry is the precomputed :class:`~.geometry.TranslatedPairs` of the problem.
+    """
+
+    def __init__(self, problem: DeformationProblem, hard: bool = False) -> None:
+        self.problem = problem
+        self._hard = hard
+        self._kernel = None if _use_reference.get() else _pair_kernel(problem)
+        self._eps = problem.eps_o
+        s = problem.Phi_path.shape[0] - 1
+        self._S = s
+        self._goal = problem.phi_goal is not None
+        height = _height_constraint(problem, problem.mean_w)
+        rows = s + 1 + int(self._goal) + (0 if height is None else height[0].size)
+        self._jac_w = np.zeros((rows, problem.mean_w.size))
+        self._height_at_mean: FloatArray | None = None
+        if height is not None:
+            self._height_at_mean = height[0]
+            self._jac_w[s + 1 + int(self._goal) :] = height[1]
+        self._key: FloatArray | None = None
+        self._fresh_jac = False
+        self.values = np.zeros(rows)
+
+    def at(self, w: FloatArray) -> None:
+        """Evaluate at ``w`` (3 N,) unless that was the last point."""
+        if self._key is not None and np.array_equal(self._key, w):
+            return
+        self._key = np.array(w, dtype=np.float64)
+        p = self.problem
+        W = w.reshape(DIM, -1)
+        y = p.Phi_path @ W.T  # (S + 1, 3)
+        if self._kernel is not None:
+            axis, s, diff = self._kernel.closest(y[1:])  # diff (3, S, P)
+            d = axis if p.clearance_offset_m is None else axis - p.clearance_offset_m
+        else:
+            d, s, diff_last = pair_distances(p, y)
+            diff = np.moveaxis(diff_last, -1, 0)
+            axis = np.sqrt(np.add.reduce(diff * diff, axis=0))
+        if self._hard:
+            rows = np.arange(d.shape[0])
+            idx = np.argmin(d, axis=1)
+            delta = d[rows, idx]
+            weights = np.zeros_like(d)
+            weights[rows, idx] = 1.0
+        else:
+            delta, weights = soft_min(d, p.soft_min_tau_m)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            self._scaled = np.where(axis > 0.0, weights / axis, 0.0)
+        self._s, self._diff = s, diff
+        self._jump = W @ p.phi_now - p.w_curr.reshape(DIM, -1) @ p.phi_now  # (3,)
+        S = self._S
+        values = np.empty_like(self.values)
+        values[:S] = delta - self._eps
+        values[S] = p.eps_w_m2 - float(self._jump @ self._jump)
+        at = S + 1
+        if self._goal:
+            assert p.phi_goal is not None
+            self._goal_diff = (w - p.mean_w).reshape(DIM, -1) @ p.phi_goal
+            values[at] = p.goal_tolerance_m**2 - float(self._goal_diff @ self._goal_diff)
+            at += 1
+        if self._height_at_mean is not None:
+            values[at:] = self._height_at_mean + self._jac_w[at:] @ (w - p.mean_w)
+        self.values = values
+        self._fresh_jac = False
+
+    def jacobian_w(self) -> FloatArray:
+        """The Jacobian (rows, 3 N) at the last point of :meth:`at` (shared: do not modify)."""
+        if self._fresh_jac:
+            return self._jac_w
+        p, S = self.problem, self._S
+        Phi = p.Phi_path
+        n = p.n_basis
+        scaled, diff = self._scaled, self._diff
+        # d Delta / d y_t = sum_p weight n (rigid: the capsule moves with y_t as a whole);
+        # swept pairs also d Delta / d y_{t-1}, split by the closest-point parameter s.
+        if p.rigid_pairs:
+            g_end = np.einsum("sp,ksp->sk", scaled, diff)
+            obstacle = g_end[:, :, None] * Phi[1:, None, :]
+        else:
+            w_end = scaled * self._s
+            g_end = np.einsum("sp,ksp->sk", w_end, diff)
+            g_start = np.einsum("sp,ksp->sk", scaled - w_end, diff)
+            obstacle = (
+                g_start[:, :, None] * Phi[:-1, None, :] + g_end[:, :, None] * Phi[1:, None, :]
+            )
+        jac = self._jac_w
+        jac[:S] = obstacle.reshape(S, DIM * n)
+        jac[S] = (-2.0 * self._jump[:, None] * p.phi_now[None, :]).reshape(-1)
+        if self._goal:
+            assert p.phi_goal is not None
+            jac[S + 1] = (-2.0 * self._goal_diff[:, None] * p.phi_goal[None, :]).reshape(-1)
+        self._fresh_jac = True
+        return jac
 
 
 def _objective(problem: DeformationProblem, w: FloatArray) -> tuple[float, FloatArray]:
@@ -382,10 +537,13 @@ def choose_warm_start(problem: DeformationProblem) -> FloatArray:
     return np.array(candidates[best], dtype=np.float64)
 
 
-def _is_feasible(problem: DeformationProblem, w: FloatArray) -> tuple[bool, str]:
+def _is_feasible(
+    problem: DeformationProblem, w: FloatArray, distances: FloatArray | None = None
+) -> tuple[bool, str]:
+    """The hard constraints at ``w`` (``distances``: its pair clearances (S, P), if known)."""
     if not np.all(np.isfinite(w)):
         return False, "non-finite weights"
-    c = constraint_values(problem, w, hard=True)
+    c = constraint_values(problem, w, hard=True, distances=distances)
     s = problem.Phi_path.shape[0] - 1
     if np.min(c[:s]) < -1e-3:
         worst = int(np.argmin(c[:s]))
@@ -488,6 +646,7 @@ def deform(
     tolerance: float = 1e-4,
     active_obstacles: int = 16,
     prefilter: int = 0,
+    reference: bool = False,
 ) -> DeformationResult:
     """Solve eq. 3.1 with SLSQP.
 
@@ -507,11 +666,106 @@ def deform(
         prefilter: before the warm start, keep only this many obstacles (pairs) per segment,
             the ones nearest to ``w_curr`` (0: all); body geometry has ``K x 2 P`` pairs per
             segment, and the warm-start search evaluates every demonstration on them.
+        reference: the generic per-pair formulation with one SLSQP constraint per part
+            (the code before issue 10/12's speed-up), for benchmarks' same-run baseline.
 
     Returns:
         The deformed weights, or ``feasible=False`` with the reason; in that case ``w`` is
         ``w_curr`` (the caller decides the fallback).
     """
+    token = _use_reference.set(reference)
+    try:
+        solve = _deform_reference if reference or not analytic else _deform_fast
+        return solve(
+            problem, analytic, max_iterations, max_time_ms, tolerance, active_obstacles, prefilter
+        )
+    finally:
+        _use_reference.reset(token)
+
+
+def _deform_fast(
+    problem: DeformationProblem,
+    analytic: bool,
+    max_iterations: int,
+    max_time_ms: float,
+    tolerance: float,
+    active_obstacles: int,
+    prefilter: int,
+) -> DeformationResult:
+    """:func:`deform`'s steps with every hard distance evaluation computed once.
+
+    The mean's check and the warm-start search share one batch (mean, ``w_curr`` and the
+    demonstrations); the result's check and its reported distance share one evaluation.
+    """
+    started = time.perf_counter()
+    memo: dict[bytes, FloatArray] = {}
+
+    def distances(w: FloatArray) -> FloatArray:
+        """Hard pair clearances (S, P) of the full problem at ``w``, once per ``w``."""
+        key = w.tobytes()
+        if key not in memo:
+            memo[key] = _hard_distances(problem, _points(problem.Phi_path, w))
+        return memo[key]
+
+    def done(w: FloatArray, feasible: bool, iterations: int, reason: str = "") -> DeformationResult:
+        return DeformationResult(
+            w=w,
+            feasible=feasible,
+            min_distance_m=float(distances(w).min()),
+            mahalanobis=_objective(problem, w)[0],
+            iterations=iterations,
+            solve_time_ms=(time.perf_counter() - started) * 1e3,
+            reason=reason,
+        )
+
+    mean = np.array(problem.mean_w, dtype=np.float64)
+    w_curr = np.array(problem.w_curr, dtype=np.float64)
+    # No obstacle in the way of the mean (and no jump to get there): nothing to optimise.
+    if _is_feasible(problem, mean, distances(mean))[0]:
+        return done(mean, True, 0)
+    hopeless = certainly_infeasible(problem)
+    if hopeless:
+        return done(w_curr, False, 0, hopeless)
+    candidates = _nearest_obstacles(problem, w_curr, prefilter, distances(w_curr))
+    # The warm start (choose_warm_start) is picked on the solver's pairs of w_curr, the
+    # nearest ``active_obstacles`` per segment: a choice among starts, which the full check
+    # of the result does not depend on; a demonstration chosen gets its own nearest pairs.
+    near = _nearest_obstacles(candidates, w_curr, active_obstacles)
+    x0 = choose_warm_start(near)
+    if np.array_equal(x0, w_curr):
+        solver_problem = near
+    else:
+        solver_problem = _nearest_obstacles(candidates, x0, active_obstacles)
+    deadline = started + max_time_ms / 1e3
+    try:
+        w, iterations, message = _solve(
+            solver_problem, x0, analytic, max_iterations, tolerance, deadline
+        )
+        feasible, reason = _is_feasible(problem, w, distances(w))
+        if not feasible and solver_problem is not problem and time.perf_counter() < deadline:
+            # An obstacle outside the active set came too close: once more with all of them.
+            w, more, message = _solve(problem, w, analytic, max_iterations, tolerance, deadline)
+            iterations += more
+            feasible, reason = _is_feasible(problem, w, distances(w))
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        return done(w_curr, False, 0, f"solver error: {exc}")
+    if not feasible:
+        # The warm start itself may be a valid (if less close to the mean) answer.
+        if _is_feasible(problem, x0, distances(x0))[0]:
+            return done(x0, True, iterations)
+        return done(w_curr, False, iterations, reason or message)
+    return done(w, True, iterations)
+
+
+def _deform_reference(
+    problem: DeformationProblem,
+    analytic: bool,
+    max_iterations: int,
+    max_time_ms: float,
+    tolerance: float,
+    active_obstacles: int,
+    prefilter: int,
+) -> DeformationResult:
     started = time.perf_counter()
 
     def done(w: FloatArray, feasible: bool, iterations: int, reason: str = "") -> DeformationResult:
@@ -558,16 +812,19 @@ def deform(
     return done(w, True, iterations)
 
 
-def _nearest_obstacles(problem: DeformationProblem, w: FloatArray, k: int) -> DeformationProblem:
+def _nearest_obstacles(
+    problem: DeformationProblem, w: FloatArray, k: int, d: FloatArray | None = None
+) -> DeformationProblem:
     """``problem`` with only the ``k`` obstacles per segment nearest to ``w``'s segment.
 
     Far particles carry ~zero soft-min weight; the hard check afterwards uses all of them.
+    ``d``: the hard clearances (S, P) at ``w`` when the caller has them.
     """
     P = problem.obstacles_m.shape[1]
     if k <= 0 or k >= P:
         return problem
-    y = _points(problem.Phi_path, w)
-    d = _hard_distances(problem, y)  # (S, P)
+    if d is None:
+        d = _hard_distances(problem, _points(problem.Phi_path, w))  # (S, P)
     idx = np.argpartition(d, k - 1, axis=1)[:, :k]  # (S, k)
 
     def take(a: FloatArray | None) -> FloatArray | None:
@@ -598,6 +855,8 @@ def _solve(
     deadline: float,
 ) -> tuple[FloatArray, int, str]:
     """SLSQP on eq. 3.1 from ``x0``; returns ``(w, iterations, message)``."""
+    if analytic and not _use_reference.get():
+        return _solve_fast(problem, x0, max_iterations, tolerance, deadline)
     # SLSQP is sensitive to scaling: optimise the whitened u = (w - mu_w) / sigma_w, whose
     # objective is |u|^2 (identity Hessian), and map Jacobians by the chain rule.
     sigma = np.sqrt(problem.var_w)
@@ -648,4 +907,49 @@ def _solve(
         callback=out_of_time if math.isfinite(deadline) else None,
     )
     w = to_w(np.asarray(result.x, dtype=np.float64))
+    return w, int(getattr(result, "nit", 0)), str(result.message)
+
+
+def _solve_fast(
+    problem: DeformationProblem,
+    x0: FloatArray,
+    max_iterations: int,
+    tolerance: float,
+    deadline: float,
+) -> tuple[FloatArray, int, str]:
+    """:func:`_solve` with analytic derivatives and every inequality in one constraint.
+
+    Same problem and scaling; scipy's per-constraint bookkeeping and the separate
+    value/Jacobian distance evaluations of the reference path are what this saves.
+    """
+    sigma = np.sqrt(problem.var_w)
+    mean = problem.mean_w
+    constraints = _Constraints(problem)
+
+    def values(u: FloatArray) -> FloatArray:
+        constraints.at(mean + sigma * u)
+        return constraints.values
+
+    def jacobian(u: FloatArray) -> FloatArray:
+        constraints.at(mean + sigma * u)
+        out: FloatArray = constraints.jacobian_w() * sigma
+        return out
+
+    u0 = (x0 - mean) / sigma
+    scale = max(float(u0 @ u0), 1.0)  # objective of order 1 for a relative ftol
+
+    def out_of_time(_: FloatArray) -> None:
+        if time.perf_counter() > deadline:
+            raise StopIteration
+
+    result = optimize.minimize(
+        lambda u: (float(u @ u) / scale, (2.0 / scale) * u),
+        u0,
+        jac=True,
+        method="SLSQP",
+        constraints=[{"type": "ineq", "fun": values, "jac": jacobian}],
+        options={"maxiter": max_iterations, "ftol": tolerance},
+        callback=out_of_time if math.isfinite(deadline) else None,
+    )
+    w = mean + sigma * np.asarray(result.x, dtype=np.float64)
     return w, int(getattr(result, "nit", 0)), str(result.message)

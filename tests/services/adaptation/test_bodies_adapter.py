@@ -6,7 +6,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from kobo.common.bodies import ArmModel, Capsules, PandaBodies, clearance
+from kobo.common.bodies import ArmModel, Capsules, PandaBodies, clearance, segment_distances
 from kobo.common.promp.task import TaskProMP
 from kobo.scenarios.pickplace import LAYOUT
 from kobo.scenarios.refill import learn_refill_promps
@@ -17,8 +17,9 @@ from kobo.services.adaptation.adapter import (
     cluster_particles,
 )
 from kobo.services.adaptation.config import AdapterConfig
+from kobo.services.adaptation.geometry import TranslatedPairs
 from kobo.services.adaptation.links import LinkModel, link_model
-from kobo.services.adaptation.spatial import obstacle_constraint
+from kobo.services.adaptation.spatial import DeformationProblem, deform, obstacle_constraint
 
 # Behaviour tests: no wall-time budget (see test_adapter.py).
 UNTIMED = AdapterConfig(max_solve_ms=1e6)
@@ -72,6 +73,12 @@ def test_bounded_clearances_are_exact_below_the_threshold_and_bounds_above() -> 
             assert got[i] == pytest.approx(exact)
         else:
             assert got[i] <= exact + 1e-12 and (got[i] > 0.1 or got[i] == pytest.approx(exact))
+    # Only the minimum wanted: it is exact, and nothing is reported below it.
+    grid = (r0[:20, None], r1[:20, None], rr[:20, None], h0[None], h1[None], hr[None])
+    exact_all = bounded_clearances(*grid, np.inf)
+    lowest = bounded_clearances(*grid, np.inf, exact_min=True)
+    assert float(lowest.min()) == pytest.approx(float(exact_all.min()), abs=1e-12)
+    assert np.all(lowest <= exact_all + 1e-12)
 
 
 def test_rigid_pair_jacobian_matches_finite_differences(refill) -> None:  # type: ignore[no-untyped-def]
@@ -92,6 +99,61 @@ def test_rigid_pair_jacobian_matches_finite_differences(refill) -> None:  # type
             2 * h
         )
         assert np.allclose(jac[:, i], fd, atol=1e-5)
+
+
+@pytest.mark.parametrize("batch", [(), (4,)])
+def test_translated_pairs_match_the_generic_segment_distances(batch) -> None:  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(4)
+    S, J = 6, 9
+    oa = 0.1 * rng.normal(size=(S, J, 3))
+    ob = oa + 0.1 * rng.normal(size=(S, J, 3))
+    ha = 0.3 * rng.normal(size=(S, J, 3))
+    hb = ha + 0.1 * rng.normal(size=(S, J, 3))
+    ob[0, :2] = oa[0, :2]  # robot axis a point
+    hb[1, :2] = ha[1, :2]  # human axis a point
+    ob[2, 0], hb[2, 0] = oa[2, 0], ha[2, 0]  # both
+    hb[3, :3] = ha[3, :3] + 2.0 * (ob[3, :3] - oa[3, :3])  # parallel axes
+    y = 0.2 * rng.normal(size=(*batch, S, 3))
+    d, s, diff = TranslatedPairs(oa, ob, ha, hb).closest(y)
+    want_d, want_s, _, want_diff = segment_distances(
+        y[..., None, :] + oa, y[..., None, :] + ob, ha, hb
+    )
+    assert d.shape == (*batch, S, J)
+    assert np.allclose(d, want_d, atol=1e-12)
+    assert np.allclose(s, want_s, atol=1e-12)
+    assert np.allclose(np.moveaxis(diff, 0, -1), want_diff, atol=1e-12)
+
+
+def _rigid_problem(refill) -> DeformationProblem:  # type: ignore[no-untyped-def]
+    promp, links = refill
+    problems: list[DeformationProblem] = []
+    adapter = Adapter(promp, UNTIMED, "spatial", 0.0, problem_sink=problems.append, links=links)
+    centre = promp.positions([0.8])[0] + np.array([0.08, -0.10, -0.02])
+    adapter.replan(0.05, [_cloud(centre, 0.05)])
+    assert problems and problems[0].rigid_pairs
+    return problems[0]
+
+
+@pytest.mark.parametrize("hard", [False, True])
+def test_fast_constraints_equal_the_reference_formulation(refill, hard) -> None:  # type: ignore[no-untyped-def]
+    problem = _rigid_problem(refill)
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        w = problem.mean_w + 0.01 * rng.normal(size=problem.mean_w.shape)
+        value, jac = obstacle_constraint(problem, w, hard=hard)
+        want_value, want_jac = obstacle_constraint(problem, w, hard=hard, reference=True)
+        assert np.allclose(value, want_value, atol=1e-12)
+        assert np.allclose(jac, want_jac, atol=1e-10)
+
+
+def test_fast_solver_solves_as_the_reference_does(refill) -> None:  # type: ignore[no-untyped-def]
+    problem = _rigid_problem(refill)
+    fast = deform(problem, prefilter=48)
+    reference = deform(problem, prefilter=48, reference=True)
+    assert fast.feasible and reference.feasible and fast.iterations > 0
+    assert fast.min_distance_m >= float(np.max(problem.eps_o)) - 1e-3
+    # the same problem and solver: the same optimum, up to SLSQP's relative tolerance
+    assert fast.mahalanobis == pytest.approx(reference.mahalanobis, rel=0.05)
 
 
 def _robot_clearance(adapter: Adapter, links: LinkModel, wrist: np.ndarray) -> float:
