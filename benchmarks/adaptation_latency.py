@@ -51,7 +51,7 @@ from kobo.common.bus import Bus, BusConfig, open_session
 from kobo.common.config import write_config
 from kobo.common.net import free_endpoint
 from kobo.common.testing import client_bus, wait_alive, wait_for_subscriber
-from kobo.services.adaptation.config import AdaptationConfig
+from kobo.services.adaptation.config import AdaptationConfig, AdapterConfig
 from kobo.services.perception.config import PerceptionServiceConfig
 
 TARGET_P99_MS = 15.0
@@ -92,7 +92,9 @@ def _processes(commands: list[list[str]]) -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def _stack(layout: str, state_dir: Path, duration_s: float) -> Iterator[str]:
+def _stack(
+    layout: str, state_dir: Path, duration_s: float, solver: str = "vectorised"
+) -> Iterator[str]:
     """Router + services in ``layout``; yields the router's endpoint once all are alive."""
     endpoint = free_endpoint()
     perception = write_config(
@@ -107,6 +109,7 @@ def _stack(layout: str, state_dir: Path, duration_s: float) -> Iterator[str]:
             replan_rate_hz=20.0,
             replan_on_prediction=True,
             unnamed_plans="fit",  # the slow back-and-forth below, not a learned skill
+            adapter=AdapterConfig(solver=solver),  # type: ignore[arg-type]
         ),
         "adaptation",
     )
@@ -131,7 +134,7 @@ def _stack(layout: str, state_dir: Path, duration_s: float) -> Iterator[str]:
         yield endpoint
 
 
-def measure(layout: str, seconds: float) -> dict[str, np.ndarray]:
+def measure(layout: str, seconds: float, solver: str = "vectorised") -> dict[str, np.ndarray]:
     """Per reacting plan: latency and its parts (ms)."""
     lock = threading.Lock()
     arrivals: dict[float, float] = {}  # prediction stamp -> its arrival here
@@ -164,7 +167,7 @@ def measure(layout: str, seconds: float) -> dict[str, np.ndarray]:
 
     with (
         tempfile.TemporaryDirectory() as state_dir,
-        _stack(layout, Path(state_dir), seconds) as endpoint,
+        _stack(layout, Path(state_dir), seconds, solver) as endpoint,
         client_bus(endpoint, service="bench-outside") as bus,
     ):
         bus.subscribe(bus.keys.prediction_any, on_prediction)
@@ -216,10 +219,16 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=None, help="seconds per layout")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--layout", choices=LAYOUTS, action="append", help="only these layouts")
+    parser.add_argument(
+        "--solver",
+        choices=("vectorised", "reference"),
+        default="vectorised",
+        help="the adapter's eq. 3.1 solver (reference: the code before issue 10/12's speed-up)",
+    )
     args = parser.parse_args()
     seconds = args.seconds or (8.0 if args.quick else 30.0)
     layouts = tuple(args.layout or LAYOUTS)
-    results = {layout: summary(measure(layout, seconds)) for layout in layouts}
+    results = {layout: summary(measure(layout, seconds, args.solver)) for layout in layouts}
     colocated = results.get("colocated", {})
     separate = results.get("separate", {})
     passed = bool(
@@ -236,6 +245,7 @@ def main() -> None:
                 {
                     "benchmark": "adaptation_latency",
                     "seconds_per_layout": seconds,
+                    "solver": args.solver,
                     "target": {"colocated_p99_ms": TARGET_P99_MS, "no_worse_than": "separate"},
                     "layouts": results,
                     "pass": passed,

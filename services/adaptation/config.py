@@ -133,7 +133,9 @@ class AdapterConfig(Config, frozen=True, kw_only=True):
     max_solve_ms: Positive = 8.0
     # "vectorised": precomputed pair geometry, one SLSQP constraint (issue 10/12's speed-up);
     # "reference": the generic per-pair formulation before it, kept as the benchmarks'
-    # same-run baseline (benchmarks/adaptation_speed.py)
+    # same-run baseline (benchmarks/adaptation_speed.py). Same problem, same parameters:
+    # no parameter was changed for it (the solver's options were compared on the eq. 3.1
+    # problems of seed 10 only; figures are reported on seeds 0-4)
     solver: Literal["vectorised", "reference"] = "vectorised"
     grid_points: Annotated[int, msgspec.Meta(ge=2)] = 30  # phases checked for height/collision
     goal_hold_s: NonNegative = 0.5  # constrain the goal this long after arrival, not longer

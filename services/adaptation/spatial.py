@@ -40,6 +40,16 @@ the true link geometry instead of a swept point; the caller adds half the longes
 the path to the radii for the motion between two horizon points. The whole capsule
 translates with ``y_t``, so ``d c / d y_t = n`` and ``d c / d y_{t-1} = 0``.
 
+Cost (issues 10 and 12): with ``rigid_pairs`` the only part of a pair's closest-point
+problem that depends on ``w`` is affine in ``y_t`` (:class:`~.geometry.TranslatedPairs`,
+precomputed once per problem), and all inequalities go to SLSQP as one constraint whose
+values and Jacobian share one evaluation (:class:`_Constraints`); at a few hundred pairs
+every numpy call costs about a microsecond, so the number of calls per evaluation is what
+is minimised. ``deform(..., reference=True)`` keeps the generic per-pair formulation with
+one SLSQP constraint per part, the code before, as the same-run baseline of
+``benchmarks/adaptation_speed.py``; both are tested against each other and the Jacobians
+against finite differences.
+
 Warm start: the demonstration whose trajectory is farthest from the obstacles (thesis
 end of 3.2.1), or the current weights if they are farther still (online, the previous
 solution is the natural warm start). Result check: after the solver, the *hard*
