@@ -18,7 +18,7 @@ CONFIG = SimConfig(control_lease_s=600.0)
 
 
 def _status(bus: Bus) -> m.SimStatus:
-    return bus.query(bus.keys.sim_status, m.SimStatusRequest(), timeout_s=2.0)
+    return bus.query(bus.keys.sim_status, m.SimStatusRequest(), timeout_s=10.0)
 
 
 def _target(command_id: int, y_m: float) -> m.TaskTarget:

@@ -42,7 +42,7 @@ def _collect_until(
 
 
 def _status(bus: Bus) -> m.SimStatus:
-    return bus.query(bus.keys.sim_status, m.SimStatusRequest(), timeout_s=2.0)
+    return bus.query(bus.keys.sim_status, m.SimStatusRequest(), timeout_s=10.0)
 
 
 def test_sim_reaches_a_joint_target_within_the_panda_limits(router: str) -> None:
@@ -148,7 +148,7 @@ def test_status_and_reset_queries(router: str) -> None:
         executed = bus.queue(bus.keys.sim_executed)
         bus.publish(bus.keys.sim_command, m.JointTarget(position_rad=(0.5, *HOME_RAD[1:])))
         assert executed.get(TIMEOUT_S) is not None
-        status = bus.query(bus.keys.sim_status, m.SimReset(), timeout_s=2.0)
+        status = bus.query(bus.keys.sim_status, m.SimReset(), timeout_s=10.0)
         assert status.mode == "idle"
         np.testing.assert_allclose(status.position_rad, HOME_RAD)
         assert status.commands_accepted == 1

@@ -191,7 +191,7 @@ def test_show_me_then_recognise_and_answer_with_the_taught_motion(
     with _stack(router, tmp_path) as bus:
         requests: list[m.DemonstrationRequest] = []
         bus.subscribe(bus.keys.demo_request("s1"), lambda r, _k: requests.append(r))
-        before = bus.query(bus.keys.skills_library, m.LibraryRequest(), timeout_s=2.0)
+        before = bus.query(bus.keys.skills_library, m.LibraryRequest(), timeout_s=10.0)
         _stream(bus, "s1", alice_path, 10.0)
         assert wait_until(lambda: bool(requests), timeout_s=5.0)
         assert requests[0].motion_end_s > requests[0].motion_start_s >= 10.0
@@ -227,7 +227,7 @@ def test_show_me_then_recognise_and_answer_with_the_taught_motion(
         recorder.join(20.0)
         assert result, "record_demonstration did not finish"
         taught = result[0]
-        after = bus.query(bus.keys.skills_library, m.LibraryRequest(), timeout_s=2.0)
+        after = bus.query(bus.keys.skills_library, m.LibraryRequest(), timeout_s=10.0)
         assert after.components == before.components + 1
 
         # Again: recognised, and the robot moves along the taught path.

@@ -46,7 +46,7 @@ def _config(tmp_path: Path) -> SkillsConfig:
     )
 
 
-def _summary(bus: Bus, timeout_s: float = 2.0) -> m.LibrarySummary:
+def _summary(bus: Bus, timeout_s: float = 10.0) -> m.LibrarySummary:
     return bus.query(bus.keys.skills_library, m.LibraryRequest(), timeout_s=timeout_s)
 
 
