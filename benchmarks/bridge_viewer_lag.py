@@ -76,14 +76,54 @@ from kobo.common.config import write_config
 from kobo.common.keys import Keys
 from kobo.common.net import free_port
 from kobo.common.testing import CHROMIUM, CHROMIUM_ARGS, client_bus, in_process_router, wait_alive
-from kobo.services.bridge.config import BridgeConfig, MappingConfig
+from kobo.services.bridge.config import BridgeConfig
 from kobo.services.bridge.recording import compact
 from kobo.services.bridge.viewer import grpc_url, web_url
 from kobo.services.bridge.viewer_state import STATE_JS, newest_times
 
 TARGET_LAG_S = 1.0
-MODES = ("auto layout, per-message", "blueprint, per-message", "batched", "batched, view rates")
+MODES = ("auto layout, per-message", "blueprint, per-message", "batched", "batched, full-rate live")
+# --stages: where the lag comes from, on the default mode -- without the 3D view (the
+# software rasteriser's share), and with plots 1 ms wide as well (the viewer's
+# ingestion alone).
+STAGES = ("batched, no 3D view", "batched, no 3D, plots empty")
 KOBO = [sys.executable, "-c", "from kobo.cli.main import main; main()"]
+
+
+# The page's frame rate: a requestAnimationFrame loop of its own runs once per frame the
+# viewer draws (eframe draws in animation frames too), so frames counted between two probes
+# and the longest interval between them are the viewer's frame rate and worst frame time.
+FRAMES_JS = """(() => {
+  window._koboFrames = {n: 0, maxMs: 0};
+  let last = null;
+  const tick = (t) => {
+    if (last !== null) window._koboFrames.maxMs = Math.max(window._koboFrames.maxMs, t - last);
+    last = t;
+    window._koboFrames.n += 1;
+    requestAnimationFrame(tick);
+  };
+  requestAnimationFrame(tick);
+})();"""
+# The viewer's state with the page's clock read *before* it is taken (the state is what the
+# viewer held then: nothing is ingested during the call) and what the call itself cost --
+# the probe's own share of the page's time, which a probe must not count as lag.
+TIMED_STATE_JS = """() => {
+  const before = performance.now();
+  const stamp = Date.now() / 1000;
+  const bytes = window._handle.viewer_state();
+  const callMs = performance.now() - before;
+  let text = '';
+  for (let i = 0; i < bytes.length; i += 8192) {
+    text += String.fromCharCode.apply(null, bytes.subarray(i, i + 8192));
+  }
+  return [stamp, btoa(text), callMs];
+}"""
+TAKE_FRAMES_JS = """() => {
+  const f = window._koboFrames;
+  const out = [f.n, f.maxMs];
+  f.n = 0; f.maxMs = 0;
+  return out;
+}"""
 
 
 # --- the load ----------------------------------------------------------------------------
@@ -256,9 +296,14 @@ def children(pid: int) -> list[int]:
 class Run:
     name: str
     lags_s: list[float] = field(default_factory=list)
+    fps: list[float] = field(default_factory=list)  # the page's frame rate between probes
+    frame_max_ms: list[float] = field(default_factory=list)  # its longest frame between probes
+    state_ms: list[float] = field(default_factory=list)  # what each probe's state call took
     probe_times_s: list[float] = field(default_factory=list)
     rss: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
     chunks_per_s: float = float("nan")
+    startup_s: float = float("nan")  # the viewer's one-time start-up on its first data
+    load_start_wall_s: float = 0.0
     send_lags_s: list[float] = field(default_factory=list)
     chunks: int = 0
     chunks_compacted: int = 0
@@ -310,6 +355,7 @@ def probe(
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
         page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
+        page.add_init_script(FRAMES_JS)
         page.goto(url)
         page.wait_for_function("window._handle !== undefined", timeout=60_000)
         # The viewer's first data costs it a one-time start-up (in software: shader
@@ -317,7 +363,8 @@ def probe(
         # on one message of each kind before the timed load, which would otherwise start
         # behind by that much and never catch up.
         publisher.warm_up()
-        deadline = time.monotonic() + 180.0
+        warm_started = time.monotonic()
+        deadline = warm_started + 600.0  # minutes under load, in software
         while time.monotonic() < deadline:
             _, encoded = page.evaluate(STATE_JS)
             if "sim_time" in newest_times(base64.b64decode(encoded)):
@@ -325,19 +372,32 @@ def probe(
             page.evaluate("() => new Promise(r => requestAnimationFrame(r))")
         for _ in range(3):
             page.evaluate("() => new Promise(r => requestAnimationFrame(r))")
+        result.startup_s = time.monotonic() - warm_started
+        page.evaluate(TAKE_FRAMES_JS)
+        last_stamp_s = time.time()
         thread.start()
         sampler.start()
         started = time.monotonic()
         while thread.is_alive():
             elapsed_s = time.monotonic() - started
-            stamp_s, encoded = page.evaluate(STATE_JS)  # waits while the page is busy
+            stamp_s, encoded, call_ms = page.evaluate(TIMED_STATE_JS)  # waits for the page
+            frames, frame_max_ms = page.evaluate(TAKE_FRAMES_JS)
             newest = newest_times(base64.b64decode(encoded))
             if "sim_time" in newest and publisher.start_wall_s:
                 lag_s = stamp_s - publisher.start_wall_s - newest["sim_time"] / 1e9
+                fps = frames / max(stamp_s - last_stamp_s, 1e-3)
                 result.lags_s.append(lag_s)
+                result.fps.append(fps)
+                result.frame_max_ms.append(frame_max_ms)
+                result.state_ms.append(call_ms)
                 result.probe_times_s.append(elapsed_s)
                 if verbose:
-                    print(f"  t={elapsed_s:6.1f} s  lag {lag_s:6.2f} s", file=sys.stderr)
+                    print(
+                        f"  t={elapsed_s:6.1f} s  lag {lag_s:6.2f} s  {fps:5.1f} fps  "
+                        f"longest frame {frame_max_ms:6.0f} ms  probe {call_ms:5.0f} ms",
+                        file=sys.stderr,
+                    )
+            last_stamp_s = stamp_s
             thread.join(timeout=probe_s)  # the probe's sampling period
         browser.close()
 
@@ -392,6 +452,7 @@ def run_variant(
                     thread.join()
                 sampler.join()
                 result.published = publisher.published
+                result.load_start_wall_s = publisher.start_wall_s
         finally:
             stop.set()
             bridge.send_signal(signal.SIGTERM)
@@ -404,8 +465,13 @@ def run_variant(
         result.send_lags_s = scalar_column(record, "/bridge/send_lag_s")
         result.rrd_mib = record.stat().st_size / 2**20
         if config.compact_on_close:  # compacted by the bridge: it counted what it streamed
-            sent = scalar_column(record, "/bridge/chunks_sent")
-            result.chunks = int(sent[-1]) if sent else 0
+            # to the viewer; only what it sent during the timed load (not the warm-up's)
+            start_ns = int(result.load_start_wall_s * 1e9)
+            end_ns = int((result.load_start_wall_s + duration_s) * 1e9)
+            sent = scalar_rows(record, "/bridge/chunks_sent")
+            during = [v for t, v in sent if start_ns <= t <= end_ns]
+            result.chunks = int(during[-1] - during[0]) if len(during) > 1 else 0
+            duration_s = (len(during) - 1) * config.stats_period_s if len(during) > 1 else 1.0
         else:  # as the bridge wrote it; compacted here to compare
             result.chunks = count_chunks(record)
             started_s = time.perf_counter()
@@ -418,6 +484,11 @@ def run_variant(
 
 def scalar_column(record: Path, entity: str) -> list[float]:
     """The values logged on a one-value Scalars entity, in time order."""
+    return [v for _, v in scalar_rows(record, entity)]
+
+
+def scalar_rows(record: Path, entity: str) -> list[tuple[int, float]]:
+    """(wall time ns, value) of a one-value Scalars entity, in time order."""
     import rerun as rr
 
     rows: list[tuple[int, float]] = []
@@ -428,7 +499,7 @@ def scalar_column(record: Path, entity: str) -> list[float]:
         times = batch.column("wall_time").cast("int64").to_pylist()
         values = batch.column("Scalars:scalars").to_pylist()
         rows += [(t, v[0]) for t, v in zip(times, values, strict=True) if v]
-    return [v for _, v in sorted(rows)]
+    return sorted(rows)
 
 
 def count_chunks(record: Path) -> int:
@@ -456,7 +527,10 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=60.0, help="seconds per mode")
     parser.add_argument("--subjects", type=int, default=2)
     parser.add_argument("--probe-period", type=float, default=0.5)
-    parser.add_argument("--only", choices=MODES, help="run one mode")
+    parser.add_argument(
+        "--only", choices=MODES + STAGES, action="append", help="run this mode (repeatable)"
+    )
+    parser.add_argument("--stages", action="store_true", help="also the rows of STAGES")
     parser.add_argument("--viewport", default="640x360", help="browser viewport WxH")
     parser.add_argument(
         "--no-browser", action="store_true", help="memory and bridge lag only (long runs)"
@@ -481,26 +555,19 @@ def main() -> int:
         "blueprint, per-message": BridgeConfig(
             batch_period_s=0.0, compact_on_close=False, server_memory_limit=limit
         ),
-        "batched": BridgeConfig(server_memory_limit=limit),
-        "batched, view rates": BridgeConfig(
-            server_memory_limit=limit,
-            mapping=MappingConfig(
-                wrist_rate_hz=30.0,
-                joint_state_rate_hz=25.0,
-                belief_rate_hz=10.0,
-                activation_rate_hz=10.0,
-                prediction_rate_hz=5.0,
-                max_prediction_points=500,
-                trail_rate_hz=5.0,
-                links_rate_hz=10.0,
-                arm_rate_hz=10.0,
-            ),
-        ),
+        "batched": BridgeConfig(server_memory_limit=limit),  # the default: view rates
+        "batched, full-rate live": BridgeConfig(server_memory_limit=limit, view_rates=False),
     }
+    variants["batched, no 3D view"] = BridgeConfig(server_memory_limit=limit, view_3d=False)
+    variants["batched, no 3D, plots empty"] = BridgeConfig(
+        server_memory_limit=limit, view_3d=False, plot_window_s=1e-3
+    )
     runs: list[Run] = []
     with tempfile.TemporaryDirectory(prefix="kobo-lag-") as tmp:
         for name, config in variants.items():
-            if args.only and name != args.only:
+            if (args.only and name not in args.only) or (
+                name in STAGES and not args.stages and not args.only
+            ):
                 continue
             print(f"{name}: {duration_s:g} s ...", file=sys.stderr, flush=True)
             runs.append(
@@ -520,7 +587,15 @@ def main() -> int:
     for run in runs:
         lags = run.after_warmup(run.lags_s, run.probe_times_s, duration_s)
         send_lags = run.send_lags_s[len(run.send_lags_s) // 4 :]  # after the warm-up
+        fps = run.after_warmup(run.fps, run.probe_times_s, duration_s)
+        frame_ms = run.after_warmup(run.frame_max_ms, run.probe_times_s, duration_s)
         figures[run.name] = {
+            "startup_s": run.startup_s,
+            "fps_p50": percentile(fps, 50),
+            "frame_max_ms_p50": percentile(frame_ms, 50),
+            "probe_call_ms_p50": percentile(
+                run.after_warmup(run.state_ms, run.probe_times_s, duration_s), 50
+            ),
             "lag_p50_s": percentile(lags, 50),
             "lag_p95_s": percentile(lags, 95),
             "lag_max_s": max(lags) if lags else float("nan"),
@@ -567,7 +642,8 @@ def main() -> int:
         f"default rates, headless Chromium probing every {args.probe_period:g} s"
     )
     header = (
-        f"{'mode':<36} {'lag p50':>8} {'p95':>7} {'max':>7} {'probes':>7} {'bridge':>7} "
+        f"{'mode':<36} {'lag p50':>8} {'p95':>7} {'max':>7} {'probes':>7} {'fps':>5} "
+        f"{'frame':>7} {'bridge':>7} "
         f"{'max':>6} {'chunks/s':>9} {'rrd MiB':>8} "
         f"{'bridge MiB':>12} {'+MiB/min':>9} {'viewer MiB':>12} {'+MiB/min':>9}"
     )
@@ -577,7 +653,8 @@ def main() -> int:
         label = name + (" (baseline)" if name == MODES[0] else "")
         print(
             f"{label:<36} {f['lag_p50_s']:>7.2f}s {f['lag_p95_s']:>6.2f}s {f['lag_max_s']:>6.2f}s "
-            f"{f['probes']:>7} {f['bridge_send_lag_p50_s']:>6.2f}s "
+            f"{f['probes']:>7} {f['fps_p50']:>5.1f} {f['frame_max_ms_p50']:>5.0f}ms "
+            f"{f['bridge_send_lag_p50_s']:>6.2f}s "
             f"{f['bridge_send_lag_max_s']:>5.2f}s "
             f"{f['chunks_per_s']:>9.0f} {f['rrd_mib']:>8.1f} "
             f"{f.get('bridge_rss_mib_end', math.nan):>12.0f} "

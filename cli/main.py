@@ -23,6 +23,7 @@ TOOLS: dict[str, tuple[str, str]] = {
     "inject": ("kobo.services.mocap.cli:inject", "Inject a wrist stream (CSV or scenario)."),
     "generate": ("kobo.services.mocap.cli:generate", "Write scenario demonstrations and streams."),
     "view": ("kobo.services.bridge.cli:view", "Open a recording or the live stream in Rerun."),
+    "compact": ("kobo.services.bridge.cli:compact_command", "Compact a Rerun recording in place."),
     "rl": ("kobo.services.learner.cli:rl", "Interactive RL benchmarks."),
     "bench": ("kobo.cli.bench:bench", "Run a task benchmark and print its figures."),
     "record": ("kobo.cli.record:record", "Record the whole bus into an MCAP file."),

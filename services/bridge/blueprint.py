@@ -48,10 +48,11 @@ def _recent(window_s: float) -> list[rrb.VisibleTimeRange]:
     ]
 
 
-def kobo_blueprint(plot_window_s: float = PLOT_WINDOW_S) -> rrb.Blueprint:
-    """The bridge's blueprint (see the module docstring)."""
+def kobo_blueprint(plot_window_s: float = PLOT_WINDOW_S, world: bool = True) -> rrb.Blueprint:
+    """The bridge's blueprint (see the module docstring); ``world=False`` leaves out the 3D
+    view (a browser without GPU rasterises it on the CPU, see ``BridgeConfig.view_3d``)."""
     recent = _recent(plot_window_s)
-    world = rrb.Spatial3DView(
+    world_view = rrb.Spatial3DView(
         name="World",
         origin="/",
         contents=[
@@ -82,9 +83,10 @@ def kobo_blueprint(plot_window_s: float = PLOT_WINDOW_S) -> rrb.Blueprint:
         contents=["+ /**", "- /learner/**", "- /bridge/**"],
     )
     right = rrb.Vertical(joints, skills, safety, learner)
+    top = rrb.Horizontal(world_view, right, column_shares=[3, 2]) if world else right
     return rrb.Blueprint(
         rrb.Vertical(
-            rrb.Horizontal(world, right, column_shares=[3, 2]),
+            top,
             events,
             row_shares=[4, 1],
         ),

@@ -37,7 +37,7 @@ from kobo.services.bridge.viewer import (
     rerun_binary,
 )
 
-__all__ = ["bridge", "native_command", "view"]
+__all__ = ["bridge", "compact_command", "native_command", "view"]
 
 _PORT = click.IntRange(1, 65535)
 
@@ -181,3 +181,31 @@ def _native(command: list[str]) -> None:
             raise ViewerError(f"cannot start the rerun viewer: {exc}") from exc
     if code != 0:
         raise click.ClickException(f"rerun viewer exited with code {code}")
+
+
+@click.command(name="compact")
+@click.argument("recording", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--timeout",
+    "timeout_s",
+    type=click.FloatRange(min=1.0),
+    default=3600.0,
+    show_default=True,
+    help="Seconds the compaction may take; the recording is left as it was after it.",
+)
+def compact_command(recording: Path, timeout_s: float) -> None:
+    """Compact RECORDING in place (rerun rrd optimize): what a bridge stopped before its
+    compaction finished leaves to do. A viewer loads few large chunks far faster."""
+    from kobo.services.bridge.recording import RecordingError, compact, entity_paths
+
+    if not recording.is_file():
+        raise click.UsageError(f"{recording}: no such recording")
+    try:
+        entity_paths(recording)  # a readable .rrd, or a one-line error naming it
+        sizes = compact(recording, timeout_s=timeout_s)
+    except (RecordingError, ViewerError) as exc:
+        raise click.ClickException(str(exc)) from exc
+    if sizes is None:
+        raise click.ClickException(f"{recording}: not compacted (rerun rrd optimize failed)")
+    before, after = sizes
+    click.echo(f"{recording}: {before / 2**20:.1f} MiB -> {after / 2**20:.1f} MiB")

@@ -13,7 +13,7 @@ import msgspec
 
 from kobo.common.config import Config
 
-__all__ = ["BridgeConfig", "MappingConfig"]
+__all__ = ["VIEW_RATES", "BridgeConfig", "MappingConfig"]
 
 RateHz = Annotated[float, msgspec.Meta(ge=0.0, le=10_000.0)]
 Port = Annotated[int, msgspec.Meta(ge=1, le=65535)]
@@ -39,6 +39,25 @@ class MappingConfig(Config, frozen=True, kw_only=True):
     arm_rate_hz: RateHz = 15.0  # a person's arm capsules, when shoulder/elbow are given
 
 
+# The live view's rates ("view rates"): what the web viewer is sent when the bridge also
+# records -- the recording keeps `mapping`'s full rates. A software-rendered browser (no
+# GPU, 2 cores) ingests only a few chunks per drawn frame, so the live stream is kept to
+# about a fifth of the rows (wrist 150 -> 30 Hz, joint states 200 -> 25 Hz, beliefs and
+# skill activations 10 Hz, predictions 5 Hz of <= 500 particles, trails 5 Hz, capsules
+# 10 Hz); benchmarks/bridge_viewer_lag.py measures both ("batched" vs "full-rate live").
+VIEW_RATES = MappingConfig(
+    wrist_rate_hz=30.0,
+    joint_state_rate_hz=25.0,
+    belief_rate_hz=10.0,
+    activation_rate_hz=10.0,
+    prediction_rate_hz=5.0,
+    max_prediction_points=500,
+    trail_rate_hz=5.0,
+    links_rate_hz=10.0,
+    arm_rate_hz=10.0,
+)
+
+
 class BridgeConfig(Config, frozen=True, kw_only=True):
     """Where the bridge writes and serves."""
 
@@ -51,10 +70,16 @@ class BridgeConfig(Config, frozen=True, kw_only=True):
     newest_first: bool = True  # a late viewer gets the present first, then the history
     viewer_pid_file: str = ""  # the spawned viewer's pid, for `kobo down` and restarts
     compact_on_close: bool = True  # `rerun rrd optimize` the recording when it is closed
-    # Within the bridge's stop grace (25 s under kobo up): a longer compaction is given up
-    # and the complete, uncompacted recording kept (`rerun rrd optimize` compacts it later).
+    # All of a stop -- the last flush, the viewer's stop and the compaction -- within this,
+    # inside the bridge's stop grace (25 s under kobo up, SIGKILL after it): the compaction
+    # gets what is left, at most compact_timeout_s. One that would not finish is given up
+    # and the complete, uncompacted recording kept (`kobo compact FILE` compacts it later).
+    stop_budget_s: Annotated[float, msgspec.Meta(gt=0.0)] = 20.0
     compact_timeout_s: Annotated[float, msgspec.Meta(gt=0.0)] = 15.0
     blueprint: bool = True  # ship Kobo's layout (False: Rerun's automatic grid)
+    # The blueprint's plots show this many seconds back from the time cursor.
+    plot_window_s: Annotated[float, msgspec.Meta(gt=0.0, le=86_400.0)] = 30.0
+    view_3d: bool = True  # the blueprint's 3D view (False: plots and logs only)
     application_id: str = "kobo"
     queue_size: Annotated[int, msgspec.Meta(ge=1)] = 20_000  # FIFO between zenoh and Rerun
     flush_timeout_s: Annotated[float, msgspec.Meta(gt=0.0)] = 20.0  # at close
@@ -63,3 +88,8 @@ class BridgeConfig(Config, frozen=True, kw_only=True):
     # Rows are gathered per entity and sent as columns this often (0: one log call per row).
     batch_period_s: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 0.2
     mapping: MappingConfig = MappingConfig()
+    # The live viewer's own rates (serve): a second stream to the viewer, decimated with
+    # `live_mapping`, while the file keeps `mapping` (view_rates=false: one stream, the
+    # file's rates, to both).
+    view_rates: bool = True
+    live_mapping: MappingConfig = VIEW_RATES

@@ -288,8 +288,10 @@ class Recorder:
 
         self.apply(LogFrame(wall_time_s, None, entries))
 
-    def close(self, timeout_s: float = 20.0) -> Path | None:
-        """Flush and disconnect; complete the file at the record path and compact it.
+    def close(self, timeout_s: float = 20.0, compact: bool = True) -> Path | None:
+        """Flush and disconnect; complete the file at the record path and compact it
+        (with ``compact`` and when the Recorder was made to compact, else see
+        :meth:`compact_now`).
 
         Idempotent. A bridge killed during the compaction leaves the complete (uncompacted)
         recording in place.
@@ -313,9 +315,17 @@ class Recorder:
             os.replace(partial, self.record_path)
         except OSError as exc:
             raise RecordingError(f"{self.record_path}: cannot complete recording: {exc}") from exc
-        if self._compact:
-            self.compacted = compact(self.record_path, timeout_s=self._compact_timeout_s)
+        if self._compact and compact:
+            self.compact_now(self._compact_timeout_s)
         return self.record_path
+
+    def compact_now(self, timeout_s: float) -> tuple[int, int] | None:
+        """Compact the completed recording within ``timeout_s`` (see :func:`compact`);
+        sets and returns :attr:`compacted` (None: not compacted, the file kept as it was)."""
+        if self.record_path is None or not self._closed or not self.record_path.is_file():
+            return None
+        self.compacted = compact(self.record_path, timeout_s=timeout_s) if timeout_s > 0 else None
+        return self.compacted
 
 
 def set_aside(record_path: Path) -> list[Path]:

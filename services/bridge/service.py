@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import threading
 import time
+import uuid
 from pathlib import Path
 
 import rerun as rr
@@ -63,7 +64,9 @@ class BridgeService:
             raise ValueError("the bridge needs a record path, serve=true, or both")
         self.config = config
         self.mapper: RerunMapper | None = None
-        self.recorder: Recorder | None = None
+        self.recorder: Recorder | None = None  # the file's (or the only) stream
+        self.live_recorder: Recorder | None = None  # the viewer's own stream (view rates)
+        self._outputs: list[tuple[RerunMapper, Recorder]] = []
         self.viewer: LiveViewer | None = None
         self.processed = 0  # messages taken off the queue
         self._bus: Bus | None = None
@@ -87,7 +90,6 @@ class BridgeService:
     def start(self, bus: Bus) -> None:
         config = self.config
         self._bus = bus
-        self.mapper = RerunMapper(config.mapping, bus.keys)
         if config.serve:
             self.viewer = LiveViewer(
                 host=config.bind,
@@ -100,21 +102,44 @@ class BridgeService:
             self.viewer.start(timeout_s=config.viewer_start_timeout_s)
             self._log.info("bridge.viewer", url=self.viewer.url, grpc=self.viewer.grpc_url)
         record_path = Path(config.record_path) if config.record_path else None
-        self.recorder = Recorder(
-            config.application_id,
-            record_path=record_path,
-            grpc_url=None if self.viewer is None else self.viewer.grpc_url,
-            batch_period_s=config.batch_period_s,
-            blueprint=kobo_blueprint() if config.blueprint else None,
-            compact=config.compact_on_close,
-            compact_timeout_s=config.compact_timeout_s,
+        live_url = None if self.viewer is None else self.viewer.grpc_url
+        # With view rates the viewer gets a stream of its own (same recording id: one
+        # recording to a viewer that also opens the file later).
+        separate_live = live_url is not None and record_path is not None and config.view_rates
+        recording_id = str(uuid.uuid4())
+        blueprint = (
+            kobo_blueprint(config.plot_window_s, world=config.view_3d) if config.blueprint else None
         )
+
+        def recorder(path: Path | None, url: str | None) -> Recorder:
+            return Recorder(
+                config.application_id,
+                record_path=path,
+                grpc_url=url,
+                recording_id=recording_id,
+                batch_period_s=config.batch_period_s,
+                blueprint=blueprint,
+                compact=config.compact_on_close,
+                compact_timeout_s=config.compact_timeout_s,
+            )
+
+        live_only = record_path is None and config.view_rates
+        self.mapper = RerunMapper(config.live_mapping if live_only else config.mapping, bus.keys)
+        self.recorder = recorder(record_path, None if separate_live else live_url)
+        self._outputs = [(self.mapper, self.recorder)]
+        if separate_live:
+            self.live_recorder = recorder(None, live_url)
+            self._outputs.append((RerunMapper(config.live_mapping, bus.keys), self.live_recorder))
         for moved in self.recorder.set_aside:
             self._log.info("bridge.kept_earlier_recording", path=str(moved))
-        self.recorder.log_static(static_entries())
+        for _, output in self._outputs:
+            output.log_static(static_entries())
         self._queue = bus.queue(bus.keys.everything, maxsize=config.queue_size)
         self._log.info(
-            "bridge.started", record=config.record_path or None, key=bus.keys.everything.key
+            "bridge.started",
+            record=config.record_path or None,
+            key=bus.keys.everything.key,
+            view_rates=separate_live or live_only,
         )
 
     def run(self, stop: threading.Event) -> None:
@@ -140,11 +165,11 @@ class BridgeService:
         self._log_stats()
 
     def _tick(self) -> None:
-        assert self.recorder is not None
-        try:
-            self.recorder.tick()
-        except Exception as exc:  # a batch Rerun refused must not end the drain loop
-            self._error("(batch)", exc)
+        for _, recorder in self._outputs:
+            try:
+                recorder.tick()
+            except Exception as exc:  # a batch Rerun refused must not end the drain loop
+                self._error("(batch)", exc)
 
     def _error(self, key: str, exc: Exception) -> None:
         self.errors += 1
@@ -158,10 +183,16 @@ class BridgeService:
     def _process(self, message: m.Message, key: str) -> None:
         assert self.mapper is not None and self.recorder is not None
         self.processed += 1
+        received_s = time.time()
         try:
-            frame = self.mapper.map(message, key, time.time())
+            frame = self.mapper.map(message, key, received_s)
             if frame is not None:
                 self.recorder.apply(frame)
+            for mapper, recorder in self._outputs[1:]:  # the live view, at its own rates
+                live = mapper.map(message, key, received_s)
+                if live is not None:
+                    recorder.apply(live)
+            if frame is not None:
                 return
         except Exception as exc:  # whatever a message holds, the bridge goes on
             self._error(key, exc)
@@ -178,23 +209,42 @@ class BridgeService:
         if self.recorder is None or self._bus is None or self._queue is None:
             return
         stats = self._bus.stats
-        self.recorder.log_now(
-            time.time(),
-            (
-                ("bridge/received", rr.Scalars(float(sum(stats.received.values())))),
-                ("bridge/malformed", rr.Scalars(float(stats.total_malformed()))),
-                ("bridge/queue_dropped", rr.Scalars(float(self._queue.dropped))),
-                ("bridge/backlog", rr.Scalars(float(len(self._queue)))),
-                ("bridge/errors", rr.Scalars(float(self.errors))),
-                ("bridge/send_lag_s", rr.Scalars(self.recorder.take_send_lag())),
-                ("bridge/chunks_sent", rr.Scalars(float(self.recorder.chunks_sent))),
-            ),
+        # The viewer's share: its stream's send lag and chunks (what it must ingest).
+        viewer_side = self.live_recorder or self.recorder
+        entries = (
+            ("bridge/received", rr.Scalars(float(sum(stats.received.values())))),
+            ("bridge/malformed", rr.Scalars(float(stats.total_malformed()))),
+            ("bridge/queue_dropped", rr.Scalars(float(self._queue.dropped))),
+            ("bridge/backlog", rr.Scalars(float(len(self._queue)))),
+            ("bridge/errors", rr.Scalars(float(self.errors))),
+            ("bridge/send_lag_s", rr.Scalars(viewer_side.take_send_lag())),
+            ("bridge/chunks_sent", rr.Scalars(float(viewer_side.chunks_sent))),
         )
+        now_s = time.time()
+        for _, recorder in self._outputs:
+            recorder.log_now(now_s, entries)
 
     def close(self) -> None:
+        config = self.config
+        deadline_s = time.monotonic() + config.stop_budget_s
         try:
             if self.recorder is not None:
-                path = self.recorder.close(timeout_s=self.config.flush_timeout_s)
+                # Flush and complete the file, stop the viewer, then compact in what is left
+                # of the stop budget: a SIGKILL at the end of the supervisor's grace must find
+                # the recording complete (compaction writes aside and renames, so even a kill
+                # during it leaves the whole, uncompacted file).
+                flush_s = min(config.flush_timeout_s, config.stop_budget_s)
+                if self.live_recorder is not None:
+                    self.live_recorder.close(timeout_s=flush_s)
+                path = self.recorder.close(
+                    timeout_s=max(0.1, min(flush_s, deadline_s - time.monotonic())),
+                    compact=False,
+                )
+                if self.viewer is not None:
+                    self.viewer.close()
+                left_s = min(config.compact_timeout_s, deadline_s - time.monotonic())
+                if _compacts(config) and path is not None:
+                    self.recorder.compact_now(left_s)
                 self._log.info(
                     "bridge.recorded",
                     path=None if path is None else str(path),
@@ -209,11 +259,13 @@ class BridgeService:
                     errors=self.errors,
                     compacted=self.recorder.compacted,
                 )
-                if self.recorder.compacted is None and _compacts(self.config):
+                if self.recorder.compacted is None and _compacts(config) and path is not None:
                     self._log.warning(
                         "bridge.not_compacted",
-                        path=None if path is None else str(path),
-                        hint="compact it with: rerun rrd optimize FILE -o OUT",
+                        path=str(path),
+                        budget_s=round(max(left_s, 0.0), 1),
+                        note="the recording is complete; a viewer loads it faster compacted",
+                        hint=f"kobo compact {path}",
                     )
         finally:
             if self.viewer is not None:

@@ -172,3 +172,49 @@ def test_a_compacted_recording_is_streamed_without_an_in_memory_chunk_index(
         rr.chunk.RrdReader(partial_path(target)).store()
     recorder.close()
     assert rr.chunk.RrdReader(target).store() is not None  # the compaction's footer
+
+
+def test_a_compaction_without_budget_leaves_the_whole_file_for_kobo_compact(
+    tmp_path: Path,
+) -> None:
+    # A bridge stopped late in its grace: no time left to compact. The recording is complete
+    # (every row readable), only uncompacted; `kobo compact` does it later, in place.
+    from click.testing import CliRunner
+
+    from kobo.services.bridge.cli import compact_command
+
+    target = tmp_path / "late.rrd"
+    recorder = Recorder("kobo-test", record_path=target, batch_period_s=1e-9, compact=True)
+    for i in range(50):
+        recorder.apply(
+            LogFrame(NOW_S + i * 0.01, i * 0.01, (("robot/joint_state", rr.Scalars(i)),))
+        )
+    assert recorder.close(compact=False) == target
+    assert recorder.compact_now(0.0) is None and recorder.compacted is None
+    assert not target.with_name(target.name + ".compacting").exists()
+    with warnings.catch_warnings():  # no footer yet: read chunk by chunk
+        warnings.simplefilter("ignore", rr.error_utils.RerunWarning)
+        assert rows_per_entity(target) == {"/robot/joint_state": 50}
+        chunks = rr.chunk.RrdReader(target).stream().to_chunks()
+        streamed = sum(1 for c in chunks if not c.is_static)
+    result = CliRunner().invoke(compact_command, [str(target)])
+    assert result.exit_code == 0, result.output
+    assert "late.rrd" in result.output and "MiB" in result.output
+    on_disk = sum(1 for c in rr.chunk.RrdReader(target).stream().to_chunks() if not c.is_static)
+    assert streamed >= 25 and on_disk < 5
+    assert rows_per_entity(target) == {"/robot/joint_state": 50}
+    assert rr.chunk.RrdReader(target).store() is not None  # with footer now
+
+
+def test_kobo_compact_of_a_missing_or_foreign_file_is_one_line(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from kobo.services.bridge.cli import compact_command
+
+    missing = CliRunner().invoke(compact_command, [str(tmp_path / "nope.rrd")])
+    assert missing.exit_code == 2 and "nope.rrd: no such recording" in missing.output
+    garbage = tmp_path / "garbage.rrd"
+    garbage.write_bytes(b"not an rrd")
+    foreign = CliRunner().invoke(compact_command, [str(garbage)])
+    assert foreign.exit_code == 1 and "garbage.rrd: not a readable" in foreign.output
+    assert garbage.read_bytes() == b"not an rrd"

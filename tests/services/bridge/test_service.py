@@ -6,6 +6,7 @@ import functools
 import math
 import subprocess
 import tempfile
+import time
 import urllib.request
 from pathlib import Path
 
@@ -180,3 +181,78 @@ def test_hostile_values_and_a_restart_lose_nothing(router: str, tmp_path: Path) 
             first = record.stat().st_size
     kept = [p for p in tmp_path.iterdir() if p.name != record.name]
     assert len(kept) == 1 and kept[0].stat().st_size == first  # the first run's, untouched
+
+
+def wrist_stamps(path: Path, entity: str) -> list[int]:
+    """Wall times (ns) of the rows on ``entity`` in a file still being written ([] if none)."""
+    import warnings
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", rr.error_utils.RerunWarning)
+            chunks = list(rr.chunk.RrdReader(path).stream().to_chunks())
+    except (OSError, ValueError, RuntimeError):
+        return []
+    stamps: list[int] = []
+    for chunk in chunks:
+        if chunk.entity_path == entity and not chunk.is_static:
+            stamps += chunk.to_record_batch().column(WALL_TIMELINE).cast("int64").to_pylist()
+    return sorted(stamps)
+
+
+def test_the_live_view_gets_view_rates_while_the_file_keeps_every_sample(
+    router: str, tmp_path: Path
+) -> None:
+    # 150 Hz of wrist poses (stamps 1/150 s apart): every one into the file, the viewer's
+    # own stream at the view rate (30 Hz), on the same recording.
+    config = BridgeConfig(
+        serve=True, web_port=free_port(), grpc_port=free_port(), record_path=str(tmp_path / "a.rrd")
+    )
+    assert config.live_mapping.wrist_rate_hz == 30.0 and config.mapping.wrist_rate_hz == 0.0
+    n = 150
+    base_s = float(int(time.time()))  # live stamps: a stamp far from the present is restamped
+    with running(BridgeService(config), router) as bridge, client_bus(router, "tx") as bus:
+        assert bridge.viewer is not None and bridge.live_recorder is not None
+        key = bus.keys.wrist("dana").with_delivery(EVENT)
+        assert wait_for_subscriber(bus, bus.keys.wrist("dana"))
+        for i in range(n):
+            pose = m.WristPose(
+                subject="dana", stamp_s=base_s + i / 150.0, position_m=(0.0, 0.1, 0.2)
+            )
+            bus.publish(key, pose)
+        last_ns = round(1e9 * (base_s + (n - 1) / 150.0))
+        assert wait_until(lambda: bridge.processed >= n, timeout_s=20.0)
+        saved = tmp_path / "from_proxy.rrd"
+        with tempfile.TemporaryDirectory() as config_home:
+            client = subprocess.Popen(
+                [
+                    str(rerun_binary()),
+                    "--save",
+                    str(saved),
+                    "--connect",
+                    bridge.viewer.grpc_url,
+                    "--bind",
+                    "127.0.0.1",
+                    "--port",
+                    str(free_port()),
+                ],
+                env=private_env(Path(config_home)),
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+            try:
+                # 30 Hz on the stream's own clock: the gate passes the sample at 29/30 s.
+                live_last_ns = round(1e9 * (base_s + 145 / 150.0))
+                assert wait_until(
+                    lambda: live_last_ns in wrist_stamps(saved, "/mocap/dana/wrist"),
+                    timeout_s=30.0,
+                    poll_s=0.2,
+                )
+                live = wrist_stamps(saved, "/mocap/dana/wrist")
+            finally:
+                client.terminate()
+                client.wait(timeout=10)
+    recorded = wrist_stamps(tmp_path / "a.rrd", "/mocap/dana/wrist")
+    assert len(recorded) == n and recorded[-1] == last_ns
+    assert len(live) == 30  # 1 s of samples at 30 Hz
+    assert set(live) <= set(recorded)
