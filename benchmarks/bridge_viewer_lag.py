@@ -24,15 +24,32 @@ Rows, each in the same run on the same load:
 - ``auto layout, per-message`` (baseline): as the bridge logged before, one ``log`` call per
   entity and message, no blueprint (Rerun's automatic grid of views, every plot over the
   whole history), the file streamed with its footer and not compacted --
-  ``BridgeConfig(batch_period_s=0, blueprint=False, compact_on_close=False)``;
+  ``BridgeConfig(batch_period_s=0, blueprint=False, compact_on_close=False,
+  view_rates=False)``;
 - ``blueprint, per-message``: Kobo's blueprint (plots over the last 30 s), per-message
   logging, footer streamed, no compaction;
 - ``batched`` (the default): the blueprint, rows gathered per entity and sent with
   ``send_columns`` every ``batch_period_s``, the file streamed without footer and compacted
-  on close by the bridge (chunks streamed: its ``bridge/chunks_sent``);
-- ``batched, view rates``: as ``batched`` with about a fifth of the rows (wrist 30 Hz,
-  joints 25 Hz, belief 10 Hz, predictions 5 Hz of <= 500 points): whether fewer rows help a
-  viewer that cannot keep up.
+  on close by the bridge; the viewer gets a stream of its own at the view rates
+  (``BridgeConfig.live_mapping``: wrist 30 Hz, joints 25 Hz, belief 10 Hz, predictions 5 Hz
+  of <= 500 points, about a fifth of the rows) while the file keeps every sample (chunks
+  streamed: the viewer's, its ``bridge/chunks_sent``, during the timed load);
+- ``batched, full-rate live``: as ``batched`` with ``view_rates=False`` (one stream, the
+  file's rates, to both): whether fewer rows help a viewer that cannot keep up.
+
+With ``--stages``, where the lag comes from (the default mode otherwise):
+
+- ``batched, no 3D view``: the blueprint without its 3D view (the software rasteriser's
+  share of each frame);
+- ``batched, no 3D, plots empty``: and its plots 1 ms wide (what is left is the viewer's
+  ingestion and its frame around it);
+- ``batched, live every 0.5 s``: the viewer's stream sent every 0.5 s instead of 0.2 s
+  (fewer chunks, and fewer frames the viewer draws for them).
+
+Per row also: the viewer's one-time start-up on the warm-up data (``startup_s``), the
+page's frame rate (its own requestAnimationFrame loop, frames between two probes) and its
+longest frame, and what a probe's state call costs the page (not counted as lag: the
+page's clock is read before the state is taken).
 
 All rows use today's entity layout (one plot entity per source, e.g. the 7 joints in one).
 
@@ -86,7 +103,7 @@ MODES = ("auto layout, per-message", "blueprint, per-message", "batched", "batch
 # --stages: where the lag comes from, on the default mode -- without the 3D view (the
 # software rasteriser's share), and with plots 1 ms wide as well (the viewer's
 # ingestion alone).
-STAGES = ("batched, no 3D view", "batched, no 3D, plots empty")
+STAGES = ("batched, no 3D view", "batched, no 3D, plots empty", "batched, live every 0.5 s")
 KOBO = [sys.executable, "-c", "from kobo.cli.main import main; main()"]
 
 
@@ -292,6 +309,48 @@ def children(pid: int) -> list[int]:
     return found
 
 
+_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (nan if gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) * _TICK_S
+
+
+def descendants(pid: int) -> list[int]:
+    found, todo = [], [pid]
+    while todo:
+        kids = children(todo.pop())
+        found += kids
+        todo += kids
+    return found
+
+
+def roles(bridge_pid: int) -> dict[str, list[int]]:
+    """This benchmark's processes by role: the bridge, its viewer (the rerun CLI: gRPC
+    proxy and web server), the browser's renderer (the viewer's wasm: ingestion, queries,
+    UI) and its GPU process (SwiftShader: the rasteriser)."""
+    out: dict[str, list[int]] = {"bridge": [bridge_pid], "viewer": descendants(bridge_pid)}
+    for pid in descendants(os.getpid()):
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")
+        except OSError:
+            continue
+        if b"--type=gpu-process" in cmd:
+            out.setdefault("browser gpu", []).append(pid)
+        elif b"--type=renderer" in cmd and b"--top-chrome-webui" not in cmd:
+            out.setdefault("browser renderer", []).append(pid)
+    return out
+
+
+def cpu_by_role(pids: dict[str, list[int]]) -> dict[str, float]:
+    return {role: sum(cpu_s(p) for p in ps) for role, ps in pids.items()}
+
+
 @dataclass
 class Run:
     name: str
@@ -303,6 +362,7 @@ class Run:
     rss: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
     chunks_per_s: float = float("nan")
     startup_s: float = float("nan")  # the viewer's one-time start-up on its first data
+    cores: dict[str, float] = field(default_factory=dict)  # CPU cores used during the load
     load_start_wall_s: float = 0.0
     send_lags_s: list[float] = field(default_factory=list)
     chunks: int = 0
@@ -340,6 +400,7 @@ def sample_memory(bridge_pid: int, result: Run, publisher: threading.Thread) -> 
 
 
 def probe(
+    bridge_pid: int,
     url: str,
     viewport: tuple[int, int],
     probe_s: float,
@@ -375,6 +436,8 @@ def probe(
         result.startup_s = time.monotonic() - warm_started
         page.evaluate(TAKE_FRAMES_JS)
         last_stamp_s = time.time()
+        pids = roles(bridge_pid)
+        cpu_before, wall_before = cpu_by_role(pids), time.monotonic()
         thread.start()
         sampler.start()
         started = time.monotonic()
@@ -399,6 +462,8 @@ def probe(
                     )
             last_stamp_s = stamp_s
             thread.join(timeout=probe_s)  # the probe's sampling period
+        cpu_after, took_s = cpu_by_role(pids), time.monotonic() - wall_before
+        result.cores = {r: (cpu_after[r] - cpu_before[r]) / took_s for r in cpu_before}
         browser.close()
 
 
@@ -445,7 +510,17 @@ def run_variant(
                     target=sample_memory, args=(bridge.pid, result, thread), daemon=True
                 )
                 if browse:
-                    probe(url, viewport, probe_s, publisher, thread, sampler, result, verbose)
+                    probe(
+                        bridge.pid,
+                        url,
+                        viewport,
+                        probe_s,
+                        publisher,
+                        thread,
+                        sampler,
+                        result,
+                        verbose,
+                    )
                 else:
                     thread.start()
                     sampler.start()
@@ -537,7 +612,9 @@ def main() -> int:
     )
     parser.add_argument("--verbose", action="store_true", help="print every probe")
     parser.add_argument(
-        "--server-memory-limit", default="1GiB", help="what the viewer's proxy may buffer"
+        "--server-memory-limit",
+        default=BridgeConfig().server_memory_limit,
+        help="what the viewer's proxy may buffer",
     )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args()
@@ -550,15 +627,22 @@ def main() -> int:
     limit = args.server_memory_limit
     variants = {
         "auto layout, per-message": BridgeConfig(
-            batch_period_s=0.0, blueprint=False, compact_on_close=False, server_memory_limit=limit
+            batch_period_s=0.0,
+            blueprint=False,
+            compact_on_close=False,
+            server_memory_limit=limit,
+            view_rates=False,
         ),
         "blueprint, per-message": BridgeConfig(
-            batch_period_s=0.0, compact_on_close=False, server_memory_limit=limit
+            batch_period_s=0.0, compact_on_close=False, server_memory_limit=limit, view_rates=False
         ),
         "batched": BridgeConfig(server_memory_limit=limit),  # the default: view rates
         "batched, full-rate live": BridgeConfig(server_memory_limit=limit, view_rates=False),
     }
     variants["batched, no 3D view"] = BridgeConfig(server_memory_limit=limit, view_3d=False)
+    variants["batched, live every 0.5 s"] = BridgeConfig(
+        server_memory_limit=limit, live_batch_period_s=0.5
+    )
     variants["batched, no 3D, plots empty"] = BridgeConfig(
         server_memory_limit=limit, view_3d=False, plot_window_s=1e-3
     )
@@ -591,6 +675,7 @@ def main() -> int:
         frame_ms = run.after_warmup(run.frame_max_ms, run.probe_times_s, duration_s)
         figures[run.name] = {
             "startup_s": run.startup_s,
+            **{f"cores_{role.replace(' ', '_')}": v for role, v in run.cores.items()},
             "fps_p50": percentile(fps, 50),
             "frame_max_ms_p50": percentile(frame_ms, 50),
             "probe_call_ms_p50": percentile(
@@ -667,6 +752,13 @@ def main() -> int:
     for name, f in figures.items():
         took = "by the bridge" if math.isnan(f["compaction_s"]) else f"in {f['compaction_s']:.1f} s"
         print(f"  {name:<34} {f['chunks']:>7} chunks -> {f['chunks_after_compaction']:>5} {took}")
+    print()
+    print("where the time goes (CPU cores during the load; viewer start-up on first data):")
+    for name, f in figures.items():
+        cores = "  ".join(
+            f"{k[6:].replace('_', ' ')} {v:4.2f}" for k, v in f.items() if k.startswith("cores_")
+        )
+        print(f"  {name:<34} start-up {f['startup_s']:6.1f} s  {cores}")
     print(f"target: lag p95 < {TARGET_LAG_S:g} s (batched) -> {verdict}")
     return 0 if ok else 1
 

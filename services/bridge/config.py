@@ -66,7 +66,9 @@ class BridgeConfig(Config, frozen=True, kw_only=True):
     bind: str = "127.0.0.1"  # address of the spawned viewer's web and gRPC servers
     web_port: Port = 9090  # HTTP port of the web viewer
     grpc_port: Port = 9876  # gRPC proxy port the SDK streams to
-    server_memory_limit: str = "1GiB"  # what the proxy buffers for late viewers (its bound)
+    # What the viewer's gRPC proxy keeps for late viewers, oldest dropped first: its memory
+    # bound (the live stream at view rates is ~6 MiB a minute: ~40 min of history).
+    server_memory_limit: str = "256MiB"
     newest_first: bool = True  # a late viewer gets the present first, then the history
     viewer_pid_file: str = ""  # the spawned viewer's pid, for `kobo down` and restarts
     compact_on_close: bool = True  # `rerun rrd optimize` the recording when it is closed
@@ -93,3 +95,6 @@ class BridgeConfig(Config, frozen=True, kw_only=True):
     # file's rates, to both).
     view_rates: bool = True
     live_mapping: MappingConfig = VIEW_RATES
+    # How often the viewer's own stream is sent: a chunk per entity each time, and a
+    # software-rendered viewer ingests only so many chunks per frame it draws.
+    live_batch_period_s: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 0.2

@@ -19,7 +19,16 @@ The bridge is the only Kobo process that imports rerun. Wiring:
   queue_dropped, backlog, errors, chunks_sent) and ``bridge/send_lag_s``, the worst lag of
   a row behind its stamp when it was handed to Rerun (bus + queue + batching: the bridge's
   share of a viewer's lag);
-- :meth:`close` flushes and completes the ``.rrd`` and stops the spawned viewer.
+- the live viewer gets a stream of its own when the bridge also records (``view_rates``,
+  the default): the same messages through a second :class:`RerunMapper` with
+  ``live_mapping``'s lower rates (:data:`~kobo.services.bridge.config.VIEW_RATES`), sent
+  every ``live_batch_period_s``, on the same recording id; the file keeps ``mapping``'s
+  full rates. A browser that renders in software ingests only a few chunks per frame it
+  draws (``benchmarks/bridge_viewer_lag.py``), so the live view is kept small;
+- :meth:`close` flushes and completes the ``.rrd``, stops the spawned viewer and compacts
+  the file, all within ``stop_budget_s`` (inside the supervisor's stop grace): a
+  compaction that would not fit is given up with a logged ``bridge.not_compacted`` naming
+  ``kobo compact FILE``, and the complete, uncompacted file is kept -- never a cut one.
 
 With ``serve`` it spawns ``rerun --serve-web`` bound to 127.0.0.1 (:class:`LiveViewer`)
 and streams to its gRPC proxy; the browser URL is logged as ``bridge.viewer``. The viewer
@@ -111,13 +120,13 @@ class BridgeService:
             kobo_blueprint(config.plot_window_s, world=config.view_3d) if config.blueprint else None
         )
 
-        def recorder(path: Path | None, url: str | None) -> Recorder:
+        def recorder(path: Path | None, url: str | None, batch_period_s: float) -> Recorder:
             return Recorder(
                 config.application_id,
                 record_path=path,
                 grpc_url=url,
                 recording_id=recording_id,
-                batch_period_s=config.batch_period_s,
+                batch_period_s=batch_period_s,
                 blueprint=blueprint,
                 compact=config.compact_on_close,
                 compact_timeout_s=config.compact_timeout_s,
@@ -125,10 +134,15 @@ class BridgeService:
 
         live_only = record_path is None and config.view_rates
         self.mapper = RerunMapper(config.live_mapping if live_only else config.mapping, bus.keys)
-        self.recorder = recorder(record_path, None if separate_live else live_url)
+        live_period_s = config.live_batch_period_s if config.batch_period_s > 0 else 0.0
+        self.recorder = recorder(
+            record_path,
+            None if separate_live else live_url,
+            live_period_s if live_only else config.batch_period_s,
+        )
         self._outputs = [(self.mapper, self.recorder)]
         if separate_live:
-            self.live_recorder = recorder(None, live_url)
+            self.live_recorder = recorder(None, live_url, live_period_s)
             self._outputs.append((RerunMapper(config.live_mapping, bus.keys), self.live_recorder))
         for moved in self.recorder.set_aside:
             self._log.info("bridge.kept_earlier_recording", path=str(moved))

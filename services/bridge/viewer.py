@@ -203,7 +203,7 @@ class LiveViewer:
         web_port: int = 9090,
         grpc_port: int = 9876,
         sources: Sequence[str] = (),
-        server_memory_limit: str = "1GiB",
+        server_memory_limit: str = "256MiB",
         newest_first: bool = True,
         pid_file: Path | None = None,
         port_wait_s: float = 3.0,
