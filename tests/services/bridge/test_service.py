@@ -256,3 +256,23 @@ def test_the_live_view_gets_view_rates_while_the_file_keeps_every_sample(
     assert len(recorded) == n and recorded[-1] == last_ns
     assert len(live) == 30  # 1 s of samples at 30 Hz
     assert set(live) <= set(recorded)
+
+
+def test_a_stop_without_budget_left_keeps_the_whole_uncompacted_recording(
+    router: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # The stop budget spent before the compaction (a SIGKILL would follow): the file is
+    # complete, a note names `kobo compact`, nothing half-written is left beside it.
+    record = tmp_path / "late.rrd"
+    config = BridgeConfig(record_path=str(record), stop_budget_s=1e-3)
+    with running(BridgeService(config), router) as bridge, client_bus(router, "tx") as bus:
+        assert wait_for_subscriber(bus, bus.keys.wrist("erin"))
+        pose = m.WristPose(subject="erin", stamp_s=NOW_S, position_m=(0.0, 0.1, 0.2))
+        bus.publish(bus.keys.wrist("erin").with_delivery(EVENT), pose)
+        assert wait_until(lambda: bridge.processed >= 1, timeout_s=10.0)
+    assert bridge.recorder is not None and bridge.recorder.compacted is None
+    out = capsys.readouterr().out
+    assert "bridge.not_compacted" in out and "kobo compact" in out
+    assert "mocap/erin/wrist" in entity_paths(record)
+    assert not record.with_name(record.name + ".compacting").exists()
+    assert not partial_path(record).exists()
