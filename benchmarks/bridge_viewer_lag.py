@@ -29,7 +29,8 @@ Rows, each in the same run on the same load:
 - ``blueprint, per-message``: Kobo's blueprint (plots over the last 30 s), per-message
   logging, footer streamed, no compaction;
 - ``batched`` (the default): the blueprint, rows gathered per entity and sent with
-  ``send_columns`` every ``batch_period_s``, the file streamed without footer and compacted
+  ``send_columns`` (the file every ``batch_period_s``, the viewer every
+  ``live_batch_period_s``), the file streamed without footer and compacted
   on close by the bridge; the viewer gets a stream of its own at the view rates
   (``BridgeConfig.live_mapping``: wrist 30 Hz, joints 25 Hz, belief 10 Hz, predictions 5 Hz
   of <= 500 points, about a fifth of the rows) while the file keeps every sample (chunks
@@ -43,8 +44,9 @@ With ``--stages``, where the lag comes from (the default mode otherwise):
   share of each frame);
 - ``batched, no 3D, plots empty``: and its plots 1 ms wide (what is left is the viewer's
   ingestion and its frame around it);
-- ``batched, live every 0.5 s``: the viewer's stream sent every 0.5 s instead of 0.2 s
-  (fewer chunks, and fewer frames the viewer draws for them).
+- ``batched, live every 0.2 s``: the viewer's stream sent every 0.2 s instead of the
+  default 0.5 s (2.5x the chunks: the viewer ingests about 10 ms of them per frame it
+  draws, and draws 1-2 frames a second in software on this machine).
 
 Per row also: the viewer's one-time start-up on the warm-up data (``startup_s``), the
 page's frame rate (its own requestAnimationFrame loop, frames between two probes) and its
@@ -103,7 +105,7 @@ MODES = ("auto layout, per-message", "blueprint, per-message", "batched", "batch
 # --stages: where the lag comes from, on the default mode -- without the 3D view (the
 # software rasteriser's share), and with plots 1 ms wide as well (the viewer's
 # ingestion alone).
-STAGES = ("batched, no 3D view", "batched, no 3D, plots empty", "batched, live every 0.5 s")
+STAGES = ("batched, no 3D view", "batched, no 3D, plots empty", "batched, live every 0.2 s")
 KOBO = [sys.executable, "-c", "from kobo.cli.main import main; main()"]
 
 
@@ -268,11 +270,13 @@ class Publisher:
         return keys.sim_events, m.TaskEvent(name="tick", stamp_s=now_s, source="bench")
 
     def warm_up(self) -> None:
-        """One message of every kind, at the present (sim time 0)."""
+        """One message of every kind, at the present (sim time 1 ms: the viewer's state
+        leaves a timeline's bound out when it is 0, protobuf's default, so a warm-up at sim
+        time 0 was never seen arrive and every run waited out the whole deadline)."""
         now_s = time.time()
         for kind in dict.fromkeys(e.kind for e in self.events):
             subject = next(e.subject for e in self.events if e.kind == kind)
-            topic, message = self.message(Event(0.0, kind, subject), 0.0, now_s)
+            topic, message = self.message(Event(0.0, kind, subject), 1e-3, now_s)
             self.bus.publish(topic, message)
 
     def run(self, stop: threading.Event) -> None:
@@ -640,8 +644,8 @@ def main() -> int:
         "batched, full-rate live": BridgeConfig(server_memory_limit=limit, view_rates=False),
     }
     variants["batched, no 3D view"] = BridgeConfig(server_memory_limit=limit, view_3d=False)
-    variants["batched, live every 0.5 s"] = BridgeConfig(
-        server_memory_limit=limit, live_batch_period_s=0.5
+    variants["batched, live every 0.2 s"] = BridgeConfig(
+        server_memory_limit=limit, live_batch_period_s=0.2
     )
     variants["batched, no 3D, plots empty"] = BridgeConfig(
         server_memory_limit=limit, view_3d=False, plot_window_s=1e-3
