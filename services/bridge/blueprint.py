@@ -28,9 +28,21 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
-__all__ = ["VIEW_NAMES", "kobo_blueprint"]
+__all__ = ["NOT_SHOWN", "VIEW_NAMES", "kobo_blueprint", "shown"]
 
 PLOT_WINDOW_S = 30.0
+
+# Entities no view of the blueprint shows -- scalars outside every plot's origin, and the
+# bridge's own counters (left out of Events too): the live stream leaves them out (each is
+# a chunk the viewer ingests every batch), the recording keeps them. Path prefixes.
+NOT_SHOWN = (
+    "bridge/",
+    "sim/status/",
+    "adaptation/status/",
+    "adaptation/phase",  # and phase_velocity
+    "adaptation/solve_time_ms",
+    "adaptation/min_predicted_distance_m",
+)
 
 VIEW_NAMES = ("World", "Joints", "Skills and belief", "Safety", "Learner", "Learner log", "Events")
 
@@ -96,3 +108,8 @@ def kobo_blueprint(plot_window_s: float = PLOT_WINDOW_S, world: bool = True) -> 
         auto_views=False,
         auto_layout=False,
     )
+
+
+def shown(path: str) -> bool:
+    """Whether the blueprint shows entity ``path`` (as logged, without a leading ``/``)."""
+    return not path.startswith(NOT_SHOWN)

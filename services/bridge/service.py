@@ -22,8 +22,10 @@ The bridge is the only Kobo process that imports rerun. Wiring:
 - the live viewer gets a stream of its own when the bridge also records (``view_rates``,
   the default): the same messages through a second :class:`RerunMapper` with
   ``live_mapping``'s lower rates (:data:`~kobo.services.bridge.config.VIEW_RATES`), sent
-  every ``live_batch_period_s``, on the same recording id; the file keeps ``mapping``'s
-  full rates. A browser that renders in software ingests only a few chunks per frame it
+  every ``live_batch_period_s``, on the same recording id, without the entities the
+  blueprint does not show (:data:`~kobo.services.bridge.blueprint.NOT_SHOWN`: the
+  ``bridge/*`` counters, unplotted scalars); the file keeps ``mapping``'s full rates and
+  every entity. A browser that renders in software ingests only a few chunks per frame it
   draws (``benchmarks/bridge_viewer_lag.py``), so the live view is kept small;
 - :meth:`close` flushes and completes the ``.rrd``, stops the spawned viewer and compacts
   the file, all within ``stop_budget_s`` (inside the supervisor's stop grace): a
@@ -38,6 +40,7 @@ when one is configured (see :mod:`kobo.services.bridge.viewer`).
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 import uuid
@@ -48,7 +51,7 @@ import structlog
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus, BusStats, MessageQueue
-from kobo.services.bridge.blueprint import kobo_blueprint
+from kobo.services.bridge.blueprint import kobo_blueprint, shown
 from kobo.services.bridge.config import BridgeConfig
 from kobo.services.bridge.mapping import RerunMapper, static_entries
 from kobo.services.bridge.recording import Recorder
@@ -76,6 +79,8 @@ class BridgeService:
         self.recorder: Recorder | None = None  # the file's (or the only) stream
         self.live_recorder: Recorder | None = None  # the viewer's own stream (view rates)
         self._outputs: list[tuple[RerunMapper, Recorder]] = []
+        # The viewer's own stream leaves out what the blueprint does not show.
+        self._live_filter = config.blueprint
         self.viewer: LiveViewer | None = None
         self.processed = 0  # messages taken off the queue
         self._bus: Bus | None = None
@@ -204,6 +209,9 @@ class BridgeService:
                 self.recorder.apply(frame)
             for mapper, recorder in self._outputs[1:]:  # the live view, at its own rates
                 live = mapper.map(message, key, received_s)
+                if live is not None and self._live_filter:
+                    kept = tuple(e for e in live.entries if shown(e[0]))
+                    live = dataclasses.replace(live, entries=kept) if kept else None
                 if live is not None:
                     recorder.apply(live)
             if frame is not None:
@@ -235,8 +243,8 @@ class BridgeService:
             ("bridge/chunks_sent", rr.Scalars(float(viewer_side.chunks_sent))),
         )
         now_s = time.time()
-        for _, recorder in self._outputs:
-            recorder.log_now(now_s, entries)
+        for _, recorder in self._outputs[:1] if self._live_filter else self._outputs:
+            recorder.log_now(now_s, entries)  # the live view shows no bridge/* counters
 
     def close(self) -> None:
         config = self.config

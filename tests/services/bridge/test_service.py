@@ -249,6 +249,7 @@ def test_the_live_view_gets_view_rates_while_the_file_keeps_every_sample(
                     poll_s=0.2,
                 )
                 live = wrist_stamps(saved, "/mocap/dana/wrist")
+                live_paths = safe_paths(saved)
             finally:
                 client.terminate()
                 client.wait(timeout=10)
@@ -256,6 +257,9 @@ def test_the_live_view_gets_view_rates_while_the_file_keeps_every_sample(
     assert len(recorded) == n and recorded[-1] == last_ns
     assert len(live) == 30  # 1 s of samples at 30 Hz
     assert set(live) <= set(recorded)
+    # What no view of the blueprint shows stays out of the live stream, not out of the file.
+    assert "bridge/received" in entity_paths(tmp_path / "a.rrd")
+    assert not any(path.startswith("bridge/") for path in live_paths), live_paths
 
 
 def test_a_stop_without_budget_left_keeps_the_whole_uncompacted_recording(
