@@ -96,7 +96,7 @@ class BridgeConfig(Config, frozen=True, kw_only=True):
     view_rates: bool = True
     live_mapping: MappingConfig = VIEW_RATES
     # How often the viewer's own stream is sent: a chunk per entity each time, and the web
-    # viewer ingests about 10 ms of chunks per frame it draws -- 1-2 frames a second when
-    # it renders in software on a loaded 2-core machine. Measured there (viewer-lag
-    # benchmark, same run): lag p50 2.4 s at 0.5 s (66 chunks/s) vs 12.4 s at 0.2 s (134).
+    # viewer ingests about 10 ms of chunks per frame it draws -- 1-3 frames a second when
+    # it renders in software on a loaded 2-core machine. 0.5 s sends half the chunks of
+    # 0.2 s (~64 vs ~134 a second at kobo up's rates; benchmarks/bridge_viewer_lag.py).
     live_batch_period_s: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 0.5
