@@ -44,9 +44,9 @@ With ``--stages``, where the lag comes from (the default mode otherwise):
   share of each frame);
 - ``batched, no 3D, plots empty``: and its plots 1 ms wide (what is left is the viewer's
   ingestion and its frame around it);
-- ``batched, live every 0.2 s``: the viewer's stream sent every 0.2 s instead of the
-  default 0.5 s (2.5x the chunks: the viewer ingests about 10 ms of them per frame it
-  draws, and draws 1-2 frames a second in software on this machine).
+- ``batched, live every 0.5 s``: the viewer's stream sent every 0.5 s instead of the
+  default 0.2 s (half the chunks: the viewer ingests about 10 ms of them per frame it
+  draws, and draws 1-3 frames a second in software on this machine).
 
 Per row also: the viewer's one-time start-up on the warm-up data (``startup_s``), the
 page's frame rate (its own requestAnimationFrame loop, frames between two probes) and its
@@ -105,7 +105,7 @@ MODES = ("auto layout, per-message", "blueprint, per-message", "batched", "batch
 # --stages: where the lag comes from, on the default mode -- without the 3D view (the
 # software rasteriser's share), and with plots 1 ms wide as well (the viewer's
 # ingestion alone).
-STAGES = ("batched, no 3D view", "batched, no 3D, plots empty", "batched, live every 0.2 s")
+STAGES = ("batched, no 3D view", "batched, no 3D, plots empty", "batched, live every 0.5 s")
 KOBO = [sys.executable, "-c", "from kobo.cli.main import main; main()"]
 
 
@@ -644,8 +644,8 @@ def main() -> int:
         "batched, full-rate live": BridgeConfig(server_memory_limit=limit, view_rates=False),
     }
     variants["batched, no 3D view"] = BridgeConfig(server_memory_limit=limit, view_3d=False)
-    variants["batched, live every 0.2 s"] = BridgeConfig(
-        server_memory_limit=limit, live_batch_period_s=0.2
+    variants["batched, live every 0.5 s"] = BridgeConfig(
+        server_memory_limit=limit, live_batch_period_s=0.5
     )
     variants["batched, no 3D, plots empty"] = BridgeConfig(
         server_memory_limit=limit, view_3d=False, plot_window_s=1e-3

@@ -95,8 +95,9 @@ class BridgeConfig(Config, frozen=True, kw_only=True):
     # file's rates, to both).
     view_rates: bool = True
     live_mapping: MappingConfig = VIEW_RATES
-    # How often the viewer's own stream is sent: a chunk per entity each time, and the web
-    # viewer ingests about 10 ms of chunks per frame it draws -- 1-3 frames a second when
-    # it renders in software on a loaded 2-core machine. 0.5 s sends half the chunks of
-    # 0.2 s (~64 vs ~134 a second at kobo up's rates; benchmarks/bridge_viewer_lag.py).
-    live_batch_period_s: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 0.5
+    # How often the viewer's own stream is sent (a chunk per entity each time; the web
+    # viewer ingests about 10 ms of chunks per frame it draws). 0.5 s halves the chunks,
+    # but on the loaded 2-core machine the benchmark's runs did not separate it from 0.2 s
+    # (the browser's software rasteriser, starved of CPU, sets the lag there), and with a
+    # GPU it only adds latency: 0.2 s.
+    live_batch_period_s: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 0.2
