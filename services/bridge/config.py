@@ -67,7 +67,7 @@ class BridgeConfig(Config, frozen=True, kw_only=True):
     web_port: Port = 9090  # HTTP port of the web viewer
     grpc_port: Port = 9876  # gRPC proxy port the SDK streams to
     # What the viewer's gRPC proxy keeps for late viewers, oldest dropped first: its memory
-    # bound (the live stream at view rates is ~6 MiB a minute: ~40 min of history).
+    # bound (measured at view rates it grows ~18 MiB a minute: ~15 min of history).
     server_memory_limit: str = "256MiB"
     newest_first: bool = True  # a late viewer gets the present first, then the history
     viewer_pid_file: str = ""  # the spawned viewer's pid, for `kobo down` and restarts
