@@ -183,8 +183,9 @@ def test_hostile_values_and_a_restart_lose_nothing(router: str, tmp_path: Path) 
     assert len(kept) == 1 and kept[0].stat().st_size == first  # the first run's, untouched
 
 
-def wrist_stamps(path: Path, entity: str) -> list[int]:
-    """Wall times (ns) of the rows on ``entity`` in a file still being written ([] if none)."""
+def stamps_and_paths(path: Path, entity: str) -> tuple[list[int], set[str]]:
+    """Wall times (ns) of the rows on ``entity`` and every entity path, in one read of a
+    file perhaps still being written (([], set()) when it cannot be read yet)."""
     import warnings
 
     try:
@@ -192,12 +193,12 @@ def wrist_stamps(path: Path, entity: str) -> list[int]:
             warnings.simplefilter("ignore", rr.error_utils.RerunWarning)
             chunks = list(rr.chunk.RrdReader(path).stream().to_chunks())
     except (OSError, ValueError, RuntimeError):
-        return []
+        return [], set()
     stamps: list[int] = []
     for chunk in chunks:
         if chunk.entity_path == entity and not chunk.is_static:
             stamps += chunk.to_record_batch().column(WALL_TIMELINE).cast("int64").to_pylist()
-    return sorted(stamps)
+    return sorted(stamps), {chunk.entity_path.lstrip("/") for chunk in chunks}
 
 
 def test_the_live_view_gets_view_rates_while_the_file_keeps_every_sample(
@@ -243,17 +244,18 @@ def test_the_live_view_gets_view_rates_while_the_file_keeps_every_sample(
             try:
                 # 30 Hz on the stream's own clock: the gate passes the sample at 29/30 s.
                 live_last_ns = round(1e9 * (base_s + 145 / 150.0))
-                assert wait_until(
-                    lambda: live_last_ns in wrist_stamps(saved, "/mocap/dana/wrist"),
-                    timeout_s=30.0,
-                    poll_s=0.2,
-                )
-                live = wrist_stamps(saved, "/mocap/dana/wrist")
-                live_paths = safe_paths(saved)
+                seen: list[tuple[list[int], set[str]]] = []
+
+                def has_the_last_sample() -> bool:
+                    seen[:] = [stamps_and_paths(saved, "/mocap/dana/wrist")]
+                    return live_last_ns in seen[0][0]
+
+                assert wait_until(has_the_last_sample, timeout_s=30.0, poll_s=0.2)
+                live, live_paths = seen[0]
             finally:
                 client.terminate()
                 client.wait(timeout=10)
-    recorded = wrist_stamps(tmp_path / "a.rrd", "/mocap/dana/wrist")
+    recorded, _ = stamps_and_paths(tmp_path / "a.rrd", "/mocap/dana/wrist")
     assert len(recorded) == n and recorded[-1] == last_ns
     assert len(live) == 30  # 1 s of samples at 30 Hz
     assert set(live) <= set(recorded)
