@@ -28,9 +28,21 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
-__all__ = ["VIEW_NAMES", "kobo_blueprint"]
+__all__ = ["NOT_SHOWN", "VIEW_NAMES", "kobo_blueprint", "shown"]
 
 PLOT_WINDOW_S = 30.0
+
+# Entities no view of the blueprint shows -- scalars outside every plot's origin, and the
+# bridge's own counters (left out of Events too): the live stream leaves them out (each is
+# a chunk the viewer ingests every batch), the recording keeps them. Path prefixes.
+NOT_SHOWN = (
+    "bridge/",
+    "sim/status/",
+    "adaptation/status/",
+    "adaptation/phase",  # and phase_velocity
+    "adaptation/solve_time_ms",
+    "adaptation/min_predicted_distance_m",
+)
 
 VIEW_NAMES = ("World", "Joints", "Skills and belief", "Safety", "Learner", "Learner log", "Events")
 
@@ -48,10 +60,11 @@ def _recent(window_s: float) -> list[rrb.VisibleTimeRange]:
     ]
 
 
-def kobo_blueprint(plot_window_s: float = PLOT_WINDOW_S) -> rrb.Blueprint:
-    """The bridge's blueprint (see the module docstring)."""
+def kobo_blueprint(plot_window_s: float = PLOT_WINDOW_S, world: bool = True) -> rrb.Blueprint:
+    """The bridge's blueprint (see the module docstring); ``world=False`` leaves out the 3D
+    view (a browser without GPU rasterises it on the CPU, see ``BridgeConfig.view_3d``)."""
     recent = _recent(plot_window_s)
-    world = rrb.Spatial3DView(
+    world_view = rrb.Spatial3DView(
         name="World",
         origin="/",
         contents=[
@@ -82,9 +95,10 @@ def kobo_blueprint(plot_window_s: float = PLOT_WINDOW_S) -> rrb.Blueprint:
         contents=["+ /**", "- /learner/**", "- /bridge/**"],
     )
     right = rrb.Vertical(joints, skills, safety, learner)
+    top = rrb.Horizontal(world_view, right, column_shares=[3, 2]) if world else right
     return rrb.Blueprint(
         rrb.Vertical(
-            rrb.Horizontal(world, right, column_shares=[3, 2]),
+            top,
             events,
             row_shares=[4, 1],
         ),
@@ -94,3 +108,8 @@ def kobo_blueprint(plot_window_s: float = PLOT_WINDOW_S) -> rrb.Blueprint:
         auto_views=False,
         auto_layout=False,
     )
+
+
+def shown(path: str) -> bool:
+    """Whether the blueprint shows entity ``path`` (as logged, without a leading ``/``)."""
+    return not path.startswith(NOT_SHOWN)
