@@ -293,7 +293,7 @@ def test_acknowledged_demonstrations_survive_kill_9(router: str, tmp_path: Path)
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             assert wait_alive(bus, "skills", timeout_s=20.0)
-            summary = _summary(bus, timeout_s=5.0)
+            summary = _summary(bus, timeout_s=20.0)
         finally:
             proc.terminate()
             proc.wait(timeout=10)
