@@ -47,7 +47,6 @@ __all__ = [
     "clearance",
     "follow_path",
     "pairwise_clearance",
-    "point_segment_distances",
     "segment_distances",
 ]
 
@@ -474,21 +473,3 @@ def follow_path(
             q = np.clip(q + step, lo, hi)
         out[i] = q
     return out
-
-
-def point_segment_distances(
-    p: FloatArray, a: FloatArray, b: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """Distances (...) of points ``p`` to segments ``a -> b`` and the segment parameters (...).
-
-    Shapes (..., 3), mutually broadcastable. Cheaper than :func:`segment_distances` for
-    points (temporal scaling checks many path points against many capsules).
-    """
-    v = b - a
-    r = p - a
-    length2 = np.einsum("...k,...k->...", v, v)
-    t = np.einsum("...k,...k->...", r, v) / np.where(length2 > _TINY_M2, length2, 1.0)
-    t = np.where(length2 > _TINY_M2, np.clip(t, 0.0, 1.0), 0.0)
-    diff = r - t[..., None] * v
-    d: FloatArray = np.sqrt(np.einsum("...k,...k->...", diff, diff))
-    return d, t

@@ -486,10 +486,8 @@ class IncrementalMixture:
     def pooled_gate(self) -> tuple[Array, float]:
         """Lower Cholesky factor ``(P, P)`` of :math:`\\Sigma_{pool} + \\mathrm{diag}(f_h)`
         and its count :math:`\\nu_p + \\sum_k (s_k - 1)` (module doc, merging)."""
-        nu = self.config.merge_pool_prior_weight
-        count = sum(max(c.support - 1.0, 0.0) for c in self.components)
-        cov = self.pooled_gate_covariance()
-        return robust_cholesky(cov + np.diag(self._gate_floor)), nu + count
+        cov, count = self._pooled(expert=False)
+        return robust_cholesky(cov + np.diag(self._gate_floor)), count
 
     def equal_means_tail(
         self, a: Component, b: Component, pool_chol: Array, *, expert: bool = False
@@ -504,14 +502,23 @@ class IncrementalMixture:
     def pooled_expert(self) -> Array:
         """Lower Cholesky factor ``(Q, Q)`` of the pooled within-skill expert covariance
         (the gate's rule on the expert statistics, with the expert floor)."""
-        nu = self.config.merge_pool_prior_weight_expert
-        scatter = np.zeros((self.n_total, self.n_total))
+        cov, _ = self._pooled(expert=True)
+        return robust_cholesky(cov + np.diag(self._floor))
+
+    def _pooled(self, *, expert: bool) -> tuple[Array, float]:
+        """The pooled within-skill covariance (module doc, merging) and its count: the prior
+        ``nu diag(Sigma_init)`` plus every component's scatter, over
+        ``nu + sum_k (s_k - 1)``; of the gate statistics, or the expert ones."""
+        if expert:
+            nu, prior = self.config.merge_pool_prior_weight_expert, self._init
+        else:
+            nu, prior = self.config.merge_pool_prior_weight, self._gate_init
+        scatter = np.zeros((prior.size, prior.size))
         count = 0.0
         for c in self.components:
-            scatter += c.scatter
+            scatter += c.scatter if expert else c.gate_scatter
             count += max(c.support - 1.0, 0.0)
-        cov = (nu * np.diag(self._init) + scatter) / (nu + count)
-        return robust_cholesky(cov + np.diag(self._floor))
+        return (nu * np.diag(prior) + scatter) / (nu + count), nu + count
 
     def _merge_all(self) -> tuple[tuple[int, int], ...]:
         """Eq. (2.10)-(2.12) with the two-sample test (module doc): merge pairs until none
@@ -553,14 +560,8 @@ class IncrementalMixture:
 
     def pooled_gate_covariance(self) -> Array:
         """:math:`\\Sigma_{pool}` ``(P, P)`` without the floor (module doc, merging)."""
-        nu = self.config.merge_pool_prior_weight
-        scatter = np.zeros((self.n_gate, self.n_gate))
-        count = 0.0
-        for c in self.components:
-            scatter += c.gate_scatter
-            count += max(c.support - 1.0, 0.0)
-        out: Array = (nu * np.diag(self._gate_init) + scatter) / (nu + count)
-        return out
+        cov, _ = self._pooled(expert=False)
+        return cov
 
     def gate_predictive(self, c: Component, pool: Array | None = None) -> tuple[Array, float]:
         """The gate's Student-t posterior predictive (module doc): the lower Cholesky factor

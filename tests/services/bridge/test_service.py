@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import subprocess
 import tempfile
 import time
 import urllib.request
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +27,26 @@ from kobo.services.bridge.service import BridgeService
 from kobo.services.bridge.viewer import free_port, private_env, rerun_binary
 
 NOW_S = 1_800_000_000.0
+
+
+@contextlib.contextmanager
+def proxy_client(grpc_url: str, saved: Path) -> Iterator[None]:
+    """A second client of the viewer's gRPC proxy (a late viewer), saving what it is sent."""
+    with tempfile.TemporaryDirectory() as config_home:
+        client = subprocess.Popen(
+            [
+                *(str(rerun_binary()), "--save", str(saved), "--connect", grpc_url),
+                *("--bind", "127.0.0.1", "--port", str(free_port())),
+            ],
+            env=private_env(Path(config_home)),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        try:
+            yield
+        finally:
+            client.terminate()
+            client.wait(timeout=10)
 
 
 def test_bus_messages_are_recorded(router: str, tmp_path: Path) -> None:
@@ -119,30 +141,10 @@ def test_live_viewer_gets_the_stream(router: str, tmp_path: Path) -> None:
         # A second client of the viewer's gRPC proxy (which buffers for late viewers)
         # saves what it was sent.
         saved = tmp_path / "from_proxy.rrd"
-        with tempfile.TemporaryDirectory() as config_home:
-            client = subprocess.Popen(
-                [
-                    str(rerun_binary()),
-                    "--save",
-                    str(saved),
-                    "--connect",
-                    bridge.viewer.grpc_url,
-                    "--bind",
-                    "127.0.0.1",
-                    "--port",
-                    str(free_port()),
-                ],
-                env=private_env(Path(config_home)),
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
+        with proxy_client(bridge.viewer.grpc_url, saved):
+            assert wait_until(
+                lambda: "mocap/carol/wrist" in safe_paths(saved), timeout_s=20.0, poll_s=0.1
             )
-            try:
-                assert wait_until(
-                    lambda: "mocap/carol/wrist" in safe_paths(saved), timeout_s=20.0, poll_s=0.1
-                )
-            finally:
-                client.terminate()
-                client.wait(timeout=10)
     assert "mocap/carol/wrist" in entity_paths(tmp_path / "a.rrd")
 
 
@@ -224,37 +226,17 @@ def test_the_live_view_gets_view_rates_while_the_file_keeps_every_sample(
         last_ns = round(1e9 * (base_s + (n - 1) / 150.0))
         assert wait_until(lambda: bridge.processed >= n, timeout_s=20.0)
         saved = tmp_path / "from_proxy.rrd"
-        with tempfile.TemporaryDirectory() as config_home:
-            client = subprocess.Popen(
-                [
-                    str(rerun_binary()),
-                    "--save",
-                    str(saved),
-                    "--connect",
-                    bridge.viewer.grpc_url,
-                    "--bind",
-                    "127.0.0.1",
-                    "--port",
-                    str(free_port()),
-                ],
-                env=private_env(Path(config_home)),
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-            )
-            try:
-                # 30 Hz on the stream's own clock: the gate passes the sample at 29/30 s.
-                live_last_ns = round(1e9 * (base_s + 145 / 150.0))
-                seen: list[tuple[list[int], set[str]]] = []
+        with proxy_client(bridge.viewer.grpc_url, saved):
+            # 30 Hz on the stream's own clock: the gate passes the sample at 29/30 s.
+            live_last_ns = round(1e9 * (base_s + 145 / 150.0))
+            seen: list[tuple[list[int], set[str]]] = []
 
-                def has_the_last_sample() -> bool:
-                    seen[:] = [stamps_and_paths(saved, "/mocap/dana/wrist")]
-                    return live_last_ns in seen[0][0]
+            def has_the_last_sample() -> bool:
+                seen[:] = [stamps_and_paths(saved, "/mocap/dana/wrist")]
+                return live_last_ns in seen[0][0]
 
-                assert wait_until(has_the_last_sample, timeout_s=30.0, poll_s=0.2)
-                live, live_paths = seen[0]
-            finally:
-                client.terminate()
-                client.wait(timeout=10)
+            assert wait_until(has_the_last_sample, timeout_s=30.0, poll_s=0.2)
+            live, live_paths = seen[0]
     recorded, _ = stamps_and_paths(tmp_path / "a.rrd", "/mocap/dana/wrist")
     assert len(recorded) == n and recorded[-1] == last_ns
     assert len(live) == 30  # 1 s of samples at 30 Hz
