@@ -598,6 +598,7 @@ class Bus:
     def query(self, queryable: Queryable[S, R], request: S, *, timeout_s: float = 2.0) -> R:
         """Ask ``queryable`` and decode the first answer."""
         key = queryable.key
+        started = time.monotonic()
         replies = self.session.get(key, payload=encode(request), timeout=timeout_s)
         for reply in replies:
             if reply.ok is not None:
@@ -608,6 +609,8 @@ class Bus:
                     raise BusError(f"{key}: malformed reply: {exc}") from exc
             if reply.err is not None:
                 raise BusError(f"{key}: {reply.err.payload.to_string()}")
+        if time.monotonic() - started < timeout_s:
+            raise BusError(f"{key}: no queryable answered")  # zenoh found none to ask
         raise BusError(f"{key}: no answer within {timeout_s} s")
 
     # --- liveliness -------------------------------------------------------------------------

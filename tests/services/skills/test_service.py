@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 
 import msgspec
@@ -12,7 +13,7 @@ import structlog
 import structlog.testing
 
 from kobo.common import messages as m
-from kobo.common.bus import Bus, Latest
+from kobo.common.bus import Bus, BusError, Latest
 from kobo.common.config import ConfigError, load_config
 from kobo.common.formats import to_message
 from kobo.common.keys import EVENT
@@ -47,7 +48,20 @@ def _config(tmp_path: Path) -> SkillsConfig:
 
 
 def _summary(bus: Bus, timeout_s: float = 10.0) -> m.LibrarySummary:
-    return bus.query(bus.keys.skills_library, m.LibraryRequest(), timeout_s=timeout_s)
+    """The library's summary, asked again while no queryable answers: a freshly started
+    service's liveliness token can reach this client before its queryable's route does."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return bus.query(
+                bus.keys.skills_library,
+                m.LibraryRequest(),
+                timeout_s=max(deadline - time.monotonic(), 0.1),
+            )
+        except BusError:
+            if time.monotonic() >= deadline:
+                raise
+            time.sleep(0.05)
 
 
 def test_learn_persist_recognise_restart(router: str, tmp_path: Path) -> None:
@@ -290,6 +304,9 @@ def test_acknowledged_demonstrations_survive_kill_9(router: str, tmp_path: Path)
             os.kill(proc.pid, signal.SIGKILL)
             proc.wait()
         survivors = list(acked)  # acknowledged before the kill
+        # the router drops the dead session's token a moment later: until then the token
+        # seen would be the old process's, and the query would find no queryable at all
+        assert wait_until(lambda: "skills" not in bus.alive_services(), timeout_s=10.0)
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             assert wait_alive(bus, "skills", timeout_s=20.0)
