@@ -158,7 +158,9 @@ class AdaptationConfig(Config, frozen=True, kw_only=True):
     """The adaptation service: the adapter, its mode at start, rates and staleness."""
 
     mode: AdaptationMode = "combined"  # at start; switchable at run time (adaptation/mode)
-    replan_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=200.0)] = 20.0  # at least
+    # between predictions (a periodic replan that would overlap the next prediction waits
+    # for it: services/adaptation/schedule.py)
+    replan_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=200.0)] = 20.0
     replan_on_prediction: bool = True  # also replan as soon as a new prediction arrives
     prediction_max_age_s: Positive = 0.5  # older predictions are ignored (stale person)
     stale_after_s: Positive = 0.3  # the sim brakes when no newer plan arrives in time

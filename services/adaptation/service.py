@@ -14,8 +14,9 @@ key                             type                   use
 ``sim_joint_state``             JointState (sub)       newest wins: the robot's TCP (phase)
 ``plan_result``                 PlanResult             once per plan: done, failed,
                                                        superseded or stopped, with a reason
-``adapted_trajectory``          AdaptedTrajectory      every replan: on each new prediction and
-                                                       at least at ``replan_rate_hz``
+``adapted_trajectory``          AdaptedTrajectory      every replan: on each new prediction, and
+                                                       at ``replan_rate_hz`` between them
+                                                       (:mod:`.schedule`)
 ``sim_command``                 TaskTrajectory         every replan, ``stale_after_s`` set so the
                                                        sim brakes if this service dies or stalls;
                                                        a TaskTarget holds the goal at the end
@@ -69,6 +70,7 @@ from kobo.scenarios.refill import learn_refill_promps
 from kobo.services.adaptation.adapter import AdaptedPlan, Adapter, Prediction
 from kobo.services.adaptation.config import AdaptationConfig
 from kobo.services.adaptation.links import LinkModel, link_model
+from kobo.services.adaptation.schedule import ArrivalClock, ReplanSchedule, next_replan_s
 
 __all__ = ["AdaptationService", "TaskLibraryError", "load_task_library"]
 
@@ -133,6 +135,8 @@ class AdaptationService:
         self._shoulders: dict[str, tuple[float, float, float]] = {}
         self._alive: set[str] = set()
         self._wake = threading.Event()
+        self._prediction_clock = ArrivalClock()  # monotonic arrivals, guarded by _lock
+        self._replan_time = ReplanSchedule()
         self._adapter: Adapter | None = None
         self._active: _Active | None = None
         self._plan_id = -1
@@ -197,6 +201,7 @@ class AdaptationService:
     def _on_prediction(self, prediction: m.HumanPrediction, key: str) -> None:
         with self._lock:
             self._predictions[prediction.subject or key] = _Received(prediction, time.time())
+            self._prediction_clock.arrived(time.monotonic())
         if self.config.replan_on_prediction:
             self._wake.set()
 
@@ -238,7 +243,11 @@ class AdaptationService:
 
     # --- main loop ---------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
-        """Replan on every new prediction (``replan_on_prediction``), at least every period."""
+        """Replan on every new prediction (``replan_on_prediction``), else every period.
+
+        The period counts from the last replan's start; a periodic replan that would still
+        run when the next prediction is due waits for it (:mod:`.schedule`).
+        """
         period = 1.0 / self.config.replan_rate_hz
         last = -float("inf")
         while not stop.is_set():
@@ -248,15 +257,19 @@ class AdaptationService:
                 self._wake.wait(0.1)
                 self._wake.clear()
                 continue
-            timeout = max(last + period - time.monotonic(), 0.0)
             if self.config.replan_on_prediction:
-                self._wake.wait(timeout)
+                now = time.monotonic()
+                with self._lock:
+                    expected = self._prediction_clock.expected_s(now)
+                due = next_replan_s(last, period, expected, self._replan_time.estimate_s)
+                self._wake.wait(max(due - now, 0.0))
             else:
-                stop.wait(timeout)
+                stop.wait(max(last + period - time.monotonic(), 0.0))
             self._wake.clear()
             if stop.is_set():
                 break
             self._take_plan()
+            last = time.monotonic()
             try:
                 self.step(time.time())
             except Exception:
@@ -265,7 +278,7 @@ class AdaptationService:
                 self.replan_failures += 1
                 _log.exception("adaptation.replan_failed", failures=self.replan_failures)
                 self._command(m.SimStop())
-            last = time.monotonic()
+            self._replan_time.took(time.monotonic() - last)
         active = self._active
         if active is not None:
             self._publish_result(
