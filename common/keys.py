@@ -334,7 +334,7 @@ ADAPTED_TRAJECTORY: TopicSpec[m.AdaptedTrajectory] = TopicSpec(
     STREAM,
     producers="adaptation",
     consumers="bridge, benchmarks",
-    rate="every replan (each prediction, >= 20 Hz)",
+    rate="every replan (each prediction, 20 Hz between them)",
     backpressure="newest",
 )
 PLAN_RESULT: TopicSpec[m.PlanResult] = TopicSpec(
