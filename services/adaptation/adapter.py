@@ -13,7 +13,9 @@ obstacles ``O_t`` of the horizon segments, and adapts according to the mode:
 ``temporal``
     keep the path, scale the phase velocity (eq. 3.4-3.8, :mod:`.temporal`) (mode T).
 ``combined``
-    deform; when infeasible, scale time along the last feasible path (thesis future work).
+    deform; when infeasible, scale time along the last feasible path (thesis future work);
+    a path that a retreat shifted is not one: it is first relaxed towards the mean, as in
+    ``temporal``.
 
 Horizon: prediction step ``s`` at time ``tau_s`` after now (``tau_1 < ... < tau_S``) is
 matched with the robot's planned point at ``tau_s``; segment ``s`` joins the planned points
@@ -45,6 +47,11 @@ time) ahead of it, so a lagging robot is waited for instead of left behind.
 Safety stop: ``replan(..., safety="why")`` brings the motion to rest by temporal scaling
 within about ``safety_stop_s`` and holds it there; the first replan without a reason lets it
 accelerate again (eq. 3.4's accelerating branch).
+
+Arrival: a motion is done when its phase has run out *and* its path ends within
+``goal_tolerance_m`` of the demonstrated goal. A retreat near the end moves the end with the
+path; the robot then goes back to the goal (relaxing towards the mean, as far as the person
+allows) before the motion counts as arrived and the next one starts from its own start.
 
 The output :class:`AdaptedPlan` samples the rest of the motion every ``plan_dt_s`` up to
 ``plan_horizon_s`` (times relative to now, shape (T,), positions shape (T, 3)).
@@ -451,6 +458,12 @@ class Adapter:
         self._relaxed_eps = config.eps_o_m
         self._away = np.array([0.0, 0.0, 1.0])
         self._retreating = False
+        # w is the mean or a verified deformation (False after a retreat shifted it: no
+        # clearance was checked along the shifted path, and its goal may have moved)
+        self._w_verified = True
+        # a feasible deformation ends within goal_tolerance_m of the goal (+ the solver's
+        # constraint tolerance)
+        self._goal_slack_m = config.goal_tolerance_m + 1e-3
         self._dt_s = 0.0
         # Posture correction of the link model (K, 3) each: observed offsets minus the
         # model's at the current phase (zero until joints are observed), and the observed TCP
@@ -467,7 +480,22 @@ class Adapter:
 
     @property
     def done(self) -> bool:
+        """The phase ran out on a path that ends at the demonstrated goal.
+
+        A retreat shifts the path around the current phase, and near the end the goal with
+        it; a phase that runs out on such a path has not arrived (issue 10: an F->E motion
+        counted as delivered 0.5 m from E, and the next motion's plan, starting at E, sent
+        the robot across the table at 2.4 m/s into the person standing there).
+        """
+        return self._phase_ended() and self._goal_error_m() <= self._goal_slack_m
+
+    def _phase_ended(self) -> bool:
         return self.scaler.state.z >= 1.0 - 1e-9
+
+    def _goal_error_m(self) -> float:
+        """Distance of the path's end ``y(1; w)`` from the demonstrated goal ``y(1; mu_w)``."""
+        ends = self.promp.positions([1.0, 1.0], self.w) - self.promp.positions([1.0, 1.0])
+        return float(np.linalg.norm(ends[0]))
 
     def set_mode(self, mode: AdaptationMode) -> None:
         if mode not in ADAPTATION_MODES:
@@ -520,6 +548,10 @@ class Adapter:
                 fallback = "retreat"
             if safety or retreating or self.mode == "none" or self.done:
                 pass
+            elif self._phase_ended():
+                # Arrived in phase but not at the goal (a retreat moved the end): back to
+                # the demonstrated goal as far as the person allows, then done.
+                self._relax_to_mean(person)
             elif self.mode == "temporal":
                 self._relax_to_mean(person)  # back onto the demonstrated path after a retreat
                 self._temporal(person, now_s)
@@ -533,6 +565,11 @@ class Adapter:
                     self.scaler.update(math.inf, now_s)
                 elif self.mode == "combined":
                     fallback = "temporal"
+                    if not self._w_verified:
+                        # Time scaling goes along the last feasible path; a retreat's shift
+                        # is not one (its end may be far from the goal): back towards the
+                        # demonstrations first, as temporal mode does.
+                        self._relax_to_mean(person)
                     self._temporal(person, now_s)
                 else:
                     fallback = "stop"
@@ -623,8 +660,8 @@ class Adapter:
         clearance now and predicted is back above the threshold + ``retreat_hysteresis_m``.
         Meanwhile the phase stands still and the path around the current phase is shifted
         away from the person's closest point, at least at ``retreat_speed_m_s`` and as fast
-        as the person is predicted to close in on the current pose (at most ``eps_w`` per
-        replan): a local weight change, ``w_d += delta_d phi(z_n) / |phi(z_n)|^2``, which
+        as the person is predicted to close in on the current pose (at most ``v_h`` of SSM):
+        a local weight change, ``w_d += delta_d phi(z_n) / |phi(z_n)|^2``, which
         moves ``y(z_n)`` by exactly ``delta`` and its neighbours less. Not in the thesis: a
         person who does not wait otherwise walks into a robot stopped in their way; a path
         shift (unlike running the phase back) moves the robot even where the ProMP is slow.
@@ -655,10 +692,17 @@ class Adapter:
         away = np.array(self._away, dtype=np.float64)
         if self.current_position()[2] < cfg.min_height_m + 0.02 and away[2] < 0.0:
             away[2] = 0.0  # never into the table
-        step = min(speed * self._dt_s, cfg.eps_w_m)
+        # As fast as the person closes in, up to v_h, the fastest person SSM assumes. Not
+        # eps_w per replan (0.56 m/s at the benchmark's 19 Hz): a person reaching at
+        # 1-1.2 m/s for the box the robot stands in then caught up with it (issue 10,
+        # temporal seed 14: 0.057 m). A replan gap longer than the reaction time T_r is a
+        # fault the robot does not make up for in one jump.
+        v_max = self._ssm.human_speed_m_s
+        step = min(speed, v_max) * min(self._dt_s, self._ssm.reaction_time_s)
         phi = self.promp.basis(np.array([self.phase]))[0]
         shift = np.outer(step * away, phi / float(phi @ phi)).reshape(-1)
         self.w = self.w + shift
+        self._w_verified = False
         self.scaler.update(100.0 * self.phase, now_s=self._last_s)  # stand still
         return True
 
@@ -919,6 +963,7 @@ class Adapter:
             return False
         if result.feasible:
             self.w = result.w
+            self._w_verified = True
         return result.feasible
 
     def _relax_to_mean(self, person: Person | None = None) -> None:
@@ -941,6 +986,7 @@ class Adapter:
             if float(self._ahead(w, person).min()) < keep:
                 return
         self.w = w
+        self._w_verified = self._w_verified or alpha == 1.0  # back on the mean
 
     def _temporal(self, person: Person | None, now_s: float) -> None:
         if person is None:

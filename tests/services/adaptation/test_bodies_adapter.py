@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import msgspec
 import numpy as np
 import pytest
@@ -228,3 +230,45 @@ def test_retreat_threshold_is_the_protective_distance_at_rest(refill) -> None:  
     at_rest = ssm.human_speed_m_s * ssm.reaction_time_s + ssm.uncertainty_m
     assert adapter.retreat_threshold_m() >= max(at_rest, UNTIMED.retreat_below_m)
     assert adapter.retreat_threshold_m() < at_rest + 0.02  # t_j of the Panda is small
+
+
+@pytest.mark.parametrize("mode", ["spatial", "temporal", "combined"])
+def test_a_motion_retreated_near_its_end_is_done_only_back_at_its_goal(refill, mode) -> None:  # type: ignore[no-untyped-def]
+    """A retreat near the end shifts the goal with the path; its phase running out is no arrival.
+
+    Issue 10, combined seed 11: an F->E motion retreated from the person at E, then ran out its
+    phase along the shifted path (temporal fallback) 0.5 m from E and counted as delivered;
+    the E->F plan then started at E, and the robot crossed the table at 2.4 m/s to it, into
+    the person (0.036 m).
+    """
+    promp, links = refill
+    adapter = Adapter(promp, UNTIMED, mode, 0.0, links=links)
+    goal = promp.positions([1.0])[0]
+    t = 0.0
+    while adapter.phase < 0.9:
+        t += 0.05
+        adapter.replan(t)
+    here = adapter.current_position()
+    # a hand coming straight at the gripper at 0.4 m/s from the person's side (+x)
+    plans = []
+    for k in range(20):
+        t += 0.05
+        wrist = here + np.array([0.25 - 0.02 * k, 0.0, 0.0])
+        times = t + 0.1 * np.arange(1, 21)
+        future = wrist[None, :] - np.outer(0.04 * np.arange(1, 21), [1.0, 0.0, 0.0])
+        plans.append(adapter.replan(t, [Prediction(times, np.repeat(future[None], 20, axis=0))]))
+    assert any(p.fallback == "retreat" for p in plans)
+    assert float(np.linalg.norm(promp.positions([1.0], adapter.w)[0] - goal)) > 0.05
+    # the phase runs out on the shifted path (as the temporal fallback let it), the person gone
+    adapter.scaler.state = replace(adapter.scaler.state, z=1.0)
+    here = adapter.current_position()
+    replans = 0
+    while not adapter.done and replans < 100:
+        t += 0.05
+        plan = adapter.replan(t)
+        replans += 1
+        # back to the goal within the jump bound per replan, not in one jump
+        assert float(np.linalg.norm(plan.positions_m[0] - here)) <= UNTIMED.eps_w_m + 1e-9
+        here = plan.positions_m[0]
+    assert adapter.done and replans > 1
+    assert float(np.linalg.norm(here - goal)) <= UNTIMED.goal_tolerance_m + 1e-3
