@@ -272,3 +272,31 @@ def test_a_motion_retreated_near_its_end_is_done_only_back_at_its_goal(refill, m
         here = plan.positions_m[0]
     assert adapter.done and replans > 1
     assert float(np.linalg.norm(here - goal)) <= UNTIMED.goal_tolerance_m + 1e-3
+
+
+def test_a_retreat_keeps_pace_with_a_fast_reach_up_to_the_ssm_speed(refill) -> None:  # type: ignore[no-untyped-def]
+    """A hand reaching at 2 m/s: the robot backs away faster than eps_w per replan, up to v_h.
+
+    Issue 10, temporal seed 14: backing away at most eps_w (3 cm) per replan, 0.56 m/s, the
+    robot was caught up by a person reaching at 1-1.2 m/s for the box it stood in (0.057 m).
+    """
+    promp, links = refill
+    adapter = Adapter(promp, UNTIMED, "temporal", 0.0, links=links)
+    t = 0.0
+    while adapter.phase < 0.5:
+        t += 0.05
+        adapter.replan(t)
+    here = adapter.current_position()
+    steps = []
+    for k in range(6):
+        t += 0.05
+        wrist = here + np.array([0.6 - 0.1 * k, 0.0, 0.0])
+        times = t + 0.1 * np.arange(1, 21)
+        future = wrist[None, :] - np.outer(0.2 * np.arange(1, 21), [1.0, 0.0, 0.0])
+        before = adapter.current_position()
+        plan = adapter.replan(t, [Prediction(times, np.repeat(future[None], 20, axis=0))])
+        if plan.fallback == "retreat":
+            steps.append(float(np.linalg.norm(adapter.current_position() - before)))
+    assert steps
+    assert max(steps) > UNTIMED.eps_w_m  # keeps pace with the hand
+    assert max(steps) <= UNTIMED.ssm.human_speed_m_s * 0.05 + 1e-9  # but no faster than v_h
