@@ -104,6 +104,9 @@ class AdapterConfig(Config, frozen=True, kw_only=True):
     # back away (a local path shift) while a person comes closer than this (0 speed: never)
     retreat_below_m: NonNegative = 0.08
     retreat_hysteresis_m: NonNegative = 0.04
+    # at least this fast, and as fast as the person closes in up to ssm.human_speed_m_s (no
+    # parameter of its own: the cap was eps_w per replan, 0.56 m/s, which a person reaching
+    # at 1-1.2 m/s outran -- found on the traces of benchmark seed 14; no value was tuned)
     retreat_speed_m_s: NonNegative = 0.3
     retreat_lookahead_steps: Annotated[int, msgspec.Meta(ge=1)] = 5
     max_phase_lead_s: Positive = 0.3  # the plan may run this far ahead of the observed robot
