@@ -9,7 +9,8 @@ obstacles ``O_t`` of the horizon segments, and adapts according to the mode:
     the ProMP mean at nominal speed (the thesis' mode N).
 ``spatial``
     deform the weights (eq. 3.1-3.3, :mod:`.spatial`); when infeasible, stop (hard stop of
-    the temporal scaler) and re-accelerate once a deformation is feasible again (mode D).
+    the temporal scaler) and re-accelerate once a deformation is feasible again (mode D);
+    stopped on a path a retreat shifted, relax it towards the mean meanwhile.
 ``temporal``
     keep the path, scale the phase velocity (eq. 3.4-3.8, :mod:`.temporal`) (mode T).
 ``combined``
@@ -573,6 +574,12 @@ class Adapter:
                     self._temporal(person, now_s)
                 else:
                     fallback = "stop"
+                    if not self._w_verified:
+                        # A retreat's shift can lie beyond every feasible deformation (the
+                        # jump bound ties the next plan to it, the Mahalanobis bound to the
+                        # mean): stopped there, the robot would wait for ever (issue 10,
+                        # spatial seeds 2 and 4: 0 pieces). Back towards the mean first.
+                        self._relax_to_mean(person)
                     self.scaler.update(100.0 * self.phase, now_s)  # hard stop here
                 if self.mode == "combined":
                     cap = self._ssm_cap(separation, approach)

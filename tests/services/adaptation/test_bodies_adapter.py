@@ -300,3 +300,40 @@ def test_a_retreat_keeps_pace_with_a_fast_reach_up_to_the_ssm_speed(refill) -> N
     assert steps
     assert max(steps) > UNTIMED.eps_w_m  # keeps pace with the hand
     assert max(steps) <= UNTIMED.ssm.human_speed_m_s * 0.05 + 1e-9  # but no faster than v_h
+
+
+def test_spatial_stopped_on_a_retreated_path_relaxes_it_towards_the_mean(refill) -> None:  # type: ignore[no-untyped-def]
+    """Stopped because no deformation is feasible, on a path a retreat shifted: back to the mean.
+
+    Issue 10, spatial seeds 2 and 4: after three retreats no deformation was feasible (the
+    jump bound ties the plan to the shifted path, the Mahalanobis bound to the mean), and
+    the robot stood still for the remaining 1,115 replans of the run: 0 pieces.
+    """
+    promp, links = refill
+    adapter = Adapter(promp, UNTIMED, "spatial", 0.0, links=links)
+    t = 0.0
+    while adapter.phase < 0.3:
+        t += 0.05
+        adapter.replan(t)
+    # a retreat's shift: 0.25 m sideways around the current phase, not checked by a solve
+    phi = promp.basis(np.array([adapter.phase]))[0]
+    adapter.w = adapter.w + np.outer([0.0, 0.25, 0.0], phi / float(phi @ phi)).reshape(-1)
+    adapter._w_verified = False
+    goal = promp.positions([1.0])[0]
+
+    def off_mean() -> float:
+        z = np.array([adapter.phase])
+        return float(np.linalg.norm(promp.positions(z, adapter.w)[0] - promp.positions(z)[0]))
+
+    # a person resting their hand on the goal: the motion must end there, so nothing is
+    # feasible, yet the hand is far from where the robot stands (no retreat)
+    times = t + 0.1 * np.arange(1, 21)
+    resting = [Prediction(times, np.repeat(np.repeat(goal[None, None], 20, 1), 20, 0))]
+    before = off_mean()
+    fallbacks = []
+    for _ in range(5):
+        t += 0.05
+        resting = [Prediction(t + 0.1 * np.arange(1, 21), resting[0].particles_m)]
+        fallbacks.append(adapter.replan(t, resting).fallback)
+    assert "stop" in fallbacks and "retreat" not in fallbacks
+    assert off_mean() < before - UNTIMED.eps_w_m  # on its way back, a jump bound per replan
