@@ -36,8 +36,20 @@ compared) and ``merge_new`` were tried on the same seeds: together they removed 
 component that mixed two skills (coupled seeds 202-213; 8 skills at goal std 0.08 had three
 such pairs) and lowered wrong answers there, but they leave a stray singleton on some seeds
 (seeds 0-4 of the default generator: 5.2 components, labeled ratio 1.11) and did not help
-the salad subjects, so they stay off by default. That last look was at reported seeds: it
-decided only to keep the shipped behaviour, not a value.
+the salad subjects, so they stayed off by default (``gate_pool_weight`` is on since
+consolidation, below). That last look was at reported seeds: it decided only to keep the
+shipped behaviour, not a value.
+Consolidation (issue 9, generalisation; ``consolidate``, ``consolidation_bic_scale``,
+``split_min_size``, mixture.py) and ``gate_pool_weight`` 8 (on by default since): chosen on
+coupled seeds 100-107 with ``--skills 8``, 100-104 with 5 skills at goal std 0.05 and
+0.08, 100-103 with 10 skills and 110-113 with 8 skills at sensitivity 3 rad/m;
+``consolidation_bic_scale`` 1.5 was set beforehand from a simulation (the 99 % point of
+the maximised two-means statistic of one Gaussian is about 1.0 x the BIC threshold) and
+compared there with 1.0 (false splits: 6 components for 5 skills at goal std 0.08) and
+2.0 (true skills merged: 7.5 components for 8); ``gate_pool_weight`` 8 against 0 and 16
+(16 within 0.01 of 8 everywhere). The issue's figures for this change are on seeds 0-4
+and 300-305 (``benchmarks/skills_coupled.py``, 5, 8 and 10 skills, goal std 0.08) and
+salad seeds 0-4, none of which took part.
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 
@@ -122,8 +134,8 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     gate_predictive: bool = True
     # nu_g > 0: the run-time gate's covariance prior is the pooled within-skill covariance
     # worth nu_g demonstrations instead of Sigma_init worth nu_0 (mixture.gate_predictive);
-    # 0: off (opt-in, see the module doc).
-    gate_pool_weight: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
+    # 0: off. 8 since consolidation (see the module doc for where it was chosen).
+    gate_pool_weight: Annotated[float, msgspec.Meta(ge=0.0)] = 8.0
     # Novelty on the gate and the expert (a component explains a demonstration only if both
     # accept it) and, with merge_on_expert, merging only when the expert means agree too
     # (pooled expert covariance, Sigma_init worth merge_pool_prior_weight_expert); opt-in.
@@ -132,6 +144,12 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     merge_pool_prior_weight_expert: Positive = 4.0
     # Try the merge at once after a new component too (not only after updates); opt-in.
     merge_new: bool = False
+    # Consolidation over the absorbed demonstrations after each one (mixture.py): hard
+    # re-assignment, split and merge by the BIC criterion T^2 > kappa (P + 1) log n.
+    consolidate: bool = True
+    consolidation_bic_scale: Positive = 1.5  # kappa
+    split_min_size: Annotated[int, msgspec.Meta(ge=2)] = 3  # demonstrations per part
+    consolidation_rounds: Annotated[int, msgspec.Meta(ge=1)] = 4
     runtime_novelty_p: Probability = 1e-4  # "unknown" when the observation is novel for all k
     # "unknown" too when the best skill's posterior log-odds against the runner-up are below
     # this (a reject option for ambiguous motions); 0: off.

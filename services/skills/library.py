@@ -68,7 +68,7 @@ from kobo.common.promp import (
 )
 from kobo.services.skills.config import LibraryConfig
 from kobo.services.skills.decision import Decision, ExpertCache, GateCache, decide
-from kobo.services.skills.mixture import IncrementalMixture, LearnResult
+from kobo.services.skills.mixture import Absorbed, IncrementalMixture, LearnResult
 from kobo.services.skills.normalize import Workspace, normalise
 
 __all__ = ["LibraryError", "LibraryFile", "SkillLibrary"]
@@ -108,6 +108,17 @@ class ComponentRecord(msgspec.Struct, frozen=True, kw_only=True):
     timing_scatter: NDArray | None = None  # (L + 1, L + 1)
 
 
+class AbsorbedRecord(msgspec.Struct, frozen=True, kw_only=True):
+    """One remembered demonstration (``mixture.Absorbed``), for consolidation."""
+
+    demo_id: str
+    weights: NDArray  # (Q,)
+    gate: NDArray  # (P,)
+    timing: tuple[float, ...]
+    duration_s: float
+    component_id: int
+
+
 class WorkspaceRecord(msgspec.Struct, frozen=True, kw_only=True):
     lower: tuple[float, ...]
     upper: tuple[float, ...]
@@ -123,6 +134,10 @@ class LibraryFile(msgspec.Struct, frozen=True, kw_only=True):
     next_id: int
     demonstrations: int
     log_sequence: int = 0  # last demonstration-log sequence number this file includes
+    # The absorbed demonstrations (consolidation, mixture.py); a file written without them
+    # (consolidatable False) keeps its components as they are.
+    memory: list[AbsorbedRecord] = []
+    consolidatable: bool = False
 
 
 class SkillLibrary:
@@ -486,6 +501,20 @@ class SkillLibrary:
             next_id=0 if self.mixture is None else self.mixture.next_id,
             demonstrations=self.demonstrations,
             log_sequence=self.log_sequence,
+            memory=[]
+            if self.mixture is None
+            else [
+                AbsorbedRecord(
+                    demo_id=a.demo_id,
+                    weights=NDArray.of(a.weights),
+                    gate=NDArray.of(a.gate),
+                    timing=tuple(float(x) for x in a.timing),
+                    duration_s=a.duration_s,
+                    component_id=a.component_id,
+                )
+                for a in self.mixture.memory
+            ],
+            consolidatable=self.mixture is None or self.mixture.consolidatable,
         )
 
     def to_bytes(self) -> bytes:
@@ -539,6 +568,20 @@ class SkillLibrary:
                 ]
                 mix.next_id = record.next_id
                 mix.demonstrations = record.demonstrations
+                mix.consolidatable = record.consolidatable or not record.components
+                ids = {c.id for c in mix.components}
+                for a in record.memory:
+                    w, g = a.weights.to_numpy(), a.gate.to_numpy()
+                    tau = np.array(a.timing, dtype=np.float64)
+                    if w.shape != (mix.n_total,) or g.shape != (mix.n_gate,):
+                        raise ValueError("remembered demonstration of the wrong dimension")
+                    if a.component_id not in ids or not (
+                        np.all(np.isfinite(w)) and np.all(np.isfinite(g))
+                    ):
+                        raise ValueError("remembered demonstration not finite or unowned")
+                    for x in (w, g, tau):
+                        x.setflags(write=False)
+                    mix.memory.append(Absorbed(a.demo_id, w, g, tau, a.duration_s, a.component_id))
                 lib.mixture = mix
         except ValueError as exc:
             raise LibraryError(f"{source}: inconsistent library ({exc})") from exc

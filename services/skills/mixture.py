@@ -85,6 +85,55 @@ human block (:math:`w^g_n = \\bar w_n[:P]`).
   answer is "unknown" also when the posterior log-odds of ``k*`` against the runner-up are
   below the bound, so a motion two skills explain about equally well is not guessed.
 
+Consolidation (``consolidate``, on by default; a departure from Algorithm 1, see below).
+The incremental steps above never undo a structural mistake: a demonstration that lands
+inside the novelty region of another skill's still-broad first component is absorbed
+(Sigma_init is wide so that a component's first demonstrations are not all novel), and the
+two skills then share one component for good; a skill whose first demonstrations happened
+to be far apart keeps two components when their means differ too much for the merge test.
+Measured on the coupled generator with 8 skills (seed 303: two skills in one component,
+seed 302: one skill in 3 + 5; 8 skills, tuning seeds 100-107: 7.4 components for 8). So
+the mixture keeps every absorbed demonstration (:class:`Absorbed`: its stacked and gate
+weights, timing and the component holding it; persisted with the library) and, after each
+incremental step, consolidates:
+
+1. hard re-assignment (classification EM): every remembered demonstration goes to the
+   component with its largest training responsibility (the E-step above, responsibility
+   1 for the argmax); the components whose members changed are rebuilt from their members
+   (exact sample statistics; the prior :math:`\nu_0\\Sigma_{init}` as before);
+2. split: for each component, two-means of its members' gate weights whitened by the
+   within-skill covariance pooled over the *other* components (:math:`\\Sigma_{pool}` as in
+   the merge test; a component that mixes two skills would inflate it along the very
+   direction that separates them), started on the main axis, parts of at least
+   ``split_min_size``; the split is kept when the BIC of two Gaussians with the shared
+   covariance beats one's: :math:`\\Delta\\mathrm{BIC} = T^2 - \\kappa (P + 1)\\log n > 0`,
+   :math:`T^2 = \frac{n_1 n_2}{n}(\bar z_1 - \bar z_2)^T(\bar z_1 - \bar z_2)` twice the
+   log-likelihood gain of separate means, :math:`P + 1` the extra parameters (a mean and a
+   weight), ``kappa`` = ``consolidation_bic_scale``;
+3. merge: the pair of components whose union the same criterion prefers
+   (:math:`T^2_{ij} < \\kappa (P + 1) \\log(n_i + n_j)`, pooled over the others) is merged
+   with the pooled statistics of eq. (2.12) above (with ``learn_on_expert``, only when
+   the expert means pass the same criterion in ``Q`` dims too);
+
+repeated (at most ``consolidation_rounds``) until nothing changes. One criterion decides
+both directions, so a split is never undone by the next merge. Under "one skill" the
+maximised two-means :math:`T^2` of ``n`` whitened samples in 24 dims lies below
+:math:`(P + 1)\\log n` in 99 % of draws (simulated: 58 / 52 at n = 8, 69 / 69 at n = 16),
+so with ``kappa`` = 1.5 a within-skill split is rare; two skills of the coupled generator
+in one component give :math:`T^2 \\ge 160` at 8 + 8 demonstrations (tuning seeds
+100-105, 28 pairs each) against a threshold of 104. Where this departs from the thesis:
+Algorithm 1 never revisits a demonstration and keeps only running estimates; this keeps
+the incremental update as the first step (a new demonstration is learned at once, as in
+live teaching, and with well-separated skills consolidation changes nothing: it moves no
+demonstration and splits or merges nothing), and adds a batch correction of the
+structure over the absorbed demonstrations, like the split and merge moves of SMEM
+(Ueda et al., 2000) with BIC in place of the EM likelihood. Components rebuilt by it hold
+hard statistics (soft responsibilities of other demonstrations are dropped there). Its
+cost grows with the number of remembered demonstrations (one expert log-density each,
+vectorised per component; two-means per component; a 24 x 24 factor per pair); a
+library loaded from a file without them (``consolidatable`` False) is left as it is.
+Aging out forgets the members of removed components; merges move them.
+
 Opt-in variants (``LibraryConfig``; off by default, see :mod:`kobo.services.skills.config`
 for where they were tried):
 
@@ -162,7 +211,7 @@ from scipy import linalg, special
 from kobo.common.gaussian import Gaussian, psd_floor, robust_cholesky
 from kobo.services.skills.config import LibraryConfig
 
-__all__ = ["Component", "IncrementalMixture", "LearnResult", "pooled_statistics"]
+__all__ = ["Absorbed", "Component", "IncrementalMixture", "LearnResult", "pooled_statistics"]
 
 Array = npt.NDArray[np.float64]
 _SKIP_RESPONSIBILITY = 1e-12
@@ -191,6 +240,20 @@ class Component:
     timing_scatter: Array = field(default_factory=lambda: np.zeros((0, 0)))
 
 
+@dataclass(frozen=True, eq=False)
+class Absorbed:
+    """One learned demonstration, kept for consolidation (module doc): its stacked weights
+    ``(Q,)``, gate weights ``(P,)``, log times ``(L,)``, duration and the component that
+    holds it (the one with the largest responsibility, then consolidation's choice)."""
+
+    demo_id: str
+    weights: Array
+    gate: Array
+    timing: Array
+    duration_s: float
+    component_id: int
+
+
 @dataclass(frozen=True)
 class LearnResult:
     """What one call of :meth:`IncrementalMixture.learn` did."""
@@ -201,6 +264,8 @@ class LearnResult:
     merged: tuple[tuple[int, int], ...] = ()  # (kept id, absorbed id)
     removed: tuple[int, ...] = ()
     min_mahalanobis_sq: float = math.inf  # smallest d^2 over the components before learning
+    split: tuple[tuple[int, int], ...] = ()  # (split id, new id), by consolidation
+    moved: int = 0  # demonstrations consolidation re-assigned
 
 
 def pooled_statistics(weights: npt.ArrayLike) -> tuple[Array, Array, float]:
@@ -221,6 +286,10 @@ class IncrementalMixture:
     components: list[Component] = field(default_factory=list)
     next_id: int = 0
     demonstrations: int = 0
+    # Every absorbed demonstration (consolidation, module doc); ``consolidatable`` is False
+    # for a library loaded without them (an older file): its statistics cannot be rebuilt.
+    memory: list[Absorbed] = field(default_factory=list)
+    consolidatable: bool = True
 
     def __post_init__(self) -> None:
         if not 0 < self.n_gate <= self.n_total:
@@ -238,6 +307,8 @@ class IncrementalMixture:
         # Novelty and merging also on the whole demonstration (human and robot): see the
         # module doc ("learning on the expert").
         self._joint = self.config.learn_on_expert and self.n_total > self.n_gate
+        # Pooled gate scatter and count over all components, within one consolidation step.
+        self._pool_total: tuple[Array, float] | None = None
 
     # --- derived quantities ----------------------------------------------------------------
     @property
@@ -438,7 +509,8 @@ class IncrementalMixture:
                 cid = keep if gone == cid else cid
             removed = self._age_out()
             kind = "new" if cid == new.id else "update"
-            return LearnResult(kind, cid, (), merged, removed, min_d2)
+            result = LearnResult(kind, cid, (), merged, removed, min_d2)
+            return self._after_learn(result, w, w_h, tau, duration_s, demo_id)
         lam = self.training_responsibilities(w, w_h, d2)
         best = self.components[int(np.argmax(lam))].id
         updated = []
@@ -451,7 +523,268 @@ class IncrementalMixture:
         self.components = updated
         merged = self._merge_all()
         removed = self._age_out()
-        return LearnResult("update", best, tuple(float(x) for x in lam), merged, removed, min_d2)
+        result = LearnResult("update", best, tuple(float(x) for x in lam), merged, removed, min_d2)
+        return self._after_learn(result, w, w_h, tau, duration_s, demo_id)
+
+    # --- consolidation (module doc) ----------------------------------------------------------
+    def _after_learn(
+        self,
+        result: LearnResult,
+        w: Array,
+        w_g: Array,
+        tau: Array,
+        duration_s: float,
+        demo_id: str,
+    ) -> LearnResult:
+        """Keep the demonstration, follow the incremental merges and age-out, consolidate."""
+        self._follow(result.merged, result.removed)
+        if not self.consolidatable:
+            return result
+        for x in (w, w_g, tau):
+            x.setflags(write=False)
+        self.memory.append(Absorbed(demo_id, w, w_g, tau, float(duration_s), result.component_id))
+        if not self.config.consolidate:
+            return result
+        item = self.memory[-1]
+        split, merged, moved = self.consolidate()
+        removed = self._age_out()
+        self._follow((), removed)
+        held = self.memory[-1].component_id if self.memory and self.memory[-1] is item else -1
+        cid = held if held >= 0 else result.component_id
+        kind = result.kind if cid == result.component_id else "update"
+        return replace(
+            result,
+            kind=kind,
+            component_id=cid,
+            merged=result.merged + merged,
+            removed=result.removed + removed,
+            split=split,
+            moved=moved,
+        )
+
+    def _follow(self, merged: Sequence[tuple[int, int]], removed: Sequence[int]) -> None:
+        """The memory follows merges (absorbed -> kept) and forgets aged-out components."""
+        where = {gone: keep for keep, gone in merged}
+        out = []
+        for a in self.memory:
+            cid = a.component_id
+            while cid in where:
+                cid = where[cid]
+            if cid in removed:
+                continue
+            out.append(a if cid == a.component_id else replace(a, component_id=cid))
+        self.memory = out
+
+    def _members(self) -> dict[int, list[Absorbed]]:
+        out: dict[int, list[Absorbed]] = {c.id: [] for c in self.components}
+        for a in self.memory:
+            if a.component_id in out:
+                out[a.component_id].append(a)
+        return out
+
+    def _rebuild(self, comp: Component, members: Sequence[Absorbed], new_id: int) -> Component:
+        """A component's statistics from its members, each with responsibility 1 (hard EM)."""
+        w = np.stack([a.weights for a in members])
+        g = np.stack([a.gate for a in members])
+        mean, scatter, n = pooled_statistics(w)
+        g_mean, g_scatter, _ = pooled_statistics(g)
+        timings = [a.timing for a in members if a.timing.shape == comp.timing.shape]
+        tau, t_scatter = comp.timing, comp.timing_scatter
+        if timings and comp.timing.size:
+            tau, t_scatter, _ = pooled_statistics(timings)
+        duration = float(np.mean([a.duration_s for a in members]))
+        ids = tuple(a.demo_id for a in members if a.demo_id)
+        return self.make_component(
+            new_id, mean, scatter, n, comp.age, ids, duration, tau, g_mean, g_scatter, t_scatter
+        )
+
+    def _whitener(self, exclude: Sequence[int]) -> Array:
+        """Lower Cholesky factor ``(P, P)`` of the pooled within-skill gate covariance over
+        every component but ``exclude`` (a component that mixes two skills would otherwise
+        inflate the very spread its split is tested against), with the floor."""
+        if self._pool_total is None:
+            nu = self.config.merge_pool_prior_weight
+            scatter = nu * np.diag(self._gate_init)
+            count = nu
+            for c in self.components:
+                scatter = scatter + c.gate_scatter
+                count += max(c.support - 1.0, 0.0)
+            self._pool_total = (scatter, count)
+        scatter, count = self._pool_total
+        for c in self.components:
+            if c.id in exclude:
+                scatter = scatter - c.gate_scatter
+                count -= max(c.support - 1.0, 0.0)
+        return robust_cholesky(scatter / count + np.diag(self._gate_floor))
+
+    def split_penalty(self, n: float, dims: int = 0) -> float:
+        """BIC threshold on :math:`T^2` for two components against one of ``n`` samples:
+        ``kappa (P + 1) log n`` (P more mean parameters and one more weight; module doc);
+        ``dims`` instead of ``P`` when given."""
+        d = dims or self.n_gate
+        return self.config.consolidation_bic_scale * (d + 1) * math.log(max(n, 2.0))
+
+    def _best_split(self, members: Sequence[Absorbed], chol: Array) -> tuple[float, Array] | None:
+        """Two-means of the whitened gate weights (started on the main axis): the two-sample
+        statistic :math:`T^2 = \frac{n_1 n_2}{n} \\|\bar z_1 - \bar z_2\\|^2` and the
+        boolean assignment ``(n,)``, or None when a part would be smaller than the minimum."""
+        m = self.config.split_min_size
+        if len(members) < 2 * m:
+            return None
+        z = linalg.solve_triangular(chol, np.stack([a.gate for a in members]).T, lower=True).T
+        zc = z - z.mean(axis=0)
+        axis = np.linalg.svd(zc, full_matrices=False)[2][0]
+        part = zc @ axis > 0.0
+        for _ in range(50):
+            if part.sum() < m or (~part).sum() < m:
+                return None
+            m1, m0 = z[part].mean(axis=0), z[~part].mean(axis=0)
+            new = ((z - m1) ** 2).sum(axis=1) < ((z - m0) ** 2).sum(axis=1)
+            if np.array_equal(new, part):
+                break
+            part = new
+        n1, n0 = int(part.sum()), int((~part).sum())
+        if n1 < m or n0 < m:
+            return None
+        d = z[part].mean(axis=0) - z[~part].mean(axis=0)
+        return float(n1 * n0 / (n1 + n0) * (d @ d)), part
+
+    def _pair_t2(
+        self, a: Sequence[Absorbed], b: Sequence[Absorbed], chol: Array, *, expert: bool = False
+    ) -> float:
+        """Two-sample statistic of two member sets' gate means (expert means with
+        ``expert``) under the covariance factor ``chol``."""
+        if expert:
+            d = np.mean([x.weights for x in a], axis=0) - np.mean([x.weights for x in b], axis=0)
+        else:
+            d = np.mean([x.gate for x in a], axis=0) - np.mean([x.gate for x in b], axis=0)
+        z = linalg.solve_triangular(chol, d, lower=True)
+        return float(len(a) * len(b) / (len(a) + len(b)) * (z @ z))
+
+    def consolidate(
+        self,
+    ) -> tuple[tuple[tuple[int, int], ...], tuple[tuple[int, int], ...], int]:
+        """One consolidation over the absorbed demonstrations (module doc): re-assign each to
+        the component with its largest training responsibility, then split or merge
+        components by the BIC criterion, until nothing changes (bounded). Returns the
+        splits (split id, new id), merges (kept id, absorbed id) and the number of moves."""
+        if not self.consolidatable or not self.memory:
+            return (), (), 0
+        splits: list[tuple[int, int]] = []
+        merges: list[tuple[int, int]] = []
+        moved = 0
+        for _ in range(self.config.consolidation_rounds):
+            changed = False
+            n_moved = self._reassign()
+            self._pool_total = None
+            moved += n_moved
+            changed |= n_moved > 0
+            members = self._members()
+            # Split: the component with the most decisive split first.
+            best: tuple[float, int, Array] | None = None
+            for c in self.components:
+                mem = members[c.id]
+                if not mem:
+                    continue
+                found = self._best_split(mem, self._whitener((c.id,)))
+                if found is None:
+                    continue
+                margin = found[0] - self.split_penalty(len(mem))
+                if margin > 0.0 and (best is None or margin > best[0]):
+                    best = (margin, c.id, found[1])
+            if best is not None:
+                _, cid, part = best
+                mem = members[cid]
+                comp = self.component(cid)
+                new_id = self.next_id
+                self.next_id += 1
+                ones = [a for a, p in zip(mem, part, strict=True) if p]
+                rest = [a for a, p in zip(mem, part, strict=True) if not p]
+                keep = ones if len(ones) >= len(rest) else rest
+                other = rest if keep is ones else ones
+                moved_ids = {id(a) for a in other}
+                self.memory = [
+                    replace(a, component_id=new_id) if id(a) in moved_ids else a
+                    for a in self.memory
+                ]
+                out = []
+                for c in self.components:
+                    if c.id == cid:
+                        out += [self._rebuild(comp, keep, cid), self._rebuild(comp, other, new_id)]
+                    else:
+                        out.append(c)
+                self.components = out
+                splits.append((cid, new_id))
+                changed = True
+                members = self._members()
+                self._pool_total = None
+            # Merge: the pair whose union the criterion prefers most.
+            chol_e = self.pooled_expert() if self._joint and self.config.merge_on_expert else None
+            best_m: tuple[float, int, int] | None = None
+            for i, ci in enumerate(self.components):
+                for cj in self.components[i + 1 :]:
+                    a, b = members[ci.id], members[cj.id]
+                    if not a or not b:
+                        continue
+                    t2 = self._pair_t2(a, b, self._whitener((ci.id, cj.id)))
+                    margin = self.split_penalty(len(a) + len(b)) - t2
+                    if margin > 0.0 and chol_e is not None:
+                        # learn_on_expert: the same skill also in the robot's part.
+                        t2e = self._pair_t2(a, b, chol_e, expert=True)
+                        n = len(a) + len(b)
+                        margin = min(margin, self.split_penalty(n, self.n_total) - t2e)
+                    if margin > 0.0 and (best_m is None or margin > best_m[0]):
+                        best_m = (
+                            (margin, ci.id, cj.id) if len(a) >= len(b) else (margin, cj.id, ci.id)
+                        )
+            if best_m is not None:
+                _, keep_id, gone_id = best_m
+                joined = self._merge_pair(self.component(keep_id), self.component(gone_id))
+                self.components = [
+                    joined if c.id == keep_id else c for c in self.components if c.id != gone_id
+                ]
+                self._follow(((keep_id, gone_id),), ())
+                merges.append((keep_id, gone_id))
+                changed = True
+            if not changed:
+                break
+        return tuple(splits), tuple(merges), moved
+
+    def _reassign(self) -> int:
+        """Hard E-step: every remembered demonstration to the component of its largest
+        training responsibility; the components whose members changed are rebuilt."""
+        if len(self.components) < 2:
+            return 0
+        members = self._members()
+        hard = {c.id for c in self.components if members[c.id]}
+        if len(hard) < 2:
+            return 0
+        comps = [c for c in self.components if c.id in hard]
+        idx = [i for i, a in enumerate(self.memory) if a.component_id in hard]
+        w = np.stack([self.memory[i].weights for i in idx])  # (n, Q)
+        lg = np.log(np.array([c.support for c in comps]))[:, None] + np.stack(
+            [np.asarray(c.expert.logpdf(w)) for c in comps]
+        )  # (K, n)
+        targets = [comps[int(k)].id for k in np.argmax(lg, axis=0)]
+        touched: set[int] = set()
+        out = list(self.memory)
+        moves = 0
+        for i, target in zip(idx, targets, strict=True):
+            a = out[i]
+            if target != a.component_id:
+                touched |= {target, a.component_id}
+                moves += 1
+                out[i] = replace(a, component_id=target)
+        if not moves:
+            return 0
+        self.memory = out
+        members = self._members()
+        self.components = [
+            (self._rebuild(c, members[c.id], c.id) if c.id in touched else c)
+            for c in self.components
+            if c.id not in touched or members[c.id]
+        ]
+        return moves
 
     def _update(
         self,

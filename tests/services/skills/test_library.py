@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -158,3 +159,21 @@ def test_timing_onset_and_duration_from_a_late_start() -> None:
     duration, onset = estimate_timing(mean, cov, 1.0, t[late], u)
     assert abs(onset - (-0.2)) < 0.06, onset
     assert abs(duration - true_d) < 0.1, duration
+
+
+def test_persistence_keeps_the_remembered_demonstrations(
+    trained: tuple[SkillLibrary, dict[str, str]],
+) -> None:
+    lib, _ = trained
+    assert lib.mixture is not None and lib.mixture.memory
+    back = SkillLibrary.from_bytes(lib.to_bytes())
+    assert back.mixture is not None and back.mixture.consolidatable
+    assert [a.demo_id for a in back.mixture.memory] == [a.demo_id for a in lib.mixture.memory]
+    for a, b in zip(back.mixture.memory, lib.mixture.memory, strict=True):
+        np.testing.assert_array_equal(a.weights, b.weights)
+        assert a.component_id == b.component_id
+    # A file without them (an older writer): the components stay as they are.
+    old = msgspec.structs.replace(lib.to_file(), memory=[], consolidatable=False)
+    legacy = SkillLibrary.from_bytes(msgspec.msgpack.encode(old))
+    assert legacy.mixture is not None and not legacy.mixture.consolidatable
+    assert legacy.mixture.consolidate() == ((), (), 0)

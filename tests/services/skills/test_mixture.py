@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from kobo.services.skills.config import LibraryConfig
-from kobo.services.skills.mixture import IncrementalMixture
+from kobo.services.skills.mixture import Absorbed, IncrementalMixture, pooled_statistics
 
 
 def _mixture(**kw: float) -> IncrementalMixture:
@@ -253,3 +253,85 @@ def test_close_human_motions_with_different_robot_responses_stay_apart() -> None
         out[joint] = sorted(sorted({d[0] for d in c.demo_ids}) for c in mix.components)
     assert out[True] == [["a"], ["b"]]
     assert ["a", "b"] in out[False]
+
+
+def _two_close_skills(rng: np.random.Generator, n: int) -> list[tuple[str, np.ndarray]]:
+    """Two skills 3 nu apart along one gate dimension: inside each other's novelty region
+    under Sigma_init (d^2 = 9 / 0.3 < chi^2_16 quantile), so Algorithm 1 alone absorbs
+    the second into the first; within-skill spread 0.1."""
+    out = []
+    for i in range(n):
+        for label, shift in (("a", 0.0), ("b", 3.0)):
+            w = rng.normal(0, 0.1, 24)
+            w[0] += shift
+            out.append((f"{label}{i}", w))
+    return out
+
+
+def test_consolidation_splits_a_component_that_holds_two_skills() -> None:
+    rng = np.random.default_rng(11)
+    data = _two_close_skills(rng, 10)
+    plain = _mixture(consolidate=False)
+    mix = _mixture()
+    splits = []
+    for demo_id, w in data:
+        plain.learn(w, demo_id)
+        splits += list(mix.learn(w, demo_id).split)
+    assert len(plain.components) == 1  # the incremental algorithm alone: one component
+    assert len(mix.components) == 2 and splits
+    for c in mix.components:
+        labels = {d[0] for d in c.demo_ids}
+        assert len(labels) == 1 and len(c.demo_ids) == 10
+        # Rebuilt statistics: exactly the members' sample mean and scatter.
+        w = np.array([w for demo_id, w in data if demo_id in c.demo_ids])
+        np.testing.assert_allclose(c.mean, w.mean(axis=0), atol=1e-12)
+        e = w - w.mean(axis=0)
+        np.testing.assert_allclose(c.scatter, e.T @ e, atol=1e-10)
+        assert c.support == pytest.approx(10.0)
+    # The memory follows the components: every demonstration is held by its own.
+    held = {a.demo_id: a.component_id for a in mix.memory}
+    for c in mix.components:
+        assert all(held[d] == c.id for d in c.demo_ids)
+
+
+def test_consolidation_merges_a_split_skill_and_leaves_separated_skills_alone() -> None:
+    # One skill held by two components of 6 (a stray split, as a loaded library might
+    # have it): consolidation merges them into the statistics of all 12.
+    rng = np.random.default_rng(12)
+    mix = _mixture()
+    w = rng.normal(0, 0.1, (12, 24))
+    for k, part in enumerate((w[:6], w[6:])):
+        mean, scatter, n = pooled_statistics(part)
+        mix.components.append(mix.make_component(k, mean, scatter, n, 6))
+        mix.memory += [
+            Absorbed(f"a{6 * k + i}", x, x[:16], np.zeros(0), 0.0, k) for i, x in enumerate(part)
+        ]
+    splits, merges, _ = mix.consolidate()
+    assert merges == ((0, 1),) and not splits and len(mix.components) == 1
+    np.testing.assert_allclose(mix.components[0].mean, w.mean(axis=0), atol=1e-12)
+    e = w - w.mean(axis=0)
+    np.testing.assert_allclose(mix.components[0].scatter, e.T @ e, atol=1e-10)
+    assert {a.component_id for a in mix.memory} == {0}
+    # Two well separated skills: consolidation changes nothing the incremental update did.
+    rng = np.random.default_rng(13)
+    sep, ref = _mixture(), _mixture(consolidate=False)
+    for i in range(8):
+        for shift in (0.0, 6.0):
+            w = rng.normal(0, 0.1, 24) + shift
+            r = sep.learn(w, f"{shift}/{i}")
+            ref.learn(w, f"{shift}/{i}")
+            assert not r.split and r.moved == 0
+    assert len(sep.components) == 2
+    for a, b in zip(sep.components, ref.components, strict=True):
+        np.testing.assert_array_equal(a.mean, b.mean)
+        np.testing.assert_array_equal(a.scatter, b.scatter)
+
+
+def test_age_out_forgets_the_remembered_demonstrations() -> None:
+    rng = np.random.default_rng(14)
+    mix = _mixture(prune_min_age=5, prune_min_support=1.5)
+    mix.learn(np.full(24, 8.0), "outlier")
+    for i in range(8):
+        mix.learn(rng.normal(0, 0.1, 24), f"a{i}")
+    assert len(mix.components) == 1
+    assert {a.demo_id for a in mix.memory} == {f"a{i}" for i in range(8)}
