@@ -46,8 +46,12 @@ coupled seeds 100-107 with ``--skills 8``, 100-104 with 5 skills at goal std 0.0
 ``consolidation_bic_scale`` 1.5 was set beforehand from a simulation (the 99 % point of
 the maximised two-means statistic of one Gaussian is about 1.0 x the BIC threshold) and
 compared there with 1.0 (false splits: 6 components for 5 skills at goal std 0.08) and
-2.0 (true skills merged: 7.5 components for 8); ``gate_pool_weight`` 8 against 0 and 16
-(16 within 0.01 of 8 everywhere). The issue's figures for this change are on seeds 0-4
+2.0 (true skills merged: 7.5 components for 8); ``consolidation_merge_bic_scale`` 1.0
+(merging at 1.5 too left 7.9 components for 8 skills and 9.75 for 10, tuning seeds
+100-107 and 100-103: a singleton of a close skill merged into its neighbour; at 1.0, 8.0
+and 10.0; 0.75 gave the same or worse); ``gate_pool_weight`` 8 against 0 and 16 (16
+within 0.01 of 8 everywhere; 0: wrong answers 0.023 / 0.055 instead of 0.012 / 0.039 at
+full / half observation, 8 skills). The issue's figures for this change are on seeds 0-4
 and 300-305 (``benchmarks/skills_coupled.py``, 5, 8 and 10 skills, goal std 0.08) and
 salad seeds 0-4, none of which took part.
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
@@ -147,7 +151,10 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     # Consolidation over the absorbed demonstrations after each one (mixture.py): hard
     # re-assignment, split and merge by the BIC criterion T^2 > kappa (P + 1) log n.
     consolidate: bool = True
-    consolidation_bic_scale: Positive = 1.5  # kappa
+    consolidation_bic_scale: Positive = 1.5  # kappa: split when T^2 > kappa (P + 1) log n
+    # kappa_m <= kappa: merge when T^2 < kappa_m (P + 1) log n (a band between the two keeps
+    # what the last step decided; BIC's log n under-fits a singleton of a close skill).
+    consolidation_merge_bic_scale: Positive = 1.0
     split_min_size: Annotated[int, msgspec.Meta(ge=2)] = 3  # demonstrations per part
     consolidation_rounds: Annotated[int, msgspec.Meta(ge=1)] = 4
     runtime_novelty_p: Probability = 1e-4  # "unknown" when the observation is novel for all k
@@ -165,6 +172,14 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     phase_window: Annotated[float, msgspec.Meta(ge=0.0, lt=1.0)] = 0.2
     max_observation_samples: Annotated[int, msgspec.Meta(ge=2)] = 30  # subsampling at run time
     trajectory_samples: Annotated[int, msgspec.Meta(ge=2)] = 50  # robot trajectory length
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.consolidation_merge_bic_scale > self.consolidation_bic_scale:
+            raise ValueError(
+                "consolidation_merge_bic_scale must not exceed consolidation_bic_scale "
+                "(a merge the next split would undo)"
+            )
 
 
 class SkillsConfig(Config, frozen=True, kw_only=True):

@@ -100,23 +100,30 @@ incremental step, consolidates:
 1. hard re-assignment (classification EM): every remembered demonstration goes to the
    component with its largest training responsibility (the E-step above, responsibility
    1 for the argmax); the components whose members changed are rebuilt from their members
-   (exact sample statistics; the prior :math:`\nu_0\\Sigma_{init}` as before);
+   (exact sample statistics; the prior :math:`\\nu_0\\Sigma_{init}` as before);
 2. split: for each component, two-means of its members' gate weights whitened by the
    within-skill covariance pooled over the *other* components (:math:`\\Sigma_{pool}` as in
    the merge test; a component that mixes two skills would inflate it along the very
    direction that separates them), started on the main axis, parts of at least
    ``split_min_size``; the split is kept when the BIC of two Gaussians with the shared
    covariance beats one's: :math:`\\Delta\\mathrm{BIC} = T^2 - \\kappa (P + 1)\\log n > 0`,
-   :math:`T^2 = \frac{n_1 n_2}{n}(\bar z_1 - \bar z_2)^T(\bar z_1 - \bar z_2)` twice the
+   :math:`T^2 = \\frac{n_1 n_2}{n}(\\bar z_1 - \\bar z_2)^T(\\bar z_1 - \\bar z_2)` twice the
    log-likelihood gain of separate means, :math:`P + 1` the extra parameters (a mean and a
    weight), ``kappa`` = ``consolidation_bic_scale``;
-3. merge: the pair of components whose union the same criterion prefers
-   (:math:`T^2_{ij} < \\kappa (P + 1) \\log(n_i + n_j)`, pooled over the others) is merged
+3. merge: the pair of components whose union the criterion prefers with the merge's
+   scale :math:`\\kappa_m \\le \\kappa` (:math:`T^2_{ij} < \\kappa_m (P + 1)
+   \\log(n_i + n_j)`, pooled over the others; ``consolidation_merge_bic_scale``) is merged
    with the pooled statistics of eq. (2.12) above (with ``learn_on_expert``, only when
    the expert means pass the same criterion in ``Q`` dims too);
 
-repeated (at most ``consolidation_rounds``) until nothing changes. One criterion decides
-both directions, so a split is never undone by the next merge. Under "one skill" the
+repeated (at most ``consolidation_rounds``) until nothing changes. Between the two scales
+nothing is changed (hysteresis), so a split is never undone by the next merge; and the
+lower merge scale because BIC's :math:`\\log n` penalty under-fits small samples: a
+singleton of a close skill (8 skills, tuning seed 102: :math:`T^2 \\approx 64` against
+:math:`1.5 \\cdot 25 \\log 9 = 82`) was merged into its neighbour, and the skill's later
+demonstrations then spread over two components that neither split separated (7
+components for 8); a singleton of the same skill has :math:`T^2 \\approx P`. Under "one
+skill" the
 maximised two-means :math:`T^2` of ``n`` whitened samples in 24 dims lies below
 :math:`(P + 1)\\log n` in 99 % of draws (simulated: 58 / 52 at n = 8, 69 / 69 at n = 16),
 so with ``kappa`` = 1.5 a within-skill split is rare; two skills of the coupled generator
@@ -546,8 +553,11 @@ class IncrementalMixture:
         if not self.config.consolidate:
             return result
         item = self.memory[-1]
+        before = {c.id for c in self.components}
         split, merged, moved = self.consolidate()
-        removed = self._age_out()
+        # A component that re-assignment left without members is gone too.
+        emptied = before - {c.id for c in self.components} - {gone for _, gone in merged}
+        removed = tuple(sorted(emptied)) + self._age_out()
         self._follow((), removed)
         held = self.memory[-1].component_id if self.memory and self.memory[-1] is item else -1
         cid = held if held >= 0 else result.component_id
@@ -617,16 +627,18 @@ class IncrementalMixture:
                 count -= max(c.support - 1.0, 0.0)
         return robust_cholesky(scatter / count + np.diag(self._gate_floor))
 
-    def split_penalty(self, n: float, dims: int = 0) -> float:
+    def split_penalty(self, n: float, dims: int = 0, *, merge: bool = False) -> float:
         """BIC threshold on :math:`T^2` for two components against one of ``n`` samples:
         ``kappa (P + 1) log n`` (P more mean parameters and one more weight; module doc);
-        ``dims`` instead of ``P`` when given."""
+        ``dims`` instead of ``P`` when given; ``merge``: the merge's ``kappa_m``."""
         d = dims or self.n_gate
-        return self.config.consolidation_bic_scale * (d + 1) * math.log(max(n, 2.0))
+        cfg = self.config
+        kappa = cfg.consolidation_merge_bic_scale if merge else cfg.consolidation_bic_scale
+        return kappa * (d + 1) * math.log(max(n, 2.0))
 
     def _best_split(self, members: Sequence[Absorbed], chol: Array) -> tuple[float, Array] | None:
         """Two-means of the whitened gate weights (started on the main axis): the two-sample
-        statistic :math:`T^2 = \frac{n_1 n_2}{n} \\|\bar z_1 - \bar z_2\\|^2` and the
+        statistic :math:`T^2 = \\frac{n_1 n_2}{n} \\|\\bar z_1 - \\bar z_2\\|^2` and the
         boolean assignment ``(n,)``, or None when a part would be smaller than the minimum."""
         m = self.config.split_min_size
         if len(members) < 2 * m:
@@ -727,12 +739,12 @@ class IncrementalMixture:
                     if not a or not b:
                         continue
                     t2 = self._pair_t2(a, b, self._whitener((ci.id, cj.id)))
-                    margin = self.split_penalty(len(a) + len(b)) - t2
+                    n = len(a) + len(b)
+                    margin = self.split_penalty(n, merge=True) - t2
                     if margin > 0.0 and chol_e is not None:
                         # learn_on_expert: the same skill also in the robot's part.
                         t2e = self._pair_t2(a, b, chol_e, expert=True)
-                        n = len(a) + len(b)
-                        margin = min(margin, self.split_penalty(n, self.n_total) - t2e)
+                        margin = min(margin, self.split_penalty(n, self.n_total, merge=True) - t2e)
                     if margin > 0.0 and (best_m is None or margin > best_m[0]):
                         best_m = (
                             (margin, ci.id, cj.id) if len(a) >= len(b) else (margin, cj.id, ci.id)
