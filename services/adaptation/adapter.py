@@ -450,6 +450,7 @@ class Adapter:
         g = np.linspace(0.0, 1.0, config.grid_points)
         self._grid = g
         self._Phi_grid_full = promp.basis(g)
+        self._phi_goal = promp.basis(np.array([1.0]))[0]  # constant: the end of the motion
         self.links = links if (links is not None and config.link_geometry) else tcp_only()
         self._bodies = links is not None and config.link_geometry
         self._arm = config.person.arm()
@@ -850,25 +851,27 @@ class Adapter:
         keep = max(int(np.sum(tau <= limit)), 1)
         return person.until(keep), phases[: keep + 1]
 
-    def _remaining_grid(self) -> FloatArray:
-        z = self.phase
-        rest = self._grid[self._grid > z]
-        return np.concatenate([[z], rest])
-
     def _pairs(
-        self, person: Person, phases: FloatArray, w: FloatArray, prune: bool = True
+        self,
+        person: Person,
+        Phi_path: FloatArray,
+        capsules: tuple[FloatArray, FloatArray],
+        w: FloatArray,
+        prune: bool = True,
     ) -> dict[str, object]:
         """The eq. 3.1 obstacle pairs (robot link capsule x person capsule) per segment.
 
         The robot side is the link capsule at the segment's end point (``rigid_pairs``),
         grown by half the longest step of the path at ``w`` for the motion in between.
+        ``Phi_path``: the basis at the horizon phases (S + 1, N); ``capsules``: the link
+        offsets at ``phases[1:]`` (S, K, 3) each (both computed once per replan).
         """
         if not self._bodies:
             return {"obstacles_m": person.wrists_m}
-        a, b = self._capsules(phases[1:])  # (S, K, 3) each
+        a, b = capsules  # (S, K, 3) each
         S, Q = person.starts_m.shape[:2]
         K = a.shape[1]
-        y = self.promp.positions(phases, w)
+        y = Phi_path @ w.reshape(3, -1).T
         sweep = 0.5 * float(np.max(np.linalg.norm(np.diff(y, axis=0), axis=1), initial=0.0))
 
         rad = self.links.radii_m[:, None] + person.radii_m[None, :] + sweep  # (K, Q)
@@ -899,10 +902,16 @@ class Adapter:
             "rigid_pairs": True,
         }
 
-    def _verified(self, person: Person, phases: FloatArray, w: FloatArray) -> bool:
+    def _verified(
+        self,
+        person: Person,
+        Phi_path: FloatArray,
+        capsules: tuple[FloatArray, FloatArray],
+        w: FloatArray,
+    ) -> bool:
         """Every pair (not only the solver's nearest) keeps eps_o at ``w`` (1 mm slack)."""
-        y = self.promp.positions(phases, w)
-        a, b = self._capsules(phases[1:])
+        y = Phi_path @ w.reshape(3, -1).T
+        a, b = capsules
         sweep = 0.5 * float(np.max(np.linalg.norm(np.diff(y, axis=0), axis=1), initial=0.0))
         tcp = y[1:, None, None, :]
         gap = bounded_clearances(
@@ -929,19 +938,25 @@ class Adapter:
         # the person's way), but never less -- the plan may not get closer than the person
         # is now. Later segments keep the full eps_o.
         S = person.tau_s.shape[0]
-        pairs = self._pairs(person, phases, self.w)
+        # The basis and the link offsets at the horizon phases, once for the problem, the
+        # pairs and the check of the result (each evaluation is dozens of numpy calls).
+        Phi_path = basis(np.clip(phases, 0.0, 1.0))
+        capsules = self._capsules(phases[1:]) if self._bodies else (np.zeros(0), np.zeros(0))
+        phi_now = basis(np.array([self.phase]))[0]
+        Phi_grid = np.concatenate([phi_now[None, :], self._Phi_grid_full[self._grid > self.phase]])
+        pairs = self._pairs(person, Phi_path, capsules, self.w)
         problem = DeformationProblem(
-            Phi_path=basis(phases),
+            Phi_path=Phi_path,
             mean_w=self.promp.mean_w,
             var_w=self.promp.var_w,
             w_curr=self.w,
-            phi_now=basis(np.array([self.phase]))[0],
+            phi_now=phi_now,
             eps_o_m=self.config.eps_o_m,
             eps_w_m2=self.config.eps_w_m**2,
             demo_weights=self.promp.demo_weights,
-            Phi_grid=basis(self._remaining_grid()),
+            Phi_grid=Phi_grid,
             min_height_m=self.config.min_height_m,
-            phi_goal=basis(np.array([1.0]))[0],
+            phi_goal=self._phi_goal,
             goal_tolerance_m=self.config.goal_tolerance_m,
             soft_min_tau_m=self.config.soft_min_tau_m,
             max_mahalanobis=self.config.max_mahalanobis,
@@ -960,13 +975,17 @@ class Adapter:
             max_time_ms=self.config.max_solve_ms,
             prefilter=self.config.prefilter_pairs,
             reference=self.config.solver == "reference",
+            solver="convex" if self.config.solver == "convex" else "slsqp",
         )
         if result.feasible:
-            grid = self._remaining_grid()
-            deviation = self.promp.positions(grid, result.w) - self.promp.positions(grid)
+            deviation = Phi_grid @ (result.w - self.promp.mean_w).reshape(3, -1).T
             if float(np.max(np.linalg.norm(deviation, axis=1))) > self.config.max_deviation_m:
                 return False  # a path this far from the demonstrations is not a refill
-        if result.feasible and self._bodies and not self._verified(person, phases, result.w):
+        if (
+            result.feasible
+            and self._bodies
+            and not self._verified(person, Phi_path, capsules, result.w)
+        ):
             return False
         if result.feasible:
             self.w = result.w

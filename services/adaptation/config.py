@@ -134,12 +134,16 @@ class AdapterConfig(Config, frozen=True, kw_only=True):
     # SLSQP wall-time budget per replan (an unfinished solve is used only when it passes
     # the hard constraint check)
     max_solve_ms: Positive = 8.0
-    # "vectorised": precomputed pair geometry, one SLSQP constraint (issue 10/12's speed-up);
-    # "reference": the generic per-pair formulation before it, kept as the benchmarks'
-    # same-run baseline (benchmarks/adaptation_speed.py). Same problem, same parameters:
-    # no parameter was changed for it (the solver's options were compared on the eq. 3.1
-    # problems of seed 10 only; figures are reported on seeds 0-4)
-    solver: Literal["vectorised", "reference"] = "vectorised"
+    # "convex": sequential convex programming on the hard pair constraints, a QP per
+    # iteration (quadprog), every iterate feasible (spatial._solve_convex; SLSQP where it
+    # fails); "vectorised": precomputed pair geometry, SLSQP on the soft minimum with one
+    # constraint (issue 10/12's first speed-up); "reference": the generic per-pair
+    # formulation before it, kept as the benchmarks' same-run baseline
+    # (benchmarks/adaptation_speed.py). Same problem, same parameters: no parameter was
+    # changed for them (the solvers' options -- the convex solver's pair margin and cuts
+    # -- were compared on the eq. 3.1 problems of seed 10 only; figures are reported on
+    # seeds 0-4)
+    solver: Literal["convex", "vectorised", "reference"] = "convex"
     grid_points: Annotated[int, msgspec.Meta(ge=2)] = 30  # phases checked for height/collision
     goal_hold_s: NonNegative = 0.5  # constrain the goal this long after arrival, not longer
     time_window_steps: Annotated[int, msgspec.Meta(ge=0)] = 3  # temporal: +- steps compared

@@ -67,10 +67,11 @@ import time
 from collections.abc import Callable
 from contextvars import ContextVar
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
+import quadprog
 from scipy import optimize
 
 from kobo.common.bodies import segment_distances as capsule_segment_distances
@@ -657,8 +658,9 @@ def deform(
     active_obstacles: int = 16,
     prefilter: int = 0,
     reference: bool = False,
+    solver: Literal["convex", "slsqp"] = "convex",
 ) -> DeformationResult:
-    """Solve eq. 3.1 with SLSQP.
+    """Solve eq. 3.1: sequential convex programming (default) or SLSQP.
 
     Args:
         problem: the replan.
@@ -678,6 +680,9 @@ def deform(
             segment, and the warm-start search evaluates every demonstration on them.
         reference: the generic per-pair formulation with one SLSQP constraint per part
             (the code before issue 10/12's speed-up), for benchmarks' same-run baseline.
+        solver: ``"convex"``: :func:`_solve_convex` on ``rigid_pairs`` problems (every
+            iterate feasible, see there), SLSQP where it does not apply or fails;
+            ``"slsqp"``: SLSQP on the soft minimum (the solver before it, a baseline).
 
     Returns:
         The deformed weights, or ``feasible=False`` with the reason; in that case ``w`` is
@@ -685,22 +690,27 @@ def deform(
     """
     token = _use_reference.set(reference)
     try:
-        solve = _deform_reference if reference or not analytic else _deform_fast
-        return solve(
-            problem, analytic, max_iterations, max_time_ms, tolerance, active_obstacles, prefilter
-        )
+        if reference or not analytic:
+            return _deform_reference(
+                problem, analytic, max_iterations, max_time_ms, tolerance, active_obstacles,
+                prefilter,
+            )  # fmt: skip
+        return _deform_fast(
+            problem, max_iterations, max_time_ms, tolerance, active_obstacles, prefilter,
+            convex=solver == "convex" and _pair_kernel(problem) is not None,
+        )  # fmt: skip
     finally:
         _use_reference.reset(token)
 
 
 def _deform_fast(
     problem: DeformationProblem,
-    analytic: bool,
     max_iterations: int,
     max_time_ms: float,
     tolerance: float,
     active_obstacles: int,
     prefilter: int,
+    convex: bool,
 ) -> DeformationResult:
     """:func:`deform`'s steps with every hard distance evaluation computed once.
 
@@ -737,6 +747,33 @@ def _deform_fast(
     if hopeless:
         return done(w_curr, False, 0, hopeless)
     candidates = _nearest_obstacles(problem, w_curr, prefilter, distances(w_curr))
+    deadline = started + max_time_ms / 1e3
+    if convex:
+        # Every pair of the prefiltered problem is a constraint of its own (no active
+        # subset, no soft minimum): the convex solver's iterates stay feasible for them.
+        # A feasible w_curr (the previous solution) is the warm start: the solver never
+        # ends farther from the mean than its start, and the plan does not jump to another
+        # way around the person; otherwise the farthest of it and the demonstrations.
+        if _is_feasible(problem, w_curr, distances(w_curr))[0]:
+            x0 = w_curr
+        else:
+            x0 = choose_warm_start(_nearest_obstacles(candidates, w_curr, active_obstacles))
+        try:
+            w, iterations, message = _solve_convex(
+                candidates, x0, max_iterations, tolerance, deadline
+            )
+        except ValueError as exc:
+            # The QP of the linearisation at the warm start has no solution: taken as
+            # infeasible (SLSQP found none of these feasible either: 80 of 80 on seed 10's
+            # problems, where it spent its whole budget on each), the safe side.
+            return done(w_curr, False, 1, f"no feasible deformation ({exc})")
+        feasible, reason = _is_feasible(problem, w, distances(w))
+        if feasible:
+            return done(w, True, iterations)
+        if time.perf_counter() >= deadline:
+            return done(w_curr, False, iterations, reason)
+        # Rare (a warm start that left the goal ball, say): SLSQP on the soft minimum
+        # below, in the time that is left.
     # The warm start (choose_warm_start) is picked on the solver's pairs of w_curr, the
     # nearest ``active_obstacles`` per segment: a choice among starts, which the full check
     # of the result does not depend on; a demonstration chosen gets its own nearest pairs.
@@ -746,15 +783,14 @@ def _deform_fast(
         solver_problem = near
     else:
         solver_problem = _nearest_obstacles(candidates, x0, active_obstacles)
-    deadline = started + max_time_ms / 1e3
     try:
         w, iterations, message = _solve(
-            solver_problem, x0, analytic, max_iterations, tolerance, deadline
+            solver_problem, x0, True, max_iterations, tolerance, deadline
         )
         feasible, reason = _is_feasible(problem, w, distances(w))
         if not feasible and solver_problem is not problem and time.perf_counter() < deadline:
             # An obstacle outside the active set came too close: once more with all of them.
-            w, more, message = _solve(problem, w, analytic, max_iterations, tolerance, deadline)
+            w, more, message = _solve(problem, w, True, max_iterations, tolerance, deadline)
             iterations += more
             feasible, reason = _is_feasible(problem, w, distances(w))
     except (ValueError, np.linalg.LinAlgError) as exc:
@@ -963,3 +999,177 @@ def _solve_fast(
     )
     w = mean + sigma * np.asarray(result.x, dtype=np.float64)
     return w, int(getattr(result, "nit", 0)), str(result.message)
+
+
+# Margin (metres of clearance above the bound) within which a pair enters the QP of an
+# iteration from the start; the others are added when the step would violate their
+# linearisation (checked for every pair, which costs a few element-wise operations).
+_QP_PAIR_MARGIN_M = 0.02
+# Cutting planes added per iteration for the jump and goal balls before the step rule.
+_BALL_CUTS = 4
+
+
+def _solve_convex(
+    problem: DeformationProblem,
+    x0: FloatArray,
+    max_iterations: int,
+    tolerance: float,
+    deadline: float,
+) -> tuple[FloatArray, int, str]:
+    """Eq. 3.1 by sequential convex programming on the hard pair constraints.
+
+    Whitened variables ``u = (w - mu_w) / sigma_w`` make the objective ``|u|^2``. Each pair
+    clearance of a ``rigid_pairs`` problem, ``c_{t,j}(w) = dist(y_t + capsule, human
+    capsule) - r``, is the distance of ``y_t`` to a convex set (the Minkowski difference of
+    the two axes, a parallelogram) minus a constant, and ``y_t = phi_t W`` is linear in
+    ``w``: ``c_{t,j}`` is *convex* in ``w``, so its linearisation at the iterate ``w_k`` is
+    a global lower bound, ``c(w) >= c(w_k) + g^T (w - w_k)`` (``g = n (x) phi_t``, ``n``
+    the closest-point direction, the Jacobian of eq. 3.2 for link capsules). Iteration
+    ``k`` solves the QP
+
+        min |u|^2   s.t.   c_{t,j}(u_k) + g_{t,j}^T (u - u_k) >= eps_t   (every pair)
+                           height rows (affine, exact)
+                           cutting planes of the jump and goal balls
+
+    (Goldfarb-Idnani dual active set, ``quadprog``: a few dozen microseconds at this size)
+    and every solution satisfies the true pair constraints -- an inner approximation, no
+    soft minimum and no line search. The balls ``|d(u)| <= r`` (jump bound at ``z_n``, goal
+    bound) are convex: their tangent planes are outer approximations, added as cuts until
+    the QP solution is within ``1e-6 r``; the step ``u_k + alpha (u_qp - u_k)`` then takes
+    the largest ``alpha <= 1`` that keeps both balls. Once an iterate is feasible, every
+    later one is (the step mixes two points that satisfy the same linear constraints, and
+    the balls are convex), and ``|u|^2`` never increases (``u_k`` is feasible for its own
+    QP): stopping at the deadline or the iteration limit leaves a valid plan, at least as
+    close to the mean as the warm start. An infeasible warm start takes full steps until
+    an iterate is feasible.
+
+    Pairs within ``_QP_PAIR_MARGIN_M`` of their bound are rows from the start; after each
+    QP the linearisation of every other pair is evaluated at the solution (a task-space
+    step ``n . (y_t(u) - y_t(u_k))``, cheap for all pairs) and violated ones are added.
+
+    Raises:
+        ValueError: a QP has no solution (the linearisation at an infeasible warm start
+            can be inconsistent); the caller falls back to SLSQP.
+
+    Returns ``(w, iterations, message)``.
+    """
+    kernel = _pair_kernel(problem)
+    if kernel is None:
+        raise ValueError("the convex solver needs a rigid_pairs problem")
+    n = problem.n_basis
+    nw = DIM * n
+    sigma = np.sqrt(problem.var_w)
+    mean = problem.mean_w
+    S, J = kernel.shape
+    Phi_path = problem.Phi_path
+    # y_t(u) = y_t(mean) + Phi_t (sigma_d u_d) per axis: (S + 1, 3) from u (3 N,)
+    sig = sigma.reshape(DIM, n)
+    y_mean = _points(Phi_path, mean)
+    Phi_end = Phi_path[1:]
+    # Pair row of axis d: n_d(t, j) * Phi_end[t] * sigma_d, assembled per active pair.
+    Phi_sig = Phi_end[:, None, :] * sig[None, :, :]  # (S, 3, N)
+    offset = np.zeros((S, J)) if problem.clearance_offset_m is None else problem.clearance_offset_m
+    limit = offset + problem.eps_o[:, None]  # the axis distance each pair must keep (S, J)
+    fixed_rows: list[FloatArray] = []
+    fixed_b: list[FloatArray] = []
+    if problem.Phi_grid is not None and math.isfinite(problem.min_height_m):
+        height = np.zeros((problem.Phi_grid.shape[0], nw))
+        height[:, 2 * n :] = problem.Phi_grid * sig[2]
+        fixed_rows.append(height)
+        fixed_b.append(problem.min_height_m - problem.Phi_grid @ mean[2 * n :])
+
+    def ball(phi: FloatArray, centre: FloatArray, radius: float) -> tuple[FloatArray, ...]:
+        """``d(u) = M u + m0`` (3,) of a ball ``|d| <= radius``: ``M`` (3, 3 N), ``m0``."""
+        M = np.zeros((DIM, nw))
+        for d in range(DIM):
+            M[d, d * n : (d + 1) * n] = phi * sig[d]
+        m0 = (mean - centre).reshape(DIM, n) @ phi
+        return M, m0, np.array(radius)
+
+    balls = [ball(problem.phi_now, problem.w_curr, math.sqrt(problem.eps_w_m2))]
+    if problem.phi_goal is not None:
+        balls.append(ball(problem.phi_goal, mean, problem.goal_tolerance_m))
+    cuts: list[FloatArray] = []
+    cut_b: list[float] = []
+
+    def cut(M: FloatArray, m0: FloatArray, radius: FloatArray, d: FloatArray) -> None:
+        """The tangent plane ``e . d(u) <= r`` at the ball's point in direction ``d``."""
+        e = d / float(np.linalg.norm(d))
+        cuts.append(-(e @ M))
+        cut_b.append(float(e @ m0 - radius))
+
+    def inside(u: FloatArray, slack: float = 0.0) -> bool:
+        return all(
+            float(np.linalg.norm(M @ u + m0)) <= float(r) * (1.0 + slack) for M, m0, r in balls
+        )
+
+    eye = np.eye(nw)
+    zero = np.zeros(nw)
+    u = (x0 - mean) / sigma
+    for M, m0, r in balls:
+        d = M @ u + m0
+        if float(np.linalg.norm(d)) > 0.5 * float(r):
+            cut(M, m0, r, d)
+
+    def geometry(u: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Task-space path (S + 1, 3), axis distances (S, J), unit directions (3, S, J)."""
+        y = y_mean + Phi_path @ (sig * u.reshape(DIM, n)).T
+        axis, _, diff = kernel.closest(y[1:])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            inv = np.where(axis > 0.0, 1.0 / axis, 0.0)
+        return y, axis, diff * inv
+
+    y, axis, normal = geometry(u)
+    iterations, message = 0, "iteration limit"
+    while iterations < max_iterations:
+        iterations += 1
+        active = axis - limit < _QP_PAIR_MARGIN_M
+        while True:
+            t_idx, j_idx = np.nonzero(active)
+            # g . u >= limit - axis + g . u_k for the active pairs (rows (m, 3 N))
+            g = (normal[:, t_idx, j_idx].T[:, :, None] * Phi_sig[t_idx]).reshape(-1, nw)
+            b = limit[t_idx, j_idx] - axis[t_idx, j_idx] + g @ u
+            rows = np.concatenate([g, *fixed_rows, np.array(cuts).reshape(-1, nw)])
+            bounds = np.concatenate([b, *fixed_b, np.array(cut_b)])
+            for _ in range(_BALL_CUTS):
+                u_qp: FloatArray = quadprog.solve_qp(eye, zero, rows.T.copy(), bounds)[0]
+                outside = [
+                    (M, m0, r, M @ u_qp + m0)
+                    for M, m0, r in balls
+                    if float(np.linalg.norm(M @ u_qp + m0)) > float(r) * (1.0 + 1e-2)
+                ]
+                if not outside:
+                    break
+                for M, m0, r, d in outside:
+                    cut(M, m0, r, d)
+                rows = np.concatenate([rows, np.array(cuts[-len(outside) :])])
+                bounds = np.concatenate([bounds, np.array(cut_b[-len(outside) :])])
+            # The linearisation of every pair at u_qp (task-space step along n).
+            step_y = (y_mean + Phi_path @ (sig * u_qp.reshape(DIM, n)).T - y)[1:]  # (S, 3)
+            linear = axis - limit + np.einsum("dsj,sd->sj", normal, step_y)
+            missed = (linear < -1e-9) & ~active
+            if not np.any(missed):
+                break
+            active |= missed
+        step = u_qp - u
+        alpha = 1.0
+        if inside(u, 1e-9):  # keep the balls: the largest alpha with |d0 + alpha dd| <= r
+            for M, m0, r in balls:
+                d0, dd = M @ u + m0, M @ step
+                qa, qb, qc = float(dd @ dd), 2.0 * float(d0 @ dd), float(d0 @ d0 - r * r)
+                if qa > 0.0 and qa + qb + qc > 0.0:
+                    root = (-qb + math.sqrt(max(qb * qb - 4.0 * qa * qc, 0.0))) / (2.0 * qa)
+                    alpha = min(alpha, max(root, 0.0))
+        before = float(u @ u)
+        u = u + alpha * step
+        y, axis, normal = geometry(u)
+        after = float(u @ u)
+        if alpha * float(np.linalg.norm(step)) <= 1e-9 * (1.0 + math.sqrt(after)) or (
+            iterations > 1 and before - after <= tolerance * max(after, 1.0)
+        ):
+            message = "converged"
+            break
+        if time.perf_counter() > deadline:
+            message = "time budget"
+            break
+    return mean + sigma * u, iterations, message
