@@ -50,9 +50,16 @@ one SLSQP constraint per part, the code before, as the same-run baseline of
 ``benchmarks/adaptation_speed.py``; both are tested against each other and the Jacobians
 against finite differences.
 
+Solvers (issues 10 and 12): with ``rigid_pairs`` every pair clearance is convex in ``w``,
+so its linearisation is a global lower bound; :func:`_solve_convex` (the default) solves a
+short sequence of QPs on the *hard* pair constraints whose every iterate is feasible and
+no farther from the mean than the last (2-6 iterations where SLSQP takes 15-23). SLSQP on
+the soft minimum (``solver="slsqp"``) is kept as the baseline and the fallback.
+
 Warm start: the demonstration whose trajectory is farthest from the obstacles (thesis
 end of 3.2.1), or the current weights if they are farther still (online, the previous
-solution is the natural warm start). Result check: after the solver, the *hard*
+solution is the natural warm start; the convex solver starts from it whenever it is
+feasible). Result check: after the solver, the *hard*
 constraints are re-evaluated; a solution that violates them (or whose Mahalanobis
 distance exceeds ``max_mahalanobis``) is reported infeasible, and the caller falls back to
 stopping or temporal scaling -- an unbounded or colliding plan never leaves this module as
@@ -760,7 +767,7 @@ def _deform_fast(
             x0 = choose_warm_start(_nearest_obstacles(candidates, w_curr, active_obstacles))
         try:
             w, iterations, message = _solve_convex(
-                candidates, x0, max_iterations, tolerance, deadline
+                candidates, x0, max_iterations, _CONVEX_TOLERANCE, deadline
             )
         except ValueError as exc:
             # The QP of the linearisation at the warm start has no solution: taken as
@@ -1007,6 +1014,12 @@ def _solve_fast(
 _QP_PAIR_MARGIN_M = 0.02
 # Cutting planes added per iteration for the jump and goal balls before the step rule.
 _BALL_CUTS = 4
+# The convex solver stops when an iteration lowers |u|^2 by less than this fraction (every
+# iterate is feasible, so stopping early only costs optimality): on the eq. 3.1 problems
+# of seeds 10 and 11, p95 6 iterations instead of 8 at 1e-4, the objective within 0.04 %
+# (p95, 0.9 % at worst) of the converged one. The margin and cut count above were
+# compared on the same problems (the rows and QP solves per replan).
+_CONVEX_TOLERANCE = 1e-3
 
 
 def _solve_convex(
@@ -1034,14 +1047,16 @@ def _solve_convex(
     (Goldfarb-Idnani dual active set, ``quadprog``: a few dozen microseconds at this size)
     and every solution satisfies the true pair constraints -- an inner approximation, no
     soft minimum and no line search. The balls ``|d(u)| <= r`` (jump bound at ``z_n``, goal
-    bound) are convex: their tangent planes are outer approximations, added as cuts until
-    the QP solution is within ``1e-6 r``; the step ``u_k + alpha (u_qp - u_k)`` then takes
-    the largest ``alpha <= 1`` that keeps both balls. Once an iterate is feasible, every
-    later one is (the step mixes two points that satisfy the same linear constraints, and
-    the balls are convex), and ``|u|^2`` never increases (``u_k`` is feasible for its own
-    QP): stopping at the deadline or the iteration limit leaves a valid plan, at least as
-    close to the mean as the warm start. An infeasible warm start takes full steps until
-    an iterate is feasible.
+    bound) are convex: their tangent planes are outer approximations, added as cuts (kept
+    for later iterations) until the QP solution is within 1 % of ``r``; the step ``u_k +
+    alpha (u_qp - u_k)`` then takes the largest ``alpha <= 1`` that keeps both balls. Once
+    an iterate is feasible, every later one is (the step mixes two points that satisfy the
+    same linear constraints, and the balls are convex), and ``|u|^2`` never increases
+    (``u_k`` is feasible for its own QP): stopping at the deadline or the iteration limit
+    leaves a valid plan, at least as close to the mean as the warm start. From an
+    infeasible iterate the step is taken whole, and the cuts are tangent to balls 0.2 %
+    smaller, to within 0.1 %: the solution is inside the true balls, and the next iterate
+    feasible once the pairs hold.
 
     Pairs within ``_QP_PAIR_MARGIN_M`` of their bound are rows from the start; after each
     QP the linearisation of every other pair is evaluated at the solution (a task-space
@@ -1119,11 +1134,20 @@ def _solve_convex(
             inv = np.where(axis > 0.0, 1.0 / axis, 0.0)
         return y, axis, diff * inv
 
+    def feasible_at(u: FloatArray, axis: FloatArray) -> bool:
+        """Every pair and both balls hold at ``u`` (up to rounding); the heights are rows."""
+        return bool(np.all(axis >= limit - 1e-9)) and inside(u, 1e-6)
+
     y, axis, normal = geometry(u)
     iterations, message = 0, "iteration limit"
+    feasible = feasible_at(u, axis)
     while iterations < max_iterations:
         iterations += 1
         active = axis - limit < _QP_PAIR_MARGIN_M
+        # From a feasible iterate the step rule keeps the balls, so loose cuts do; from an
+        # infeasible one the step is taken whole, and the cuts must hold the balls.
+        # (cuts tangent to a ball 0.2 % smaller, to 0.1 %: inside the ball itself).
+        cut_tolerance, shrink = (1e-2, 1.0) if feasible else (1e-3, 1.0 - 2e-3)
         while True:
             t_idx, j_idx = np.nonzero(active)
             # g . u >= limit - axis + g . u_k for the active pairs (rows (m, 3 N))
@@ -1136,12 +1160,13 @@ def _solve_convex(
                 outside = [
                     (M, m0, r, M @ u_qp + m0)
                     for M, m0, r in balls
-                    if float(np.linalg.norm(M @ u_qp + m0)) > float(r) * (1.0 + 1e-2)
+                    if float(np.linalg.norm(M @ u_qp + m0))
+                    > float(r) * shrink * (1.0 + cut_tolerance)
                 ]
                 if not outside:
                     break
                 for M, m0, r, d in outside:
-                    cut(M, m0, r, d)
+                    cut(M, m0, r * shrink, d)
                 rows = np.concatenate([rows, np.array(cuts[-len(outside) :])])
                 bounds = np.concatenate([bounds, np.array(cut_b[-len(outside) :])])
             # The linearisation of every pair at u_qp (task-space step along n).
@@ -1153,10 +1178,12 @@ def _solve_convex(
             active |= missed
         step = u_qp - u
         alpha = 1.0
-        if inside(u, 1e-9):  # keep the balls: the largest alpha with |d0 + alpha dd| <= r
+        if feasible:  # keep the balls: the largest alpha with |d0 + alpha dd| <= r
             for M, m0, r in balls:
                 d0, dd = M @ u + m0, M @ step
-                qa, qb, qc = float(dd @ dd), 2.0 * float(d0 @ dd), float(d0 @ d0 - r * r)
+                # within the ball up to rounding: do not let that grow
+                r2 = max(float(r * r), float(d0 @ d0))
+                qa, qb, qc = float(dd @ dd), 2.0 * float(d0 @ dd), float(d0 @ d0) - r2
                 if qa > 0.0 and qa + qb + qc > 0.0:
                     root = (-qb + math.sqrt(max(qb * qb - 4.0 * qa * qc, 0.0))) / (2.0 * qa)
                     alpha = min(alpha, max(root, 0.0))
@@ -1164,8 +1191,14 @@ def _solve_convex(
         u = u + alpha * step
         y, axis, normal = geometry(u)
         after = float(u @ u)
-        if alpha * float(np.linalg.norm(step)) <= 1e-9 * (1.0 + math.sqrt(after)) or (
-            iterations > 1 and before - after <= tolerance * max(after, 1.0)
+        was_feasible, feasible = feasible, feasible_at(u, axis)
+        if (
+            was_feasible
+            and feasible
+            and (
+                alpha * float(np.linalg.norm(step)) <= 1e-9 * (1.0 + math.sqrt(after))
+                or before - after <= tolerance * max(after, 1.0)
+            )
         ):
             message = "converged"
             break

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import replace
 
 import msgspec
@@ -21,7 +23,15 @@ from kobo.services.adaptation.adapter import (
 from kobo.services.adaptation.config import AdapterConfig
 from kobo.services.adaptation.geometry import TranslatedPairs
 from kobo.services.adaptation.links import LinkModel, link_model
-from kobo.services.adaptation.spatial import DeformationProblem, deform, obstacle_constraint
+from kobo.services.adaptation.spatial import (
+    DeformationProblem,
+    _is_feasible,
+    _objective,
+    _solve_convex,
+    choose_warm_start,
+    deform,
+    obstacle_constraint,
+)
 
 # Behaviour tests: no wall-time budget (see test_adapter.py).
 UNTIMED = AdapterConfig(max_solve_ms=1e6)
@@ -148,14 +158,50 @@ def test_fast_constraints_equal_the_reference_formulation(refill, hard) -> None:
         assert np.allclose(jac, want_jac, atol=1e-10)
 
 
-def test_fast_solver_solves_as_the_reference_does(refill) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.parametrize("solver", ["slsqp", "convex"])
+def test_fast_solver_solves_as_the_reference_does(refill, solver) -> None:  # type: ignore[no-untyped-def]
     problem = _rigid_problem(refill)
-    fast = deform(problem, prefilter=48)
+    fast = deform(problem, prefilter=48, solver=solver)
     reference = deform(problem, prefilter=48, reference=True)
     assert fast.feasible and reference.feasible and fast.iterations > 0
     assert fast.min_distance_m >= float(np.max(problem.eps_o)) - 1e-3
-    # the same problem and solver: the same optimum, up to SLSQP's relative tolerance
+    # the same problem: the same optimum, up to SLSQP's relative tolerance (the convex
+    # solver's hard constraints are a little less conservative than the soft minimum)
     assert fast.mahalanobis == pytest.approx(reference.mahalanobis, rel=0.05)
+
+
+def test_pair_clearance_linearisation_is_a_lower_bound() -> None:
+    """The convex solver's premise: a translated capsule's clearance is convex in ``y``."""
+    rng = np.random.default_rng(11)
+    S, J = 5, 12
+    oa = 0.1 * rng.normal(size=(S, J, 3))
+    ob = oa + 0.1 * rng.normal(size=(S, J, 3))
+    ha = 0.3 * rng.normal(size=(S, J, 3))
+    hb = ha + 0.1 * rng.normal(size=(S, J, 3))
+    pairs = TranslatedPairs(oa, ob, ha, hb)
+    for _ in range(20):
+        y, y_new = 0.3 * rng.normal(size=(2, S, 3))
+        d, _, diff = pairs.closest(y)
+        d_new = pairs.closest(y_new)[0]
+        normal = diff / d  # (3, S, J)
+        linear = d + np.einsum("ksj,sk->sj", normal, y_new - y)
+        assert np.all(d_new >= linear - 1e-12)
+
+
+def test_convex_iterates_stay_feasible_and_never_move_away_from_the_mean(refill) -> None:  # type: ignore[no-untyped-def]
+    problem = _rigid_problem(refill)
+    x0 = choose_warm_start(problem)
+    objectives, feasible = [], []
+    for k in range(1, 7):
+        w = _solve_convex(problem, x0, k, 0.0, math.inf)[0]
+        feasible.append(_is_feasible(problem, w)[0])
+        objectives.append(_objective(problem, w)[0])
+    assert feasible[-1] and objectives[-1] < _objective(problem, x0)[0]
+    first = feasible.index(True)
+    # once an iterate is feasible every later one is, and |u|^2 does not grow
+    assert all(feasible[first:])
+    later = objectives[first:]
+    assert all(b <= a * (1 + 1e-9) for a, b in itertools.pairwise(later))
 
 
 def _robot_clearance(adapter: Adapter, links: LinkModel, wrist: np.ndarray) -> float:
