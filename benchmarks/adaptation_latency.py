@@ -93,7 +93,7 @@ def _processes(commands: list[list[str]]) -> Iterator[None]:
 
 @contextlib.contextmanager
 def _stack(
-    layout: str, state_dir: Path, duration_s: float, solver: str = "vectorised"
+    layout: str, state_dir: Path, duration_s: float, solver: str = "convex"
 ) -> Iterator[str]:
     """Router + services in ``layout``; yields the router's endpoint once all are alive."""
     endpoint = free_endpoint()
@@ -134,7 +134,7 @@ def _stack(
         yield endpoint
 
 
-def measure(layout: str, seconds: float, solver: str = "vectorised") -> dict[str, np.ndarray]:
+def measure(layout: str, seconds: float, solver: str = "convex") -> dict[str, np.ndarray]:
     """Per reacting plan: latency and its parts (ms)."""
     lock = threading.Lock()
     arrivals: dict[float, float] = {}  # prediction stamp -> its arrival here
@@ -221,9 +221,10 @@ def main() -> None:
     parser.add_argument("--layout", choices=LAYOUTS, action="append", help="only these layouts")
     parser.add_argument(
         "--solver",
-        choices=("vectorised", "reference"),
-        default="vectorised",
-        help="the adapter's eq. 3.1 solver (reference: the code before issue 10/12's speed-up)",
+        choices=("convex", "vectorised", "reference"),
+        default="convex",
+        help="the adapter's eq. 3.1 solver (vectorised: SLSQP, the solver before the convex "
+        "one; reference: the code before issue 10/12's speed-ups)",
     )
     args = parser.parse_args()
     seconds = args.seconds or (8.0 if args.quick else 30.0)

@@ -471,6 +471,9 @@ class Adapter:
         # model's at the current phase (zero until joints are observed), and the observed TCP
         k = self.links.n_capsules
         self._fix_a, self._fix_b = np.zeros((k, 3)), np.zeros((k, 3))
+        # _capsules at the last one-phase argument (asked 3-4 times per replan at the
+        # current phase); cleared when the posture correction changes
+        self._capsules_at: tuple[float, FloatArray, FloatArray] | None = None
         self._tcp_observed: FloatArray | None = None
         a, j = PANDA_LIMITS.a_max, PANDA_LIMITS.j_max
         self._jerk_time_s = float(np.max(a / j))
@@ -639,6 +642,7 @@ class Adapter:
         a_real, b_real = self.links.observed_offsets(q_rad)
         a, b = self.links.capsules([self.phase])
         self._fix_a, self._fix_b = a_real - a[0], b_real - b[0]
+        self._capsules_at = None
 
     def link_offsets(self, z: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
         """The link model's axis offsets at phases ``z`` as used, posture-corrected."""
@@ -646,8 +650,15 @@ class Adapter:
 
     def _capsules(self, z: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
         """The link model's axis offsets at phases ``z``, posture-corrected (T, K, 3) each."""
-        a, b = self.links.capsules(z)
-        return a + self._fix_a, b + self._fix_b
+        zz = np.asarray(z, dtype=np.float64).reshape(-1)
+        hit = self._capsules_at
+        if zz.size == 1 and hit is not None and hit[0] == float(zz[0]):
+            return hit[1].copy(), hit[2].copy()
+        a, b = self.links.capsules(zz)
+        a, b = a + self._fix_a, b + self._fix_b
+        if zz.size == 1:
+            self._capsules_at = (float(zz[0]), a.copy(), b.copy())
+        return a, b
 
     def retreat_threshold_m(self) -> float:
         """Clearance below which a person approaching the robot makes it back away.

@@ -1135,8 +1135,11 @@ def _solve_convex(
         return y, axis, diff * inv
 
     def feasible_at(u: FloatArray, axis: FloatArray) -> bool:
-        """Every pair and both balls hold at ``u`` (up to rounding); the heights are rows."""
-        return bool(np.all(axis >= limit - 1e-9)) and inside(u, 1e-6)
+        """Every pair, both balls and the heights hold at ``u`` (up to rounding)."""
+        heights = all(
+            bool(np.all(r @ u >= b - 1e-9)) for r, b in zip(fixed_rows, fixed_b, strict=True)
+        )
+        return bool(np.all(axis >= limit - 1e-9)) and inside(u, 1e-6) and heights
 
     y, axis, normal = geometry(u)
     iterations, message = 0, "iteration limit"
@@ -1156,7 +1159,14 @@ def _solve_convex(
             rows = np.concatenate([g, *fixed_rows, np.array(cuts).reshape(-1, nw)])
             bounds = np.concatenate([b, *fixed_b, np.array(cut_b)])
             for _ in range(_BALL_CUTS):
-                u_qp: FloatArray = quadprog.solve_qp(eye, zero, rows.T.copy(), bounds)[0]
+                try:
+                    u_qp: FloatArray = quadprog.solve_qp(eye, zero, rows.T.copy(), bounds)[0]
+                except ValueError:
+                    if not feasible:
+                        raise
+                    # u_k satisfies this QP's rows: only rounding can make it fail; u_k is
+                    # a valid answer
+                    return mean + sigma * u, iterations, "qp failed at a feasible iterate"
                 outside = [
                     (M, m0, r, M @ u_qp + m0)
                     for M, m0, r in balls
@@ -1192,6 +1202,13 @@ def _solve_convex(
         y, axis, normal = geometry(u)
         after = float(u @ u)
         was_feasible, feasible = feasible, feasible_at(u, axis)
+        if feasible and not was_feasible and cuts:
+            # Keep the cuts the feasible iterate satisfies (those of the shrunk balls of
+            # the infeasible steps may cut it off): u_k stays feasible for every later QP,
+            # which is what makes |u|^2 non-increasing from here on.
+            keep = [i for i, c in enumerate(cuts) if float(c @ u) >= cut_b[i] - 1e-12]
+            cuts[:] = [cuts[i] for i in keep]
+            cut_b[:] = [cut_b[i] for i in keep]
         if (
             was_feasible
             and feasible
