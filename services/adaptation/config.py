@@ -130,9 +130,9 @@ class AdapterConfig(Config, frozen=True, kw_only=True):
     min_height_m: float = 0.03  # the deformed path stays above the table
     goal_tolerance_m: Positive = 0.02  # the deformed motion still ends at its goal
     soft_min_tau_m: Positive = 0.003  # soft-minimum temperature of eq. 3.3
-    max_iterations: PositiveInt = 40  # SLSQP iterations per replan
-    # SLSQP wall-time budget per replan (an unfinished solve is used only when it passes
-    # the hard constraint check)
+    max_iterations: PositiveInt = 40  # solver iterations per replan (SLSQP's or the convex QPs)
+    # solver wall-time budget per replan (an unfinished solve is used only when it passes
+    # the hard constraint check; every convex iterate from a feasible start does)
     max_solve_ms: Positive = 8.0
     # "convex": sequential convex programming on the hard pair constraints, a QP per
     # iteration (quadprog), every iterate feasible (spatial._solve_convex; SLSQP where it
