@@ -769,11 +769,10 @@ def _deform_fast(
             w, iterations, message = _solve_convex(
                 candidates, x0, max_iterations, _CONVEX_TOLERANCE, deadline
             )
-        except ValueError as exc:
-            # The QP of the linearisation at the warm start has no solution: taken as
-            # infeasible (SLSQP found none of these feasible either: 80 of 80 on seed 10's
-            # problems, where it spent its whole budget on each), the safe side.
-            return done(w_curr, False, 1, f"no feasible deformation ({exc})")
+        except ValueError:
+            # The QP of the linearisation at an infeasible warm start has no solution: that
+            # is an inner approximation, not a proof; SLSQP below, in the time that is left.
+            w, iterations = x0, 0
         feasible, reason = _is_feasible(problem, w, distances(w))
         if feasible:
             return done(w, True, iterations)
