@@ -10,7 +10,7 @@ import pytest
 
 from kobo.common import messages as m
 from kobo.common.testing import client_bus, running, wait_for_subscriber, wait_until
-from kobo.services.adaptation.config import AdaptationConfig
+from kobo.services.adaptation.config import AdaptationConfig, AdapterConfig
 from kobo.services.adaptation.service import AdaptationService
 from kobo.services.perception.config import PerceptionServiceConfig
 from kobo.services.perception.service import PerceptionService
@@ -35,7 +35,14 @@ def _straight_plan(plan_id: int) -> m.RobotTrajectory:
 def test_injected_stream_gives_predictions_and_an_adapted_plan(router: str, tmp_path: Path) -> None:
     perception = PerceptionService(PerceptionServiceConfig(state_dir=str(tmp_path)))
     adaptation = AdaptationService(
-        AdaptationConfig(mode="spatial", replan_rate_hz=50.0, unnamed_plans="fit")
+        AdaptationConfig(
+            mode="spatial",
+            replan_rate_hz=50.0,
+            unnamed_plans="fit",
+            # no wall-time budget: on a loaded machine an 8 ms solve may run out and stop the
+            # robot, which is the budget working, not what this test checks
+            adapter=AdapterConfig(max_solve_ms=1e6),
+        )
     )
     # The person's wrist rests on the robot's straight path, 2 s into it (the robot's links
     # reach its arm inside the prediction horizon).
