@@ -499,8 +499,7 @@ class Adapter:
 
     def _goal_error_m(self) -> float:
         """Distance of the path's end ``y(1; w)`` from the demonstrated goal ``y(1; mu_w)``."""
-        ends = self.promp.positions([1.0, 1.0], self.w) - self.promp.positions([1.0, 1.0])
-        return float(np.linalg.norm(ends[0]))
+        return float(np.linalg.norm((self.w - self.promp.mean_w).reshape(3, -1) @ self._phi_goal))
 
     def set_mode(self, mode: AdaptationMode) -> None:
         if mode not in ADAPTATION_MODES:
@@ -566,24 +565,21 @@ class Adapter:
                 self.scaler.update(math.inf, now_s)
             else:
                 feasible = self._spatial(person, now_s, separation)
+                if not feasible and not self._w_verified:
+                    # A retreat's shift is no feasible path: combined's time scaling would go
+                    # along it (its end may be far from the goal), and it can lie beyond
+                    # every feasible deformation (the jump bound ties the next plan to it,
+                    # the Mahalanobis bound to the mean), where spatial would wait for ever
+                    # (issue 10, spatial seeds 2 and 4: 0 pieces). Back towards the
+                    # demonstrations first, as temporal mode does.
+                    self._relax_to_mean(person)
                 if feasible:
                     self.scaler.update(math.inf, now_s)
                 elif self.mode == "combined":
                     fallback = "temporal"
-                    if not self._w_verified:
-                        # Time scaling goes along the last feasible path; a retreat's shift
-                        # is not one (its end may be far from the goal): back towards the
-                        # demonstrations first, as temporal mode does.
-                        self._relax_to_mean(person)
                     self._temporal(person, now_s)
                 else:
                     fallback = "stop"
-                    if not self._w_verified:
-                        # A retreat's shift can lie beyond every feasible deformation (the
-                        # jump bound ties the next plan to it, the Mahalanobis bound to the
-                        # mean): stopped there, the robot would wait for ever (issue 10,
-                        # spatial seeds 2 and 4: 0 pieces). Back towards the mean first.
-                        self._relax_to_mean(person)
                     self.scaler.update(100.0 * self.phase, now_s)  # hard stop here
                 if self.mode == "combined":
                     cap = self._ssm_cap(separation, approach)

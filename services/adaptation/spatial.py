@@ -310,6 +310,21 @@ def _points(Phi: FloatArray, w: FloatArray) -> FloatArray:
     return out
 
 
+def _segment_minimum(d: FloatArray, hard: bool, tau_m: float) -> tuple[FloatArray, FloatArray]:
+    """``Delta_t`` of the pair clearances ``d`` (S, P) and each pair's weight in its gradient.
+
+    ``hard``: the plain minimum of eq. 3.3 (weight 1 on the closest pair, a sub-gradient);
+    else the soft minimum (:func:`~.geometry.soft_min`). Returns shapes (S,) and (S, P).
+    """
+    if not hard:
+        return soft_min(d, tau_m)
+    rows = np.arange(d.shape[0])
+    idx = np.argmin(d, axis=1)
+    weights = np.zeros_like(d)
+    weights[rows, idx] = 1.0
+    return d[rows, idx], weights
+
+
 def obstacle_constraint(
     problem: DeformationProblem, w: FloatArray, hard: bool = False, reference: bool = False
 ) -> tuple[FloatArray, FloatArray]:
@@ -331,14 +346,7 @@ def obstacle_constraint(
     d, s, diff = pair_distances(problem, y)
     # The gradient direction needs the axis distance (before radii are subtracted).
     axis = np.sqrt(np.einsum("spk,spk->sp", diff, diff))
-    if hard:
-        idx = np.argmin(d, axis=1)
-        rows = np.arange(d.shape[0])
-        delta = d[rows, idx]
-        weights = np.zeros_like(d)
-        weights[rows, idx] = 1.0
-    else:
-        delta, weights = soft_min(d, problem.soft_min_tau_m)
+    delta, weights = _segment_minimum(d, hard, problem.soft_min_tau_m)
     # d Delta / d y_{t-1} = sum_p weight (1 - s) n and d Delta / d y_t = sum_p weight s n,
     # shape (S, 3), with n = diff / |diff| (zero where the axes touch).
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -480,14 +488,7 @@ class _Constraints:
             d, s, diff_last = pair_distances(p, y)
             diff = np.moveaxis(diff_last, -1, 0)
             axis = np.sqrt(np.add.reduce(diff * diff, axis=0))
-        if self._hard:
-            rows = np.arange(d.shape[0])
-            idx = np.argmin(d, axis=1)
-            delta = d[rows, idx]
-            weights = np.zeros_like(d)
-            weights[rows, idx] = 1.0
-        else:
-            delta, weights = soft_min(d, p.soft_min_tau_m)
+        delta, weights = _segment_minimum(d, self._hard, p.soft_min_tau_m)
         with np.errstate(invalid="ignore", divide="ignore"):
             self._scaled = np.where(axis > 0.0, weights / axis, 0.0)
         self._s, self._diff = s, diff

@@ -613,13 +613,7 @@ class IncrementalMixture:
         every component but ``exclude`` (a component that mixes two skills would otherwise
         inflate the very spread its split is tested against), with the floor."""
         if self._pool_total is None:
-            nu = self.config.merge_pool_prior_weight
-            scatter = nu * np.diag(self._gate_init)
-            count = nu
-            for c in self.components:
-                scatter = scatter + c.gate_scatter
-                count += max(c.support - 1.0, 0.0)
-            self._pool_total = (scatter, count)
+            self._pool_total = self._pooled_scatter(expert=False)
         scatter, count = self._pool_total
         for c in self.components:
             if c.id in exclude:
@@ -854,6 +848,11 @@ class IncrementalMixture:
         """The pooled within-skill covariance (module doc, merging) and its count: the prior
         ``nu diag(Sigma_init)`` plus every component's scatter, over
         ``nu + sum_k (s_k - 1)``; of the gate statistics, or the expert ones."""
+        scatter, count = self._pooled_scatter(expert=expert)
+        return scatter / count, count
+
+    def _pooled_scatter(self, *, expert: bool) -> tuple[Array, float]:
+        """:meth:`_pooled`'s numerator ``nu diag(Sigma_init) + sum_k S_k`` and its count."""
         if expert:
             nu, prior = self.config.merge_pool_prior_weight_expert, self._init
         else:
@@ -863,7 +862,7 @@ class IncrementalMixture:
         for c in self.components:
             scatter += c.scatter if expert else c.gate_scatter
             count += max(c.support - 1.0, 0.0)
-        return (nu * np.diag(prior) + scatter) / (nu + count), nu + count
+        return nu * np.diag(prior) + scatter, nu + count
 
     def _merge_all(self) -> tuple[tuple[int, int], ...]:
         """Eq. (2.10)-(2.12) with the two-sample test (module doc): merge pairs until none
