@@ -39,9 +39,13 @@ def test_injected_stream_gives_predictions_and_an_adapted_plan(router: str, tmp_
             mode="spatial",
             replan_rate_hz=50.0,
             unnamed_plans="fit",
-            # no wall-time budget: on a loaded machine an 8 ms solve may run out and stop the
-            # robot, which is the budget working, not what this test checks
+            # No wall-time budget, and the fail safe's staleness limits far above this loop's
+            # pace: on a loaded machine an 8 ms solve may run out, or the injected stream fall
+            # behind 150 Hz so that predictions arrive more than 0.3 s apart, and either
+            # stops the robot -- the budget and the fail safe working, not what this checks.
             adapter=AdapterConfig(max_solve_ms=1e6),
+            perception_timeout_s=10.0,
+            prediction_max_age_s=10.0,
         )
     )
     # The person's wrist rests on the robot's straight path, 2 s into it (the robot's links
