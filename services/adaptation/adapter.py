@@ -231,6 +231,12 @@ def _merge_blocks(
     return tau, blocks
 
 
+def _sweep_m(Phi_path: FloatArray, w: FloatArray) -> float:
+    """Half the longest step of the path ``Phi_path @ w`` (the motion within a segment)."""
+    y = Phi_path @ w.reshape(3, -1).T
+    return 0.5 * float(np.max(np.linalg.norm(np.diff(y, axis=0), axis=1), initial=0.0))
+
+
 def bounded_clearances(
     r0: FloatArray,
     r1: FloatArray,
@@ -865,6 +871,8 @@ class Adapter:
         capsules: tuple[FloatArray, FloatArray],
         w: FloatArray,
         prune: bool = True,
+        also: FloatArray | None = None,
+        sweep_m: float = 0.0,
     ) -> dict[str, object]:
         """The eq. 3.1 obstacle pairs (robot link capsule x person capsule) per segment.
 
@@ -872,14 +880,27 @@ class Adapter:
         grown by half the longest step of the path at ``w`` for the motion in between.
         ``Phi_path``: the basis at the horizon phases (S + 1, N); ``capsules``: the link
         offsets at ``phases[1:]`` (S, K, 3) each (both computed once per replan).
+        ``also``: a second path's weights whose nearest pairs join those of ``w`` (the
+        union, grown by the longer sweep of the two); ``sweep_m``: at least this sweep.
         """
         if not self._bodies:
             return {"obstacles_m": person.wrists_m}
+        if also is not None:
+            longer = max(_sweep_m(Phi_path, w), _sweep_m(Phi_path, also))
+            first = self._pairs(person, Phi_path, capsules, w, prune, sweep_m=longer)
+            second = self._pairs(person, Phi_path, capsules, also, prune, sweep_m=longer)
+            union: dict[str, object] = {"rigid_pairs": True}
+            for name in (
+                "obstacles_m", "obstacle_ends_m", "clearance_offset_m", "start_offsets_m",
+                "end_offsets_m",
+            ):  # fmt: skip
+                union[name] = np.concatenate([first[name], second[name]], axis=1)
+            return union
         a, b = capsules  # (S, K, 3) each
         S, Q = person.starts_m.shape[:2]
         K = a.shape[1]
         y = Phi_path @ w.reshape(3, -1).T
-        sweep = 0.5 * float(np.max(np.linalg.norm(np.diff(y, axis=0), axis=1), initial=0.0))
+        sweep = max(_sweep_m(Phi_path, w), sweep_m)
 
         rad = self.links.radii_m[:, None] + person.radii_m[None, :] + sweep  # (K, Q)
         # Broad phase on the path at w: pairs whose lower bound exceeds eps_o + the prune
@@ -919,7 +940,7 @@ class Adapter:
         """Every pair (not only the solver's nearest) keeps eps_o at ``w`` (1 mm slack)."""
         y = Phi_path @ w.reshape(3, -1).T
         a, b = capsules
-        sweep = 0.5 * float(np.max(np.linalg.norm(np.diff(y, axis=0), axis=1), initial=0.0))
+        sweep = _sweep_m(Phi_path, w)
         tcp = y[1:, None, None, :]
         gap = bounded_clearances(
             tcp + a[:, :, None, :], tcp + b[:, :, None, :],
@@ -993,7 +1014,23 @@ class Adapter:
             and self._bodies
             and not self._verified(person, Phi_path, capsules, result.w)
         ):
-            return False
+            # The solver saw the pairs nearest the path at w_curr; the deformed path came
+            # within eps_o of another (or swept farther). One active-set round: once more
+            # with the pairs nearest the result added, from the same start. Failing here
+            # is a hard stop, and a stopped robot waits clear_hold_s before it goes again:
+            # a person resting 20 cm from the path froze the robot for good when this
+            # happened every few replans (a loaded machine's longer replan steps).
+            pairs = self._pairs(person, Phi_path, capsules, self.w, also=result.w)
+            result = deform(
+                replace(problem, **pairs),  # type: ignore[arg-type]
+                max_iterations=self.config.max_iterations,
+                max_time_ms=self.config.max_solve_ms,
+                prefilter=0,  # the union as it is (a prefilter would keep w_curr's nearest)
+                reference=self.config.solver == "reference",
+                solver="convex" if self.config.solver == "convex" else "slsqp",
+            )
+            if not result.feasible or not self._verified(person, Phi_path, capsules, result.w):
+                return False
         if result.feasible:
             self.w = result.w
             self._w_verified = True

@@ -383,3 +383,31 @@ def test_spatial_stopped_on_a_retreated_path_relaxes_it_towards_the_mean(refill)
         fallbacks.append(adapter.replan(t, resting).fallback)
     assert "stop" in fallbacks and "retreat" not in fallbacks
     assert off_mean() < before - UNTIMED.eps_w_m  # on its way back, a jump bound per replan
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_a_person_resting_beside_the_path_does_not_freeze_spatial_mode(seed: int) -> None:
+    """The deformed path may come close to a pair the solver did not see: re-solved, not stopped.
+
+    The solver sees each segment's pairs nearest the path at ``w_curr``; its result is
+    verified against all. Before the active-set round, every failed verification was a hard
+    stop (then clear_hold_s of waiting): with the wrist 2 cm above a straight path's middle
+    the robot got 0.03-0.05 of the way in 3 s (0.17-0.26 now), as the service test saw on
+    loaded machines.
+    """
+    start, goal = np.array([0.30, 0.55, 0.10]), np.array([0.50, -0.25, 0.10])
+    times = np.linspace(0.0, 4.0, 81)
+    promp = TaskProMP.from_plan("straight", times, start + np.outer(times / 4.0, goal - start))
+    adapter = Adapter(promp, UNTIMED, "spatial", 0.0, links=link_model(promp))
+    wrist = start + 0.5 * (goal - start) + np.array([0.0, 0.0, 0.02])
+    rng = np.random.default_rng(seed)
+    t, prediction = 0.0, None
+    while t < 3.0:
+        t += 0.05
+        if prediction is None or int(t / 0.1) != int((t - 0.05) / 0.1):  # 10 Hz predictions
+            horizon = t + 0.1 * np.arange(1, 11)
+            prediction = Prediction(horizon, wrist + 0.01 * rng.normal(size=(50, 10, 3)))
+        plan = adapter.replan(t, [prediction])
+        if plan.feasible:
+            assert plan.min_predicted_distance_m >= UNTIMED.eps_o_m - 1e-3
+    assert adapter.phase > 0.15  # on its way round the arm
