@@ -1015,11 +1015,14 @@ class Adapter:
             and not self._verified(person, Phi_path, capsules, result.w)
         ):
             # The solver saw the pairs nearest the path at w_curr; the deformed path came
-            # within eps_o of another (or swept farther). One active-set round: once more
-            # with the pairs nearest the result added, from the same start. Failing here
-            # is a hard stop, and a stopped robot waits clear_hold_s before it goes again:
-            # a person resting 20 cm from the path froze the robot for good when this
-            # happened every few replans (a loaded machine's longer replan steps).
+            # within eps_o of another (or swept farther). Failing here is a hard stop, and
+            # a stopped robot waits clear_hold_s before it goes again: a person resting
+            # 20 cm from the path froze the robot for good when this happened every few
+            # replans (a loaded machine's longer replan steps). The plan in force, if it
+            # still keeps eps_o from every pair, goes on (a solve's cost saved); otherwise
+            # one active-set round: once more with the pairs nearest the result added.
+            if self._w_verified and self._verified(person, Phi_path, capsules, self.w):
+                return True
             pairs = self._pairs(person, Phi_path, capsules, self.w, also=result.w)
             result = deform(
                 replace(problem, **pairs),  # type: ignore[arg-type]
