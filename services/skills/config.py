@@ -54,6 +54,25 @@ within 0.01 of 8 everywhere; 0: wrong answers 0.023 / 0.055 instead of 0.012 / 0
 full / half observation, 8 skills). The issue's figures for this change are on seeds 0-4
 and 300-305 (``benchmarks/skills_coupled.py``, 5, 8 and 10 skills, goal std 0.08) and
 salad seeds 0-4, none of which took part.
+Leave-one-out re-assignment (``reassign_leave_one_out``, mixture.py; no value to choose):
+decided on coupled seeds 100-119 with ``--skills 8``, 100-109 with 10 skills and 100-104
+with 5 skills at goal std 0.05 and 0.08. It removed every component that held another
+skill's demonstrations there (8 skills, seeds 113, 117, 118; 10 skills, seeds 100, 102,
+103) and the false split of 5 skills at goal std 0.08 (seed 102), and changed nothing
+where there was none. Tried for the run-time gate on the same seeds and not adopted,
+because none lowered the wrong answers consistently: a shared covariance (linear
+discriminant analysis: Sigma_pool for every component, Gaussian or Student-t), the
+pooled scatter without prior, shrunk by the closed-form OAS (Chen et al., 2010) or
+Ledoit-Wolf (2004) rule, ``gate_pool_weight`` 16 and 32 (wrong answers at half
+observation summed over seeds 100-107, 8 skills: 0.16-0.28 against 0.28; 10 skills,
+seeds 100-103: 0.18-0.25 against 0.25; none changed the number of seeds that fail a
+check, the shared covariances cost up to 0.05 correct at 5 skills, and at full
+observation none changed more than one answer); a
+timing term in the gate's evidence (the log density of the observed progress intervals
+under each component's timing model: seeds 100-107 better, 108-119 worse, 0.53 against
+0.44 summed); and the phase end marginalised over its candidates instead of maximised
+(no change). The wrong answers left at full observation end 3.4-4.4 goal std from their
+own skill's goal and about as far from, or nearer to, the chosen one's.
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 
@@ -140,6 +159,9 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     # worth nu_g demonstrations instead of Sigma_init worth nu_0 (mixture.gate_predictive);
     # 0: off. 8 since consolidation (see the module doc for where it was chosen).
     gate_pool_weight: Annotated[float, msgspec.Meta(ge=0.0)] = 8.0
+    # Consolidation's hard re-assignment scores each demonstration under its own component
+    # without it (leave-one-out, mixture.py); False: with it.
+    reassign_leave_one_out: bool = True
     # Novelty on the gate and the expert (a component explains a demonstration only if both
     # accept it) and, with merge_on_expert, merging only when the expert means agree too
     # (pooled expert covariance, Sigma_init worth merge_pool_prior_weight_expert); opt-in.

@@ -100,7 +100,20 @@ incremental step, consolidates:
 1. hard re-assignment (classification EM): every remembered demonstration goes to the
    component with its largest training responsibility (the E-step above, responsibility
    1 for the argmax); the components whose members changed are rebuilt from their members
-   (exact sample statistics; the prior :math:`\\nu_0\\Sigma_{init}` as before);
+   (exact sample statistics; the prior :math:`\\nu_0\\Sigma_{init}` as before). A member
+   is scored under its *own* component without itself (``reassign_leave_one_out``):
+   :math:`\\log(s_k - 1) + \\log\\mathcal{N}(\\bar w_n | \\mu^{-n}_k, \\Sigma^{-n}_k)`, the
+   statistics of eq. (2.6)-(2.8) with :math:`\\bar w_n` removed, as the collapsed Gibbs
+   sampler of a mixture scores a point against the clusters without it (Neal, 2000,
+   algorithm 3; here its argmax, with the plug-in covariance). With 8 demonstrations in
+   ``Q`` = 80 dimensions a component's covariance is mostly its own scatter, so a foreign
+   demonstration it holds widens it along the very direction the demonstration lies in
+   and is then explained best by it: the plain rule keeps it for good (8 skills, tuning
+   seeds 113, 117, 118: one or two demonstrations of a neighbour in a component of 8,
+   whose robot regression they spoil: 1.25-2.9 x the labeled baseline's error; 5 skills
+   at goal std 0.08, seed 102: a false split). Without itself the component explains it no
+   better than its own skill's does. A singleton keeps the plain score (it has no
+   statistics without its one member);
 2. split: for each component, two-means of its members' gate weights whitened by the
    within-skill covariance pooled over the *other* components (:math:`\\Sigma_{pool}` as in
    the merge test; a component that mixes two skills would inflate it along the very
@@ -134,10 +147,12 @@ the incremental update as the first step (a new demonstration is learned at once
 live teaching, and with well-separated skills consolidation changes nothing: it moves no
 demonstration and splits or merges nothing), and adds a batch correction of the
 structure over the absorbed demonstrations, like the split and merge moves of SMEM
-(Ueda et al., 2000) with BIC in place of the EM likelihood. Components rebuilt by it hold
+(Ueda et al., 2000) with BIC in place of the EM likelihood, and the leave-one-out score of
+step 1 in place of the E-step's. Components rebuilt by it hold
 hard statistics (soft responsibilities of other demonstrations are dropped there). Its
 cost grows with the number of remembered demonstrations (one expert log-density each,
-vectorised per component; two-means per component; a 24 x 24 factor per pair); a
+vectorised per component, and one more ``Q x Q`` factor per component for the
+leave-one-out score; two-means per component; a 24 x 24 factor per pair); a
 library loaded from a file without them (``consolidatable`` False) is left as it is.
 Aging out forgets the members of removed components; merges move them.
 
@@ -771,6 +786,12 @@ class IncrementalMixture:
         lg = np.log(np.array([c.support for c in comps]))[:, None] + np.stack(
             [np.asarray(c.expert.logpdf(w)) for c in comps]
         )  # (K, n)
+        if self.config.reassign_leave_one_out:
+            owner = np.array([self.memory[i].component_id for i in idx])
+            for k, c in enumerate(comps):
+                own = np.flatnonzero(owner == c.id)
+                if own.size and c.support >= _MIN_ABSORBING_SUPPORT:
+                    lg[k, own] = self._leave_one_out(c, w[own])
         targets = [comps[int(k)].id for k in np.argmax(lg, axis=0)]
         touched: set[int] = set()
         out = list(self.memory)
@@ -791,6 +812,29 @@ class IncrementalMixture:
             if c.id not in touched or members[c.id]
         ]
         return moves
+
+    def _leave_one_out(self, c: Component, w: Array) -> Array:
+        """:math:`\\log s'_k + \\log\\mathcal{N}(\\bar w_n | \\mu^{-n}_k, \\Sigma^{-n}_k)`
+        ``(m,)`` of members ``w`` ``(m, Q)`` of ``c``, each under the component's statistics
+        without it (module doc, consolidation): :math:`s' = s - 1`, :math:`\\mu^{-n} = \\mu -
+        u / s'`, :math:`M^{-n} = M - (s / s') u u^T` with :math:`u = \\bar w_n - \\mu`; by the
+        matrix determinant lemma and Sherman-Morrison on one factor per component."""
+        s = c.support
+        s1 = s - 1.0
+        nu0 = self.config.prior_weight
+        n0 = nu0 + max(s1 - 1.0, 0.0)  # the downdated covariance's denominator
+        a = (nu0 * np.diag(self._init) + c.scatter) / n0 + np.diag(self._floor)
+        chol = robust_cholesky(a)
+        u = w - c.mean  # (m, Q)
+        z = linalg.solve_triangular(chol, u.T, lower=True)  # (Q, m)
+        q = np.einsum("qm,qm->m", z, z)
+        kappa = s / s1
+        beta = kappa / n0
+        det = np.maximum(1.0 - beta * q, 1e-12)
+        d2 = kappa**2 * q / det  # (w - mu')^T Sigma'^-1 (w - mu'), w - mu' = kappa u
+        log_det = 2.0 * float(np.log(np.diag(chol)).sum()) + np.log(det)
+        out: Array = math.log(s1) - 0.5 * (self.n_total * _LOG_2PI + log_det + d2)
+        return out
 
     def _update(
         self,

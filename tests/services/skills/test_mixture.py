@@ -335,3 +335,47 @@ def test_age_out_forgets_the_remembered_demonstrations() -> None:
         mix.learn(rng.normal(0, 0.1, 24), f"a{i}")
     assert len(mix.components) == 1
     assert {a.demo_id for a in mix.memory} == {f"a{i}" for i in range(8)}
+
+
+def test_leave_one_out_density_is_the_component_rebuilt_without_the_member() -> None:
+    mix = IncrementalMixture(LibraryConfig(), n_gate=16, n_total=40)
+    w = np.random.default_rng(20).normal(0, 0.1, (9, 40))
+    mean, scatter, n = pooled_statistics(w)
+    comp = mix.make_component(0, mean, scatter, n, 9)
+    got = mix._leave_one_out(comp, w)
+    for j in range(9):
+        rest = np.delete(w, j, axis=0)
+        m, s, k = pooled_statistics(rest)
+        without = mix.make_component(1, m, s, k, 8)
+        assert got[j] == pytest.approx(np.log(8.0) + without.expert.logpdf(w[j]), rel=1e-9)
+
+
+@pytest.mark.parametrize("leave_one_out", [False, True])
+def test_reassignment_moves_a_member_its_component_explains_only_with_it(
+    leave_one_out: bool,
+) -> None:
+    # A demonstration of skill B held by A's component widens A's covariance along the
+    # very direction it lies in, so A explains it best only while it is a member: scored
+    # without it (leave-one-out), it goes to B, and nothing else moves.
+    mix = IncrementalMixture(
+        LibraryConfig(reassign_leave_one_out=leave_one_out), n_gate=16, n_total=40
+    )
+    rng = np.random.default_rng(21)
+    a = rng.normal(0, 0.1, (8, 40))
+    b = rng.normal(0, 0.1, (9, 40))
+    b[:, :3] += 2.0
+    for k, part in enumerate((np.vstack([a, b[8]]), b[:8])):
+        mean, scatter, n = pooled_statistics(part)
+        mix.components.append(mix.make_component(k, mean, scatter, n, len(part)))
+        mix.memory += [
+            Absorbed(f"{k}-{i}", x, x[:16], np.zeros(0), 0.0, k) for i, x in enumerate(part)
+        ]
+    moved = mix._reassign()
+    held = {m.demo_id: m.component_id for m in mix.memory}
+    if leave_one_out:
+        assert moved == 1 and held["0-8"] == 1
+        mean, scatter, _ = pooled_statistics(b)
+        np.testing.assert_allclose(mix.component(1).mean, mean, atol=1e-12)
+        np.testing.assert_allclose(mix.component(1).scatter, scatter, atol=1e-10)
+    else:
+        assert moved == 0 and held["0-8"] == 0
