@@ -54,25 +54,36 @@ within 0.01 of 8 everywhere; 0: wrong answers 0.023 / 0.055 instead of 0.012 / 0
 full / half observation, 8 skills). The issue's figures for this change are on seeds 0-4
 and 300-305 (``benchmarks/skills_coupled.py``, 5, 8 and 10 skills, goal std 0.08) and
 salad seeds 0-4, none of which took part.
-Leave-one-out re-assignment (``reassign_leave_one_out``, mixture.py; no value to choose):
-decided on coupled seeds 100-119 with ``--skills 8``, 100-109 with 10 skills and 100-104
-with 5 skills at goal std 0.05 and 0.08. It removed every component that held another
-skill's demonstrations there (8 skills, seeds 113, 117, 118; 10 skills, seeds 100, 102,
-103) and the false split of 5 skills at goal std 0.08 (seed 102), and changed nothing
-where there was none. Tried for the run-time gate on the same seeds and not adopted,
-because none lowered the wrong answers consistently: a shared covariance (linear
-discriminant analysis: Sigma_pool for every component, Gaussian or Student-t), the
-pooled scatter without prior, shrunk by the closed-form OAS (Chen et al., 2010) or
-Ledoit-Wolf (2004) rule, ``gate_pool_weight`` 16 and 32 (wrong answers at half
-observation summed over seeds 100-107, 8 skills: 0.16-0.28 against 0.28; 10 skills,
-seeds 100-103: 0.18-0.25 against 0.25; none changed the number of seeds that fail a
-check, the shared covariances cost up to 0.05 correct at 5 skills, and at full
-observation none changed more than one answer); a
-timing term in the gate's evidence (the log density of the observed progress intervals
-under each component's timing model: seeds 100-107 better, 108-119 worse, 0.53 against
-0.44 summed); and the phase end marginalised over its candidates instead of maximised
-(no change). The wrong answers left at full observation end 3.4-4.4 goal std from their
-own skill's goal and about as far from, or nearer to, the chosen one's.
+Leave-one-out re-assignment (``reassign_leave_one_out``, mixture.py; no value to choose)
+and the shared gate covariance (``gate_covariance`` "shared", mixture.py): decided on
+coupled seeds 100-119 with ``--skills 8``, 100-109 with 10 skills and 100-104 with 5
+skills at goal std 0.05 and 0.08. Leave-one-out removed every component that held
+another skill's demonstrations there (8 skills, seeds 113, 117, 118; 10 skills, seeds
+100, 102, 103) and the false split of 5 skills at goal std 0.08 (seed 102), and changed
+nothing where there was none; after it, every wrong answer left on the failing rows was
+one a gate built from the true labels gave too. The shared gate then lowered the wrong
+answers (summed over seeds, the worse of full and half observation; seeds 100-107 with 8
+skills 0.28 to 0.16, 100-103 with 10 skills 0.28 to 0.18, 5 skills at goal std 0.08
+0.10 to 0.05, 5 skills at 0.05 none either way) for about one more "unknown" per seed at
+10 skills (mean correct 0.91 to 0.89); on seeds 100-119 (8 skills) and 100-109 (10
+skills) the seeds failing a check went from 5 to 3 each. It stays opt-in: on the salad
+benchmark (seed 0) subject 4 went from 0.98 / 0.01 correct / wrong to 0.97 / 0.03 (full)
+and from 1.00 / 0.00 to 0.97 / 0.02 (half), and the library test's tomato / bowl pair
+(synthetic salad skills, 0.6 observed) was wrong on another draw (2 wrong in 20 draws
+either way). ``ambiguity_log_odds`` 0.5 and 2.0 were compared with it (coupled tuning
+seeds 100-107 / 100-103): 0.5 let more wrong answers through at 8 skills (0.125 worst
+seed), 2.0 cost correct answers at 10 skills (0.68), so 1.0 stays. Tried on the same
+seeds and not adopted: the pooled scatter shrunk by the closed-form OAS (Chen et al., 2010) or
+Ledoit-Wolf (2004) rule (with 56-90 pooled degrees of freedom in 24 dims the shrinkage
+is small: the same or one more failing seed), Sigma_pool with its merge prior (48
+demonstrations of Sigma_init: 0.22 instead of 0.16 at 8 skills), ``gate_pool_weight``
+16 and 32 (0.22 against 0.28); a timing term in the gate's evidence (the log
+density of the observed progress intervals under each component's timing model: seeds
+100-107 better, 108-119 worse, 0.53 against 0.44); the phase end marginalised over its
+candidates instead of maximised (no change). The wrong answers left at full observation
+end 3.4-4.4 goal std from their own skill's goal and about as far from, or nearer to,
+the chosen one's; about half of those at half observation would be right at the true
+phase end (the estimate was off by 0.1-0.25).
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 
@@ -155,6 +166,11 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     # The gate's evidence: the Student-t posterior predictive of each component (True) or
     # the Gaussian with the plug-in covariance (False; mixture.py).
     gate_predictive: bool = True
+    # The run-time gate's covariance: "component", each component's own with the pooled one
+    # as its prior (gate_pool_weight), or "shared", one within-skill covariance pooled over
+    # all components (linear discriminant analysis; with gate_predictive a Student-t whose
+    # scale also counts each mean's uncertainty; opt-in, see the module doc; mixture.py).
+    gate_covariance: Literal["component", "shared"] = "component"
     # nu_g > 0: the run-time gate's covariance prior is the pooled within-skill covariance
     # worth nu_g demonstrations instead of Sigma_init worth nu_0 (mixture.gate_predictive);
     # 0: off. 8 since consolidation (see the module doc for where it was chosen).

@@ -306,8 +306,12 @@ class SkillLibrary:
             means = np.array([c.gating.mean for c in comps]).reshape(k, p)
             if self.config.gate_predictive and comps:
                 # The Student-t posterior predictive of each gate (mixture.py).
-                pool = self.mixture.pooled_gate_covariance()
-                preds = [self.mixture.gate_predictive(c, pool) for c in comps]
+                if self.config.gate_covariance == "shared":
+                    shared, count = self.mixture.shared_gate_covariance()
+                    preds = [self.mixture.gate_predictive_shared(c, shared, count) for c in comps]
+                else:
+                    pool = self.mixture.pooled_gate_covariance()
+                    preds = [self.mixture.gate_predictive(c, pool) for c in comps]
                 chols = np.array([chol for chol, _ in preds]).reshape(k, p, p)
                 dofs = np.array([dof for _, dof in preds])
                 gate = GateCache.build(means, chols, log_alphas, ids, dofs)

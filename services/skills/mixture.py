@@ -80,6 +80,27 @@ human block (:math:`w^g_n = \\bar w_n[:P]`).
   the demonstrations spread in, and the heavier tails keep one such direction from
   deciding the skill (:func:`kobo.services.skills.decision.score_observation`). "Unknown"
   keeps the chi-square test.
+- Shared gate covariance (``gate_covariance`` "shared", opt-in): at run time every
+  component's gate has the same covariance, the within-skill gate scatter pooled over all
+  components with :math:`\\Sigma^g_{init}` worth :math:`\\nu_0` demonstrations,
+  :math:`\\Sigma_{sh} = (\\nu_0\\Sigma^g_{init} + \\sum_k M^g_k)/(\\nu_0 + \\sum_k (s_k -
+  1))`, as linear discriminant analysis assumes (the skills differ in their means, their
+  spread is the person's and the noise's, much the same for every reach). The predictive
+  of a new gate vector of component ``k`` is then a Student-t with location
+  :math:`\\mu^g_k`, scale :math:`\\Sigma_{sh}(s_k + 1)/s_k` (the spread about the mean plus
+  the mean's own uncertainty) and :math:`\\nu_0 + \\sum_k (s_k - 1) + 1` degrees of
+  freedom, the count of the pooled estimate (the floor added as everywhere). A
+  component's own :math:`\\Sigma^g_k` rests on :math:`s_k - 1 = 7` directions in 24: with
+  it (even with the pooled prior of ``gate_pool_weight``) a test motion that happens to
+  lie along the few directions a neighbouring skill's demonstrations spread in is
+  explained by that neighbour with a confident log-odds (figures in
+  :mod:`kobo.services.skills.config`). This departs from eq. (2.13), which evaluates
+  each component's own :math:`\\Sigma^g_k`; learning (novelty, responsibilities,
+  merging) and the experts' covariances, which carry each skill's own human-robot
+  coupling for eq. (2.14), are unchanged: only the run-time choice of the skill shares
+  the covariance. Off by default (``gate_covariance`` "component", the per-component gate
+  above): it lowered the wrong answers on the coupled generator but not on the salad one
+  (:mod:`kobo.services.skills.config`).
 - Aging out: components with :math:`v_k > v^{del}_{min}` and :math:`s_k < s_{min}` are removed.
 - Reject option (``ambiguity_log_odds``, :func:`kobo.services.skills.decision.decide`): the
   answer is "unknown" also when the posterior log-odds of ``k*`` against the runner-up are
@@ -169,7 +190,8 @@ for where they were tried):
   :math:`d^2 \\approx P + \\delta^2` stays under the quantile) but whose robot responses
   differ are then kept apart; it assumes the robot's within-skill spread is of the order
   of ``sigma_init_robot_rad`` (a far larger one makes every demonstration novel).
-- ``gate_pool_weight`` :math:`\\nu_g > 0`: the run-time gate's covariance prior is
+- ``gate_pool_weight`` :math:`\\nu_g > 0` (with ``gate_covariance`` "component"): the
+  run-time gate's covariance prior is
   :math:`\\Sigma_{pool}` worth :math:`\\nu_g` demonstrations, :math:`\\Sigma^g_k =
   (\\nu_g\\Sigma_{pool} + M^g_k)/(\\nu_g + s_k - 1)`, the Student-t dof
   :math:`\\nu_g + s_k + 1` (a shared within-skill spread, as linear discriminant analysis
@@ -970,6 +992,31 @@ class IncrementalMixture:
         dof = nu + s + 1.0
         factor = (s + 1.0) * (nu + s - 1.0) / (s * dof)
         return self._gaussian(c.gate_mean, factor * cov, self._gate_floor).chol, dof
+
+    def shared_gate_covariance(self) -> tuple[Array, float]:
+        """The run-time gate's shared covariance ``(P, P)`` without the floor and its count
+        (module doc, ``gate_covariance`` "shared"): the within-skill gate scatter pooled
+        over every component with :math:`\\Sigma^g_{init}` worth :math:`\\nu_0`,
+        :math:`(\\nu_0\\Sigma^g_{init} + \\sum_k M^g_k) / (\\nu_0 + \\sum_k (s_k - 1))`."""
+        nu0 = self.config.prior_weight
+        scatter = nu0 * np.diag(self._gate_init)
+        count = nu0
+        for c in self.components:
+            scatter = scatter + c.gate_scatter
+            count += max(c.support - 1.0, 0.0)
+        out: Array = scatter / count
+        return out, count
+
+    def gate_predictive_shared(
+        self, c: Component, shared: Array, count: float
+    ) -> tuple[Array, float]:
+        """The Student-t predictive of a new gate vector of ``c`` under the shared
+        covariance (module doc): the factor ``(P, P)`` of its scale
+        :math:`\\Sigma_{sh}(s_k + 1)/s_k` (with the floor) and its dof, ``count + 1``."""
+        s = max(c.support, 1.0)
+        return self._gaussian(c.gate_mean, shared * (1.0 + 1.0 / s), self._gate_floor).chol, (
+            count + 1.0
+        )
 
     def _merge_pair(self, a: Component, b: Component) -> Component:
         s = a.support + b.support

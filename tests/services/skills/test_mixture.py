@@ -379,3 +379,26 @@ def test_reassignment_moves_a_member_its_component_explains_only_with_it(
         np.testing.assert_allclose(mix.component(1).scatter, scatter, atol=1e-10)
     else:
         assert moved == 0 and held["0-8"] == 0
+
+
+def test_shared_gate_is_the_within_skill_scatter_pooled_over_components() -> None:
+    mix = _mixture()
+    rng = np.random.default_rng(22)
+    parts = (rng.normal(0, 0.1, (8, 24)), rng.normal(3, 0.3, (5, 24)))
+    for k, part in enumerate(parts):
+        mean, scatter, n = pooled_statistics(part)
+        mix.components.append(mix.make_component(k, mean, scatter, n, len(part)))
+    shared, count = mix.shared_gate_covariance()
+    scatter = sum(pooled_statistics(p[:, :16])[1] for p in parts)
+    nu0, init = mix.config.prior_weight, mix.config.sigma_init_nu**2
+    assert count == pytest.approx(nu0 + 7 + 4)
+    np.testing.assert_allclose(shared, (nu0 * init * np.eye(16) + scatter) / count, atol=1e-12)
+    for c, n in zip(mix.components, (8, 5), strict=True):
+        chol, dof = mix.gate_predictive_shared(c, shared, count)
+        floor = mix.config.floor_var_nu2 * np.eye(16)
+        np.testing.assert_allclose(chol @ chol.T, shared * (1 + 1 / n) + floor, atol=1e-12)
+        assert dof == pytest.approx(count + 1)
+    # A component's own spread does not enter its gate: the wide one (std 0.3) and the
+    # tight one (0.1) share one covariance, scaled only by their means' uncertainty.
+    own = [mix.gate_predictive(c, mix.pooled_gate_covariance())[0] for c in mix.components]
+    assert not np.allclose(own[0] @ own[0].T / (1 + 1 / 8), own[1] @ own[1].T / (1 + 1 / 5))
