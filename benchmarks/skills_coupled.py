@@ -32,6 +32,8 @@ Hyperparameters were chosen on seeds 100-104 of this generator and on salad seed
 robot error against the observed fraction (0.1 ... 1.0) for ours, ours without
 conditioning and the labeled baseline.
 
+``--set KEY=VALUE`` overrides a ``LibraryConfig`` field (e.g. ``--set gate_covariance=shared``).
+
 Usage: ``.venv/bin/python benchmarks/skills_coupled.py [--quick] [--json] [--plot FILE]``.
 """
 
@@ -46,6 +48,7 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from kobo.common.config import load_config
 from kobo.common.formats import Demonstration, WristStream, write_demonstration, write_stream
 from kobo.scenarios.motion import MarkerNoise, min_jerk
 from kobo.services.skills.config import LibraryConfig
@@ -277,11 +280,14 @@ def main() -> int:
     parser.add_argument(
         "--seed-offset", type=int, default=0, help="first seed (tuning: 100; reported: 0)"
     )
+    parser.add_argument(
+        "--set", dest="overrides", action="append", default=[], help="LibraryConfig key=value"
+    )
     args = parser.parse_args()
     if args.seeds is None:
         args.seeds = 2 if args.quick else 5
     with threadpool_limits(1):
-        out = run(args, LibraryConfig())
+        out = run(args, load_config(LibraryConfig, None, args.overrides))
     if args.json:
         print(json.dumps(out))
     else:
