@@ -70,7 +70,9 @@ skills) the seeds failing a check went from 5 to 3 each. It stays opt-in: on the
 benchmark (seed 0) subject 4 went from 0.98 / 0.01 correct / wrong to 0.97 / 0.03 (full)
 and from 1.00 / 0.00 to 0.97 / 0.02 (half), and the library test's tomato / bowl pair
 (synthetic salad skills, 0.6 observed) was wrong on another draw (2 wrong in 20 draws
-either way). ``ambiguity_log_odds`` 0.5 and 2.0 were compared with it (coupled tuning
+either way); on a setting it was not tuned on (6 skills at goal std 0.065, seeds 0-3,
+looked at after the choice) it made the robot error 4.1 x the labeled baseline's instead
+of 1.0. ``ambiguity_log_odds`` 0.5 and 2.0 were compared with it (coupled tuning
 seeds 100-107 / 100-103): 0.5 let more wrong answers through at 8 skills (0.125 worst
 seed), 2.0 cost correct answers at 10 skills (0.68), so 1.0 stays. Tried on the same
 seeds and not adopted: the pooled scatter shrunk by the closed-form OAS (Chen et al., 2010) or
