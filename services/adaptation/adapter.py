@@ -81,6 +81,7 @@ from kobo.services.adaptation.spatial import (
     DeformationProblem,
     current_clearance,
     deform,
+    with_eps_o,
 )
 from kobo.services.adaptation.temporal import TemporalScaler, stop_phase
 
@@ -129,8 +130,9 @@ def cluster_particles(particles_m: FloatArray, cell_m: float) -> tuple[FloatArra
     Every particle is within ``cell_m * sqrt(3) / 2`` (returned) of its cell's centre, so a
     constraint on the centres with that much more clearance holds for every particle --
     the thesis' "every particle constrained", at a fraction of the pairs (particles crowd
-    around a few goals). Steps with fewer occupied cells repeat their first centre (the
-    minimum over a step is unchanged). ``cell_m <= 0`` returns the particles unchanged.
+    around a few goals). Steps with fewer occupied cells are padded with centres parked far
+    away (no constraint is ever active there; the minimum over a step is unchanged).
+    ``cell_m <= 0`` returns the particles unchanged.
     """
     if cell_m <= 0.0:
         return particles_m, 0.0
@@ -154,7 +156,11 @@ def cluster_particles(particles_m: FloatArray, cell_m: float) -> tuple[FloatArra
     first = np.concatenate([[0], np.cumsum(counts)[:-1]])  # (S,) first row of each step
     slot = first[:, None] + np.minimum(np.arange(width)[None, :], counts[:, None] - 1)
     out = np.stack([cx[slot], cy[slot], cz[slot]], axis=-1) + low  # (S, width, 3)
-    return (out.astype(np.float64) + 0.5) * cell_m, 0.5 * math.sqrt(3.0) * cell_m
+    centres = (out.astype(np.float64) + 0.5) * cell_m
+    # The padding is parked far away: a copy of a step's first centre gave the solver the
+    # same pair rows twice (28 % of its rows in the shared-space bench, issue 10).
+    centres[np.arange(width)[None, :] >= counts[:, None]] = _FAR_M
+    return centres, 0.5 * math.sqrt(3.0) * cell_m
 
 
 def supported_particles(
@@ -480,6 +486,7 @@ class Adapter:
         # _capsules at the last one-phase argument (asked 3-4 times per replan at the
         # current phase); cleared when the posture correction changes
         self._capsules_at: tuple[float, FloatArray, FloatArray] | None = None
+        self._phi_at: tuple[float, FloatArray] | None = None  # _phi_now's memo
         self._tcp_observed: FloatArray | None = None
         a, j = PANDA_LIMITS.a_max, PANDA_LIMITS.j_max
         self._jerk_time_s = float(np.max(a / j))
@@ -516,7 +523,26 @@ class Adapter:
 
     def current_position(self) -> FloatArray:
         """Planned end-effector position at the current phase, shape (3,)."""
-        out: FloatArray = self.promp.positions([self.phase], self.w)[0]
+        return self._position_now(self.w)
+
+    def _phi_now(self) -> FloatArray:
+        """The basis at the current phase, shape (1, N): once per phase, not per use.
+
+        A replan asks for it 5-10 times (the position now, the retreat's and the
+        relaxation's weight changes, the problem's ``phi_now``), each a basis evaluation of
+        a dozen numpy calls. The same numbers as ``promp.basis([z])`` (the phase is in
+        [0, 1], where ``positions`` clips nothing).
+        """
+        z = self.phase
+        hit = self._phi_at
+        if hit is None or hit[0] != z:
+            hit = (z, self.promp.basis(np.array([min(max(z, 0.0), 1.0)])))
+            self._phi_at = hit
+        return hit[1]
+
+    def _position_now(self, w: FloatArray) -> FloatArray:
+        """``y(z_n; w)`` (3,), as ``promp.positions([z_n], w)[0]`` computes it."""
+        out: FloatArray = (self._phi_now() @ w.reshape(3, -1).T)[0]
         return out
 
     # --- one replan --------------------------------------------------------------------
@@ -720,7 +746,7 @@ class Adapter:
         # fault the robot does not make up for in one jump.
         v_max = self._ssm.human_speed_m_s
         step = min(speed, v_max) * min(self._dt_s, self._ssm.reaction_time_s)
-        phi = self.promp.basis(np.array([self.phase]))[0]
+        phi = self._phi_now()[0]
         shift = np.outer(step * away, phi / float(phi @ phi)).reshape(-1)
         self.w = self.w + shift
         self._w_verified = False
@@ -734,7 +760,7 @@ class Adapter:
         the path change ``y(z; w) - y(z; self.w)``.
         """
         r0, r1, radii = self._robot_now()
-        shift = self.promp.positions([self.phase], w)[0] - self.current_position()
+        shift = self._position_now(w) - self.current_position()
         r0, r1 = r0 + shift, r1 + shift
         steps = min(self.config.retreat_lookahead_steps, person.starts_m.shape[0])
         out: FloatArray = bounded_clearances(
@@ -970,7 +996,7 @@ class Adapter:
         # pairs and the check of the result (each evaluation is dozens of numpy calls).
         Phi_path = basis(np.clip(phases, 0.0, 1.0))
         capsules = self._capsules(phases[1:]) if self._bodies else (np.zeros(0), np.zeros(0))
-        phi_now = basis(np.array([self.phase]))[0]
+        phi_now = self._phi_now()[0]
         Phi_grid = np.concatenate([phi_now[None, :], self._Phi_grid_full[self._grid > self.phase]])
         pairs = self._pairs(person, Phi_path, capsules, self.w)
         problem = DeformationProblem(
@@ -994,7 +1020,7 @@ class Adapter:
         eps = np.full(S, self.config.eps_o_m)
         self._relaxed_eps = min(self.config.eps_o_m, max(current_clearance(problem) - 1e-3, 0.0))
         eps[: self.config.relax_segments] = self._relaxed_eps
-        problem = replace(problem, eps_o_m=eps)
+        problem = with_eps_o(problem, eps)
         if self._problem_sink is not None:
             self._problem_sink(problem)
         result = deform(
@@ -1047,7 +1073,7 @@ class Adapter:
         leads back into the spot the person is reaching for (often their goal, the box the
         robot grasps in), and the robot would oscillate between retreating and returning.
         """
-        phi = self.promp.basis(np.array([self.phase]))[0]
+        phi = self._phi_now()[0]
         delta = self.promp.mean_w - self.w
         jump = float(np.linalg.norm(delta.reshape(3, -1) @ phi))
         if jump <= 1e-9:

@@ -135,10 +135,11 @@ class AdapterConfig(Config, frozen=True, kw_only=True):
     # the hard constraint check; every convex iterate from a feasible start does)
     max_solve_ms: Positive = 8.0
     # "convex": sequential convex programming on the hard pair constraints, a QP per
-    # iteration (quadprog), every iterate feasible (spatial._solve_convex; SLSQP where it
-    # fails); "vectorised": precomputed pair geometry, SLSQP on the soft minimum with one
-    # constraint (issue 10/12's first speed-up); "reference": the generic per-pair
-    # formulation before it, kept as the benchmarks' same-run baseline
+    # iteration (quadprog), every iterate feasible (spatial._solve_convex; elastic QPs from
+    # an infeasible start, no SLSQP after it); "vectorised": precomputed pair geometry,
+    # SLSQP on the soft minimum with one constraint (issue 10/12's first speed-up);
+    # "reference": the generic per-pair formulation before it, kept as the benchmarks'
+    # same-run baseline
     # (benchmarks/adaptation_speed.py). Same problem, same parameters: no parameter was
     # changed for them (the solvers' options -- the convex solver's pair margin and cuts
     # -- were compared on the eq. 3.1 problems of seed 10 only; figures are reported on

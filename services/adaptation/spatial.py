@@ -54,7 +54,9 @@ Solvers (issues 10 and 12): with ``rigid_pairs`` every pair clearance is convex 
 so its linearisation is a global lower bound; :func:`_solve_convex` (the default) solves a
 short sequence of QPs on the *hard* pair constraints whose every iterate is feasible and
 no farther from the mean than the last (2-6 iterations where SLSQP takes 15-23). SLSQP on
-the soft minimum (``solver="slsqp"``) is kept as the baseline and the fallback.
+the soft minimum (``solver="slsqp"``) is kept as the baseline, and for problems without
+``rigid_pairs``; from an infeasible warm start the convex solver takes elastic steps, and
+an infeasible result goes to the caller's fallback, not to SLSQP.
 
 Warm start: the demonstration whose trajectory is farthest from the obstacles (thesis
 end of 3.2.1), or the current weights if they are farther still (online, the previous
@@ -99,6 +101,7 @@ __all__ = [
     "deform",
     "obstacle_constraint",
     "pair_distances",
+    "with_eps_o",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -605,10 +608,9 @@ def certainly_infeasible(problem: DeformationProblem) -> str:
 
     Returns ``""`` when the test is inconclusive.
     """
-    current = _points(problem.phi_now[None, :], problem.w_curr)[0]
     reach = math.sqrt(problem.eps_w_m2)
     eps = problem.eps_o
-    near_now = float(_point_clearances(problem, current, np.array([0]), "start").min())
+    near_now = current_clearance(problem)
     if near_now < eps[0] - reach:
         return f"an obstacle is {near_now:.3f} m from the current point"
     if problem.phi_goal is not None:
@@ -651,9 +653,27 @@ def _point_clearances(
 
 
 def current_clearance(problem: DeformationProblem) -> float:
-    """Clearance of the robot now (``w_curr`` at ``z_n``) to the obstacles of segment 1."""
-    current = _points(problem.phi_now[None, :], problem.w_curr)[0]
-    return float(_point_clearances(problem, current, np.array([0]), "start").min())
+    """Clearance of the robot now (``w_curr`` at ``z_n``) to the obstacles of segment 1.
+
+    Computed once per problem (the adapter's relaxation and :func:`certainly_infeasible`
+    both ask; :func:`with_eps_o` carries it over).
+    """
+    cached: float | None = problem.__dict__.get("_current_m")
+    if cached is None:
+        current = _points(problem.phi_now[None, :], problem.w_curr)[0]
+        cached = float(_point_clearances(problem, current, np.array([0]), "start").min())
+        object.__setattr__(problem, "_current_m", cached)  # frozen: a derived cache only
+    return cached
+
+
+def with_eps_o(problem: DeformationProblem, eps_o_m: float | FloatArray) -> DeformationProblem:
+    """``problem`` with another ``eps_o``, keeping what does not depend on it (the current
+    clearance, the pair kernel) instead of computing it again."""
+    out = replace(problem, eps_o_m=eps_o_m)
+    for key in ("_current_m", "_kernel"):
+        if key in problem.__dict__:
+            object.__setattr__(out, key, problem.__dict__[key])
+    return out
 
 
 def deform(
@@ -689,7 +709,8 @@ def deform(
         reference: the generic per-pair formulation with one SLSQP constraint per part
             (the code before issue 10/12's speed-up), for benchmarks' same-run baseline.
         solver: ``"convex"``: :func:`_solve_convex` on ``rigid_pairs`` problems (every
-            iterate feasible, see there), SLSQP where it does not apply or fails;
+            iterate feasible, see there; elastic steps from an infeasible start), SLSQP
+            where it does not apply;
             ``"slsqp"``: SLSQP on the soft minimum (the solver before it, a baseline).
 
     Returns:
@@ -770,17 +791,17 @@ def _deform_fast(
             w, iterations, message = _solve_convex(
                 candidates, x0, max_iterations, _CONVEX_TOLERANCE, deadline
             )
-        except ValueError:
-            # The QP of the linearisation at an infeasible warm start has no solution: that
-            # is an inner approximation, not a proof; SLSQP below, in the time that is left.
-            w, iterations = x0, 0
+        except ValueError as exc:
+            return done(w_curr, False, 0, f"solver error: {exc}")
         feasible, reason = _is_feasible(problem, w, distances(w))
         if feasible:
             return done(w, True, iterations)
-        if time.perf_counter() >= deadline:
-            return done(w_curr, False, iterations, reason)
-        # Rare (a warm start that left the goal ball, say): SLSQP on the soft minimum
-        # below, in the time that is left.
+        # No SLSQP after it: it cost 20-200 ms per such replan, without a budget in the
+        # bench and past the budget live, where the elastic steps find about as many
+        # deformations (_ELASTIC_PROGRESS_M). The caller's fallback (stop / temporal) follows.
+        if _is_feasible(problem, x0, distances(x0))[0]:
+            return done(x0, True, iterations)
+        return done(w_curr, False, iterations, reason or message)
     # The warm start (choose_warm_start) is picked on the solver's pairs of w_curr, the
     # nearest ``active_obstacles`` per segment: a choice among starts, which the full check
     # of the result does not depend on; a demonstration chosen gets its own nearest pairs.
@@ -1022,6 +1043,40 @@ _BALL_CUTS = 4
 _CONVEX_TOLERANCE = 1e-3
 
 
+# Weight of the elastic QP's squared slack (metres) against |u|^2: a millimetre of slack
+# costs as much as 10 whitened standard deviations of deformation, so the elastic step
+# first restores feasibility and only then looks at the mean.
+_ELASTIC_WEIGHT = 1e8
+# An elastic step that lowers the largest violation by less than this has stalled: the
+# solver gives up. Chosen on the 212 eq. 3.1 problems with an infeasible start of spatial
+# seed 100 (not a reported seed; deform CPU time, no budget): 193 deformations found, as
+# many as without the rule, at p95 8.7 ms instead of 55 ms (SLSQP alone: 194, p95 148 ms).
+# 1 mm found as many there and 2 fewer of 308 on seed 1.
+_ELASTIC_PROGRESS_M = 1e-4
+
+
+def _elastic_qp(rows: FloatArray, bounds: FloatArray) -> tuple[FloatArray, float]:
+    """``min |u|^2 + W t^2  s.t.  rows u + t >= bounds, t >= 0`` (``W``: ``_ELASTIC_WEIGHT``).
+
+    The elastic form of an inconsistent QP (as SNOPT's elastic mode): one slack ``t``
+    (metres; every row is a clearance, a height or a ball cut in metres) shared by all
+    rows, so the solution lowers the largest violation of the linearised constraints.
+    Always feasible (``t`` large enough satisfies every row). Returns ``(u, t)``; raises
+    ``ValueError`` only for a numerically failed solve.
+    """
+    m, nw = rows.shape
+    # In the scaled slack tau = sqrt(W) t the Hessian is the identity: quadprog declared a
+    # consistent problem inconsistent with W on the diagonal of the Hessian.
+    scale = 1.0 / math.sqrt(_ELASTIC_WEIGHT)
+    A = np.zeros((m + 1, nw + 1))
+    A[:m, :nw] = rows
+    A[:m, nw] = scale
+    A[m, nw] = 1.0
+    b = np.concatenate([bounds, [0.0]])
+    x: FloatArray = quadprog.solve_qp(np.eye(nw + 1), np.zeros(nw + 1), A.T.copy(), b)[0]
+    return x[:nw], max(float(x[nw]) * scale, 0.0)
+
+
 def _solve_convex(
     problem: DeformationProblem,
     x0: FloatArray,
@@ -1062,9 +1117,17 @@ def _solve_convex(
     QP the linearisation of every other pair is evaluated at the solution (a task-space
     step ``n . (y_t(u) - y_t(u_k))``, cheap for all pairs) and violated ones are added.
 
+    From an infeasible warm start the linearised QP can be inconsistent (it is an inner
+    approximation); that iteration solves the *elastic* QP instead (:func:`_elastic_qp`:
+    one slack on every row, heavily weighted), whose step lowers the largest violation.
+    When an elastic step does not lower it by 0.1 mm the solver stops with
+    the infeasible iterate: it has stalled near a point of least infeasibility, and the
+    caller's hard check reports no deformation. (Issue 10: SLSQP, the fallback before, ran
+    on these without a budget in the bench, at 20-200 ms each; in spatial seed 2 it found a
+    deformation in 1 of 128 such replans.)
+
     Raises:
-        ValueError: a QP has no solution (the linearisation at an infeasible warm start
-            can be inconsistent); the caller falls back to SLSQP.
+        ValueError: a QP failed numerically (quadprog's own error on a degenerate problem).
 
     Returns ``(w, iterations, message)``.
     """
@@ -1141,9 +1204,19 @@ def _solve_convex(
         )
         return bool(np.all(axis >= limit - 1e-9)) and inside(u, 1e-6) and heights
 
+    def _violation_m(u: FloatArray, axis: FloatArray) -> float:
+        """The largest shortfall of a pair, a height or a ball at ``u`` (metres, >= 0)."""
+        worst = float(np.max(limit - axis, initial=0.0))
+        for r, b in zip(fixed_rows, fixed_b, strict=True):
+            worst = max(worst, float(np.max(b - r @ u, initial=0.0)))
+        for M, m0, r in balls:
+            worst = max(worst, float(np.linalg.norm(M @ u + m0)) - float(r))
+        return worst
+
     y, axis, normal = geometry(u)
     iterations, message = 0, "iteration limit"
     feasible = feasible_at(u, axis)
+    violation = _violation_m(u, axis)
     while iterations < max_iterations:
         iterations += 1
         active = axis - limit < _QP_PAIR_MARGIN_M
@@ -1151,6 +1224,7 @@ def _solve_convex(
         # infeasible one the step is taken whole, and the cuts must hold the balls.
         # (cuts tangent to a ball 0.2 % smaller, to 0.1 %: inside the ball itself).
         cut_tolerance, shrink = (1e-2, 1.0) if feasible else (1e-3, 1.0 - 2e-3)
+        elastic = 0.0  # the elastic QP's slack in this iteration (0: the plain QP solved)
         while True:
             t_idx, j_idx = np.nonzero(active)
             # g . u >= limit - axis + g . u_k for the active pairs (rows (m, 3 N))
@@ -1162,11 +1236,14 @@ def _solve_convex(
                 try:
                     u_qp: FloatArray = quadprog.solve_qp(eye, zero, rows.T.copy(), bounds)[0]
                 except ValueError:
-                    if not feasible:
-                        raise
-                    # u_k satisfies this QP's rows: only rounding can make it fail; u_k is
-                    # a valid answer
-                    return mean + sigma * u, iterations, "qp failed at a feasible iterate"
+                    if feasible:
+                        # u_k satisfies this QP's rows: only rounding can make it fail; u_k
+                        # is a valid answer
+                        return mean + sigma * u, iterations, "qp failed at a feasible iterate"
+                    # The linearisation at an infeasible iterate is inconsistent: the
+                    # elastic QP instead (below), which always has a solution.
+                    u_qp, slack_m = _elastic_qp(rows, bounds)
+                    elastic = max(elastic, slack_m)
                 outside = [
                     (M, m0, r, M @ u_qp + m0)
                     for M, m0, r in balls
@@ -1182,7 +1259,8 @@ def _solve_convex(
             # The linearisation of every pair at u_qp (task-space step along n).
             step_y = (y_mean + Phi_path @ (sig * u_qp.reshape(DIM, n)).T - y)[1:]  # (S, 3)
             linear = axis - limit + np.einsum("dsj,sd->sj", normal, step_y)
-            missed = (linear < -1e-9) & ~active
+            # (an elastic step may leave its rows short by its slack: those are not missed)
+            missed = (linear < -1e-9 - elastic) & ~active
             if not np.any(missed):
                 break
             active |= missed
@@ -1202,6 +1280,16 @@ def _solve_convex(
         y, axis, normal = geometry(u)
         after = float(u @ u)
         was_feasible, feasible = feasible, feasible_at(u, axis)
+        if not feasible:
+            # Elastic steps lower the largest violation (the pairs' linearisations are lower
+            # bounds, so each row is short by at most the slack after the step): one that
+            # does not lower it by _ELASTIC_PROGRESS_M has stalled at a point of least
+            # infeasibility -- no deformation found (the caller falls back).
+            worst = _violation_m(u, axis)
+            if elastic > 0.0 and worst > violation - _ELASTIC_PROGRESS_M:
+                message = "infeasible: the elastic steps stalled"
+                break
+            violation = worst
         if feasible and not was_feasible and cuts:
             # Keep the cuts the feasible iterate satisfies (those of the shrunk balls of
             # the infeasible steps may cut it off): u_k stays feasible for every later QP,

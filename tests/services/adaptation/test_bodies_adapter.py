@@ -25,6 +25,7 @@ from kobo.services.adaptation.geometry import TranslatedPairs
 from kobo.services.adaptation.links import LinkModel, link_model
 from kobo.services.adaptation.spatial import (
     DeformationProblem,
+    _elastic_qp,
     _is_feasible,
     _objective,
     _solve_convex,
@@ -69,6 +70,34 @@ def test_clusters_are_conservative() -> None:
     assert centres.shape[0] == 5 and centres.shape[1] <= 50
     gap = np.linalg.norm(particles[:, :, None, :] - centres[:, None, :, :], axis=3).min(axis=2)
     assert np.all(gap <= grow + 1e-12)
+
+
+def test_cluster_padding_is_parked_far_and_never_repeats_a_centre() -> None:
+    rng = np.random.default_rng(3)
+    scale = np.array([0.01, 0.02, 0.05, 0.1, 0.2, 0.3])[:, None, None]
+    particles = rng.normal(size=(6, 40, 3)) * scale
+    centres, _ = cluster_particles(particles, 0.02)
+    for step in centres:
+        real = step[step[:, 0] < 100.0]
+        assert len(np.unique(real, axis=0)) == len(real)  # no row twice for the solver
+        assert np.all(step[step[:, 0] >= 100.0] == 1e3)
+
+
+def test_shared_per_replan_quantities_equal_their_recomputation(refill) -> None:  # type: ignore[no-untyped-def]
+    """The memos of a replan (basis at the phase, the current clearance) change no number."""
+    from kobo.services.adaptation.spatial import current_clearance, with_eps_o
+
+    promp, _ = refill
+    problem = _rigid_problem(refill)
+    eps = np.full(problem.Phi_path.shape[0] - 1, 0.04)
+    assert current_clearance(problem) == current_clearance(replace(problem, eps_o_m=eps))
+    shared = with_eps_o(problem, eps)
+    assert shared.__dict__["_current_m"] == current_clearance(problem)
+    adapter = Adapter(promp, UNTIMED, "spatial", 0.0, links=refill[1])
+    for t in (0.1, 0.2, 0.3):
+        adapter.replan(t, [_cloud(promp.positions([0.8])[0], t)])
+        want = promp.positions([adapter.phase], adapter.w)[0]
+        assert np.array_equal(adapter.current_position(), want)
 
 
 def test_bounded_clearances_are_exact_below_the_threshold_and_bounds_above() -> None:
@@ -202,6 +231,19 @@ def test_convex_iterates_stay_feasible_and_never_move_away_from_the_mean(refill)
     assert all(feasible[first:])
     later = objectives[first:]
     assert all(b <= a * (1 + 1e-9) for a, b in itertools.pairwise(later))
+
+
+def test_elastic_qp_least_violation_when_inconsistent_and_the_plain_qp_otherwise() -> None:
+    """From an infeasible start the convex solver's QP may be inconsistent (issue 10: the
+    SLSQP run after it cost 25-200 ms); its elastic form always has a solution."""
+    # u0 >= 1 and -u0 >= 0 (u0 <= 0): no solution; the least largest violation is 0.5 each
+    rows = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    u, slack = _elastic_qp(rows, np.array([1.0, 0.0]))
+    assert slack == pytest.approx(0.5, abs=1e-6) and u[0] == pytest.approx(0.5, abs=1e-6)
+    # consistent rows: the minimum-norm point of the plain QP, up to the penalty's 1e-8 m
+    u, slack = _elastic_qp(np.array([[1.0, 1.0]]), np.array([2.0]))
+    assert slack < 1e-7
+    assert np.allclose(u, [1.0, 1.0], atol=1e-6)
 
 
 def _robot_clearance(adapter: Adapter, links: LinkModel, wrist: np.ndarray) -> float:
