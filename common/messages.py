@@ -425,6 +425,7 @@ class AdaptedTrajectory(_Msg, frozen=True, kw_only=True, tag="adapted_trajectory
     min_separation_m: SignedDistance = float("inf")  # body-to-body clearance now (< 0: contact)
     protective_distance_m: Distance = 0.0  # ISO/TS 15066 S_p now (0: not computed)
     safety: Text = ""  # why the robot is slowed or stopped for safety ("" when it is not)
+    reason: Text = ""  # why no deformation was found ("" when one was, or none was sought)
 
 
 class PlanResult(_Msg, frozen=True, kw_only=True, tag="plan_result@1"):

@@ -411,6 +411,7 @@ class AdaptedPlan:
         protective_distance_m: ISO/TS 15066 ``S_p`` at the current speed (0 unknown).
         speed_cap: the SSM bound on the phase velocity (1: none).
         safety: why the robot is being stopped for safety (``""``: it is not).
+        reason: why no deformation was found (``""``: one was, or none was sought).
     """
 
     times_s: FloatArray
@@ -427,6 +428,7 @@ class AdaptedPlan:
     protective_distance_m: float = 0.0
     speed_cap: float = 1.0
     safety: str = ""
+    reason: str = ""
 
 
 class Adapter:
@@ -572,7 +574,7 @@ class Adapter:
             self._observe(observed_tcp_m, observed_q_rad)
             person = self._person(predictions, now_s)
             separation, approach = self._separation_now(person)
-            feasible, fallback = True, ""
+            feasible, fallback, reason = True, "", ""
             if safety:
                 self._safety_stop(now_s)
             elif not math.isnan(self._safety_zbar):
@@ -596,7 +598,8 @@ class Adapter:
                 self._relax_to_mean()
                 self.scaler.update(math.inf, now_s)
             else:
-                feasible = self._spatial(person, now_s, separation)
+                reason = self._spatial(person, now_s, separation)
+                feasible = not reason
                 if not feasible and not self._w_verified:
                     # A retreat's shift is no feasible path: combined's time scaling would go
                     # along it (its end may be far from the goal), and it can lie beyond
@@ -638,6 +641,7 @@ class Adapter:
             protective_distance_m=protective,
             speed_cap=cap,
             safety=safety,
+            reason=reason,
         )
 
     # --- closed loop, safety, SSM ----------------------------------------------------------
@@ -977,7 +981,8 @@ class Adapter:
         eps[: self.config.relax_segments] = self._relaxed_eps
         return bool(np.all(gap.reshape(gap.shape[0], -1).min(axis=1) >= eps - 1e-3))
 
-    def _spatial(self, person: Person, now_s: float, separation_m: float) -> bool:
+    def _spatial(self, person: Person, now_s: float, separation_m: float) -> str:
+        """Deform the plan around ``person`` (eq. 3.1); ``""`` or why no deformation was found."""
         tau = person.tau_s
         # A stopped robot plans at nominal speed: the deformation must clear the way ahead.
         phases = (
@@ -1034,7 +1039,9 @@ class Adapter:
         if result.feasible:
             deviation = Phi_grid @ (result.w - self.promp.mean_w).reshape(3, -1).T
             if float(np.max(np.linalg.norm(deviation, axis=1))) > self.config.max_deviation_m:
-                return False  # a path this far from the demonstrations is not a refill
+                # a path this far from the demonstrations is not a refill
+                limit_m = self.config.max_deviation_m
+                return f"the deformed path leaves the demonstrations by > {limit_m} m"
         if (
             result.feasible
             and self._bodies
@@ -1048,7 +1055,7 @@ class Adapter:
             # still keeps eps_o from every pair, goes on (a solve's cost saved); otherwise
             # one active-set round: once more with the pairs nearest the result added.
             if self._w_verified and self._verified(person, Phi_path, capsules, self.w):
-                return True
+                return ""
             pairs = self._pairs(person, Phi_path, capsules, self.w, also=result.w)
             result = deform(
                 replace(problem, **pairs),  # type: ignore[arg-type]
@@ -1058,12 +1065,15 @@ class Adapter:
                 reference=self.config.solver == "reference",
                 solver="convex" if self.config.solver == "convex" else "slsqp",
             )
-            if not result.feasible or not self._verified(person, Phi_path, capsules, result.w):
-                return False
-        if result.feasible:
-            self.w = result.w
-            self._w_verified = True
-        return result.feasible
+            if not result.feasible:
+                return result.reason or "no deformation keeps eps_o"
+            if not self._verified(person, Phi_path, capsules, result.w):
+                return "the deformed path comes within eps_o of the person (full check)"
+        if not result.feasible:
+            return result.reason or "no deformation keeps eps_o"
+        self.w = result.w
+        self._w_verified = True
+        return ""
 
     def _relax_to_mean(self, person: Person | None = None) -> None:
         """Move back towards ``mu_w`` as far as the jump bound allows.

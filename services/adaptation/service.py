@@ -457,6 +457,7 @@ class AdaptationService:
                 min_separation_m=plan.separation_m,
                 protective_distance_m=plan.protective_distance_m,
                 safety=plan.safety,
+                reason=plan.reason,
             ),
         )
         if plan.done:

@@ -783,6 +783,7 @@ class RerunMapper:
         if msg.fallback or not msg.feasible:
             text = f"plan {msg.plan_id}: " + ("infeasible" if not msg.feasible else "feasible")
             text += f", fallback {msg.fallback}" if msg.fallback else ""
+            text += f": {msg.reason}" if msg.reason else ""
             entries.append(("adaptation/fallback", rr.TextLog(text, level="WARN")))
         return LogFrame(self._wall(msg.stamp_s, received_s), None, tuple(entries), static)
 

@@ -87,6 +87,8 @@ def test_spatial_falls_back_to_stop_and_combined_to_temporal(promp: TaskProMP) -
     _, closest, spatial = _drive(Adapter(promp, UNTIMED, "spatial", 0.0), on_goal, 6.0)
     stops = [p for p in spatial if p.fallback == "stop"]
     assert stops and all(not p.feasible for p in stops)
+    assert all(p.reason for p in stops)  # each says why (the operator sees it in Rerun)
+    assert not any(p.reason for p in spatial if p.feasible)
     assert spatial[-1].fallback == "stop" and spatial[-1].phase_velocity == 0.0
     assert not spatial[-1].done and closest > POINTS.eps_o_m
     held = spatial[-1].positions_m

@@ -228,11 +228,15 @@ def test_adapted_trajectory_and_fallback_warning() -> None:
         phase_velocity=0.5,
         feasible=False,
         fallback="stop",
+        reason="an obstacle is -0.116 m from the current point",
     )
     frame = RerunMapper().map(message, KEYS.adapted_trajectory.key, NOW_S)
     assert values(entry(frame, "adaptation/phase_velocity").scalars) == [0.5]
     assert "adaptation/min_predicted_distance_m" not in paths(frame)  # inf is not plotted
     assert values(entry(frame, "adaptation/fallback").level) == ["WARN"]
+    assert "-0.116 m from the current point" in str(
+        values(entry(frame, "adaptation/fallback").text)
+    )
 
 
 def test_task_event_and_learner_text() -> None:
