@@ -79,6 +79,7 @@ from kobo.services.adaptation.config import AdapterConfig
 from kobo.services.adaptation.links import LinkModel, tcp_only
 from kobo.services.adaptation.spatial import (
     DeformationProblem,
+    DeformationResult,
     current_clearance,
     deform,
     with_eps_o,
@@ -237,10 +238,9 @@ def _merge_blocks(
     return tau, blocks
 
 
-def _sweep_m(Phi_path: FloatArray, w: FloatArray) -> float:
-    """Half the longest step of the path ``Phi_path @ w`` (the motion within a segment)."""
-    y = Phi_path @ w.reshape(3, -1).T
-    return 0.5 * float(np.max(np.linalg.norm(np.diff(y, axis=0), axis=1), initial=0.0))
+def _sweep_m(path_m: FloatArray) -> float:
+    """Half the longest step of the path ``path_m`` (T, 3): the motion within a segment."""
+    return 0.5 * float(np.max(np.linalg.norm(np.diff(path_m, axis=0), axis=1), initial=0.0))
 
 
 def bounded_clearances(
@@ -916,7 +916,9 @@ class Adapter:
         if not self._bodies:
             return {"obstacles_m": person.wrists_m}
         if also is not None:
-            longer = max(_sweep_m(Phi_path, w), _sweep_m(Phi_path, also))
+            longer = max(
+                _sweep_m(Phi_path @ w.reshape(3, -1).T), _sweep_m(Phi_path @ also.reshape(3, -1).T)
+            )
             first = self._pairs(person, Phi_path, capsules, w, prune, sweep_m=longer)
             second = self._pairs(person, Phi_path, capsules, also, prune, sweep_m=longer)
             union: dict[str, object] = {"rigid_pairs": True}
@@ -930,7 +932,7 @@ class Adapter:
         S, Q = person.starts_m.shape[:2]
         K = a.shape[1]
         y = Phi_path @ w.reshape(3, -1).T
-        sweep = max(_sweep_m(Phi_path, w), sweep_m)
+        sweep = max(_sweep_m(y), sweep_m)
 
         rad = self.links.radii_m[:, None] + person.radii_m[None, :] + sweep  # (K, Q)
         # Broad phase on the path at w: pairs whose lower bound exceeds eps_o + the prune
@@ -970,7 +972,7 @@ class Adapter:
         """Every pair (not only the solver's nearest) keeps eps_o at ``w`` (1 mm slack)."""
         y = Phi_path @ w.reshape(3, -1).T
         a, b = capsules
-        sweep = _sweep_m(Phi_path, w)
+        sweep = _sweep_m(y)
         tcp = y[1:, None, None, :]
         gap = bounded_clearances(
             tcp + a[:, :, None, :], tcp + b[:, :, None, :],
@@ -1028,25 +1030,9 @@ class Adapter:
         problem = with_eps_o(problem, eps)
         if self._problem_sink is not None:
             self._problem_sink(problem)
-        result = deform(
-            problem,
-            max_iterations=self.config.max_iterations,
-            max_time_ms=self.config.max_solve_ms,
-            prefilter=self.config.prefilter_pairs,
-            reference=self.config.solver == "reference",
-            solver="convex" if self.config.solver == "convex" else "slsqp",
-        )
-        if result.feasible:
-            deviation = Phi_grid @ (result.w - self.promp.mean_w).reshape(3, -1).T
-            if float(np.max(np.linalg.norm(deviation, axis=1))) > self.config.max_deviation_m:
-                # a path this far from the demonstrations is not a refill
-                limit_m = self.config.max_deviation_m
-                return f"the deformed path leaves the demonstrations by > {limit_m} m"
-        if (
-            result.feasible
-            and self._bodies
-            and not self._verified(person, Phi_path, capsules, result.w)
-        ):
+        result = self._deform(problem, self.config.prefilter_pairs)
+        reason = self._rejected(result, Phi_grid)
+        if not reason and self._bodies and not self._verified(person, Phi_path, capsules, result.w):
             # The solver saw the pairs nearest the path at w_curr; the deformed path came
             # within eps_o of another (or swept farther). Failing here is a hard stop, and
             # a stopped robot waits clear_hold_s before it goes again: a person resting
@@ -1057,22 +1043,37 @@ class Adapter:
             if self._w_verified and self._verified(person, Phi_path, capsules, self.w):
                 return ""
             pairs = self._pairs(person, Phi_path, capsules, self.w, also=result.w)
-            result = deform(
-                replace(problem, **pairs),  # type: ignore[arg-type]
-                max_iterations=self.config.max_iterations,
-                max_time_ms=self.config.max_solve_ms,
-                prefilter=0,  # the union as it is (a prefilter would keep w_curr's nearest)
-                reference=self.config.solver == "reference",
-                solver="convex" if self.config.solver == "convex" else "slsqp",
-            )
-            if not result.feasible:
-                return result.reason or "no deformation keeps eps_o"
-            if not self._verified(person, Phi_path, capsules, result.w):
-                return "the deformed path comes within eps_o of the person (full check)"
-        if not result.feasible:
-            return result.reason or "no deformation keeps eps_o"
+            # the union as it is (a prefilter would keep w_curr's nearest)
+            result = self._deform(replace(problem, **pairs), prefilter=0)  # type: ignore[arg-type]
+            reason = self._rejected(result, Phi_grid)
+            if not reason and not self._verified(person, Phi_path, capsules, result.w):
+                reason = "the deformed path comes within eps_o of the person (full check)"
+        if reason:
+            return reason
         self.w = result.w
         self._w_verified = True
+        return ""
+
+    def _deform(self, problem: DeformationProblem, prefilter: int) -> DeformationResult:
+        """:func:`deform` with this adapter's solver settings."""
+        return deform(
+            problem,
+            max_iterations=self.config.max_iterations,
+            max_time_ms=self.config.max_solve_ms,
+            prefilter=prefilter,
+            reference=self.config.solver == "reference",
+            solver="convex" if self.config.solver == "convex" else "slsqp",
+        )
+
+    def _rejected(self, result: DeformationResult, Phi_grid: FloatArray) -> str:
+        """Why ``result`` is no plan (``""``: it is one, up to the full clearance check)."""
+        if not result.feasible:
+            return result.reason or "no deformation keeps eps_o"
+        deviation = Phi_grid @ (result.w - self.promp.mean_w).reshape(3, -1).T
+        if float(np.max(np.linalg.norm(deviation, axis=1))) > self.config.max_deviation_m:
+            # a path this far from the demonstrations is not a refill
+            limit_m = self.config.max_deviation_m
+            return f"the deformed path leaves the demonstrations by > {limit_m} m"
         return ""
 
     def _relax_to_mean(self, person: Person | None = None) -> None:

@@ -142,14 +142,20 @@ def test_rigid_pair_jacobian_matches_finite_differences(refill) -> None:  # type
         assert np.allclose(jac[:, i], fd, atol=1e-5)
 
 
-@pytest.mark.parametrize("batch", [(), (4,)])
-def test_translated_pairs_match_the_generic_segment_distances(batch) -> None:  # type: ignore[no-untyped-def]
-    rng = np.random.default_rng(4)
-    S, J = 6, 9
+def _random_axes(rng: np.random.Generator, S: int, J: int) -> tuple[np.ndarray, ...]:
+    """Robot axis offsets and human axes (S, J, 3) each: ``oa, ob, ha, hb``."""
     oa = 0.1 * rng.normal(size=(S, J, 3))
     ob = oa + 0.1 * rng.normal(size=(S, J, 3))
     ha = 0.3 * rng.normal(size=(S, J, 3))
     hb = ha + 0.1 * rng.normal(size=(S, J, 3))
+    return oa, ob, ha, hb
+
+
+@pytest.mark.parametrize("batch", [(), (4,)])
+def test_translated_pairs_match_the_generic_segment_distances(batch) -> None:  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(4)
+    S, J = 6, 9
+    oa, ob, ha, hb = _random_axes(rng, S, J)
     ob[0, :2] = oa[0, :2]  # robot axis a point
     hb[1, :2] = ha[1, :2]  # human axis a point
     ob[2, 0], hb[2, 0] = oa[2, 0], ha[2, 0]  # both
@@ -203,10 +209,7 @@ def test_pair_clearance_linearisation_is_a_lower_bound() -> None:
     """The convex solver's premise: a translated capsule's clearance is convex in ``y``."""
     rng = np.random.default_rng(11)
     S, J = 5, 12
-    oa = 0.1 * rng.normal(size=(S, J, 3))
-    ob = oa + 0.1 * rng.normal(size=(S, J, 3))
-    ha = 0.3 * rng.normal(size=(S, J, 3))
-    hb = ha + 0.1 * rng.normal(size=(S, J, 3))
+    oa, ob, ha, hb = _random_axes(rng, S, J)
     pairs = TranslatedPairs(oa, ob, ha, hb)
     for _ in range(20):
         y, y_new = 0.3 * rng.normal(size=(2, S, 3))
