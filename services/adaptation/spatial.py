@@ -82,6 +82,7 @@ import numpy as np
 import numpy.typing as npt
 import quadprog
 from scipy import optimize
+from scipy import spatial as spatial_geometry
 
 from kobo.common.bodies import segment_distances as capsule_segment_distances
 from kobo.services.adaptation.geometry import (
@@ -783,10 +784,12 @@ def _deform_fast(
         # A feasible w_curr (the previous solution) is the warm start: the solver never
         # ends farther from the mean than its start, and the plan does not jump to another
         # way around the person; otherwise the farthest of it and the demonstrations.
+        # (The candidates are compared on all the solver's pairs: their kernel is built
+        # already, and a nearest-pairs subproblem cost more than it saved.)
         if _is_feasible(problem, w_curr, distances(w_curr))[0]:
             x0 = w_curr
         else:
-            x0 = choose_warm_start(_nearest_obstacles(candidates, w_curr, active_obstacles))
+            x0 = choose_warm_start(candidates)
         try:
             w, iterations, message = _solve_convex(
                 candidates, x0, max_iterations, _CONVEX_TOLERANCE, deadline
@@ -1033,8 +1036,38 @@ def _solve_fast(
 # iteration from the start; the others are added when the step would violate their
 # linearisation (checked for every pair, which costs a few element-wise operations).
 _QP_PAIR_MARGIN_M = 0.02
-# Cutting planes added per iteration for the jump and goal balls before the step rule.
-_BALL_CUTS = 4
+
+
+def _icosphere_normals() -> FloatArray:
+    """The 42 unit normals of a once-subdivided icosahedron: 12 vertices, 30 edge midpoints."""
+    t = (1.0 + math.sqrt(5.0)) / 2.0
+    base = [(-1, t, 0), (1, t, 0), (-1, -t, 0), (1, -t, 0)]
+    vertices = np.array(
+        [v for a, b, c in base for v in ((a, b, c), (c, a, b), (b, c, a))], dtype=np.float64
+    )
+    vertices /= np.linalg.norm(vertices, axis=1)[:, None]
+    gram = vertices @ vertices.T
+    edge = np.isclose(gram, gram[~np.eye(12, dtype=bool)].max())  # the nearest neighbours
+    i, j = np.nonzero(np.triu(edge))
+    mids = vertices[i] + vertices[j]
+    normals = np.concatenate([vertices, mids / np.linalg.norm(mids, axis=1)[:, None]])
+    return normals
+
+
+# The jump and goal balls |d| <= r of the convex solver as the polytope {e_i . d <= r h}
+# with these 42 normals (an icosphere's): the polytope's vertices are at r h R, R its
+# circumradius for h = 1, so h = 1 / R puts it inside the ball. Every constraint of the QP
+# is then affine and exact (no cutting planes, no step rule): the solver keeps at least
+# 93 % of the ball's radius in every direction, and all of it towards the face centres.
+_BALL_NORMALS = _icosphere_normals()
+_BALL_INRADIUS = 1.0 / float(
+    np.linalg.norm(
+        spatial_geometry.HalfspaceIntersection(
+            np.hstack([_BALL_NORMALS, -np.ones((len(_BALL_NORMALS), 1))]), np.zeros(DIM)
+        ).intersections,
+        axis=1,
+    ).max()
+)
 # The convex solver stops when an iteration lowers |u|^2 by less than this fraction (every
 # iterate is feasible, so stopping early only costs optimality): on the eq. 3.1 problems
 # of seeds 10 and 11, p95 6 iterations instead of 8 at 1e-4, the objective within 0.04 %
@@ -1097,21 +1130,21 @@ def _solve_convex(
 
         min |u|^2   s.t.   c_{t,j}(u_k) + g_{t,j}^T (u - u_k) >= eps_t   (every pair)
                            height rows (affine, exact)
-                           cutting planes of the jump and goal balls
+                           faces of the polytopes inscribed in the jump and goal balls
 
     (Goldfarb-Idnani dual active set, ``quadprog``: a few dozen microseconds at this size)
-    and every solution satisfies the true pair constraints -- an inner approximation, no
-    soft minimum and no line search. The balls ``|d(u)| <= r`` (jump bound at ``z_n``, goal
-    bound) are convex: their tangent planes are outer approximations, added as cuts (kept
-    for later iterations) until the QP solution is within 1 % of ``r``; the step ``u_k +
-    alpha (u_qp - u_k)`` then takes the largest ``alpha <= 1`` that keeps both balls. Once
-    an iterate is feasible, every later one is (the step mixes two points that satisfy the
-    same linear constraints, and the balls are convex), and ``|u|^2`` never increases
-    (``u_k`` is feasible for its own QP): stopping at the deadline or the iteration limit
-    leaves a valid plan, at least as close to the mean as the warm start. From an
-    infeasible iterate the step is taken whole, and the cuts are tangent to balls 0.2 %
-    smaller, to within 0.1 %: the solution is inside the true balls, and the next iterate
-    feasible once the pairs hold.
+    and takes its solution as the next iterate. Every solution satisfies the true pair
+    constraints (an inner approximation, no soft minimum and no line search), and the
+    balls ``|d(u)| <= r`` (jump bound at ``z_n``, goal bound) by construction: they enter
+    as the 42 faces of the polytope inside each (``_BALL_NORMALS``, at least 93 % of the
+    radius in every direction), so every row is affine. Once an iterate is feasible every
+    later one is, and ``|u|^2`` never increases (``u_k`` is feasible for its own QP):
+    stopping at the deadline or the iteration limit leaves a valid plan, at least as close
+    to the mean as the warm start. (The balls were cutting planes before: tangent planes
+    added and the QP solved again until the solution was within 1 % of ``r``, then a step
+    rule. On the problems of spatial seeds 100 and 101 that was 16 QPs per deform in the
+    slowest tenth, and the polytope found a deformation on the same 753 of 1153 problems
+    at a deform p99 of 4.2 ms instead of 9.5.)
 
     Pairs within ``_QP_PAIR_MARGIN_M`` of their bound are rows from the start; after each
     QP the linearisation of every other pair is evaluated at the solution (a task-space
@@ -1156,38 +1189,26 @@ def _solve_convex(
         fixed_rows.append(height)
         fixed_b.append(problem.min_height_m - problem.Phi_grid @ mean[2 * n :])
 
-    def ball(phi: FloatArray, centre: FloatArray, radius: float) -> tuple[FloatArray, ...]:
-        """``d(u) = M u + m0`` (3,) of a ball ``|d| <= radius``: ``M`` (3, 3 N), ``m0``."""
+    def ball_faces(phi: FloatArray, centre: FloatArray, radius: float) -> None:
+        """Rows of the polytope inscribed in the ball ``|M u + m0| <= radius``.
+
+        ``d(u) = M u + m0`` (3,) is the path point at ``phi`` minus the centre: its faces
+        ``e_i . d(u) <= radius * _BALL_INRADIUS`` (``e_i``: ``_BALL_NORMALS``).
+        """
         M = np.zeros((DIM, nw))
         for d in range(DIM):
             M[d, d * n : (d + 1) * n] = phi * sig[d]
         m0 = (mean - centre).reshape(DIM, n) @ phi
-        return M, m0, np.array(radius)
+        fixed_rows.append(-(_BALL_NORMALS @ M))
+        fixed_b.append(_BALL_NORMALS @ m0 - radius * _BALL_INRADIUS)
 
-    balls = [ball(problem.phi_now, problem.w_curr, math.sqrt(problem.eps_w_m2))]
+    ball_faces(problem.phi_now, problem.w_curr, math.sqrt(problem.eps_w_m2))
     if problem.phi_goal is not None:
-        balls.append(ball(problem.phi_goal, mean, problem.goal_tolerance_m))
-    cuts: list[FloatArray] = []
-    cut_b: list[float] = []
-
-    def cut(M: FloatArray, m0: FloatArray, radius: FloatArray, d: FloatArray) -> None:
-        """The tangent plane ``e . d(u) <= r`` at the ball's point in direction ``d``."""
-        e = d / float(np.linalg.norm(d))
-        cuts.append(-(e @ M))
-        cut_b.append(float(e @ m0 - radius))
-
-    def inside(u: FloatArray, slack: float = 0.0) -> bool:
-        return all(
-            float(np.linalg.norm(M @ u + m0)) <= float(r) * (1.0 + slack) for M, m0, r in balls
-        )
-
+        ball_faces(problem.phi_goal, mean, problem.goal_tolerance_m)
+    F = np.concatenate(fixed_rows)  # every affine row: heights and ball faces (m_f, 3 N)
+    f = np.concatenate(fixed_b)
     eye = np.eye(nw)
     zero = np.zeros(nw)
-    u = (x0 - mean) / sigma
-    for M, m0, r in balls:
-        d = M @ u + m0
-        if float(np.linalg.norm(d)) > 0.5 * float(r):
-            cut(M, m0, r, d)
 
     def geometry(u: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Task-space path (S + 1, 3), axis distances (S, J), unit directions (3, S, J)."""
@@ -1197,65 +1218,37 @@ def _solve_convex(
             inv = np.where(axis > 0.0, 1.0 / axis, 0.0)
         return y, axis, diff * inv
 
-    def feasible_at(u: FloatArray, axis: FloatArray) -> bool:
-        """Every pair, both balls and the heights hold at ``u`` (up to rounding)."""
-        heights = all(
-            bool(np.all(r @ u >= b - 1e-9)) for r, b in zip(fixed_rows, fixed_b, strict=True)
-        )
-        return bool(np.all(axis >= limit - 1e-9)) and inside(u, 1e-6) and heights
+    def violation_m(u: FloatArray, axis: FloatArray) -> float:
+        """The largest shortfall of a pair or an affine row at ``u`` (metres, >= 0)."""
+        return max(float(np.max(limit - axis, initial=0.0)), float(np.max(f - F @ u)), 0.0)
 
-    def _violation_m(u: FloatArray, axis: FloatArray) -> float:
-        """The largest shortfall of a pair, a height or a ball at ``u`` (metres, >= 0)."""
-        worst = float(np.max(limit - axis, initial=0.0))
-        for r, b in zip(fixed_rows, fixed_b, strict=True):
-            worst = max(worst, float(np.max(b - r @ u, initial=0.0)))
-        for M, m0, r in balls:
-            worst = max(worst, float(np.linalg.norm(M @ u + m0)) - float(r))
-        return worst
-
+    u = (x0 - mean) / sigma
     y, axis, normal = geometry(u)
     iterations, message = 0, "iteration limit"
-    feasible = feasible_at(u, axis)
-    violation = _violation_m(u, axis)
+    violation = violation_m(u, axis)
+    feasible = violation <= 1e-9
     while iterations < max_iterations:
         iterations += 1
         active = axis - limit < _QP_PAIR_MARGIN_M
-        # From a feasible iterate the step rule keeps the balls, so loose cuts do; from an
-        # infeasible one the step is taken whole, and the cuts must hold the balls.
-        # (cuts tangent to a ball 0.2 % smaller, to 0.1 %: inside the ball itself).
-        cut_tolerance, shrink = (1e-2, 1.0) if feasible else (1e-3, 1.0 - 2e-3)
         elastic = 0.0  # the elastic QP's slack in this iteration (0: the plain QP solved)
         while True:
             t_idx, j_idx = np.nonzero(active)
             # g . u >= limit - axis + g . u_k for the active pairs (rows (m, 3 N))
             g = (normal[:, t_idx, j_idx].T[:, :, None] * Phi_sig[t_idx]).reshape(-1, nw)
             b = limit[t_idx, j_idx] - axis[t_idx, j_idx] + g @ u
-            rows = np.concatenate([g, *fixed_rows, np.array(cuts).reshape(-1, nw)])
-            bounds = np.concatenate([b, *fixed_b, np.array(cut_b)])
-            for _ in range(_BALL_CUTS):
-                try:
-                    u_qp: FloatArray = quadprog.solve_qp(eye, zero, rows.T.copy(), bounds)[0]
-                except ValueError:
-                    if feasible:
-                        # u_k satisfies this QP's rows: only rounding can make it fail; u_k
-                        # is a valid answer
-                        return mean + sigma * u, iterations, "qp failed at a feasible iterate"
-                    # The linearisation at an infeasible iterate is inconsistent: the
-                    # elastic QP instead (below), which always has a solution.
-                    u_qp, slack_m = _elastic_qp(rows, bounds)
-                    elastic = max(elastic, slack_m)
-                outside = [
-                    (M, m0, r, M @ u_qp + m0)
-                    for M, m0, r in balls
-                    if float(np.linalg.norm(M @ u_qp + m0))
-                    > float(r) * shrink * (1.0 + cut_tolerance)
-                ]
-                if not outside:
-                    break
-                for M, m0, r, d in outside:
-                    cut(M, m0, r * shrink, d)
-                rows = np.concatenate([rows, np.array(cuts[-len(outside) :])])
-                bounds = np.concatenate([bounds, np.array(cut_b[-len(outside) :])])
+            rows = np.concatenate([g, F])
+            bounds = np.concatenate([b, f])
+            try:
+                u_qp: FloatArray = quadprog.solve_qp(eye, zero, rows.T.copy(), bounds)[0]
+            except ValueError:
+                if feasible:
+                    # u_k satisfies this QP's rows: only rounding can make it fail; u_k is
+                    # a valid answer
+                    return mean + sigma * u, iterations, "qp failed at a feasible iterate"
+                # The linearisation at an infeasible iterate is inconsistent: the elastic
+                # QP instead, which always has a solution.
+                u_qp, slack_m = _elastic_qp(rows, bounds)
+                elastic = max(elastic, slack_m)
             # The linearisation of every pair at u_qp (task-space step along n).
             step_y = (y_mean + Phi_path @ (sig * u_qp.reshape(DIM, n)).T - y)[1:]  # (S, 3)
             linear = axis - limit + np.einsum("dsj,sd->sj", normal, step_y)
@@ -1264,44 +1257,27 @@ def _solve_convex(
             if not np.any(missed):
                 break
             active |= missed
-        step = u_qp - u
-        alpha = 1.0
-        if feasible:  # keep the balls: the largest alpha with |d0 + alpha dd| <= r
-            for M, m0, r in balls:
-                d0, dd = M @ u + m0, M @ step
-                # within the ball up to rounding: do not let that grow
-                r2 = max(float(r * r), float(d0 @ d0))
-                qa, qb, qc = float(dd @ dd), 2.0 * float(d0 @ dd), float(d0 @ d0) - r2
-                if qa > 0.0 and qa + qb + qc > 0.0:
-                    root = (-qb + math.sqrt(max(qb * qb - 4.0 * qa * qc, 0.0))) / (2.0 * qa)
-                    alpha = min(alpha, max(root, 0.0))
         before = float(u @ u)
-        u = u + alpha * step
+        step_norm = float(np.linalg.norm(u_qp - u))
+        u = u_qp
         y, axis, normal = geometry(u)
         after = float(u @ u)
-        was_feasible, feasible = feasible, feasible_at(u, axis)
-        if not feasible:
-            # Elastic steps lower the largest violation (the pairs' linearisations are lower
-            # bounds, so each row is short by at most the slack after the step): one that
-            # does not lower it by _ELASTIC_PROGRESS_M has stalled at a point of least
-            # infeasibility -- no deformation found (the caller falls back).
-            worst = _violation_m(u, axis)
-            if elastic > 0.0 and worst > violation - _ELASTIC_PROGRESS_M:
-                message = "infeasible: the elastic steps stalled"
-                break
-            violation = worst
-        if feasible and not was_feasible and cuts:
-            # Keep the cuts the feasible iterate satisfies (those of the shrunk balls of
-            # the infeasible steps may cut it off): u_k stays feasible for every later QP,
-            # which is what makes |u|^2 non-increasing from here on.
-            keep = [i for i, c in enumerate(cuts) if float(c @ u) >= cut_b[i] - 1e-12]
-            cuts[:] = [cuts[i] for i in keep]
-            cut_b[:] = [cut_b[i] for i in keep]
+        was_feasible = feasible
+        worst = violation_m(u, axis)
+        feasible = worst <= 1e-9
+        # Elastic steps lower the largest violation (the pairs' linearisations are lower
+        # bounds, so each row is short by at most the slack after the step): one that does
+        # not lower it by _ELASTIC_PROGRESS_M has stalled at a point of least infeasibility
+        # -- no deformation found (the caller falls back).
+        if not feasible and elastic > 0.0 and worst > violation - _ELASTIC_PROGRESS_M:
+            message = "infeasible: the elastic steps stalled"
+            break
+        violation = worst
         if (
             was_feasible
             and feasible
             and (
-                alpha * float(np.linalg.norm(step)) <= 1e-9 * (1.0 + math.sqrt(after))
+                step_norm <= 1e-9 * (1.0 + math.sqrt(after))
                 or before - after <= tolerance * max(after, 1.0)
             )
         ):

@@ -24,6 +24,8 @@ from kobo.services.adaptation.config import AdapterConfig
 from kobo.services.adaptation.geometry import TranslatedPairs
 from kobo.services.adaptation.links import LinkModel, link_model
 from kobo.services.adaptation.spatial import (
+    _BALL_INRADIUS,
+    _BALL_NORMALS,
     DeformationProblem,
     _elastic_qp,
     _is_feasible,
@@ -234,6 +236,28 @@ def test_convex_iterates_stay_feasible_and_never_move_away_from_the_mean(refill)
     assert all(feasible[first:])
     later = objectives[first:]
     assert all(b <= a * (1 + 1e-9) for a, b in itertools.pairwise(later))
+
+
+def test_the_ball_polytope_lies_inside_the_ball_and_keeps_most_of_it() -> None:
+    """The convex solver's jump and goal bounds: {e_i . d <= h} inside |d| <= 1, by sampling."""
+    rng = np.random.default_rng(3)
+    assert np.allclose(np.linalg.norm(_BALL_NORMALS, axis=1), 1.0)
+    directions = rng.normal(size=(20000, 3))
+    directions /= np.linalg.norm(directions, axis=1)[:, None]
+    # the polytope's radius along each direction: h over the largest e_i . direction
+    reach = _BALL_INRADIUS / np.max(directions @ _BALL_NORMALS.T, axis=1)
+    assert reach.max() <= 1.0 + 1e-12  # inside the ball: the bounds are never exceeded
+    assert reach.min() >= 0.93  # and it keeps at least 93 % of the radius
+
+
+def test_convex_solution_keeps_the_jump_and_goal_balls(refill) -> None:  # type: ignore[no-untyped-def]
+    problem = _rigid_problem(refill)
+    w = _solve_convex(problem, choose_warm_start(problem), 40, 0.0, math.inf)[0]
+    jump = (w - problem.w_curr).reshape(3, -1) @ problem.phi_now
+    assert float(jump @ jump) <= problem.eps_w_m2 * (1.0 + 1e-9)
+    if problem.phi_goal is not None:
+        end = (w - problem.mean_w).reshape(3, -1) @ problem.phi_goal
+        assert float(np.linalg.norm(end)) <= problem.goal_tolerance_m * (1.0 + 1e-9)
 
 
 def test_elastic_qp_least_violation_when_inconsistent_and_the_plain_qp_otherwise() -> None:
