@@ -22,6 +22,8 @@ carrying a prediction, minus that stamp. Its parts (all clocks are this machine'
 - ``wake``: the replan's start (``AdaptedTrajectory.stamp_s``) minus the prediction's
   arrival here (the adaptation's queueing and wake-up, the GIL);
 - ``solve``: the replan itself (``solve_time_ms``, the adaptation's own measurement);
+  ``cpu``: the replan's CPU time (``cpu_time_ms``): solve minus cpu is time spent waiting
+  for a core or the GIL;
 - ``deliver``: the plan's arrival here minus the replan's end (encoding, the command
   published first, transport).
 
@@ -138,7 +140,7 @@ def measure(layout: str, seconds: float, solver: str = "convex") -> dict[str, np
     """Per reacting plan: latency and its parts (ms)."""
     lock = threading.Lock()
     arrivals: dict[float, float] = {}  # prediction stamp -> its arrival here
-    rows: list[tuple[float, float, float, float, float]] = []
+    rows: list[tuple[float, float, float, float, float, float]] = []
     seen: set[float] = set()
 
     def on_prediction(msg: m.HumanPrediction, _key: str) -> None:
@@ -161,6 +163,7 @@ def measure(layout: str, seconds: float, solver: str = "convex") -> dict[str, np
                     (predicted - stamp) * 1e3,
                     (msg.stamp_s - predicted) * 1e3,
                     msg.solve_time_ms,
+                    msg.cpu_time_ms,
                     (arrived - msg.stamp_s - solve_s) * 1e3,
                 )
             )
@@ -197,8 +200,8 @@ def measure(layout: str, seconds: float, solver: str = "convex") -> dict[str, np
             # Pacing the injected stream at 150 Hz (not synchronisation).
             time.sleep(max(next_t - time.perf_counter(), 0.0))
     with lock:
-        table = np.asarray(rows).reshape(-1, 5)
-    names = ("latency", "perceive", "wake", "solve", "deliver")
+        table = np.asarray(rows).reshape(-1, 6)
+    names = ("latency", "perceive", "wake", "solve", "cpu", "deliver")
     return {name: table[:, i] for i, name in enumerate(names)}
 
 
@@ -259,7 +262,7 @@ def main() -> None:
         f"stream, predictions at 10 Hz, {seconds:.0f} s per layout"
     )
     header = f"{'layout':<11}{'plans':>6}{'p50 ms':>9}{'p95 ms':>9}{'p99 ms':>9}{'max ms':>9}"
-    print(header + "   p50 / p99 ms of: perceive     wake    solve  deliver")
+    print(header + "   p50 / p99 ms of: perceive     wake    solve      cpu  deliver")
     for layout, r in results.items():
         if not r.get("plans"):
             print(f"{layout:<11}  (no adapted plan carried a prediction stamp)")
@@ -267,7 +270,7 @@ def main() -> None:
         lat = r["latency"]
         parts = "  ".join(
             f"{r[p]['p50_ms']:>4.1f}/{r[p]['p99_ms']:<5.1f}"
-            for p in ("perceive", "wake", "solve", "deliver")
+            for p in ("perceive", "wake", "solve", "cpu", "deliver")
         )
         print(
             f"{layout:<11}{r['plans']:>6}{lat['p50_ms']:>9.2f}{lat['p95_ms']:>9.2f}"

@@ -426,6 +426,8 @@ class AdaptedTrajectory(_Msg, frozen=True, kw_only=True, tag="adapted_trajectory
     protective_distance_m: Distance = 0.0  # ISO/TS 15066 S_p now (0: not computed)
     safety: Text = ""  # why the robot is slowed or stopped for safety ("" when it is not)
     reason: Text = ""  # why no deformation was found ("" when one was, or none was sought)
+    # the replan's own CPU time (solve_time_ms is wall: the rest was waiting for a core/GIL)
+    cpu_time_ms: NonNegative = 0.0
 
 
 class PlanResult(_Msg, frozen=True, kw_only=True, tag="plan_result@1"):

@@ -1056,13 +1056,15 @@ class Adapter:
 
     def _deform(self, problem: DeformationProblem, prefilter: int) -> DeformationResult:
         """:func:`deform` with this adapter's solver settings."""
+        convex = self.config.solver == "convex"
+        iterations = self.config.max_convex_iterations if convex else self.config.max_iterations
         return deform(
             problem,
-            max_iterations=self.config.max_iterations,
+            max_iterations=iterations,
             max_time_ms=self.config.max_solve_ms,
             prefilter=prefilter,
             reference=self.config.solver == "reference",
-            solver="convex" if self.config.solver == "convex" else "slsqp",
+            solver="convex" if convex else "slsqp",
         )
 
     def _rejected(self, result: DeformationResult, Phi_grid: FloatArray) -> str:

@@ -130,7 +130,15 @@ class AdapterConfig(Config, frozen=True, kw_only=True):
     min_height_m: float = 0.03  # the deformed path stays above the table
     goal_tolerance_m: Positive = 0.02  # the deformed motion still ends at its goal
     soft_min_tau_m: Positive = 0.003  # soft-minimum temperature of eq. 3.3
-    max_iterations: PositiveInt = 40  # solver iterations per replan (SLSQP's or the convex QPs)
+    max_iterations: PositiveInt = 40  # SLSQP iterations per replan
+    # Convex QP iterations per replan: a real-time iteration scheme (Diehl et al. 2005).
+    # Every iterate from a feasible start is feasible and no farther from the mean, and the
+    # next replan starts from this one's result, so the optimisation goes on across
+    # replans. Chosen on spatial seeds 100-102 (not reported), 3 against 40: the same
+    # separations, pieces and deformations found (418 vs 423 infeasible replans on 101),
+    # replan CPU p95 11.2 vs 13.6 ms (median over the seeds); per recorded problem of
+    # seeds 100-101, the objective 0.9 % above the converged one at p95.
+    max_convex_iterations: PositiveInt = 3
     # solver wall-time budget per replan (an unfinished solve is used only when it passes
     # the hard constraint check; every convex iterate from a feasible start does)
     max_solve_ms: Positive = 8.0

@@ -450,6 +450,7 @@ class AdaptationService:
                 phase_velocity=plan.phase_velocity,
                 min_predicted_distance_m=plan.min_predicted_distance_m,
                 solve_time_ms=plan.solve_time_ms,
+                cpu_time_ms=plan.cpu_time_ms,
                 feasible=plan.feasible,
                 fallback=plan.fallback,
                 plan_id=self._plan_id,

@@ -99,6 +99,9 @@ def test_injected_stream_gives_predictions_and_an_adapted_plan(router: str, tmp_
 
     final = [a for a in adapted if np.isfinite(a.min_predicted_distance_m)][-1]
     assert final.plan_id == 7 and final.mode in ("spatial", "temporal")
+    # the replan's CPU time, beside its wall time (their difference: waiting for a core;
+    # the two clocks are read one after the other, a GIL switch between them costs some us)
+    assert all(0.0 < a.cpu_time_ms <= a.solve_time_ms + 1.0 for a in adapted)
     assert final.feasible or final.fallback == "stop"
     if final.feasible:  # surface to surface, robot spheres against the arm's capsules
         assert final.min_predicted_distance_m >= AdaptationConfig().adapter.eps_o_m - 1e-3
