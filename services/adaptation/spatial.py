@@ -1071,8 +1071,9 @@ _BALL_INRADIUS = 1.0 / float(
 # The convex solver stops when an iteration lowers |u|^2 by less than this fraction (every
 # iterate is feasible, so stopping early only costs optimality): on the eq. 3.1 problems
 # of seeds 10 and 11, p95 6 iterations instead of 8 at 1e-4, the objective within 0.04 %
-# (p95, 0.9 % at worst) of the converged one. The margin and cut count above were
-# compared on the same problems (the rows and QP solves per replan).
+# (p95, 0.9 % at worst) of the converged one. The pair margin above was compared on the
+# same problems (the rows and QP solves per replan). The adapter also caps the iterations
+# (AdapterConfig.max_convex_iterations, a real-time iteration).
 _CONVEX_TOLERANCE = 1e-3
 
 
@@ -1092,7 +1093,7 @@ def _elastic_qp(rows: FloatArray, bounds: FloatArray) -> tuple[FloatArray, float
     """``min |u|^2 + W t^2  s.t.  rows u + t >= bounds, t >= 0`` (``W``: ``_ELASTIC_WEIGHT``).
 
     The elastic form of an inconsistent QP (as SNOPT's elastic mode): one slack ``t``
-    (metres; every row is a clearance, a height or a ball cut in metres) shared by all
+    (metres; every row is a clearance, a height or a ball face in metres) shared by all
     rows, so the solution lowers the largest violation of the linearised constraints.
     Always feasible (``t`` large enough satisfies every row). Returns ``(u, t)``; raises
     ``ValueError`` only for a numerically failed solve.
