@@ -32,6 +32,15 @@ Hyperparameters were chosen on seeds 100-104 of this generator and on salad seed
 robot error against the observed fraction (0.1 ... 1.0) for ours, ours without
 conditioning and the labeled baseline.
 
+Fairness: the labeled baseline is *given* each test's true label, ours must recognise it,
+so a wrong answer of ours (another skill's expert conditioned) counts against the
+"1.1 x labeled" check as if it were a regression error. Reported beside the checks, not
+part of them: ``ratio_conditioned_prior_correct_max`` and ``ratio_labeled_correct_max``
+(the two observe-1.0 ratios on the tests ours recognised correctly: the regression
+alone) and ``labeled_gate_correct_min`` / ``labeled_gate_wrong_max`` (the labeled
+baseline's components recognising with their own gate: what a gate from the true
+labels, on the same demonstrations, achieves).
+
 ``--set KEY=VALUE`` overrides a ``LibraryConfig`` field (e.g. ``--set gate_covariance=shared``).
 
 Usage: ``.venv/bin/python benchmarks/skills_coupled.py [--quick] [--json] [--plot FILE]``.
@@ -208,6 +217,19 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
         ),
         "wrong_max": max(max(r[0]["overall"]["wrong"], r[1]["overall"]["wrong"]) for r in rows),
         "components_mean": float(np.mean([r[0]["components"] for r in rows])),
+        # Not checks (see the module doc): recognition and regression apart.
+        "ratio_conditioned_prior_correct_max": max(
+            ratio(0, "robot_rmse_correct", "robot_rmse_unconditioned_correct"), default=math.nan
+        ),
+        "ratio_labeled_correct_max": max(
+            ratio(0, "robot_rmse_correct", "robot_rmse_labeled_correct"), default=math.nan
+        ),
+        "labeled_gate_correct_min": min(
+            min(r[0]["labeled_gate"]["correct"], r[1]["labeled_gate"]["correct"]) for r in rows
+        ),
+        "labeled_gate_wrong_max": max(
+            max(r[0]["labeled_gate"]["wrong"], r[1]["labeled_gate"]["wrong"]) for r in rows
+        ),
         "goal_separation_min_std": min(
             goal_separation(seed, args.skills, args.sensitivity, args.goal_std)
             for seed in range(first, first + args.seeds)
@@ -301,6 +323,13 @@ def main() -> int:
             f"{out['robot_rmse_unconditioned']:.4f} prior, {out['robot_rmse_labeled']:.4f} labeled"
         )
         print(f"  components {out['components_mean']:.1f} (true {args.skills})")
+        print(
+            f"  not checked: on the tests ours recognised, "
+            f"{out['ratio_conditioned_prior_correct_max']:.3f} x prior and "
+            f"{out['ratio_labeled_correct_max']:.3f} x labeled (worst seed); a gate from the "
+            f"true labels: correct {out['labeled_gate_correct_min']:.3f}, wrong "
+            f"{out['labeled_gate_wrong_max']:.3f}"
+        )
         print(
             f"  closest goals {out['goal_separation_min_std']:.1f} goal std apart "
             "(below ~4 the end point alone is ambiguous at the 0.05 level)"

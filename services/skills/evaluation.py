@@ -19,6 +19,16 @@ each test's samples:
   :mod:`kobo.services.skills.mixture`), conditioned the same way (phase estimation and
   eq. 2.14 on the true label's component); ``robot_rmse_labeled_unconditioned`` its mean.
 
+Recognition and regression apart (the labeled baseline is *given* the true label at test
+time, ours must recognise it, so ``robot_rmse / robot_rmse_labeled`` charges every wrong
+answer of ours, conditioned on another skill's expert, to the regression):
+
+- ``labeled_gate``: correct / wrong / unknown of the labeled baseline's own gate (eq. 2.13
+  on the per-label components, the same reject rules), a gate from the true labels;
+- ``robot_rmse_correct``, ``robot_rmse_unconditioned_correct`` and
+  ``robot_rmse_labeled_correct``: ours, ours without conditioning and the labeled baseline
+  on the tests ours recognised correctly only (``robot_tests_correct`` of them).
+
 Timing is the run time's: the predicted trajectory is timed by the onset and duration
 estimated with the chosen component's timing model
 (:func:`kobo.services.skills.library.estimate_timing`), never by the true ones of the
@@ -58,7 +68,15 @@ __all__ = [
 
 Array = npt.NDArray[np.float64]
 Labeled = Sequence[tuple[str, Demonstration]]
-_FIGURES = ("conditioned", "unconditioned", "labeled", "labeled_unconditioned")
+_FIGURES = (
+    "conditioned",
+    "unconditioned",
+    "labeled",
+    "labeled_unconditioned",
+    "conditioned_correct",
+    "unconditioned_correct",
+    "labeled_correct",
+)
 
 
 def observe_prefix(demo: Demonstration, fraction: float) -> tuple[Array, Array]:
@@ -136,15 +154,19 @@ class _Learned:
 @dataclass
 class _Tally:
     counts: dict[str, Counter[str]] = field(default_factory=dict)
+    labeled_gate: Counter[str] = field(default_factory=Counter)  # the labeled baseline's gate
     squared: dict[str, float] = field(default_factory=lambda: dict.fromkeys(_FIGURES, 0.0))
     n_rmse: int = 0
+    n_rmse_correct: int = 0
 
     def add(self, other: _Tally) -> None:
         for label, c in other.counts.items():
             self.counts.setdefault(label, Counter()).update(c)
+        self.labeled_gate.update(other.labeled_gate)
         for k, v in other.squared.items():
             self.squared[k] += v
         self.n_rmse += other.n_rmse
+        self.n_rmse_correct += other.n_rmse_correct
 
 
 def _learn(
@@ -172,6 +194,12 @@ def _score(learned: _Learned, test: Labeled, observe: float) -> _Tally:
         else:
             outcome = "correct" if learned.component_label[dec.component_id] == label else "wrong"
         tally.counts.setdefault(label, Counter())[outcome] += 1
+        gated = learned.labeled.decide(t, h, demo.subject, complete=complete)
+        if gated.state == "unknown":
+            tally.labeled_gate["unknown"] += 1
+        else:
+            right = learned.labeled_ids.get(label) == gated.component_id
+            tally.labeled_gate["correct" if right else "wrong"] += 1
         if outcome == "unknown" or demo.robot is None or label not in learned.labeled_ids:
             continue
         base = learned.labeled.decide(
@@ -185,10 +213,17 @@ def _score(learned: _Learned, test: Labeled, observe: float) -> _Tally:
         }
         if any(p is None for p in predictions.values()):
             continue
+        mse: dict[str, float] = {}
         for key, pred in predictions.items():
             assert pred is not None
-            tally.squared[key] += float(np.mean((pred - demo.robot) ** 2))
+            mse[key] = float(np.mean((pred - demo.robot) ** 2))
+            tally.squared[key] += mse[key]
         tally.n_rmse += 1
+        if outcome == "correct":
+            tally.squared["conditioned_correct"] += mse["conditioned"]
+            tally.squared["unconditioned_correct"] += mse["unconditioned"]
+            tally.squared["labeled_correct"] += mse["labeled"]
+            tally.n_rmse_correct += 1
     return tally
 
 
@@ -201,8 +236,8 @@ def _result(tally: _Tally) -> dict[str, Any]:
     for c in tally.counts.values():
         overall.update(c)
 
-    def rmse(key: str) -> float | None:
-        return math.sqrt(tally.squared[key] / tally.n_rmse) if tally.n_rmse else None
+    def rmse(key: str, n: int = tally.n_rmse) -> float | None:
+        return math.sqrt(tally.squared[key] / n) if n else None
 
     return {
         "per_label": {label: fractions(c) for label, c in sorted(tally.counts.items())},
@@ -212,6 +247,11 @@ def _result(tally: _Tally) -> dict[str, Any]:
         "robot_rmse_labeled": rmse("labeled"),
         "robot_rmse_labeled_unconditioned": rmse("labeled_unconditioned"),
         "robot_tests": tally.n_rmse,
+        "labeled_gate": fractions(tally.labeled_gate),
+        "robot_rmse_correct": rmse("conditioned_correct", tally.n_rmse_correct),
+        "robot_rmse_unconditioned_correct": rmse("unconditioned_correct", tally.n_rmse_correct),
+        "robot_rmse_labeled_correct": rmse("labeled_correct", tally.n_rmse_correct),
+        "robot_tests_correct": tally.n_rmse_correct,
     }
 
 

@@ -177,3 +177,27 @@ def test_persistence_keeps_the_remembered_demonstrations(
     legacy = SkillLibrary.from_bytes(msgspec.msgpack.encode(old))
     assert legacy.mixture is not None and not legacy.mixture.consolidatable
     assert legacy.mixture.consolidate() == ((), (), 0)
+
+
+def test_evaluation_keeps_recognition_apart_from_regression() -> None:
+    # A test motion of "bowl" filed under "tomato": ours and the gate from the true labels
+    # both answer bowl, which counts as wrong for both; the robot figures on the tests ours
+    # recognised correctly leave it out, the overall ones keep it.
+    rng = np.random.default_rng(11)
+    ws = {"s1": Workspace.from_recording(calibration())}
+    train = [(lab, make_demo(lab, rng, demo_id=f"{lab}{i}")) for lab in LABELS for i in range(5)]
+    test = [(lab, make_demo(lab, rng, demo_id=f"{lab}t")) for lab in LABELS]
+    clean = evaluate(train, test, observe=1.0, workspaces=ws)
+    assert clean["overall"]["correct"] == 1.0 and clean["labeled_gate"]["correct"] == 1.0
+    assert clean["robot_tests_correct"] == clean["robot_tests"] == len(LABELS)
+    assert clean["robot_rmse_correct"] == pytest.approx(clean["robot_rmse"])
+    assert clean["robot_rmse_labeled_correct"] == pytest.approx(clean["robot_rmse_labeled"])
+    filed = [("tomato" if lab == "bowl" else lab, d) for lab, d in test]
+    res = evaluate(train, filed, observe=1.0, workspaces=ws)
+    n = len(LABELS)
+    assert res["overall"]["wrong"] == pytest.approx(1 / n)
+    assert res["labeled_gate"]["wrong"] == pytest.approx(1 / n)
+    assert res["robot_tests"] == n and res["robot_tests_correct"] == n - 1
+    # Ours conditioned the bowl expert; the labeled baseline was handed tomato's.
+    assert res["robot_rmse_labeled"] > 1.3 * res["robot_rmse"]
+    assert res["robot_rmse_labeled_correct"] < res["robot_rmse_labeled"]
