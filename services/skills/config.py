@@ -86,6 +86,37 @@ candidates instead of maximised (no change). The wrong answers left at full obse
 end 3.4-4.4 goal std from their own skill's goal and about as far from, or nearer to,
 the chosen one's; about half of those at half observation would be right at the true
 phase end (the estimate was off by 0.1-0.25).
+The gate's own observation noise (``gate_observation_noise_var_nu2``, opt-in, 0 = Sigma_o;
+issue 9, generalisation) was compared at 0.01, 0.03 and 0.1 (against Sigma_o = 0.3) on
+coupled tuning seeds 100-111 with ``--skills 8``, 100-107 with 10 skills, 100-104 with 5
+skills at goal std 0.08 and 100-103 with 6 skills at goal std 0.065, and on salad seeds
+100 and 101. Why: the evidence of the true skill's component is far inside its noise
+(squared Mahalanobis distance 0.04-0.06 x M at observe 0.5 and 1.0; 8 skills, seeds
+100-105), the demonstrations' residual about their own ridge fit is 0.004 nu^2, and a
+Sigma_o of 0.3 discounts the differences of path shape outside a component's few spread
+directions. Wrong answers at observe 0.5 summed over those coupled seeds (8, 10, 5 @ 0.08,
+6 @ 0.065 skills): 14 / 16 / 2 / 5 at 0.3, 12 / 14 / 2 / 2 at 0.1, 8 / 10 / 2 / 3 at 0.03,
+8 / 10 / 1 / 1 at 0.01 (0.01: the half-observation ratio 1.02 > 1 on 8-skill seeds, so
+0.03); salad seeds 100 and 101 the same within one test (subject 2 at 0.6 observed, 101:
+one more wrong). On the settings it was not chosen on (offsets 0 and 300, looked at after
+the choice) it passed two more rows (8 skills offset 300; 5 skills at goal std 0.08,
+offset 0) and lowered the wrong answers at 10 and 12 skills, but on 6 skills at goal std
+0.065 (offset 0, seeds 0-3) it gave seed 1 a wrong answer it had not made (half-observation
+ratio 0.93 -> 1.07: passing seeds 2 -> 1 of 4), so it stays off by default; the figures
+are in the issue's report. Tried on the same tuning seeds and not adopted: a prior on each
+component's path length for the phase end of a partial observation (a log-normal on
+(observed length) / z from the lengths of its demonstrations, measured as an
+observation's: wrong answers at observe 0.5, 8 skills seeds 100-111, 14 -> 17; 10 skills
+100-105, 12 -> 11; 5 skills at goal std 0.08, 2 -> 2; at the true phase end the true
+skill's component still lost every one of those wrong answers), the gate's pooled-prior
+weight chosen by the marginal likelihood of each component's scatter (an inverse-Wishart
+centred on the pool without it: the smallest weight of the grid 1 ... 1024 on every seed,
+so no pooling) and the gate's pool with a prior of 1 or 8 demonstrations of Sigma_init
+instead of 48 (wrong answers 12 / 14 and 14 / 14 against 14 / 16, 8 / 10 skills, no
+seed more passing). For scale: a gate from the true labels built from 100 demonstrations
+per skill makes no wrong answer at observe 1.0 on any of the failing rows (8 skills
+offset 300, 10 skills offsets 0 and 300, 5 skills at goal std 0.08) where the one from
+the same 8 demonstrations makes ours, and still some at observe 0.5.
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 
@@ -165,6 +196,9 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     prune_min_age: Annotated[int, msgspec.Meta(ge=1)] = 40  # v_min^del
     # --- run time (eq. 2.13-2.14) ---------------------------------------------------------
     observation_noise_var_nu2: Positive = 0.3  # Sigma_o = I sigma_o
+    # The gate's own observation noise (evidence and "unknown" test of eq. 2.13 on a partial
+    # observation; the response, eq. 2.14, keeps Sigma_o); 0: Sigma_o (see the module doc).
+    gate_observation_noise_var_nu2: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
     # The gate's evidence: the Student-t posterior predictive of each component (True) or
     # the Gaussian with the plug-in covariance (False; mixture.py).
     gate_predictive: bool = True

@@ -14,8 +14,15 @@ refined to the vertex of the parabola through its best candidates. With degrees 
 freedom in the cache (``GateCache.dofs``, the library's ``gate_predictive``) the evidence is
 the Student-t posterior predictive with the same location and scale,
 :math:`\\log t_{\\nu_k}(o \\mid H\\mu^g_k, S)` (see :mod:`kobo.services.skills.mixture`). When
-the motion is known to be complete the only candidate is 1. The responsibilities are
-eq. (2.5) on these evidences, ``k* = argmax`` (eq. 2.13), and the answer is "unknown" when
+the motion is known to be complete the only candidate is 1. The gate may use an
+observation noise of its own (``gate_noise_var``, the library's
+``gate_observation_noise_var_nu2``, opt-in) in place of :math:`\\sigma_o` in ``S`` (so
+in the phase end too) and in the novelty test, while eq. (2.14) always conditions with
+:math:`\\sigma_o`. A departure: the thesis has one :math:`\\Sigma_o`, and scores the
+weights of the observation, not the
+observation itself (see :mod:`kobo.services.skills.config` for the figures). The
+responsibilities are eq. (2.5) on these evidences, ``k* = argmax`` (eq. 2.13), and the
+answer is "unknown" when
 the observation is novel for every component: :math:`r^T S^{-1} r` above the chi-square
 quantile ``chi2.isf(runtime_novelty_p, M)``. The chosen expert is then conditioned on the
 observation (eq. 2.14), in the expert's coordinates (see
@@ -386,12 +393,14 @@ def decide(
     expert_values: npt.ArrayLike | None = None,
     force: bool = False,
     ambiguity_log_odds: float = 0.0,
+    gate_noise_var: float | None = None,
 ) -> Decision:
     """Eq. (2.13) with "unknown", then eq. (2.14) on the chosen expert (see module doc).
 
     ``values`` ``(T, Dh)`` are the observation in the gate's coordinates, ``expert_values``
     in the experts' (default: the same). ``force``: never "unknown" (condition the best
-    component whatever its novelty).
+    component whatever its novelty). ``gate_noise_var``: the observation noise of the
+    gate's evidence and novelty test (default: ``noise_var``, which eq. 2.14 always uses).
     """
     u = np.asarray(progress, dtype=np.float64)
     y = np.asarray(values, dtype=np.float64)
@@ -402,7 +411,8 @@ def decide(
         return Decision(
             "unknown", -1, np.zeros(0), np.zeros(0), np.zeros(0), math.inf, 0.0, int(u.size), ()
         )
-    log_ml, d2 = score_observation(cache, basis, n_human, u, y, noise_var, gr)
+    gate_var = noise_var if gate_noise_var is None else gate_noise_var
+    log_ml, d2 = score_observation(cache, basis, n_human, u, y, gate_var, gr)
     cols = np.arange(K)
     best_g = np.argmax(log_ml, axis=0)  # (K,)
     z_best = gr[best_g] if gr.ndim == 1 else gr[best_g, cols]

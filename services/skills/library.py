@@ -438,6 +438,7 @@ class SkillLibrary:
             expert_values=absolute[keep],
             force=component_id is not None,
             ambiguity_log_odds=self.config.ambiguity_log_odds,
+            gate_noise_var=self.config.gate_observation_noise_var_nu2 or None,
         )
         elapsed = float(t[-1] - t[0])
         onset = 0.0

@@ -185,3 +185,36 @@ def test_student_t_evidence_is_the_multivariate_t_of_the_observation() -> None:
         GateCache.build(*args, np.full(2, 1e6)), basis, dh, u, y, 0.1, grid
     )
     np.testing.assert_allclose(near_gauss, gauss, atol=1e-3)
+
+
+def test_gate_noise_scores_the_gate_and_sigma_o_conditions_the_response() -> None:
+    # gate_noise_var enters the evidence (eq. 2.13) only; the response (eq. 2.14) keeps
+    # noise_var: the decision equals score_observation at the gate's noise and
+    # condition_response at Sigma_o.
+    rng = np.random.default_rng(5)
+    basis = RBFBasis(6)
+    experts = _experts(rng, 3, 6, 5)
+    p, ids = 12, (1, 2, 3)
+    cache = GateCache.build(
+        np.array([g.mean[:p] for g in experts]),
+        np.array([g.chol[:p, :p] for g in experts]),
+        np.log(np.full(3, 1 / 3)),
+        ids,
+    )
+    ec = _experts_cache(experts, basis, 2, ids)
+    u = np.linspace(0, 1, 15)
+    y = ProMP(basis, 5, experts[1]).mean_trajectory(u)[:, :2] + rng.normal(0, 0.1, (15, 2))
+    one = np.ones(1)
+    d = decide(cache, ec, basis, 2, u, y, 0.3, one, 1e-4, gate_noise_var=0.02)
+    ref, d2 = score_observation(cache, basis, 2, u, y, 0.02, one)
+    np.testing.assert_allclose(d.log_evidence, ref[0])
+    np.testing.assert_allclose(d.mahalanobis_sq, d2[0])
+    k = ids.index(d.component_id)
+    np.testing.assert_allclose(
+        d.robot_trajectory, condition_response(ec, k, basis, 2, u, y, 0.3), atol=1e-12
+    )
+    same = decide(cache, ec, basis, 2, u, y, 0.3, one, 1e-4)
+    assert not np.allclose(same.log_evidence, d.log_evidence)
+    np.testing.assert_allclose(
+        same.log_evidence, score_observation(cache, basis, 2, u, y, 0.3, one)[0][0]
+    )

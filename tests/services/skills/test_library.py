@@ -201,3 +201,21 @@ def test_evaluation_keeps_recognition_apart_from_regression() -> None:
     # Ours conditioned the bowl expert; the labeled baseline was handed tomato's.
     assert res["robot_rmse_labeled"] > 1.3 * res["robot_rmse"]
     assert res["robot_rmse_labeled_correct"] < res["robot_rmse_labeled"]
+
+
+def test_the_gate_noise_changes_the_evidence_not_the_response(
+    trained: tuple[SkillLibrary, dict[str, str]],
+) -> None:
+    lib, _ = trained
+    record = lib.to_file()
+    config = msgspec.structs.replace(record.config, gate_observation_noise_var_nu2=0.03)
+    other = SkillLibrary.from_bytes(
+        msgspec.msgpack.encode(msgspec.structs.replace(record, config=config))
+    )
+    demo = make_demo("tomato", np.random.default_rng(12))
+    a = lib.decide(demo.times_s, demo.human, "s1", complete=True)
+    b = other.decide(demo.times_s, demo.human, "s1", complete=True)
+    assert a.component_id == b.component_id
+    assert not np.allclose(a.log_evidence, b.log_evidence)
+    assert a.robot_trajectory is not None and b.robot_trajectory is not None
+    np.testing.assert_allclose(a.robot_trajectory, b.robot_trajectory)
