@@ -22,7 +22,11 @@ fraction, conditioning), recognition. Targets (issue 9):
 ``goal_separation_min_std`` is the closest two skills' goal centres apart in goal std:
 below about 4 (``--goal-std 0.08``: 3.9-4.7; ``--skills 8 --seed-offset 300``: 3.9-5.3;
 the default: 6.3-7.6) even a gate from the true labels errs on a few percent of the tests
-of that pair, and "wrong <= 0.05" on 20-32 tests per seed is one or two of them.
+of that pair, and "wrong <= 0.05" on 20-32 tests per seed is one or two of them. That is a
+gate from the same 8 demonstrations per skill: one from 100 per skill (the true within-skill
+spread) made no wrong answer at observe 1.0 on those rows (8 skills offset 300, 10 skills
+offsets 0 and 300, 5 skills at goal std 0.08), and fewer at 0.5, so most of the wrong
+answers at full observation are the covariance estimate's from 8 demonstrations in 24 dims.
 
 Hyperparameters were chosen on seeds 100-104 of this generator and on salad seeds 100-102
 (see ``kobo.services.skills.config``); the reported seeds are 0 .. seeds-1.
