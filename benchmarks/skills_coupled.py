@@ -43,7 +43,10 @@ part of them: ``ratio_conditioned_prior_correct_max`` and ``ratio_labeled_correc
 (the two observe-1.0 ratios on the tests ours recognised correctly: the regression
 alone) and ``labeled_gate_correct_min`` / ``labeled_gate_wrong_max`` (the labeled
 baseline's components recognising with their own gate: what a gate from the true
-labels, on the same demonstrations, achieves).
+labels, on the same demonstrations, achieves). ``--oracle-per-skill N`` adds
+``oracle_gate_{full,half}_correct_min`` / ``..._wrong_max`` (observe 1.0 and 0.5): the
+same from N fresh demonstrations per skill of the same skills (100: the within-skill
+spread nearly known).
 
 ``--set KEY=VALUE`` overrides a ``LibraryConfig`` field (e.g. ``--set gate_covariance=shared``).
 
@@ -65,7 +68,12 @@ from kobo.common.config import load_config
 from kobo.common.formats import Demonstration, WristStream, write_demonstration, write_stream
 from kobo.scenarios.motion import MarkerNoise, min_jerk
 from kobo.services.skills.config import LibraryConfig
-from kobo.services.skills.evaluation import evaluate, observe_curve
+from kobo.services.skills.evaluation import (
+    evaluate,
+    labeled_library,
+    observe_curve,
+    observe_prefix,
+)
 from kobo.services.skills.normalize import Workspace
 
 RATE_HZ = 100.0
@@ -150,6 +158,39 @@ def dataset(
     return train, test
 
 
+def oracle_recognition(
+    seed: int,
+    args: argparse.Namespace,
+    config: LibraryConfig,
+    test: list[tuple[str, Demonstration]],
+) -> list[tuple[float, float]]:
+    """(correct, wrong) at observe 1.0 and 0.5 of a gate from the true labels built from
+    ``--oracle-per-skill`` fresh demonstrations of the same skills (the within-skill spread
+    nearly known, unlike from 8)."""
+    skills = make_skills(args.skills, np.random.default_rng(seed).spawn(2)[0], args.sensitivity)
+    rng = np.random.default_rng([seed, 1])  # not the dataset's draws
+    demos = [
+        (
+            f"skill{k}",
+            coupled_demo(sk, rng, demo_id=f"o{k}/{i}", subject="p", goal_std_m=args.goal_std),
+        )
+        for k, sk in enumerate(skills)
+        for i in range(args.oracle_per_skill)
+    ]
+    lib, ids = labeled_library(demos, config, {"p": workspace()})
+    out = []
+    for fraction in (1.0, 0.5):
+        n_right = n_wrong = 0
+        for label, d in test:
+            t, h = observe_prefix(d, fraction)
+            dec = lib.decide(t, h, d.subject, complete=t.size == d.times_s.size)
+            if dec.state != "unknown":
+                n_right += dec.component_id == ids[label]
+                n_wrong += dec.component_id != ids[label]
+        out.append((n_right / len(test), n_wrong / len(test)))
+    return out
+
+
 def goal_separation(seed: int, n_skills: int, sensitivity: float, goal_std_m: float) -> float:
     """The closest two skills' goal centres apart, in units of the goal std (per axis).
 
@@ -185,6 +226,7 @@ def write_dirs(
 def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
     rows = []
     curve_rows = []
+    oracle: list[list[tuple[float, float]]] = []
     first = args.seed_offset
     for seed in range(first, first + args.seeds):
         train, test = dataset(
@@ -194,6 +236,8 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
         full = evaluate(train, test, config, observe=1.0, seed=seed, workspaces=ws)
         half = evaluate(train, test, config, observe=0.5, seed=seed, workspaces=ws)
         rows.append((full, half))
+        if args.oracle_per_skill:
+            oracle.append(oracle_recognition(seed, args, config, test))
         if args.plot:
             fr = [round(0.1 * i, 1) for i in range(1, 11)]
             curve_rows.append(observe_curve(train, test, fr, config, seed=seed, workspaces=ws))
@@ -246,6 +290,9 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
         "recognition correct >= 0.9": out["correct_min"] >= 0.9,  # type: ignore[operator]
         "recognition wrong <= 0.05": out["wrong_max"] <= 0.05,  # type: ignore[operator]
     }
+    for i, name in enumerate(("full", "half") if oracle else ()):
+        out[f"oracle_gate_{name}_correct_min"] = min(o[i][0] for o in oracle)
+        out[f"oracle_gate_{name}_wrong_max"] = max(o[i][1] for o in oracle)
     out["checks"] = {k: bool(v) for k, v in checks.items()}
     out["pass"] = all(checks.values())
     if args.plot:
@@ -307,6 +354,12 @@ def main() -> int:
         "--seed-offset", type=int, default=0, help="first seed (tuning: 100; reported: 0)"
     )
     parser.add_argument(
+        "--oracle-per-skill",
+        type=int,
+        default=0,
+        help="also recognise with a gate from the true labels of N fresh demos per skill",
+    )
+    parser.add_argument(
         "--set", dest="overrides", action="append", default=[], help="LibraryConfig key=value"
     )
     args = parser.parse_args()
@@ -327,6 +380,14 @@ def main() -> int:
             f"{out['robot_rmse_unconditioned']:.4f} prior, {out['robot_rmse_labeled']:.4f} labeled"
         )
         print(f"  components {out['components_mean']:.1f} (true {args.skills})")
+        if "oracle_gate_full_correct_min" in out:
+            print(
+                f"  a gate from the true labels of {args.oracle_per_skill} demonstrations per "
+                f"skill (worst seed): correct / wrong {out['oracle_gate_full_correct_min']:.3f}"
+                f" / {out['oracle_gate_full_wrong_max']:.3f} at observe 1.0, "
+                f"{out['oracle_gate_half_correct_min']:.3f} / "
+                f"{out['oracle_gate_half_wrong_max']:.3f} at 0.5"
+            )
         print(
             f"  not checked: on the tests ours recognised, "
             f"{out['ratio_conditioned_prior_correct_max']:.3f} x prior and "
