@@ -55,6 +55,13 @@ FloatArray = npt.NDArray[np.float64]
 _TINY_M2 = 1e-18  # squared length under which a segment is a point
 
 
+def _lengths(x: FloatArray) -> FloatArray:
+    """``np.linalg.norm(x, axis=-1, keepdims=True)``, the same numbers (its own formula for
+    vectors) without its argument handling, a third of its cost on the arm's small arrays."""
+    out: FloatArray = np.sqrt(np.add.reduce(x * x, axis=-1, keepdims=True))
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class Capsules:
     """A set of capsules: ``starts`` (N, 3), ``ends`` (N, 3), ``radii`` (N,), ``names`` (N,)."""
@@ -102,6 +109,10 @@ def segment_distances(
         in [0, 1] (...), and ``diff = c_A - c_B`` (..., 3). Degenerate (point) segments
         and parallel pairs are handled (Ericson, Real-Time Collision Detection, 5.1.9).
     """
+    # Ericson's steps with a numpy call count kept low (this runs 5-8 times per replan,
+    # mostly on a handful of pairs, where each call's overhead is the cost): no np.clip
+    # (its wrapper costs more than the arithmetic), shared subexpressions once, and the
+    # degenerate and parallel cases only when present -- the same numbers (tested).
     d1 = a1 - a0
     d2 = b1 - b0
     r = a0 - b0
@@ -112,26 +123,43 @@ def segment_distances(
     b = np.einsum("...k,...k->...", d1, d2)
     a_pt = a <= _TINY_M2
     e_pt = e <= _TINY_M2
-    safe_a = np.where(a_pt, 1.0, a)
-    safe_e = np.where(e_pt, 1.0, e)
-    denom = a * e - b * b
-    parallel = denom <= 1e-12 * np.maximum(a * e, _TINY_M2)
-    s = np.where(parallel, 0.0, np.clip((b * f - c * e) / np.where(parallel, 1.0, denom), 0, 1))
+    any_a, any_e = bool(a_pt.any()), bool(e_pt.any())
+    safe_a = np.where(a_pt, 1.0, a) if any_a else a
+    safe_e = np.where(e_pt, 1.0, e) if any_e else e
+    ae = a * e
+    denom = ae - b * b
+    parallel = denom <= 1e-12 * np.maximum(ae, _TINY_M2)
+    num = b * f - c * e
+    if parallel.any():
+        s = np.where(parallel, 0.0, _unit(num / np.where(parallel, 1.0, denom)))
+    else:
+        s = _unit(num / denom)
     t = (b * s + f) / safe_e
     # t outside [0, 1]: clamp it and recompute s for the clamped t.
-    s = np.where(t < 0.0, np.clip(-c / safe_a, 0.0, 1.0), s)
-    s = np.where(t > 1.0, np.clip((b - c) / safe_a, 0.0, 1.0), s)
-    t = np.clip(t, 0.0, 1.0)
+    s_at_0 = _unit(-c / safe_a)
+    s = np.where(t < 0.0, s_at_0, s)
+    s = np.where(t > 1.0, _unit((b - c) / safe_a), s)
+    t = _unit(t)
     # Degenerate segments.
-    s = np.where(e_pt, np.clip(-c / safe_a, 0.0, 1.0), s)
-    t = np.where(e_pt, 0.0, t)
-    t = np.where(a_pt, np.clip(f / safe_e, 0.0, 1.0), t)
-    s = np.where(a_pt, 0.0, s)
-    s = np.where(a_pt & e_pt, 0.0, s)
-    t = np.where(a_pt & e_pt, 0.0, t)
+    if any_e:
+        s = np.where(e_pt, s_at_0, s)
+        t = np.where(e_pt, 0.0, t)
+    if any_a:
+        t = np.where(a_pt, _unit(f / safe_e), t)
+        s = np.where(a_pt, 0.0, s)
+        if any_e:
+            both = a_pt & e_pt
+            s = np.where(both, 0.0, s)
+            t = np.where(both, 0.0, t)
     diff = (a0 + s[..., None] * d1) - (b0 + t[..., None] * d2)
     d: FloatArray = np.sqrt(np.einsum("...k,...k->...", diff, diff))
     return d, s, t, diff
+
+
+def _unit(x: FloatArray) -> FloatArray:
+    """``np.clip(x, 0, 1)`` (up to the sign of a zero) without its wrapper's overhead."""
+    out: FloatArray = np.minimum(np.maximum(x, 0.0), 1.0)
+    return out
 
 
 def pairwise_clearance(a: Capsules, b: Capsules) -> FloatArray:
@@ -222,9 +250,14 @@ class ArmModel:
         shoulder = np.asarray(shoulder_m, dtype=np.float64)
         wrist = np.asarray(wrist_m, dtype=np.float64)
         shoulder, wrist = np.broadcast_arrays(shoulder, wrist)
-        l1, l2 = self.upper_arm_m, self.forearm_m
         axis = wrist - shoulder
-        dist = np.linalg.norm(axis, axis=-1, keepdims=True)
+        return self._elbow(shoulder, wrist, axis, _lengths(axis))
+
+    def _elbow(
+        self, shoulder: FloatArray, wrist: FloatArray, axis: FloatArray, dist: FloatArray
+    ) -> FloatArray:
+        """:meth:`elbow` given ``axis = wrist - shoulder`` (..., 3) and its length (..., 1)."""
+        l1, l2 = self.upper_arm_m, self.forearm_m
         u = np.where(dist > 1e-9, axis / np.maximum(dist, 1e-9), np.array([0.0, 0.0, -1.0]))
         # Too close (folded arm): the wrist cannot be nearer than |l1 - l2|.
         dist_c = np.clip(dist, abs(l1 - l2) + 1e-6, l1 + l2)
@@ -233,15 +266,22 @@ class ArmModel:
         hint = np.asarray(self.elbow_hint, dtype=np.float64)
         hint = hint / np.linalg.norm(hint)
         perp = hint - np.sum(hint * u, axis=-1, keepdims=True) * u
-        norm = np.linalg.norm(perp, axis=-1, keepdims=True)
-        # The hint along the arm (rare): any perpendicular will do.
-        fallback = np.cross(u, np.array([1.0, 0.0, 0.0]))
-        perp = np.where(norm > 1e-6, perp / np.maximum(norm, 1e-9), fallback)
-        perp = perp / np.maximum(np.linalg.norm(perp, axis=-1, keepdims=True), 1e-9)
+        norm = _lengths(perp)
+        if np.all(norm > 1e-6):  # the usual case: the same numbers without the fallback
+            perp = perp / np.maximum(norm, 1e-9)
+        else:
+            # The hint along the arm (rare): any perpendicular will do.
+            fallback = np.cross(u, np.array([1.0, 0.0, 0.0]))
+            perp = np.where(norm > 1e-6, perp / np.maximum(norm, 1e-9), fallback)
+        perp = perp / np.maximum(_lengths(perp), 1e-9)
         elbow = shoulder + along * u + height * perp
+        out_of_reach = dist > l1 + l2
+        if not np.any(out_of_reach):
+            out: FloatArray = elbow
+            return out
         # Out of reach: straight arm ending at the wrist.
         straight = wrist - l2 * u
-        out: FloatArray = np.where(dist > l1 + l2, straight, elbow)
+        out = np.where(out_of_reach, straight, elbow)
         return out
 
     def shoulder_for(self, shoulder_m: npt.ArrayLike, wrist_m: npt.ArrayLike) -> FloatArray:
@@ -251,7 +291,7 @@ class ArmModel:
         shoulder, wrist = np.broadcast_arrays(shoulder, wrist)
         reach = self.upper_arm_m + self.forearm_m
         axis = shoulder - wrist
-        dist = np.linalg.norm(axis, axis=-1, keepdims=True)
+        dist = _lengths(axis)
         out: FloatArray = np.where(
             dist > reach, wrist + axis * (reach / np.maximum(dist, 1e-9)), shoulder
         )
@@ -279,7 +319,7 @@ class ArmModel:
                 wrist,
             )
         fore = wrist - elbow
-        norm = np.maximum(np.linalg.norm(fore, axis=-1, keepdims=True), 1e-9)
+        norm = np.maximum(_lengths(fore), 1e-9)
         tip = wrist + self.hand_m * fore / norm
         return shoulder, elbow, wrist, tip
 
@@ -316,9 +356,33 @@ class ArmModel:
             ``(starts, ends, radii)``: shapes (..., 2, 3), (..., 2, 3) and (2,) -- capsule
             0 is the forearm (elbow -> wrist), 1 the hand (wrist -> tip).
         """
-        _, elbow, wrist, tip = self.segments(wrists_m, shoulder_m)
-        starts = np.stack([elbow, wrist], axis=-2)
-        ends = np.stack([wrist, tip], axis=-2)
+        # segments(wrists_m, shoulder_m) fused, the same numbers (tested): the distance to
+        # the shoulder once, no leaning where every wrist is within reach (the usual case),
+        # and the outputs written in place (the person's capsules are built every replan).
+        wrist = np.asarray(wrists_m, dtype=np.float64)
+        fixed = np.asarray(shoulder_m, dtype=np.float64)
+        reach = self.upper_arm_m + self.forearm_m
+        back = fixed - wrist  # (..., 3): shoulder_for's axis
+        wrist = np.broadcast_to(wrist, back.shape)
+        dist = _lengths(back)
+        leaning = dist > reach
+        if np.any(leaning):
+            shoulder = np.where(leaning, wrist + back * (reach / np.maximum(dist, 1e-9)), fixed)
+            axis = wrist - shoulder
+            dist = _lengths(axis)
+        else:
+            # wrist - shoulder is -(shoulder - wrist) exactly, and so is its length
+            shoulder = np.broadcast_to(fixed, back.shape)
+            axis = -back
+        elbow = self._elbow(shoulder, wrist, axis, dist)
+        fore = wrist - elbow
+        norm = np.maximum(_lengths(fore), 1e-9)
+        starts = np.empty((*wrist.shape[:-1], 2, 3))
+        ends = np.empty((*wrist.shape[:-1], 2, 3))
+        starts[..., 0, :] = elbow
+        starts[..., 1, :] = wrist
+        ends[..., 0, :] = wrist
+        ends[..., 1, :] = wrist + self.hand_m * fore / norm
         return starts, ends, np.array([self.forearm_radius_m, self.hand_radius_m])
 
 

@@ -123,6 +123,10 @@ class Prediction:
 
 
 _FAR_M = 1e3  # where discarded particles are parked (no constraint is ever active there)
+# float64 elements per temporary plane of supported_particles: under glibc's 128 kB mmap
+# threshold; 8k-32k cost about the same on the shared-space bench's seed-100 states, 4k
+# twice as much (more numpy calls), one 50k plane 3-4x (issue 12)
+_PLANE_ELEMENTS = 16_000
 
 
 def cluster_particles(particles_m: FloatArray, cell_m: float) -> tuple[FloatArray, float]:
@@ -181,19 +185,31 @@ def supported_particles(
     if min_fraction <= 0.0 or obstacles_m.shape[1] == 0:
         return obstacles_m
     S, P, _ = obstacles_m.shape
-    # Per-axis (S, P, P) planes: no (S, P, P, 3) difference array and no einsum (a
+    need = max(int(np.ceil(min_fraction * P)), 1)
+    keep = np.empty((S, P), dtype=bool)
+    # Per-axis (s, P, P) planes: no (S, P, P, 3) difference array and no einsum (a
     # reduction over a length-3 axis is several times slower, as in geometry.closest_points).
-    x, y, z = (obstacles_m[:, :, k] for k in range(3))
-    dx = x[:, :, None] - x[:, None, :]
-    dy = y[:, :, None] - y[:, None, :]
-    dz = z[:, :, None] - z[:, None, :]
-    close = dx * dx + dy * dy + dz * dz <= radius_m**2
-    keep = np.count_nonzero(close, axis=2) >= max(int(np.ceil(min_fraction * P)), 1)  # (S, P)
+    # A few steps at a time, squared and summed in place: planes under 128 kB (glibc's
+    # mmap threshold) come from the heap; the whole (20, 50, 50) at once were fresh pages
+    # on every call, 3-4x the arithmetic (the largest fixed cost of a replan, issue 12).
+    chunk = max(_PLANE_ELEMENTS // max(P * P, 1), 1)
+    r2 = radius_m**2
+    for s0 in range(0, S, chunk):
+        x, y, z = (obstacles_m[s0 : s0 + chunk, :, k] for k in range(3))
+        dx = x[:, :, None] - x[:, None, :]
+        dy = y[:, :, None] - y[:, None, :]
+        dz = z[:, :, None] - z[:, None, :]
+        dx *= dx
+        dy *= dy
+        dz *= dz
+        dx += dy
+        dx += dz  # the same sums, in the same order, as dx * dx + dy * dy + dz * dz
+        keep[s0 : s0 + chunk] = np.count_nonzero(dx <= r2, axis=2) >= need
     if np.all(keep):
         return obstacles_m
     first = np.argmax(keep, axis=1)  # the first kept particle of each step
     stand_in = obstacles_m[np.arange(S), first]  # (S, 3)
-    out = np.where(keep[:, :, None], obstacles_m, stand_in[:, None, :]).astype(np.float64)
+    out = np.asarray(np.where(keep[:, :, None], obstacles_m, stand_in[:, None, :]), np.float64)
     out[~keep.any(axis=1)] = _FAR_M
     return out
 
@@ -238,6 +254,13 @@ def _merge_blocks(
     return tau, blocks
 
 
+def _lengths(x: FloatArray) -> FloatArray:
+    """``np.linalg.norm(x, axis=-1)``, the same numbers (its formula for vectors) without its
+    argument handling (about as dear as the arithmetic on these small arrays)."""
+    out: FloatArray = np.sqrt(np.add.reduce(x * x, axis=-1))
+    return out
+
+
 def _sweep_m(path_m: FloatArray) -> float:
     """Half the longest step of the path ``path_m`` (T, 3): the motion within a segment."""
     return 0.5 * float(np.max(np.linalg.norm(np.diff(path_m, axis=0), axis=1), initial=0.0))
@@ -268,12 +291,25 @@ def bounded_clearances(
     """
     # Centres and half lengths on the inputs' own (small) shapes, then one broadcast.
     rc, hc = 0.5 * (r0 + r1), 0.5 * (h0 + h1)
-    r_half = 0.5 * np.linalg.norm(r1 - r0, axis=-1)
-    h_half = 0.5 * np.linalg.norm(h1 - h0, axis=-1)
+    r_half = 0.5 * _lengths(r1 - r0)
+    h_half = 0.5 * _lengths(h1 - h0)
     dx = rc[..., 0] - hc[..., 0]
     dy = rc[..., 1] - hc[..., 1]
     dz = rc[..., 2] - hc[..., 2]
-    bound = np.sqrt(dx * dx + dy * dy + dz * dz) - r_half - h_half - r_radius - h_radius
+    terms = (r_half, h_half, r_radius, h_radius)
+    if np.broadcast_shapes(dx.shape, *(np.shape(x) for x in terms)) == dx.shape:
+        # In place, the same operations in the same order as the expression below (a
+        # replan computes this bound 4-6 times on up to (S, K, Q) = (20, 8, 80)).
+        dx *= dx
+        dy *= dy
+        dz *= dz
+        dx += dy
+        dx += dz
+        bound = np.sqrt(dx, out=dx)
+        for x in terms:
+            bound -= x
+    else:  # the radii broadcast beyond the axes
+        bound = np.sqrt(dx * dx + dy * dy + dz * dz) - r_half - h_half - r_radius - h_radius
     shape = bound.shape
 
     def pick(x: FloatArray, idx: tuple[npt.NDArray[np.intp], ...]) -> FloatArray:
@@ -299,7 +335,6 @@ def bounded_clearances(
         out: FloatArray = bound
         return out
     idx = np.nonzero(near)
-    bound = np.array(bound)
     bound[idx] = exact(idx)
     return bound
 
@@ -672,9 +707,11 @@ class Adapter:
         if q_rad is None or not self._bodies:
             return
         a_real, b_real = self.links.observed_offsets(q_rad)
-        a, b = self.links.capsules([self.phase])
+        z = self.phase
+        a, b = self.links.capsules([z])
         self._fix_a, self._fix_b = a_real - a[0], b_real - b[0]
-        self._capsules_at = None
+        # _capsules([z]) as it computes it: the clearance now asks for it next
+        self._capsules_at = (float(z), a + self._fix_a, b + self._fix_b)
 
     def link_offsets(self, z: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
         """The link model's axis offsets at phases ``z`` as used, posture-corrected."""

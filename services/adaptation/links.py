@@ -61,14 +61,15 @@ class LinkModel:
 
     def capsules(self, z: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Axis offsets ``(a, b)``, each (T, K, 3), at phases ``z`` (T,), interpolated."""
-        zz = np.clip(np.asarray(z, dtype=np.float64).reshape(-1), 0.0, 1.0)
+        # np.minimum/maximum, not np.clip: its wrapper costs more than the interpolation
+        zz = np.minimum(np.maximum(np.asarray(z, dtype=np.float64).reshape(-1), 0.0), 1.0)
         k = self.n_capsules
         if self.phases.shape[0] == 1:
             return (
                 np.broadcast_to(self.starts_m[0], (zz.size, k, 3)).copy(),
                 np.broadcast_to(self.ends_m[0], (zz.size, k, 3)).copy(),
             )
-        idx = np.clip(np.searchsorted(self.phases, zz) - 1, 0, self.phases.size - 2)
+        idx = np.minimum(np.maximum(np.searchsorted(self.phases, zz) - 1, 0), self.phases.size - 2)
         z0, z1 = self.phases[idx], self.phases[idx + 1]
         f = ((zz - z0) / np.maximum(z1 - z0, 1e-12))[:, None, None]
         a: FloatArray = (1.0 - f) * self.starts_m[idx] + f * self.starts_m[idx + 1]

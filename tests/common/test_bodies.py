@@ -159,3 +159,62 @@ def test_panda_capsules_follow_the_mujoco_model() -> None:
             np.linalg.norm(on_axis[:, None, :] - points.positions_m[None], axis=2) - points.radii_m
         )
         assert np.all(gap.min(axis=1) <= -caps.radii[k] + 1e-9)
+
+
+def _segment_distances_plainly(a0, a1, b0, b1):  # type: ignore[no-untyped-def]
+    """Ericson 5.1.9 step by step, every case on every pair (the reference of the fast one)."""
+    d1, d2, r = a1 - a0, b1 - b0, a0 - b0
+    a, e = np.einsum("...k,...k->...", d1, d1), np.einsum("...k,...k->...", d2, d2)
+    f, c = np.einsum("...k,...k->...", d2, r), np.einsum("...k,...k->...", d1, r)
+    b = np.einsum("...k,...k->...", d1, d2)
+    a_pt, e_pt = a <= 1e-18, e <= 1e-18
+    safe_a, safe_e = np.where(a_pt, 1.0, a), np.where(e_pt, 1.0, e)
+    denom = a * e - b * b
+    parallel = denom <= 1e-12 * np.maximum(a * e, 1e-18)
+    s = np.where(parallel, 0.0, np.clip((b * f - c * e) / np.where(parallel, 1.0, denom), 0, 1))
+    t = (b * s + f) / safe_e
+    s = np.where(t < 0.0, np.clip(-c / safe_a, 0.0, 1.0), s)
+    s = np.where(t > 1.0, np.clip((b - c) / safe_a, 0.0, 1.0), s)
+    t = np.clip(t, 0.0, 1.0)
+    s = np.where(e_pt, np.clip(-c / safe_a, 0.0, 1.0), s)
+    t = np.where(e_pt, 0.0, t)
+    t = np.where(a_pt, np.clip(f / safe_e, 0.0, 1.0), t)
+    s = np.where(a_pt, 0.0, s)
+    s = np.where(a_pt & e_pt, 0.0, s)
+    t = np.where(a_pt & e_pt, 0.0, t)
+    diff = (a0 + s[..., None] * d1) - (b0 + t[..., None] * d2)
+    return np.sqrt(np.einsum("...k,...k->...", diff, diff)), s, t, diff
+
+
+@pytest.mark.parametrize("case", ["general", "points_a", "points_b", "both", "parallel"])
+def test_segment_distances_equal_the_plain_steps_bit_for_bit(case: str) -> None:
+    """The case analysis skipped where no pair needs it (issue 12) changes no number."""
+    rng = np.random.default_rng(11)
+    a0, b0 = rng.normal(size=(60, 3)), rng.normal(size=(60, 3))
+    a1, b1 = a0 + 0.3 * rng.normal(size=(60, 3)), b0 + 0.3 * rng.normal(size=(60, 3))
+    if case in ("points_a", "both"):
+        a1[::3] = a0[::3]
+    if case in ("points_b", "both"):
+        b1[::2] = b0[::2]
+    if case == "parallel":
+        b1 = b0 + (a1 - a0) * rng.normal(size=(60, 1))
+    for args in ((a0, a1, b0, b1), (a0[:, None], a1[:, None], b0[None, :9], b1[None, :9])):
+        got, want = segment_distances(*args), _segment_distances_plainly(*args)
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_array_equal(g, w)
+
+
+def test_hand_capsules_are_the_arm_segments_bit_for_bit() -> None:
+    """The fused forearm/hand capsules of many particles equal :meth:`ArmModel.segments`."""
+    arm = ArmModel()
+    shoulder = np.array([0.9, 0.1, 0.3])
+    rng = np.random.default_rng(12)
+    clouds = [shoulder + rng.normal(scale=s, size=(20, 39, 3)) for s in (0.1, 0.3, 0.8)]
+    # at the shoulder, folded, out of reach (leaning in), along the elbow hint
+    clouds.append(shoulder + np.array([[0, 0, 0], [0, 0, -0.01], [0, 2.0, -1.0], [0, 0.4, -0.2]]))
+    for wrists in clouds:
+        starts, ends, radii = arm.hand_capsules(wrists, shoulder)
+        _, elbow, wrist, tip = arm.segments(wrists, shoulder)
+        np.testing.assert_array_equal(starts, np.stack([elbow, wrist], axis=-2))
+        np.testing.assert_array_equal(ends, np.stack([wrist, tip], axis=-2))
+        np.testing.assert_array_equal(radii, [arm.forearm_radius_m, arm.hand_radius_m])

@@ -11,6 +11,7 @@ import pytest
 from kobo.common.messages import AdaptationMode
 from kobo.common.promp.task import TaskProMP
 from kobo.scenarios.refill import refill_demonstrations
+from kobo.services.adaptation import adapter as adapter_module
 from kobo.services.adaptation.adapter import (
     AdaptedPlan,
     Adapter,
@@ -195,3 +196,16 @@ def test_the_density_filter_matches_its_plain_reference() -> None:
             supported_particles(obstacles, radius, fraction),
             _supported_by_loops(obstacles, radius, fraction),
         )
+
+
+def test_the_density_filter_gives_the_same_in_chunks_of_steps(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The filter works a few steps at a time (small temporaries): the chunking changes
+    nothing, bit for bit, however the steps are split."""
+    rng = np.random.default_rng(5)
+    obstacles = rng.normal(0.0, 0.1, (23, 50, 3))
+    whole = supported_particles(obstacles, 0.1, 0.05)
+    assert not np.array_equal(whole, obstacles)  # some particles were replaced
+    for elements in (1, 2_500, 7_500, 16_000, 10**9):  # 1, 1, 3, 6 and all 23 steps
+        monkeypatch.setattr(adapter_module, "_PLANE_ELEMENTS", elements)
+        np.testing.assert_array_equal(supported_particles(obstacles, 0.1, 0.05), whole)
+    np.testing.assert_array_equal(whole, _supported_by_loops(obstacles, 0.1, 0.05))

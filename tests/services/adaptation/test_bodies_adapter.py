@@ -124,6 +124,30 @@ def test_bounded_clearances_are_exact_below_the_threshold_and_bounds_above() -> 
     assert np.all(lowest <= exact_all + 1e-12)
 
 
+@pytest.mark.parametrize("spread", [0.02, 0.3, 3.0])
+def test_an_exact_minimum_equals_the_minimum_of_all_exact_pairs(spread: float) -> None:
+    """The exact minimum from the pairs of smallest bounds is the same number as the minimum
+    over every pair evaluated exactly: with long capsules many bounds lie below it (the
+    candidates do not suffice, every pair within is evaluated), with spread ones few do;
+    above ``exact_below_m`` it is a bound, as before (issue 12)."""
+    rng = np.random.default_rng(7)
+    r0 = rng.normal(size=(8, 1, 3)) * spread
+    r1 = r0 + rng.normal(size=(8, 1, 3)) * 0.2
+    h0 = rng.normal(size=(1, 80, 3)) * spread
+    h1 = h0 + rng.normal(size=(1, 80, 3)) * 0.2
+    rr, hr = np.full((8, 1), 0.03), np.full((1, 80), 0.05)
+    exact_all = bounded_clearances(r0, r1, rr, h0, h1, hr, np.inf)
+    assert float(bounded_clearances(r0, r1, rr, h0, h1, hr, np.inf, exact_min=True).min()) == (
+        float(exact_all.min())
+    )
+    for below in (float(exact_all.min()) - 0.05, float(exact_all.min()) + 0.05):
+        got = bounded_clearances(r0, r1, rr, h0, h1, hr, below, exact_min=True)
+        if below >= float(exact_all.min()):
+            assert float(got.min()) == float(exact_all.min())
+        else:  # the minimum is above the threshold: a lower bound above it
+            assert below < float(got.min()) <= float(exact_all.min())
+
+
 def test_rigid_pair_jacobian_matches_finite_differences(refill) -> None:  # type: ignore[no-untyped-def]
     promp, links = refill
     problems = []
@@ -336,6 +360,10 @@ def test_observed_joints_correct_the_link_model(refill) -> None:  # type: ignore
     a, b = adapter.link_offsets([adapter.phase])
     np.testing.assert_allclose(a[0], real_a, atol=1e-6)
     np.testing.assert_allclose(b[0], real_b, atol=1e-6)
+    # the memo the observation leaves for the clearance now is the offsets as computed anew
+    model_a, model_b = links.capsules([adapter.phase])
+    np.testing.assert_array_equal(a, model_a + (real_a - model_a[0]))
+    np.testing.assert_array_equal(b, model_b + (real_b - model_b[0]))
 
 
 def test_retreat_threshold_is_the_protective_distance_at_rest(refill) -> None:  # type: ignore[no-untyped-def]
