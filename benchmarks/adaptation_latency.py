@@ -3,7 +3,12 @@
 A ``kobo router`` process, the perception and the adaptation service in one of two layouts,
 and this process as the outside world: it publishes a 150 Hz wrist stream of a person next
 to the robot's plan (``stamp_s`` = wall time of publication) and subscribes to what comes
-back. Layouts, measured one after the other in the same run:
+back. Layouts, measured in the same run in alternating blocks of the same length
+(``--rounds``, 2 by default: separate, colocated, colocated, separate), each on a fresh
+stack, so that the shared machine's drift during the run falls on both alike (with one block
+each, which layout won flipped between repeated runs on the same code). Each block is the
+whole workload from its start (the plan goes back and forth past the person with an 8 s
+period): shorter blocks would measure another part of it, not the same one more often:
 
 - ``separate``: ``kobo perception serve`` and ``kobo adaptation serve``, two processes (the
   baseline: as ``kobo up`` runs them by default);
@@ -29,7 +34,7 @@ carrying a prediction, minus that stamp. Its parts (all clocks are this machine'
 
 Target: p99 <= 15 ms in the colocated layout, and no worse than the separate one.
 
-    .venv/bin/python benchmarks/adaptation_latency.py [--quick] [--json]
+    .venv/bin/python benchmarks/adaptation_latency.py [--quick] [--rounds R] [--json]
 """
 
 from __future__ import annotations
@@ -218,8 +223,15 @@ def summary(parts: dict[str, np.ndarray]) -> dict[str, Any]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="8 s per layout instead of 30 s")
-    parser.add_argument("--seconds", type=float, default=None, help="seconds per layout")
+    parser.add_argument("--quick", action="store_true", help="8 s blocks instead of 30 s")
+    parser.add_argument("--seconds", type=float, default=None, help="seconds per block")
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=2,
+        help="blocks per layout, the layouts alternating (ABBA...), so that the machine's "
+        "drift during the run falls on both alike",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--layout", choices=LAYOUTS, action="append", help="only these layouts")
     parser.add_argument(
@@ -231,8 +243,17 @@ def main() -> None:
     )
     args = parser.parse_args()
     seconds = args.seconds or (8.0 if args.quick else 30.0)
+    if args.rounds < 1:
+        parser.error(f"--rounds must be >= 1, got {args.rounds}")
     layouts = tuple(args.layout or LAYOUTS)
-    results = {layout: summary(measure(layout, seconds, args.solver)) for layout in layouts}
+    blocks: dict[str, list[dict[str, np.ndarray]]] = {layout: [] for layout in layouts}
+    for round_ in range(args.rounds):
+        for layout in layouts if round_ % 2 == 0 else layouts[::-1]:
+            blocks[layout].append(measure(layout, seconds, args.solver))
+    results = {
+        layout: summary({k: np.concatenate([b[k] for b in parts]) for k in parts[0]})
+        for layout, parts in blocks.items()
+    }
     colocated = results.get("colocated", {})
     separate = results.get("separate", {})
     passed = bool(
@@ -248,7 +269,8 @@ def main() -> None:
             json.dumps(
                 {
                     "benchmark": "adaptation_latency",
-                    "seconds_per_layout": seconds,
+                    "seconds_per_block": seconds,
+                    "rounds": args.rounds,
                     "solver": args.solver,
                     "target": {"colocated_p99_ms": TARGET_P99_MS, "no_worse_than": "separate"},
                     "layouts": results,
@@ -259,7 +281,8 @@ def main() -> None:
         return
     print(
         f"wrist pose -> adapted plan, seen from outside through a router process, 150 Hz "
-        f"stream, predictions at 10 Hz, {seconds:.0f} s per layout"
+        f"stream, predictions at 10 Hz, {args.rounds} alternating blocks of {seconds:.0f} s "
+        f"per layout"
     )
     header = f"{'layout':<11}{'plans':>6}{'p50 ms':>9}{'p95 ms':>9}{'p99 ms':>9}{'max ms':>9}"
     print(header + "   p50 / p99 ms of: perceive     wake    solve      cpu  deliver")
