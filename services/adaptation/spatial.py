@@ -1143,9 +1143,9 @@ def _solve_convex(
     stopping at the deadline or the iteration limit leaves a valid plan, at least as close
     to the mean as the warm start. (The balls were cutting planes before: tangent planes
     added and the QP solved again until the solution was within 1 % of ``r``, then a step
-    rule. On the problems of spatial seeds 100 and 101 that was 16 QPs per deform in the
-    slowest tenth, and the polytope found a deformation on the same 753 of 1153 problems
-    at a deform p99 of 4.2 ms instead of 9.5.)
+    rule: 16 QPs per deform in the slowest tenth of spatial seed 1's problems. On the 1153
+    problems of seeds 100 and 101 the polytope finds a deformation on the same 753, at a
+    deform CPU p99 of 4.2 ms instead of 9.5.)
 
     Pairs within ``_QP_PAIR_MARGIN_M`` of their bound are rows from the start; after each
     QP the linearisation of every other pair is evaluated at the solution (a task-space
