@@ -48,6 +48,7 @@ __all__ = [
     "follow_path",
     "pairwise_clearance",
     "segment_distances",
+    "vector_lengths",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -55,10 +56,16 @@ FloatArray = npt.NDArray[np.float64]
 _TINY_M2 = 1e-18  # squared length under which a segment is a point
 
 
-def _lengths(x: FloatArray) -> FloatArray:
-    """``np.linalg.norm(x, axis=-1, keepdims=True)``, the same numbers (its own formula for
-    vectors) without its argument handling, a third of its cost on the arm's small arrays."""
-    out: FloatArray = np.sqrt(np.add.reduce(x * x, axis=-1, keepdims=True))
+def vector_lengths(x: FloatArray, keepdims: bool = False) -> FloatArray:
+    """``np.linalg.norm(x, axis=-1, keepdims=keepdims)``, the same numbers (its own formula
+    for vectors) without its argument handling, a third of its cost on small arrays."""
+    squared = x * x
+    summed = (
+        np.add.reduce(squared, axis=-1, keepdims=True)
+        if keepdims
+        else np.add.reduce(squared, axis=-1)
+    )
+    out: FloatArray = np.sqrt(summed)
     return out
 
 
@@ -251,7 +258,7 @@ class ArmModel:
         wrist = np.asarray(wrist_m, dtype=np.float64)
         shoulder, wrist = np.broadcast_arrays(shoulder, wrist)
         axis = wrist - shoulder
-        return self._elbow(shoulder, wrist, axis, _lengths(axis))
+        return self._elbow(shoulder, wrist, axis, vector_lengths(axis, keepdims=True))
 
     def _elbow(
         self, shoulder: FloatArray, wrist: FloatArray, axis: FloatArray, dist: FloatArray
@@ -266,14 +273,14 @@ class ArmModel:
         hint = np.asarray(self.elbow_hint, dtype=np.float64)
         hint = hint / np.linalg.norm(hint)
         perp = hint - np.sum(hint * u, axis=-1, keepdims=True) * u
-        norm = _lengths(perp)
+        norm = vector_lengths(perp, keepdims=True)
         if np.all(norm > 1e-6):  # the usual case: the same numbers without the fallback
             perp = perp / np.maximum(norm, 1e-9)
         else:
             # The hint along the arm (rare): any perpendicular will do.
             fallback = np.cross(u, np.array([1.0, 0.0, 0.0]))
             perp = np.where(norm > 1e-6, perp / np.maximum(norm, 1e-9), fallback)
-        perp = perp / np.maximum(_lengths(perp), 1e-9)
+        perp = perp / np.maximum(vector_lengths(perp, keepdims=True), 1e-9)
         elbow = shoulder + along * u + height * perp
         out_of_reach = dist > l1 + l2
         if not np.any(out_of_reach):
@@ -291,7 +298,7 @@ class ArmModel:
         shoulder, wrist = np.broadcast_arrays(shoulder, wrist)
         reach = self.upper_arm_m + self.forearm_m
         axis = shoulder - wrist
-        dist = _lengths(axis)
+        dist = vector_lengths(axis, keepdims=True)
         out: FloatArray = np.where(
             dist > reach, wrist + axis * (reach / np.maximum(dist, 1e-9)), shoulder
         )
@@ -319,7 +326,7 @@ class ArmModel:
                 wrist,
             )
         fore = wrist - elbow
-        norm = np.maximum(_lengths(fore), 1e-9)
+        norm = np.maximum(vector_lengths(fore, keepdims=True), 1e-9)
         tip = wrist + self.hand_m * fore / norm
         return shoulder, elbow, wrist, tip
 
@@ -364,19 +371,19 @@ class ArmModel:
         reach = self.upper_arm_m + self.forearm_m
         back = fixed - wrist  # (..., 3): shoulder_for's axis
         wrist = np.broadcast_to(wrist, back.shape)
-        dist = _lengths(back)
+        dist = vector_lengths(back, keepdims=True)
         leaning = dist > reach
         if np.any(leaning):
             shoulder = np.where(leaning, wrist + back * (reach / np.maximum(dist, 1e-9)), fixed)
             axis = wrist - shoulder
-            dist = _lengths(axis)
+            dist = vector_lengths(axis, keepdims=True)
         else:
             # wrist - shoulder is -(shoulder - wrist) exactly, and so is its length
             shoulder = np.broadcast_to(fixed, back.shape)
             axis = -back
         elbow = self._elbow(shoulder, wrist, axis, dist)
         fore = wrist - elbow
-        norm = np.maximum(_lengths(fore), 1e-9)
+        norm = np.maximum(vector_lengths(fore, keepdims=True), 1e-9)
         starts = np.empty((*wrist.shape[:-1], 2, 3))
         ends = np.empty((*wrist.shape[:-1], 2, 3))
         starts[..., 0, :] = elbow

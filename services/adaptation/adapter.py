@@ -70,7 +70,7 @@ import numpy as np
 import numpy.typing as npt
 
 from kobo.common.blas import one_blas_thread
-from kobo.common.bodies import segment_distances
+from kobo.common.bodies import segment_distances, vector_lengths
 from kobo.common.messages import ADAPTATION_MODES, AdaptationMode
 from kobo.common.panda.limits import PANDA_LIMITS
 from kobo.common.promp.task import TaskProMP
@@ -254,13 +254,6 @@ def _merge_blocks(
     return tau, blocks
 
 
-def _lengths(x: FloatArray) -> FloatArray:
-    """``np.linalg.norm(x, axis=-1)``, the same numbers (its formula for vectors) without its
-    argument handling (about as dear as the arithmetic on these small arrays)."""
-    out: FloatArray = np.sqrt(np.add.reduce(x * x, axis=-1))
-    return out
-
-
 def _sweep_m(path_m: FloatArray) -> float:
     """Half the longest step of the path ``path_m`` (T, 3): the motion within a segment."""
     return 0.5 * float(np.max(np.linalg.norm(np.diff(path_m, axis=0), axis=1), initial=0.0))
@@ -291,8 +284,8 @@ def bounded_clearances(
     """
     # Centres and half lengths on the inputs' own (small) shapes, then one broadcast.
     rc, hc = 0.5 * (r0 + r1), 0.5 * (h0 + h1)
-    r_half = 0.5 * _lengths(r1 - r0)
-    h_half = 0.5 * _lengths(h1 - h0)
+    r_half = 0.5 * vector_lengths(r1 - r0)
+    h_half = 0.5 * vector_lengths(h1 - h0)
     dx = rc[..., 0] - hc[..., 0]
     dy = rc[..., 1] - hc[..., 1]
     dz = rc[..., 2] - hc[..., 2]
