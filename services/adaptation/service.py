@@ -154,6 +154,7 @@ class AdaptationService:
 
     # --- wiring ------------------------------------------------------------------------
     def start(self, bus: Bus) -> None:
+        self._prime()  # before anything can arrive: the service is alive once it is warm
         self._bus = bus
         self._control = SimControl(bus)  # one voice commands the robot
         keys = bus.keys
@@ -164,6 +165,28 @@ class AdaptationService:
         bus.subscribe(keys.sim_joint_state, self._on_joint_state)
         bus.serve(keys.adaptation_mode, self._on_mode)
         bus.watch_alive(self._on_alive)
+
+    def _prime(self) -> None:
+        """One throwaway replan of a library skill beside a made-up person, before the first
+        plan: a process's first replan costs several times a later one (MuJoCo's model for
+        the link model, numpy's and scipy's first calls: 17 + 170 ms against 4 + 9 ms),
+        and it fell on the first person the robot met (``benchmarks/adaptation_latency.py``:
+        the first reaction of a fresh service 37-70 ms). The skill's link model is kept."""
+        if not self.library:
+            return
+        name = min(self.library)
+        promp = self.library[name]
+        try:
+            links = None
+            if self._adapter_config.link_geometry:
+                links = self._links[name] = link_model(promp)
+            adapter = Adapter(promp, self._adapter_config, "spatial", 0.0, links=links)
+            middle = promp.positions([0.5], promp.mean_w)[0]
+            times_s = np.linspace(0.05, 1.0, 20)
+            particles_m = middle + 0.05 * np.random.default_rng(0).normal(size=(50, 20, 3))
+            adapter.replan(0.05, [Prediction(times_s, particles_m)])
+        except Exception:  # a cold first replan is slow, not wrong: the service still starts
+            _log.exception("adaptation.prime_failed", skill=name)
 
     def _on_alive(self, service: str, alive: bool) -> None:
         with self._lock:
@@ -361,7 +384,7 @@ class AdaptationService:
     def _command(self, command: m.SimCommand) -> None:
         """Every command to the sim goes out here: take control, then command."""
         if self._bus is not None:
-            self._control.take()
+            self._control.take(wait=False)  # never block a replan's command on the sim
             self._bus.publish(self._bus.keys.sim_command, command)
 
     def safety_reason(self, now_s: float) -> str:
@@ -484,6 +507,8 @@ class AdaptationService:
 
     def close(self) -> None:
         self._wake.set()
+        if self._bus is not None:  # started: its control's worker
+            self._control.close()
 
     def tracking_error_m(self) -> float:
         """Distance between the robot's TCP and the adapted plan's current point (nan: unknown)."""

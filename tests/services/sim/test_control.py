@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import threading
 
+import pytest
+
+from kobo.common import control
 from kobo.common import messages as m
 from kobo.common.bus import Bus
 from kobo.common.control import SimControl
@@ -106,6 +109,66 @@ def test_control_is_freed_and_the_robot_brakes_when_the_holder_goes(router: str)
         assert wait_until(lambda: sim.control.holder == "", TIMEOUT_S)
         item = executed.get(TIMEOUT_S)
         assert item is not None and (item[0].kind, item[0].source) == ("sim_stop", "sim")
+
+
+def _answered(control: SimControl) -> bool:
+    """Whether a take that did not wait has had its answer (granted or refused)."""
+    return control.take(wait=False) or control.refusals > 0
+
+
+def test_a_take_that_does_not_wait_is_answered_by_a_later_call(router: str) -> None:
+    """``take(wait=False)`` (the adaptation's replans) never blocks on the sim: the request
+    goes out in the background, and a later call takes up the grant or the refusal."""
+    with (
+        running(SimService(CONFIG), router),
+        client_bus(router, service="skills") as skills,
+        client_bus(router, service="adaptation") as adaptation,
+        client_bus(router, service="watcher") as watcher,
+    ):
+        streaming = SimControl(adaptation)
+        try:
+            assert not streaming.take(wait=False)  # sent, not answered yet
+            assert wait_until(lambda: streaming.take(wait=False), TIMEOUT_S)
+            assert _status(watcher).control_holder == "adaptation"
+            streaming.release()
+            assert wait_until(lambda: _status(watcher).control_holder == "", TIMEOUT_S)
+            assert SimControl(skills).take()  # another holder now: the next ask is refused
+            assert not streaming.take(wait=False)
+            assert wait_until(lambda: _answered(streaming), TIMEOUT_S)
+            assert streaming.refusals == 1 and not streaming.take(wait=False)
+            assert _status(watcher).control_holder == "skills"
+        finally:
+            streaming.close()
+
+
+def test_a_refused_take_that_does_not_wait_asks_again_only_after_the_retry(
+    router: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A streaming caller that was refused does not turn every command into a request."""
+    monkeypatch.setattr(control, "_RETRY_REFUSED_S", 600.0)  # no test waits that long
+    asked: list[m.ControlRequest] = []
+
+    def answer(request: m.ControlRequest) -> m.SimStatus:  # a sim that "skills" commands
+        asked.append(request)
+        return m.SimStatus(
+            sim_time_s=0.0, real_time_factor=1.0, mode="idle", commands_accepted=0,
+            commands_rejected=0, targets_clipped=0, watchdog_brakes=0, control_holder="skills",
+        )  # fmt: skip
+
+    with (
+        client_bus(router, service="sim") as sim,
+        client_bus(router, service="adaptation") as adaptation,
+    ):
+        sim.serve(sim.keys.sim_status, answer)
+        streaming = SimControl(adaptation)
+        try:
+            assert wait_until(lambda: _answered(streaming), TIMEOUT_S)
+            assert streaming.refusals == 1
+            for _ in range(20):  # within the retry: none of these asks
+                assert not streaming.take(wait=False)
+            assert len(asked) == 1
+        finally:
+            streaming.close()
 
 
 def test_arbiter_lease_force_and_allowed_sources() -> None:
