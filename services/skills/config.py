@@ -117,6 +117,21 @@ seed more passing). For scale: a gate from the true labels built from 100 demons
 per skill makes no wrong answer at observe 1.0 on any of the failing rows (8 skills
 offset 300, 10 skills offsets 0 and 300, 5 skills at goal std 0.08) where the one from
 the same 8 demonstrations makes ours, and still some at observe 0.5.
+Tried (issue 9, stop 19) and not adopted: the gate's covariance chosen per library by
+leave-one-out recognition of the absorbed demonstrations (each removed from its component's
+statistics by rank-one downdates, scored under each candidate's Student-t predictive at
+observed fractions 1.0 and 0.5; candidates pool weight 2 and 8 and the shared covariance,
+log-posterior criterion, chosen on coupled tuning seeds 100-109 and 200-205 with 8 skills,
+100-105 with 10, 100-103 with 12, 100-109 with 5 at goal std 0.08, 100-107 with 6 at 0.065,
+salad 100-101). On the reported seeds (offsets 0 and 300 of the same generators, salad 0-4)
+it passed no failing row and failed a passing one (8 skills, offset 0: wrong 0.031 -> 0.062
+at half observation, seed 0 chose pool 2); salad wrong answers 67 -> 78 (full) and 75 -> 86
+(half) of 4500; 10-12 skills chose "shared" nearly always (wrong answers summed over seeds
+3/11 -> 2/8 and 26/38 -> 25/30, full/half, at offset 0); the decision cache's rebuild went
+from 3 to 76 ms at 10 skills. A left-out demonstration's pseudo-observation is cleaner than
+a test motion (no marker noise, the true phase end), which rewards a sharper gate than the
+tests want; scoring held-out observations would need them kept with the library. The
+implementation and its tests are on branch ``gatecv`` (1341423), not merged.
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 
