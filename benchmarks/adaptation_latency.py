@@ -1,4 +1,4 @@
-"""End-to-end latency: wrist pose in -> adapted plan out, through a real router, from outside.
+"""End-to-end latency: wrist pose in -> adapted plan to the robot, through a real router.
 
 A ``kobo router`` process, the perception and the adaptation service in one of two layouts,
 and this process as the outside world: it publishes a 150 Hz wrist stream of a person next
@@ -17,10 +17,12 @@ period): shorter blocks would measure another part of it, not the same one more 
   adaptation through zenoh's session-local path.
 
 Perception predicts at ``prediction_rate_hz``; the adaptation replans as soon as a
-prediction arrives and publishes the TaskTrajectory to ``sim/command``, then the
-AdaptedTrajectory carrying the stamp of the newest prediction it used (= the wrist sample
-that prediction was rolled from). Latency = arrival here of the first AdaptedTrajectory
-carrying a prediction, minus that stamp. Its parts (all clocks are this machine's):
+prediction arrives and publishes the TaskTrajectory to ``sim/command`` (what the robot
+executes), then the AdaptedTrajectory carrying the stamp of the newest prediction it used
+(= the wrist sample that prediction was rolled from), the command's ``command_id`` and the
+plan's predicted clearance, which is computed between the two. Latency = arrival here of the
+command of the first AdaptedTrajectory carrying a prediction, minus that stamp: the plan as
+it reaches the robot. Its parts (all clocks are this machine's):
 
 - ``perceive``: the prediction's arrival here minus the wrist stamp (wrist transport,
   perception's update and roll-out, prediction transport);
@@ -29,8 +31,10 @@ carrying a prediction, minus that stamp. Its parts (all clocks are this machine'
 - ``solve``: the replan itself (``solve_time_ms``, the adaptation's own measurement);
   ``cpu``: the replan's CPU time (``cpu_time_ms``): solve minus cpu is time spent waiting
   for a core or the GIL;
-- ``deliver``: the plan's arrival here minus the replan's end (encoding, the command
-  published first, transport).
+- ``deliver``: the command's arrival here minus the replan's end (encoding, transport);
+- ``report``: the AdaptedTrajectory's arrival here minus the wrist stamp (the latency as
+  measured before stop 19, which now includes the predicted clearance: a figure for
+  people, not for the robot).
 
 Warm-up: the plans that react to wrist samples of the first ``--warmup-s`` (0.5 s) after
 the plan was sent are left out of the figures and reported apart (``warmup``: their count
@@ -158,8 +162,8 @@ def measure(
     latencies (ms) of the plans reacting to the first ``warmup_s`` of wrist samples."""
     lock = threading.Lock()
     arrivals: dict[float, float] = {}  # prediction stamp -> its arrival here
-    rows: list[tuple[float, float, float, float, float, float]] = []
-    warmup: list[float] = []
+    commands: dict[int, float] = {}  # command_id -> the TaskTrajectory's arrival here
+    reactions: list[tuple[m.AdaptedTrajectory, float]] = []  # with their arrival here
     plan_sent = [math.inf]  # wall time the plan went out
     seen: set[float] = set()
 
@@ -167,29 +171,19 @@ def measure(
         with lock:
             arrivals.setdefault(msg.stamp_s, time.time())
 
+    def on_command(msg: m.SimCommand, _key: str) -> None:
+        if isinstance(msg, m.TaskTrajectory):
+            with lock:
+                commands.setdefault(msg.command_id, time.time())
+
     def on_adapted(msg: m.AdaptedTrajectory, _key: str) -> None:
         arrived = time.time()
         stamp = msg.prediction_stamp_s
         # The first plan that carries a prediction is the one that reacted to it.
         with lock:
-            if stamp <= 0.0 or stamp in seen or stamp not in arrivals:
-                return
-            seen.add(stamp)
-            if stamp < plan_sent[0] + warmup_s:
-                warmup.append((arrived - stamp) * 1e3)
-                return
-            predicted = arrivals[stamp]
-            solve_s = msg.solve_time_ms / 1e3
-            rows.append(
-                (
-                    (arrived - stamp) * 1e3,
-                    (predicted - stamp) * 1e3,
-                    (msg.stamp_s - predicted) * 1e3,
-                    msg.solve_time_ms,
-                    msg.cpu_time_ms,
-                    (arrived - msg.stamp_s - solve_s) * 1e3,
-                )
-            )
+            if stamp > 0.0 and stamp not in seen and stamp in arrivals:
+                seen.add(stamp)
+                reactions.append((msg, arrived))
 
     with (
         tempfile.TemporaryDirectory() as state_dir,
@@ -198,6 +192,7 @@ def measure(
     ):
         bus.subscribe(bus.keys.prediction_any, on_prediction)
         bus.subscribe(bus.keys.adapted_trajectory, on_adapted)
+        bus.subscribe(bus.keys.sim_command, on_command)
         wait_for_subscriber(bus, bus.keys.wrist("alice"))
         wait_for_subscriber(bus, bus.keys.adaptation_plan)
         with lock:
@@ -224,9 +219,30 @@ def measure(
             next_t += period
             # Pacing the injected stream at 150 Hz (not synchronisation).
             time.sleep(max(next_t - time.perf_counter(), 0.0))
+    rows, warmup = [], []
     with lock:
-        table = np.asarray(rows).reshape(-1, 6)
-    names = ("latency", "perceive", "wake", "solve", "cpu", "deliver")
+        for msg, arrived in reactions:
+            stamp = msg.prediction_stamp_s
+            commanded = commands.get(msg.command_id)
+            if commanded is None:  # its command was lost on the way here: not measured
+                continue
+            if stamp < plan_sent[0] + warmup_s:
+                warmup.append((commanded - stamp) * 1e3)
+                continue
+            predicted = arrivals[stamp]
+            rows.append(
+                (
+                    (commanded - stamp) * 1e3,
+                    (predicted - stamp) * 1e3,
+                    (msg.stamp_s - predicted) * 1e3,
+                    msg.solve_time_ms,
+                    msg.cpu_time_ms,
+                    (commanded - msg.stamp_s) * 1e3 - msg.solve_time_ms,
+                    (arrived - stamp) * 1e3,
+                )
+            )
+    table = np.asarray(rows).reshape(-1, 7)
+    names = ("latency", "perceive", "wake", "solve", "cpu", "deliver", "report")
     parts = {name: table[:, i] for i, name in enumerate(names)}
     parts["warmup"] = np.asarray(warmup)
     return parts
@@ -326,7 +342,7 @@ def main() -> None:
         f"per layout"
     )
     header = f"{'layout':<11}{'plans':>6}{'p50 ms':>9}{'p95 ms':>9}{'p99 ms':>9}{'max ms':>9}"
-    print(header + "   p50 / p99 ms of: perceive     wake    solve      cpu  deliver")
+    print(header + "   p50 / p99 ms of: perceive     wake    solve      cpu  deliver   report")
     for layout, r in results.items():
         if not r.get("plans"):
             print(f"{layout:<11}  (no adapted plan carried a prediction stamp)")
@@ -334,7 +350,7 @@ def main() -> None:
         lat = r["latency"]
         parts = "  ".join(
             f"{r[p]['p50_ms']:>4.1f}/{r[p]['p99_ms']:<5.1f}"
-            for p in ("perceive", "wake", "solve", "cpu", "deliver")
+            for p in ("perceive", "wake", "solve", "cpu", "deliver", "report")
         )
         print(
             f"{layout:<11}{r['plans']:>6}{lat['p50_ms']:>9.2f}{lat['p95_ms']:>9.2f}"

@@ -428,6 +428,9 @@ class AdaptedTrajectory(_Msg, frozen=True, kw_only=True, tag="adapted_trajectory
     reason: Text = ""  # why no deformation was found ("" when one was, or none was sought)
     # the replan's own CPU time (solve_time_ms is wall: the rest was waiting for a core/GIL)
     cpu_time_ms: NonNegative = 0.0
+    # the TaskTrajectory on sim/command that carried this plan to the robot (0: none); it
+    # went out before this message, which adds min_predicted_distance_m computed after it
+    command_id: Int = 0
 
 
 class PlanResult(_Msg, frozen=True, kw_only=True, tag="plan_result@1"):

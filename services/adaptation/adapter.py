@@ -428,7 +428,8 @@ class AdaptedPlan:
         phase: current phase ``z``.
         phase_velocity: current relative phase velocity ``sigma`` (eq. 3.4-3.5).
         min_predicted_distance_m: minimum distance of the plan to the time-matched particles
-            over the horizon (``inf`` without predictions).
+            over the horizon (``inf`` without predictions; ``nan`` when the replan left it
+            to :meth:`Adapter.predicted_distance_m`).
         solve_time_ms: wall time of the replan.
         cpu_time_ms: CPU time of the replan's thread (what it costs on a loaded machine).
         feasible: the deformation (spatial / combined) was feasible.
@@ -489,6 +490,7 @@ class Adapter:
         temporal = msgspec.structs.replace(config.temporal, duration_s=promp.duration_s)
         self.scaler = TemporalScaler(temporal)
         self._last_s = start_s
+        self._diagnosed: tuple[Person | None, float] | None = None  # the last replan's
         g = np.linspace(0.0, 1.0, config.grid_points)
         self._grid = g
         self._Phi_grid_full = promp.basis(g)
@@ -583,12 +585,16 @@ class Adapter:
         observed_tcp_m: npt.ArrayLike | None = None,
         safety: str = "",
         observed_q_rad: npt.ArrayLike | None = None,
+        diagnostics: bool = True,
     ) -> AdaptedPlan:
         """Advance to ``now_s`` and adapt to ``predictions`` (see the module docstring).
 
         ``observed_tcp_m`` (3,): the robot's TCP now (closes the phase loop); ``safety``: a
         reason to bring the robot to rest (``""``: none); ``observed_q_rad`` (7,): the
         robot's joints now, which correct the link model's posture (:meth:`_observe`).
+        ``diagnostics=False``: leave ``min_predicted_distance_m`` (a figure for people, a
+        quarter of a replan's time) as ``nan``, for :meth:`predicted_distance_m` to compute
+        once the plan is on its way to the robot.
         """
         started = time.perf_counter()
         cpu_started = time.thread_time()
@@ -651,7 +657,8 @@ class Adapter:
                 self.config.plan_horizon_s, self.config.plan_dt_s, now_s
             )
             positions = self.promp.positions(phases, self.w)
-            distance = self._predicted_distance(person, now_s)
+            self._diagnosed = (person, now_s)
+            distance = self._predicted_distance(person, now_s) if diagnostics else math.nan
             sigma = min(self.scaler.state.sigma, cap)
             protective = self._protective(sigma, approach)
         return AdaptedPlan(
@@ -1154,6 +1161,14 @@ class Adapter:
             path[:, None, :] + a, path[:, None, :] + b, self.links.radii_m, person,
             self.config.time_window_steps, exact_below=self.config.stop_distance_m + 0.05,
         )  # fmt: skip
+
+    def predicted_distance_m(self) -> float:
+        """The last replan's ``min_predicted_distance_m`` (for ``replan(diagnostics=False)``;
+        the same number, as long as no other replan came in between)."""
+        if self._diagnosed is None:
+            return math.inf
+        with one_blas_thread():
+            return self._predicted_distance(*self._diagnosed)
 
     def _predicted_distance(self, person: Person | None, now_s: float) -> float:
         """Clearance of the plan's poses at the prediction steps to that step's capsules."""

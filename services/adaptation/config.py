@@ -180,6 +180,11 @@ class AdaptationConfig(Config, frozen=True, kw_only=True):
     replan_on_prediction: bool = True  # also replan as soon as a new prediction arrives
     prediction_max_age_s: Positive = 0.5  # older predictions are ignored (stale person)
     stale_after_s: Positive = 0.3  # the sim brakes when no newer plan arrives in time
+    # How long a replan's command has the machine to itself before the AdaptedTrajectory's
+    # predicted clearance (a figure for people, 1-2 ms) is computed: on 2 cores that
+    # computation held up the command's own transport (benchmarks/adaptation_latency.py,
+    # command delivery p50 / p99 2.8 / 4.3 ms at 0 against 1.0 / 1.9 ms at 1 ms, separate)
+    command_lead_s: Annotated[float, msgspec.Meta(ge=0.0, le=0.05)] = 0.001
     # The learned task-space ProMPs by name: the refill F->E / E->F learned from generated
     # demonstrations (refill_seed), plus the skills of this file (save_promps), if given
     skill_library_path: str = ""

@@ -16,10 +16,13 @@ key                             type                   use
                                                        superseded or stopped, with a reason
 ``adapted_trajectory``          AdaptedTrajectory      every replan: on each new prediction, and
                                                        at ``replan_rate_hz`` between them
-                                                       (:mod:`.schedule`)
-``sim_command``                 TaskTrajectory         every replan, ``stale_after_s`` set so the
-                                                       sim brakes if this service dies or stalls;
-                                                       a TaskTarget holds the goal at the end
+                                                       (:mod:`.schedule`); after the command,
+                                                       with its ``command_id`` and the plan's
+                                                       predicted clearance, computed then
+``sim_command``                 TaskTrajectory         every replan, first, ``stale_after_s`` set
+                                                       so the sim brakes if this service dies or
+                                                       stalls; a TaskTarget holds the goal at the
+                                                       end
 ``adaptation_mode``             queryable              AdaptationModeRequest -> AdaptationStatus;
                                                        switches the mode at run time
 ==============================  =====================  ===========================================
@@ -54,7 +57,7 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import structlog
@@ -446,7 +449,7 @@ class AdaptationService:
         q = None if state is None or len(state.position_rad) != 7 else state.position_rad
         plan = adapter.replan(
             now_s, self._current_predictions(now_s), observed_tcp_m=tcp,
-            safety=self.safety_reason(now_s), observed_q_rad=q,
+            safety=self.safety_reason(now_s), observed_q_rad=q, diagnostics=False,
         )  # fmt: skip
         if active.first_command_s == 0.0:
             active.first_command_s = now_s
@@ -462,6 +465,11 @@ class AdaptationService:
                 command_id=self._command_id,
             ),
         )
+        # The plan is on its way to the robot: now the figure for people (a quarter of the
+        # replan's time, which the command no longer waits for), once the command has left.
+        if self.config.command_lead_s > 0.0:
+            time.sleep(self.config.command_lead_s)
+        plan = replace(plan, min_predicted_distance_m=adapter.predicted_distance_m())
         self._bus.publish(
             keys.adapted_trajectory,
             m.AdaptedTrajectory(
@@ -474,6 +482,7 @@ class AdaptationService:
                 min_predicted_distance_m=plan.min_predicted_distance_m,
                 solve_time_ms=plan.solve_time_ms,
                 cpu_time_ms=plan.cpu_time_ms,
+                command_id=self._command_id,
                 feasible=plan.feasible,
                 fallback=plan.fallback,
                 plan_id=self._plan_id,

@@ -508,3 +508,31 @@ def test_a_person_resting_beside_the_path_does_not_freeze_spatial_mode(seed: int
         if plan.feasible:
             assert plan.min_predicted_distance_m >= UNTIMED.eps_o_m - 1e-3
     assert adapter.phase > 0.15  # on its way round the arm
+
+
+@pytest.mark.parametrize("mode", ["spatial", "combined"])
+def test_the_predicted_distance_left_for_after_the_command_is_the_same_number(mode: str) -> None:
+    """``replan(diagnostics=False)`` + ``predicted_distance_m()`` (the service: command
+    first) gives what ``replan`` computes itself, replan after replan."""
+    start, goal = np.array([0.30, 0.55, 0.10]), np.array([0.50, -0.25, 0.10])
+    times = np.linspace(0.0, 4.0, 81)
+    promp = TaskProMP.from_plan("straight", times, start + np.outer(times / 4.0, goal - start))
+    links = link_model(promp)
+    whole = Adapter(promp, UNTIMED, mode, 0.0, links=links)  # type: ignore[arg-type]
+    split = Adapter(promp, UNTIMED, mode, 0.0, links=links)  # type: ignore[arg-type]
+    assert math.isinf(split.predicted_distance_m())  # no replan yet
+    wrist = start + 0.5 * (goal - start) + np.array([0.0, 0.05, 0.05])
+    rng = np.random.default_rng(1)
+    distances = []
+    for step in range(1, 31):
+        t = 0.05 * step
+        prediction = Prediction(
+            t + 0.1 * np.arange(1, 11), wrist + 0.01 * rng.normal(size=(50, 10, 3))
+        )
+        expected = whole.replan(t, [prediction])
+        plan = split.replan(t, [prediction], diagnostics=False)
+        assert math.isnan(plan.min_predicted_distance_m)
+        assert split.predicted_distance_m() == expected.min_predicted_distance_m
+        np.testing.assert_array_equal(plan.positions_m, expected.positions_m)
+        distances.append(expected.min_predicted_distance_m)
+    assert min(distances) < 0.3  # the person was near enough for the figure to matter
