@@ -19,10 +19,10 @@ Blocking: :meth:`SimControl.take` queries the sim (up to ``timeout_s``) unless c
 known to be held; call it from a service's own thread, not from a zenoh callback. A service
 that streams commands from a real-time loop (the adaptation's replans) calls
 ``take(wait=False)``: the request goes out from a worker thread and its answer is taken up
-by a later call, so a missing sim or a refusal never holds a replan's command back (a
-blocking query once a second without a sim had been a few ms in 3 % of the replans). Until
-the answer comes the caller commands without control, which the sim executes when nobody
-holds control and refuses (and counts) when someone else does.
+by a later call, so a missing sim or a refusal never holds a replan's command back (without
+a sim, the blocking query went out once a second, each time between a replan and its
+command). Until the answer comes the caller commands without control, which the sim
+executes when nobody holds control and refuses (and counts) when someone else does.
 """
 
 from __future__ import annotations

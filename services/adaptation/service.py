@@ -171,10 +171,10 @@ class AdaptationService:
 
     def _prime(self) -> None:
         """One throwaway replan of a library skill beside a made-up person, before the first
-        plan: a process's first replan costs several times a later one (MuJoCo's model for
-        the link model, numpy's and scipy's first calls: 17 + 170 ms against 4 + 9 ms),
-        and it fell on the first person the robot met (``benchmarks/adaptation_latency.py``:
-        the first reaction of a fresh service 37-70 ms). The skill's link model is kept."""
+        plan: a process's first link model and replan cost far more than later ones
+        (MuJoCo's model, numpy's and scipy's first calls: 174 + 17 ms against 9 + 4 ms for
+        the next plan), and they fell on the first person the robot met. The skill's link
+        model is kept."""
         if not self.library:
             return
         name = min(self.library)
