@@ -219,12 +219,15 @@ def measure(
             next_t += period
             # Pacing the injected stream at 150 Hz (not synchronisation).
             time.sleep(max(next_t - time.perf_counter(), 0.0))
-    rows, warmup = [], []
+    rows: list[tuple[float, ...]] = []
+    warmup: list[float] = []
+    unmatched = 0
     with lock:
         for msg, arrived in reactions:
             stamp = msg.prediction_stamp_s
             commanded = commands.get(msg.command_id)
-            if commanded is None:  # its command was lost on the way here: not measured
+            if commanded is None:  # its command never arrived here: counted, not timed
+                unmatched += 1
                 continue
             if stamp < plan_sent[0] + warmup_s:
                 warmup.append((commanded - stamp) * 1e3)
@@ -245,6 +248,7 @@ def measure(
     names = ("latency", "perceive", "wake", "solve", "cpu", "deliver", "report")
     parts = {name: table[:, i] for i, name in enumerate(names)}
     parts["warmup"] = np.asarray(warmup)
+    parts["unmatched"] = np.asarray([unmatched])
     return parts
 
 
@@ -255,13 +259,14 @@ def summary(parts: dict[str, np.ndarray]) -> dict[str, Any]:
     warmup = parts["warmup"]
     out: dict[str, Any] = {
         "plans": int(lat.size),
+        "commands_not_seen": int(parts["unmatched"].sum()),
         "warmup": {
             "plans": int(warmup.size),
             "max_ms": float(warmup.max()) if warmup.size else math.nan,
         },
     }
     for name, values in parts.items():
-        if name == "warmup":
+        if name in ("warmup", "unmatched"):
             continue
         p50, p95, p99 = np.percentile(values, [50, 95, 99])
         out[name] = {"p50_ms": p50, "p95_ms": p95, "p99_ms": p99, "max_ms": float(values.max())}
@@ -362,6 +367,9 @@ def main() -> None:
         if r.get("plans")
     )
     print(f"warm-up (the first {args.warmup_s:g} s of each block, not in the figures): {warm}")
+    for layout, r in results.items():
+        if r.get("commands_not_seen"):
+            print(f"{layout}: {r['commands_not_seen']} plans whose command never came here")
     print(
         f"target: colocated p99 <= {TARGET_P99_MS:.0f} ms and no worse than separate: "
         f"{'PASS' if passed else 'FAIL'}"
