@@ -115,6 +115,14 @@ def test_injected_stream_gives_predictions_and_an_adapted_plan(router: str, tmp_
     # Every plan streamed to the sim carries the watchdog deadline.
     assert commands and all(c.stale_after_s == 0.3 for c in commands)
     assert all(c.positions_m.to_numpy().shape[1] == 3 for c in commands)
+    # Each AdaptedTrajectory names the command that took its plan to the robot before it
+    # (the last one's command may still be on its way when the test's session closes).
+    sent = {c.command_id: c for c in commands}
+    for a in adapted[:-1]:
+        assert a.command_id in sent
+        np.testing.assert_array_equal(
+            sent[a.command_id].positions_m.to_numpy(), a.positions_m.to_numpy()
+        )
 
 
 def test_joint_space_plans_are_rejected(router: str) -> None:
