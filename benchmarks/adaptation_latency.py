@@ -164,7 +164,6 @@ def measure(
     arrivals: dict[float, float] = {}  # prediction stamp -> its arrival here
     commands: dict[int, float] = {}  # command_id -> the TaskTrajectory's arrival here
     reactions: list[tuple[m.AdaptedTrajectory, float]] = []  # with their arrival here
-    plan_sent = [math.inf]  # wall time the plan went out
     seen: set[float] = set()
 
     def on_prediction(msg: m.HumanPrediction, _key: str) -> None:
@@ -195,8 +194,7 @@ def measure(
         bus.subscribe(bus.keys.sim_command, on_command)
         wait_for_subscriber(bus, bus.keys.wrist("alice"))
         wait_for_subscriber(bus, bus.keys.adaptation_plan)
-        with lock:
-            plan_sent[0] = time.time()
+        plan_sent_s = time.time()  # read only once the run is over
         bus.publish(bus.keys.adaptation_plan, _plan(1, seconds + 30.0))
         rng = np.random.default_rng(0)
         wrist = START + 0.4 * (GOAL - START) + np.array([0.0, 0.1, 0.05])
@@ -229,7 +227,7 @@ def measure(
             if commanded is None:  # its command never arrived here: counted, not timed
                 unmatched += 1
                 continue
-            if stamp < plan_sent[0] + warmup_s:
+            if stamp < plan_sent_s + warmup_s:
                 warmup.append((commanded - stamp) * 1e3)
                 continue
             predicted = arrivals[stamp]
