@@ -50,6 +50,15 @@ spread nearly known).
 
 ``--set KEY=VALUE`` overrides a ``LibraryConfig`` field (e.g. ``--set gate_covariance=shared``).
 
+``--family lift`` swaps the generator for one of another kind, to check that the figures do
+not hold on one family only: lift-and-place arcs from a common start to goals on a table
+grid (two rows), a smoothstep profile, a 20 % robot lag, 6 mm white marker noise at 60 Hz,
+and no calibration (the workspace is the training demonstrations' bounding box, as ``kobo
+skills eval`` takes it without a ``calibration.csv``). The robot goal is again linear in the
+hand's end point. It found that the phase window of a partial observation was centred by
+the length of a component's smooth mean path, about half of what the noisy samples measure
+(see ``kobo.services.skills.library``).
+
 Usage: ``.venv/bin/python benchmarks/skills_coupled.py [--quick] [--json] [--plot FILE]``.
 """
 
@@ -74,6 +83,7 @@ from kobo.services.skills.evaluation import (
     observe_curve,
     observe_prefix,
 )
+from kobo.services.skills.library import bounding_workspace
 from kobo.services.skills.normalize import Workspace
 
 RATE_HZ = 100.0
@@ -142,18 +152,84 @@ def coupled_demo(
     )
 
 
+LIFT_RATE_HZ = 60.0
+LIFT_START_M = np.array([0.3, -0.2, 0.9])
+
+
+def make_lift_skills(
+    n: int, rng: np.random.Generator, sensitivity: float
+) -> list[dict[str, np.ndarray]]:
+    """``--family lift``: goals on a table grid (2 rows), lift height, duration, robot."""
+    skills = []
+    columns = max(1, (n - 1) // 2)
+    for k in range(n):
+        goal = np.array([0.5 + 0.35 * (k % 2), -0.4 + 0.8 * (k // 2) / columns, 0.75])
+        skills.append(
+            {
+                "goal": goal + rng.normal(0.0, 0.03, 3),
+                "lift": np.array(rng.uniform(0.1, 0.3)),
+                "duration": np.array(rng.uniform(0.8, 2.5)),
+                "q_goal": rng.uniform(-1.5, 1.5, 7),
+                "A": rng.normal(0.0, sensitivity, (7, 3)),
+                "q0": rng.uniform(-0.5, 0.5, 7),
+            }
+        )
+    return skills
+
+
+def lift_demo(
+    skill: dict[str, np.ndarray],
+    rng: np.random.Generator,
+    *,
+    demo_id: str,
+    subject: str,
+    goal_std_m: float = 0.05,
+) -> Demonstration:
+    goal = skill["goal"] + rng.normal(0.0, goal_std_m, 3)
+    start = LIFT_START_M + rng.normal(0.0, 0.015, 3)
+    reach_s = float(skill["duration"]) * math.exp(rng.normal(0.0, 0.12))
+    total_s = 1.2 * reach_s
+    t = np.arange(0.0, total_s, 1.0 / LIFT_RATE_HZ)
+    u = np.clip(t / reach_s, 0.0, 1.0)
+    s = u * u * (3.0 - 2.0 * u)
+    human = start + np.outer(s, goal - start)
+    human[:, 2] += float(skill["lift"]) * (1.0 + rng.normal(0.0, 0.1)) * np.sin(np.pi * s)
+    human = human + rng.normal(0.0, 0.006, human.shape)
+    q_goal = skill["q_goal"] + skill["A"] @ (goal - skill["goal"]) + rng.normal(0.0, 0.01, 7)
+    q0 = skill["q0"] + rng.normal(0.0, 0.01, 7)
+    v = np.clip((t - 0.2 * reach_s) / (total_s - 0.2 * reach_s), 0.0, 1.0)
+    robot = q0 + np.outer(v * v * (3.0 - 2.0 * v), q_goal - q0)
+    return Demonstration(
+        times_s=t,
+        human=human,
+        human_columns=("x", "y", "z"),
+        robot=robot,
+        robot_columns=tuple(f"q{i}" for i in range(1, 8)),
+        demo_id=demo_id,
+        subject=subject,
+    )
+
+
+FAMILIES = {"reach": (make_skills, coupled_demo), "lift": (make_lift_skills, lift_demo)}
+
+
 def dataset(
-    seed: int, n_skills: int, per_skill: int, tests: int, sensitivity: float, goal_std_m: float
+    seed: int,
+    n_skills: int,
+    per_skill: int,
+    tests: int,
+    sensitivity: float,
+    goal_std_m: float,
+    family: str = "reach",
 ) -> tuple[list[tuple[str, Demonstration]], list[tuple[str, Demonstration]]]:
+    skills_of, demo_of = FAMILIES[family]
     skill_rng, data_rng = np.random.default_rng(seed).spawn(2)
-    skills = make_skills(n_skills, skill_rng, sensitivity)
+    skills = skills_of(n_skills, skill_rng, sensitivity)
     train, test = [], []
     for k, skill in enumerate(skills):
         label = f"skill{k}"
         for i in range(per_skill + tests):
-            d = coupled_demo(
-                skill, data_rng, demo_id=f"{label}/{i}", subject="p", goal_std_m=goal_std_m
-            )
+            d = demo_of(skill, data_rng, demo_id=f"{label}/{i}", subject="p", goal_std_m=goal_std_m)
             (train if i < per_skill else test).append((label, d))
     return train, test
 
@@ -163,21 +239,20 @@ def oracle_recognition(
     args: argparse.Namespace,
     config: LibraryConfig,
     test: list[tuple[str, Demonstration]],
+    workspaces: dict[str, Workspace],
 ) -> list[tuple[float, float]]:
     """(correct, wrong) at observe 1.0 and 0.5 of a gate from the true labels built from
     ``--oracle-per-skill`` fresh demonstrations of the same skills (the within-skill spread
     nearly known, unlike from 8)."""
-    skills = make_skills(args.skills, np.random.default_rng(seed).spawn(2)[0], args.sensitivity)
+    skills_of, demo_of = FAMILIES[args.family]
+    skills = skills_of(args.skills, np.random.default_rng(seed).spawn(2)[0], args.sensitivity)
     rng = np.random.default_rng([seed, 1])  # not the dataset's draws
     demos = [
-        (
-            f"skill{k}",
-            coupled_demo(sk, rng, demo_id=f"o{k}/{i}", subject="p", goal_std_m=args.goal_std),
-        )
+        (f"skill{k}", demo_of(sk, rng, demo_id=f"o{k}/{i}", subject="p", goal_std_m=args.goal_std))
         for k, sk in enumerate(skills)
         for i in range(args.oracle_per_skill)
     ]
-    lib, ids = labeled_library(demos, config, {"p": workspace()})
+    lib, ids = labeled_library(demos, config, workspaces)
     out = []
     for fraction in (1.0, 0.5):
         n_right = n_wrong = 0
@@ -191,13 +266,15 @@ def oracle_recognition(
     return out
 
 
-def goal_separation(seed: int, n_skills: int, sensitivity: float, goal_std_m: float) -> float:
+def goal_separation(
+    seed: int, n_skills: int, sensitivity: float, goal_std_m: float, family: str = "reach"
+) -> float:
     """The closest two skills' goal centres apart, in units of the goal std (per axis).
 
     Two isotropic Gaussians of hand end points that far apart are told apart from the end
     point alone with error Phi(-sep / 2) at best (2 % at 4, 7 % at 3): below about 4 a
     "wrong" answer at the 0.05 limit is the data's ambiguity, not the estimator's."""
-    skills = make_skills(n_skills, np.random.default_rng(seed).spawn(2)[0], sensitivity)
+    skills = FAMILIES[family][0](n_skills, np.random.default_rng(seed).spawn(2)[0], sensitivity)
     goals = np.array([sk["goal"] for sk in skills])
     d = np.linalg.norm(goals[:, None] - goals[None], axis=2)
     return float(d[np.triu_indices(n_skills, 1)].min() / goal_std_m)
@@ -209,7 +286,10 @@ def workspace() -> Workspace:
 
 
 def write_dirs(
-    root: Path, train: list[tuple[str, Demonstration]], test: list[tuple[str, Demonstration]]
+    root: Path,
+    train: list[tuple[str, Demonstration]],
+    test: list[tuple[str, Demonstration]],
+    calibrated: bool = True,
 ) -> None:
     lo, hi = WORKSPACE_M
     corners = np.array([lo, hi, [lo[0], hi[1], lo[2]], [hi[0], lo[1], hi[2]]])
@@ -218,7 +298,8 @@ def write_dirs(
     corners[:, 2] = np.where(corners[:, 2] > lo[2], lo[2] + (hi[2] - lo[2]) / 0.9, lo[2])
     for name, items in (("train", train), ("test", test)):
         folder = root / name
-        write_stream(folder / "calibration.csv", WristStream(np.arange(4) / 10.0, corners))
+        if calibrated:
+            write_stream(folder / "calibration.csv", WristStream(np.arange(4) / 10.0, corners))
         for label, d in items:
             write_demonstration(folder / label / f"{d.demo_id.split('/')[-1]}.csv", d)
 
@@ -230,19 +311,25 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
     first = args.seed_offset
     for seed in range(first, first + args.seeds):
         train, test = dataset(
-            seed, args.skills, args.per_skill, args.tests, args.sensitivity, args.goal_std
-        )
-        ws = {"p": workspace()}
+            seed, args.skills, args.per_skill, args.tests, args.sensitivity, args.goal_std,
+            args.family,
+        )  # fmt: skip
+        # lift: no calibration, the training bounding box (as kobo skills eval without one)
+        ws = {
+            "p": workspace()
+            if args.family == "reach"
+            else bounding_workspace([d for _, d in train])
+        }
         full = evaluate(train, test, config, observe=1.0, seed=seed, workspaces=ws)
         half = evaluate(train, test, config, observe=0.5, seed=seed, workspaces=ws)
         rows.append((full, half))
         if args.oracle_per_skill:
-            oracle.append(oracle_recognition(seed, args, config, test))
+            oracle.append(oracle_recognition(seed, args, config, test, ws))
         if args.plot:
             fr = [round(0.1 * i, 1) for i in range(1, 11)]
             curve_rows.append(observe_curve(train, test, fr, config, seed=seed, workspaces=ws))
         if seed == first and args.write:
-            write_dirs(args.write, train, test)
+            write_dirs(args.write, train, test, calibrated=args.family == "reach")
 
     def mean(key: str, which: int) -> float:
         vals = [r[which][key] for r in rows if r[which][key] is not None]
@@ -252,6 +339,7 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
         return [r[which][a] / r[which][b] for r in rows if r[which][a] is not None and r[which][b]]
 
     out: dict[str, object] = {
+        "family": args.family,
         "seeds": args.seeds,
         "per_skill": args.per_skill,
         "robot_rmse": mean("robot_rmse", 0),
@@ -279,7 +367,7 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
             max(r[0]["labeled_gate"]["wrong"], r[1]["labeled_gate"]["wrong"]) for r in rows
         ),
         "goal_separation_min_std": min(
-            goal_separation(seed, args.skills, args.sensitivity, args.goal_std)
+            goal_separation(seed, args.skills, args.sensitivity, args.goal_std, args.family)
             for seed in range(first, first + args.seeds)
         ),
     }
@@ -348,6 +436,9 @@ def main() -> int:
     parser.add_argument("--tests", type=int, default=4)
     parser.add_argument("--sensitivity", type=float, default=1.5, help="rad/m")
     parser.add_argument("--goal-std", type=float, default=0.05, help="m per axis")
+    parser.add_argument(
+        "--family", choices=sorted(FAMILIES), default="reach", help="generator (module doc)"
+    )
     parser.add_argument("--write", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
     parser.add_argument(
@@ -371,7 +462,7 @@ def main() -> int:
         print(json.dumps(out))
     else:
         print(
-            f"coupled generator, {args.seeds} seeds x {args.skills} skills, "
+            f"coupled generator ({args.family}), {args.seeds} seeds x {args.skills} skills, "
             f"{args.per_skill} train + {args.tests} test per skill, sensitivity "
             f"{args.sensitivity} rad/m, goal std {args.goal_std} m"
         )

@@ -132,6 +132,19 @@ from 3 to 76 ms at 10 skills. A left-out demonstration's pseudo-observation is c
 a test motion (no marker noise, the true phase end), which rewards a sharper gate than the
 tests want; scoring held-out observations would need them kept with the library. The
 implementation and its tests are on branch ``gatecv`` (1341423), not merged.
+No value chosen (issue 9, stop 20): the phase window of a partial observation is centred
+by the component's whole path length measured on its demonstrations' samples
+(``Component.path_length_nu``, library.py), no longer by its smooth mean path's. Found on
+a generator of another family (``benchmarks/skills_coupled.py --family lift``: lift-and-place
+arcs, 6 mm white marker noise at 60 Hz, no calibration), where the mean path measured 0.4-0.6
+x what the samples measure and the window's centre sat near twice the true phase. Worst
+seed at observe 0.5 over seeds 0-4 (4, 5 and 6 skills) and 300-304 (4 skills), before ->
+after: conditioned / prior 1.03-1.11 -> 0.97-1.00; correct 0.65-0.88 -> 0.88-0.96; wrong
+0.125-0.350 -> 0.042-0.062 (the wrong answers left are those at full observation, which
+this does not touch). On the reach family it changed no row's verdict (wrong answers at 10
+skills 0.125 -> 0.100, at 12 skills 0.229 -> 0.271; 6 skills at goal std 0.065, half
+observation ratio 1.01 -> 1.07, a row that fails on recognition either way); salad seed 0
+the same within one test of 150.
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 

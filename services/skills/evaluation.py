@@ -130,10 +130,11 @@ def labeled_library(
         g_mean, g_scatter, _ = pooled_statistics([f[1] for f in features])
         durations = [float(d.times_s[-1] - d.times_s[0]) for d in demos]
         timing, t_scatter, _ = pooled_statistics([lib.timing_of(d) for d in demos])
+        length = float(np.mean([lib.path_length_of(d) for d in demos]))
         mix.components.append(
             mix.make_component(
                 i, mean, scatter, count, len(demos), [d.demo_id for d in demos],
-                float(np.mean(durations)), timing, g_mean, g_scatter, t_scatter,
+                float(np.mean(durations)), timing, g_mean, g_scatter, t_scatter, length,
             )
         )  # fmt: skip
         ids[label] = i

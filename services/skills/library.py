@@ -9,10 +9,16 @@ weights :math:`\\bar w = [w_h; w_r]` (eq. 2.3-2.4), learn.
 
 Phase of a partial observation (arc-length mode): the phase end is the fraction of the
 component's path the hand has covered, so each component's candidates are 3, spread
-``phase_window`` (relative) either side of (observed dead-banded path length) / (that of
-the component's mean path), rather than the whole grid on :math:`[z_{min}, 1]`: 3 K
+``phase_window`` (relative) either side of (observed dead-banded path length) / (the
+component's whole path length), rather than the whole grid on :math:`[z_{min}, 1]`: 3 K
 factorisations instead of 7 K, which are most of a decision's cost (chosen on the tuning
 seeds, see ``config.py``: as accurate as the grid at observed fractions 0.5 and 0.8).
+Both lengths are measured alike, on raw samples: the whole path's is the mean over the
+component's demonstrations (``Component.path_length_nu``, averaged with the weights'
+responsibilities). Marker noise adds length that a smooth path lacks: the component's mean
+path, which stood in before, was 0.5-0.6 x its demonstrations' length on a held-out
+generator (6 mm noise at 60 Hz), which put every window's centre near twice the true phase
+and made conditioning on half a motion worse than the prior.
 
 Timing: the robot weights use the time phase while the gate (in arc-length mode) is blind
 to speed, so each component also keeps statistics of the demonstrations' timing, with the
@@ -45,6 +51,7 @@ pickle), written atomically with :func:`kobo.common.persist.atomic_write_bytes`.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,7 +75,7 @@ from kobo.common.promp import (
 )
 from kobo.services.skills.config import LibraryConfig
 from kobo.services.skills.decision import Decision, ExpertCache, GateCache, decide
-from kobo.services.skills.mixture import Absorbed, IncrementalMixture, LearnResult
+from kobo.services.skills.mixture import Absorbed, Component, IncrementalMixture, LearnResult
 from kobo.services.skills.normalize import Workspace, normalise
 
 __all__ = ["LibraryError", "LibraryFile", "SkillLibrary"]
@@ -106,6 +113,7 @@ class ComponentRecord(msgspec.Struct, frozen=True, kw_only=True):
     duration_s: float = 0.0
     timing: tuple[float, ...] = ()  # mean of [log D, log t_l at TIMING_LEVELS]
     timing_scatter: NDArray | None = None  # (L + 1, L + 1)
+    path_length_nu: float = 0.0  # mean arc length of its demonstrations (0: not known)
 
 
 class AbsorbedRecord(msgspec.Struct, frozen=True, kw_only=True):
@@ -117,6 +125,7 @@ class AbsorbedRecord(msgspec.Struct, frozen=True, kw_only=True):
     timing: tuple[float, ...]
     duration_s: float
     component_id: int
+    path_length_nu: float = 0.0
 
 
 class WorkspaceRecord(msgspec.Struct, frozen=True, kw_only=True):
@@ -277,6 +286,14 @@ class SkillLibrary:
             )
 
     # --- learning ------------------------------------------------------------------------
+    def path_length_of(self, demo: Demonstration) -> float:
+        """The (dead-banded) arc length of the demonstration's normalised human path, as an
+        observation's is measured (arc-length mode; 0 in time mode, where it is not used)."""
+        if self.config.phase_mode != "arclength":
+            return 0.0
+        human = self.normalise_human(demo.human, demo.subject)
+        return float(arclength(human, self.config.arclength_min_step_nu)[-1])
+
     def learn(self, demo: Demonstration) -> LearnResult:
         """Algorithm 1 for one demonstration (labels are never seen)."""
         self._check_workspace(demo.subject)
@@ -289,7 +306,14 @@ class SkillLibrary:
             )
         w, w_g = self.features(demo)
         duration = float(demo.times_s[-1] - demo.times_s[0])
-        result = self.mixture.learn(w, demo.demo_id, duration, self.timing_of(demo), gate=w_g)
+        result = self.mixture.learn(
+            w,
+            demo.demo_id,
+            duration,
+            self.timing_of(demo),
+            gate=w_g,
+            path_length_nu=self.path_length_of(demo),
+        )
         self._cache = self._timings = None
         return result
 
@@ -326,16 +350,21 @@ class SkillLibrary:
                 self.config.trajectory_samples,
                 ids,
             )
-            self._cache = (gate, experts, self._path_lengths(gate.means))
+            self._cache = (gate, experts, self._path_lengths(comps, gate.means))
         return self._cache
 
-    def _path_lengths(self, gate_means: Array) -> Array:
-        """Arc length ``(K,)`` of each component's mean human path (gate weights ``(K, P)``),
-        measured as an observation's is (the same dead band) on a dense phase grid."""
+    def _path_lengths(self, comps: Sequence[Component], gate_means: Array) -> Array:
+        """The whole human path's arc length ``(K,)`` of each component, as an observation's
+        is measured: the mean over its demonstrations (noisy samples and all, module doc).
+        A component without it (a file written before it was kept) falls back to its mean
+        path's (gate weights ``(K, P)``, a dense phase grid, the same dead band)."""
         n = self.basis.n_basis
         phi = self.basis(np.linspace(0.0, 1.0, 200))  # (S, N)
         out = np.zeros(gate_means.shape[0])
-        for k, w in enumerate(gate_means):
+        for k, (c, w) in enumerate(zip(comps, gate_means, strict=True)):
+            if c.path_length_nu > 0.0:
+                out[k] = c.path_length_nu
+                continue
             path = phi @ w.reshape(self.n_human, n).T  # (S, Dh)
             out[k] = arclength(path, self.config.arclength_min_step_nu)[-1]
         return out
@@ -500,6 +529,7 @@ class SkillLibrary:
                     duration_s=c.duration_s,
                     timing=tuple(float(x) for x in c.timing),
                     timing_scatter=NDArray.of(c.timing_scatter),
+                    path_length_nu=c.path_length_nu,
                 )
                 for c in comps
             ],
@@ -516,6 +546,7 @@ class SkillLibrary:
                     timing=tuple(float(x) for x in a.timing),
                     duration_s=a.duration_s,
                     component_id=a.component_id,
+                    path_length_nu=a.path_length_nu,
                 )
                 for a in self.mixture.memory
             ],
@@ -568,6 +599,7 @@ class SkillLibrary:
                         c.gate_mean.to_numpy(),
                         c.gate_scatter.to_numpy(),
                         None if c.timing_scatter is None else c.timing_scatter.to_numpy(),
+                        c.path_length_nu,
                     )
                     for c in record.components
                 ]
@@ -586,7 +618,13 @@ class SkillLibrary:
                         raise ValueError("remembered demonstration not finite or unowned")
                     for x in (w, g, tau):
                         x.setflags(write=False)
-                    mix.memory.append(Absorbed(a.demo_id, w, g, tau, a.duration_s, a.component_id))
+                    if not (math.isfinite(a.path_length_nu) and a.path_length_nu >= 0.0):
+                        raise ValueError("remembered path length not finite or negative")
+                    mix.memory.append(
+                        Absorbed(
+                            a.demo_id, w, g, tau, a.duration_s, a.component_id, a.path_length_nu
+                        )
+                    )
                 lib.mixture = mix
         except ValueError as exc:
             raise LibraryError(f"{source}: inconsistent library ({exc})") from exc

@@ -67,6 +67,12 @@ human block (:math:`w^g_n = \\bar w_n[:P]`).
   :math:`M = M_i + M_j + \\frac{s_i s_j}{s}(\\mu_i - \\mu_j)(\\mu_i - \\mu_j)^T`: exactly the
   statistics one component would have had after absorbing both sets, and the prior counted
   once, so a merge changes nothing that later updates or age-out rely on.
+- Per-demonstration scalars ride along with the same weights: the duration and the human
+  path's arc length (``path_length_nu``, which centres the phase window of a partial
+  observation, ``library.py``) are responsibility-weighted means, updated with
+  :math:`\\gamma`, pooled by support on a merge and averaged over the members on a
+  rebuild; a length of 0 (not known, a file from before it was kept) takes no part
+  (:func:`pooled_length`).
 - Run-time gate, eq. (2.13): the evidence of a (partial) observation under each component
   is the marginal of its posterior predictive, not of the plug-in Gaussian. Under the
   conjugate normal-inverse-Wishart reading of :math:`\\Sigma^g_k` above (flat prior on the
@@ -282,13 +288,25 @@ class Component:
     # Timing statistics (see library.py): mean (L,) and scatter (L, L) of the log times.
     timing: Array = field(default_factory=lambda: np.zeros(0))
     timing_scatter: Array = field(default_factory=lambda: np.zeros((0, 0)))
+    # Responsibility-weighted mean (dead-banded) arc length of the demonstrations' human
+    # paths, measured as an observation's is (library.py); 0: not known (an older file).
+    path_length_nu: float = 0.0
+
+
+def pooled_length(*weighted: tuple[float, float]) -> float:
+    """Weighted mean of the known path lengths among ``(weight, length_nu)`` pairs (a
+    length of 0 is unknown and takes no part), 0 when none is known."""
+    known = [(w, x) for w, x in weighted if x > 0.0 and w > 0.0]
+    total = sum(w for w, _ in known)
+    return sum(w * x for w, x in known) / total if total > 0.0 else 0.0
 
 
 @dataclass(frozen=True, eq=False)
 class Absorbed:
     """One learned demonstration, kept for consolidation (module doc): its stacked weights
-    ``(Q,)``, gate weights ``(P,)``, log times ``(L,)``, duration and the component that
-    holds it (the one with the largest responsibility, then consolidation's choice)."""
+    ``(Q,)``, gate weights ``(P,)``, log times ``(L,)``, duration, the component that
+    holds it (the one with the largest responsibility, then consolidation's choice) and
+    its human path's arc length (0: not known)."""
 
     demo_id: str
     weights: Array
@@ -296,6 +314,7 @@ class Absorbed:
     timing: Array
     duration_s: float
     component_id: int
+    path_length_nu: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -391,6 +410,7 @@ class IncrementalMixture:
         gate_mean: npt.ArrayLike | None = None,
         gate_scatter: npt.ArrayLike | None = None,
         timing_scatter: npt.ArrayLike | None = None,
+        path_length_nu: float = 0.0,
     ) -> Component:
         """A component from its statistics; without gate statistics the gate is the
         expert's human block (the same weights)."""
@@ -415,6 +435,8 @@ class IncrementalMixture:
             np.all(np.isfinite(tau)) and np.all(np.isfinite(tc))
         ):
             raise ValueError("component timing statistics must be finite and match in size")
+        if not (math.isfinite(path_length_nu) and path_length_nu >= 0.0):
+            raise ValueError("a component's path length must be finite and not negative")
         c, gc = 0.5 * (c + c.T), 0.5 * (gc + gc.T)
         for x in (m, c, gm, gc):
             x.setflags(write=False)
@@ -434,6 +456,7 @@ class IncrementalMixture:
             float(duration_s),
             tau,
             0.5 * (tc + tc.T),
+            float(path_length_nu),
         )
 
     @property
@@ -508,12 +531,14 @@ class IncrementalMixture:
         duration_s: float = 0.0,
         timing: npt.ArrayLike = (),
         gate: npt.ArrayLike | None = None,
+        path_length_nu: float = 0.0,
     ) -> LearnResult:
         """Integrate one demonstration's stacked weights ``(Q,)`` (Algorithm 1).
 
         ``gate`` ``(P,)``: its gate weights (default: the human block of ``w_bar``).
-        ``duration_s`` and ``timing`` (its log times, see ``library.py``) are averaged,
-        and the timing's scatter kept, with the same weights as the mean.
+        ``duration_s``, ``timing`` (its log times, see ``library.py``) and
+        ``path_length_nu`` (its human path's arc length, 0: not known) are averaged, and
+        the timing's scatter kept, with the same weights as the mean.
         """
         w = np.asarray(w_bar, dtype=np.float64)
         w_h = np.asarray(w[: self.n_gate] if gate is None else gate, dtype=np.float64)
@@ -522,6 +547,8 @@ class IncrementalMixture:
             raise ValueError(f"weights must be finite with shape ({self.n_total},)")
         if w_h.shape != (self.n_gate,) or not np.all(np.isfinite(w_h)):
             raise ValueError(f"gate weights must be finite with shape ({self.n_gate},)")
+        if not (math.isfinite(path_length_nu) and path_length_nu >= 0.0):
+            raise ValueError("a demonstration's path length must be finite and not negative")
         self.demonstrations += 1
         d2 = self.mahalanobis_sq(w_h) if self.components else np.array([])
         min_d2 = float(d2.min()) if d2.size else math.inf
@@ -542,6 +569,7 @@ class IncrementalMixture:
                 tau,
                 w_h,
                 np.zeros((self.n_gate, self.n_gate)),
+                path_length_nu=path_length_nu,
             )  # eq. (2.9)
             self.next_id += 1
             self.components.append(new)
@@ -554,21 +582,28 @@ class IncrementalMixture:
             removed = self._age_out()
             kind = "new" if cid == new.id else "update"
             result = LearnResult(kind, cid, (), merged, removed, min_d2)
-            return self._after_learn(result, w, w_h, tau, duration_s, demo_id)
+            return self._after_learn(result, w, w_h, tau, duration_s, demo_id, path_length_nu)
         lam = self.training_responsibilities(w, w_h, d2)
         best = self.components[int(np.argmax(lam))].id
         updated = []
         for comp, lk in zip(self.components, lam, strict=True):
             updated.append(
                 self._update(
-                    comp, w, w_h, float(lk), demo_id if comp.id == best else None, duration_s, tau
+                    comp,
+                    w,
+                    w_h,
+                    float(lk),
+                    demo_id if comp.id == best else None,
+                    duration_s,
+                    tau,
+                    path_length_nu,
                 )
             )
         self.components = updated
         merged = self._merge_all()
         removed = self._age_out()
         result = LearnResult("update", best, tuple(float(x) for x in lam), merged, removed, min_d2)
-        return self._after_learn(result, w, w_h, tau, duration_s, demo_id)
+        return self._after_learn(result, w, w_h, tau, duration_s, demo_id, path_length_nu)
 
     # --- consolidation (module doc) ----------------------------------------------------------
     def _after_learn(
@@ -579,6 +614,7 @@ class IncrementalMixture:
         tau: Array,
         duration_s: float,
         demo_id: str,
+        path_length_nu: float,
     ) -> LearnResult:
         """Keep the demonstration, follow the incremental merges and age-out, consolidate."""
         self._follow(result.merged, result.removed)
@@ -586,7 +622,9 @@ class IncrementalMixture:
             return result
         for x in (w, w_g, tau):
             x.setflags(write=False)
-        self.memory.append(Absorbed(demo_id, w, w_g, tau, float(duration_s), result.component_id))
+        self.memory.append(
+            Absorbed(demo_id, w, w_g, tau, float(duration_s), result.component_id, path_length_nu)
+        )
         if not self.config.consolidate:
             return result
         item = self.memory[-1]
@@ -640,10 +678,12 @@ class IncrementalMixture:
         if timings and comp.timing.size:
             tau, t_scatter, _ = pooled_statistics(timings)
         duration = float(np.mean([a.duration_s for a in members]))
+        length = pooled_length(*((1.0, a.path_length_nu) for a in members))
         ids = tuple(a.demo_id for a in members if a.demo_id)
         return self.make_component(
-            new_id, mean, scatter, n, comp.age, ids, duration, tau, g_mean, g_scatter, t_scatter
-        )
+            new_id, mean, scatter, n, comp.age, ids, duration, tau, g_mean, g_scatter, t_scatter,
+            length,
+        )  # fmt: skip
 
     def _whitener(self, exclude: Sequence[int]) -> Array:
         """Lower Cholesky factor ``(P, P)`` of the pooled within-skill gate covariance over
@@ -867,6 +907,7 @@ class IncrementalMixture:
         demo_id: str | None,
         duration_s: float,
         timing: Array,
+        path_length_nu: float = 0.0,
     ) -> Component:
         """Eq. (2.6)-(2.8) for one component, on its sufficient statistics."""
         age = comp.age + 1
@@ -884,9 +925,11 @@ class IncrementalMixture:
         if timing.size and timing.shape == comp.timing.shape:
             tau = comp.timing + gamma * (timing - comp.timing)
             t_scatter = comp.timing_scatter + lam * np.outer(timing - comp.timing, timing - tau)
+        length = pooled_length((comp.support, comp.path_length_nu), (lam, path_length_nu))
         return self.make_component(
-            comp.id, mean, scatter, support, age, ids, duration, tau, g_mean, g_scatter, t_scatter
-        )
+            comp.id, mean, scatter, support, age, ids, duration, tau, g_mean, g_scatter, t_scatter,
+            length,
+        )  # fmt: skip
 
     def pooled_gate(self) -> tuple[Array, float]:
         """Lower Cholesky factor ``(P, P)`` of :math:`\\Sigma_{pool} + \\mathrm{diag}(f_h)`
@@ -1047,6 +1090,7 @@ class IncrementalMixture:
             g_mean,
             g_scatter,
             t_scatter,
+            pooled_length((a.support, a.path_length_nu), (b.support, b.path_length_nu)),
         )
 
     def _age_out(self) -> tuple[int, ...]:

@@ -9,6 +9,7 @@ import msgspec
 import numpy as np
 import pytest
 
+from kobo.common.promp import arclength
 from kobo.services.skills.config import LibraryConfig
 from kobo.services.skills.evaluation import component_labels, evaluate, observe_prefix
 from kobo.services.skills.library import LibraryError, SkillLibrary, estimate_timing, log_times
@@ -177,6 +178,56 @@ def test_persistence_keeps_the_remembered_demonstrations(
     legacy = SkillLibrary.from_bytes(msgspec.msgpack.encode(old))
     assert legacy.mixture is not None and not legacy.mixture.consolidatable
     assert legacy.mixture.consolidate() == ((), (), 0)
+
+
+def test_the_phase_of_half_a_motion_comes_from_path_lengths_measured_alike() -> None:
+    # Marker noise (1 cm at 60 Hz here) adds arc length that a smooth mean path lacks: the
+    # component's mean path is 0.4 x as long as its demonstrations, and a window centred by
+    # it put half of a motion near phase 0.8. The component keeps its demonstrations' own
+    # mean length, which an observation is measured against.
+    rng = np.random.default_rng(5)
+    lib = SkillLibrary()
+    lib.set_workspace("s1", Workspace.from_recording(calibration()))
+    demos = [make_demo("board", rng, demo_id=f"b{i}") for i in range(8)]
+    for d in demos:
+        lib.learn(d)
+    assert lib.mixture is not None and lib.components == 1
+    lengths = [lib.path_length_of(d) for d in demos]
+    component = lib.mixture.components[0]
+    assert component.path_length_nu == pytest.approx(np.mean(lengths), rel=1e-6)
+    mean_path = lib._path_lengths([dataclasses.replace(component, path_length_nu=0.0)],
+                                  component.gate_mean[None])[0]  # fmt: skip
+    assert mean_path < 0.6 * component.path_length_nu  # the noise is not negligible here
+    for _ in range(6):
+        demo = make_demo("board", rng)
+        t, h = observe_prefix(demo, 0.5)
+        covered = arclength(lib.normalise_human(demo.human, "s1"), lib.config.arclength_min_step_nu)
+        true_phase = covered[t.size - 1] / covered[-1]
+        decision = lib.decide(t, h, "s1")
+        assert abs(decision.phase_end - true_phase) < 0.15, (decision.phase_end, true_phase)
+
+
+def test_a_library_file_without_path_lengths_falls_back_to_the_mean_path(
+    trained: tuple[SkillLibrary, dict[str, str]],
+) -> None:
+    lib, _ = trained
+    back = SkillLibrary.from_bytes(lib.to_bytes())
+    assert back.mixture is not None and lib.mixture is not None
+    kept = [c.path_length_nu for c in back.mixture.components]
+    assert kept == [c.path_length_nu for c in lib.mixture.components] and min(kept) > 0.0
+    assert [a.path_length_nu for a in back.mixture.memory] == [
+        a.path_length_nu for a in lib.mixture.memory
+    ]
+    # An older writer had no such field: the file loads, and decisions use the mean path.
+    raw = msgspec.msgpack.decode(lib.to_bytes())
+    for record in raw["components"] + raw["memory"]:
+        del record["path_length_nu"]
+    legacy = SkillLibrary.from_bytes(msgspec.msgpack.encode(raw))
+    assert legacy.mixture is not None
+    assert all(c.path_length_nu == 0.0 for c in legacy.mixture.components)
+    demo = make_demo("bowl", np.random.default_rng(6))
+    t, h = observe_prefix(demo, 0.5)
+    assert legacy.decide(t, h, "s1").state == "skill"
 
 
 def test_evaluation_keeps_recognition_apart_from_regression() -> None:

@@ -6,7 +6,12 @@ import numpy as np
 import pytest
 
 from kobo.services.skills.config import LibraryConfig
-from kobo.services.skills.mixture import Absorbed, IncrementalMixture, pooled_statistics
+from kobo.services.skills.mixture import (
+    Absorbed,
+    IncrementalMixture,
+    pooled_length,
+    pooled_statistics,
+)
 
 
 def _mixture(**kw: float) -> IncrementalMixture:
@@ -133,6 +138,32 @@ def test_merge_keeps_support_weighted_duration() -> None:
         merged.extend(mix.learn(np.full(24, 0.3) + rng.normal(0, 0.01, 24), duration_s=2.0).merged)
     assert merged and len(mix.components) == 1
     assert mix.components[0].duration_s == pytest.approx(2.0, rel=1e-9)
+
+
+def test_path_lengths_pool_like_the_weights_and_unknown_ones_take_no_part() -> None:
+    # The window of a partial observation's phase is centred by the component's path
+    # length: updates and merges must keep the responsibility-weighted mean of what the
+    # component absorbed, and a demonstration whose length is not known (0) must not pull
+    # it towards 0.
+    assert pooled_length((3.0, 10.0), (1.0, 14.0)) == pytest.approx(11.0)
+    assert pooled_length((3.0, 10.0), (1.0, 0.0)) == pytest.approx(10.0)
+    assert pooled_length((3.0, 0.0), (0.0, 5.0)) == 0.0
+    mix = _mixture(novelty_p=0.4, merge_p=0.1, merge_min_age=1, sigma_init_nu=0.3)
+    mix.learn(np.zeros(24), path_length_nu=10.0)
+    mix.learn(np.full(24, 0.6), path_length_nu=14.0)
+    assert len(mix.components) == 2
+    rng = np.random.default_rng(3)
+    merged = []
+    for _ in range(10):
+        demo = np.full(24, 0.3) + rng.normal(0, 0.01, 24)
+        merged.extend(mix.learn(demo, path_length_nu=13.0).merged)
+    assert merged and len(mix.components) == 1
+    expected = (10.0 + 14.0 + 10 * 13.0) / 12
+    assert mix.components[0].path_length_nu == pytest.approx(expected, rel=1e-3)
+    mix.learn(np.full(24, 0.3), path_length_nu=0.0)
+    assert mix.components[0].path_length_nu == pytest.approx(expected, rel=1e-3)
+    with pytest.raises(ValueError, match="path length"):
+        mix.learn(np.full(24, 0.3), path_length_nu=float("nan"))
 
 
 def test_consolidated_components_do_not_merge() -> None:
