@@ -18,6 +18,12 @@ Errors are joint-space RMSE in rad, pooled as the root of the mean per-motion me
 1.25 x the offline ``--observe 1.0`` figure (the live observation ends where the segmenter
 sees the hand stop and starts where it sees it move, so it cannot be identical).
 
+``--family lift`` streams ``skills_coupled.py``'s other generator (60 Hz, no calibration:
+the training bounding box is the workspace). Measured there (stop 20, seeds 0-2): live end
+0.209 / 0.116 / 0.078 rad against offline 0.208 / 0.064 / 0.071, a FAIL at seed 1 (1.8 x):
+the smoothstep's slow start is seen 0.04-0.10 s late on average, and the timing model's
+onset estimate recovers only part of it (the reach family: -0.004-0.053 s).
+
 Usage: ``.venv/bin/python benchmarks/skills_live.py [--quick] [--json] [--seeds N]``.
 The stream is paced at ``--speed`` x real time on the mocap clock (the service replans on
 the mocap clock, so the pace does not change what it decides, as long as it keeps up).
@@ -52,6 +58,7 @@ from kobo.common.testing import (
 )
 from kobo.services.skills.config import SkillsConfig
 from kobo.services.skills.evaluation import _learn, _result, _score
+from kobo.services.skills.library import bounding_workspace
 from kobo.services.skills.service import SkillsService
 
 SUBJECT = "p"
@@ -91,11 +98,14 @@ def timed_error(plan: m.RobotTrajectory, demo: Demonstration, demo_t0: float) ->
 
 
 def run_seed(seed: int, args: argparse.Namespace, router: str) -> dict[str, object]:
-    train, test = sc.dataset(seed, args.skills, args.per_skill, args.tests, 1.5, 0.05)
-    ws = {SUBJECT: sc.workspace()}
+    train, test = sc.dataset(seed, args.skills, args.per_skill, args.tests, 1.5, 0.05, args.family)
+    # lift: no calibration, the training bounding box (as skills_coupled.py takes it)
+    space = sc.workspace() if args.family == "reach" else bounding_workspace([d for _, d in train])
+    rate_hz = sc.RATE_HZ if args.family == "reach" else sc.LIFT_RATE_HZ
+    ws = {SUBJECT: space}
     learned = _learn(train, None, seed, ws)  # the offline evaluation's library and order
     offline = _result(_score(learned, test, 1.0))
-    lo, hi = sc.WORKSPACE_M
+    lo, hi = space.lower, space.upper
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "library.kobo"
         learned.library.save(path)
@@ -124,8 +134,8 @@ def run_seed(seed: int, args: argparse.Namespace, router: str) -> dict[str, obje
             first, last, revisions, onset_err, unanswered = [], [], [], [], 0
             clock = 1000.0
             for _label, demo in test:
-                n_before = round(REST_BEFORE_S * sc.RATE_HZ)
-                n_after = round(REST_AFTER_S * sc.RATE_HZ)
+                n_before = round(REST_BEFORE_S * rate_hz)
+                n_after = round(REST_AFTER_S * rate_hz)
                 h = demo.human
                 path_m = np.concatenate(
                     [np.repeat(h[:1], n_before, 0), h, np.repeat(h[-1:], n_after, 0)]
@@ -133,14 +143,14 @@ def run_seed(seed: int, args: argparse.Namespace, router: str) -> dict[str, obje
                 with lock:
                     plans.clear()
                 done.clear()
-                stream(bus, path_m, clock, sc.RATE_HZ, args.speed)
+                stream(bus, path_m, clock, rate_hz, args.speed)
                 ended = done.wait(10.0)
                 # The end decision's revision follows its "done" activation.
                 wait_until(lambda: bool(plans) and plans[-1].stamp_s > 0, timeout_s=1.0)
                 with lock:
                     mine = [p for p in plans if p.stamp_s >= clock]
-                demo_t0 = clock + n_before / sc.RATE_HZ
-                clock += path_m.shape[0] / sc.RATE_HZ + 5.0
+                demo_t0 = clock + n_before / rate_hz
+                clock += path_m.shape[0] / rate_hz + 5.0
                 if not ended or not mine:
                     unanswered += 1
                     continue
@@ -172,6 +182,9 @@ def main() -> int:
     parser.add_argument("--per-skill", type=int, default=8)
     parser.add_argument("--tests", type=int, default=None, help="held-out motions per skill")
     parser.add_argument("--speed", type=float, default=2.0, help="x real time")
+    parser.add_argument(
+        "--family", choices=sorted(sc.FAMILIES), default="reach", help="skills_coupled.py's"
+    )
     args = parser.parse_args()
     configure_logging(level="warning")
     if args.seeds is None:
@@ -199,7 +212,7 @@ def main() -> int:
         print(json.dumps(out))
     else:
         print(
-            f"live skills service, coupled generator: {args.skills} skills, "
+            f"live skills service, coupled generator ({args.family}): {args.skills} skills, "
             f"{args.per_skill} train + {args.tests} streamed test motions per skill, "
             f"{args.speed:g}x real time"
         )
