@@ -20,9 +20,10 @@ sees the hand stop and starts where it sees it move, so it cannot be identical).
 
 ``--family lift`` streams ``skills_coupled.py``'s other generator (60 Hz, no calibration:
 the training bounding box is the workspace). Measured there (stop 20, seeds 0-2): live end
-0.209 / 0.116 / 0.078 rad against offline 0.208 / 0.064 / 0.071, a FAIL at seed 1 (1.8 x):
-the smoothstep's slow start is seen 0.04-0.10 s late on average, and the timing model's
-onset estimate recovers only part of it (the reach family: -0.004-0.053 s).
+0.209 / 0.116 / 0.078 rad against offline 0.208 / 0.064 / 0.071, a FAIL at seed 1 (1.8 x).
+The response's onset, as the service estimates it, is 0.04-0.10 s late on average (the
+reach family: -0.004-0.053 s); the smoothstep's slow start, which the segmenter sees late,
+is the likely cause (not confirmed).
 
 Usage: ``.venv/bin/python benchmarks/skills_live.py [--quick] [--json] [--seeds N]``.
 The stream is paced at ``--speed`` x real time on the mocap clock (the service replans on
