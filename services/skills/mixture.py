@@ -602,7 +602,10 @@ class IncrementalMixture:
         self.components = updated
         merged = self._merge_all()
         removed = self._age_out()
-        result = LearnResult("update", best, tuple(float(x) for x in lam), merged, removed, min_d2)
+        cid = best
+        for keep, gone in merged:  # the component that holds it now, as for a new one above
+            cid = keep if gone == cid else cid
+        result = LearnResult("update", cid, tuple(float(x) for x in lam), merged, removed, min_d2)
         return self._after_learn(result, w, w_h, tau, duration_s, demo_id, path_length_nu)
 
     # --- consolidation (module doc) ----------------------------------------------------------
@@ -616,25 +619,32 @@ class IncrementalMixture:
         demo_id: str,
         path_length_nu: float,
     ) -> LearnResult:
-        """Keep the demonstration, follow the incremental merges and age-out, consolidate."""
-        self._follow(result.merged, result.removed)
+        """Keep the demonstration, follow the incremental merges and age-out, consolidate.
+
+        The new record is kept before the merges and age-out are followed, so that it is
+        moved (or forgotten) with its component like every other record.
+        """
         if not self.consolidatable:
+            self._follow(result.merged, result.removed)
             return result
         for x in (w, w_g, tau):
             x.setflags(write=False)
         self.memory.append(
             Absorbed(demo_id, w, w_g, tau, float(duration_s), result.component_id, path_length_nu)
         )
+        self._follow(result.merged, result.removed)
         if not self.config.consolidate:
             return result
-        item = self.memory[-1]
         before = {c.id for c in self.components}
         split, merged, moved = self.consolidate()
         # A component that re-assignment left without members is gone too.
         emptied = before - {c.id for c in self.components} - {gone for _, gone in merged}
         removed = tuple(sorted(emptied)) + self._age_out()
         self._follow((), removed)
-        held = self.memory[-1].component_id if self.memory and self.memory[-1] is item else -1
+        # The new record is the last one unless its component was forgotten; a record that
+        # was moved is a new object with the same weights.
+        last = self.memory[-1] if self.memory else None
+        held = last.component_id if last is not None and last.weights is w else -1
         cid = held if held >= 0 else result.component_id
         kind = result.kind if cid == result.component_id else "update"
         return replace(

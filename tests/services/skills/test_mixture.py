@@ -166,6 +166,27 @@ def test_path_lengths_pool_like_the_weights_and_unknown_ones_take_no_part() -> N
         mix.learn(np.full(24, 0.3), path_length_nu=float("nan"))
 
 
+def test_a_demonstration_whose_component_merges_away_follows_it() -> None:
+    # The demonstration updates its nearest component, which then merges into another in
+    # the same step: its remembered record (and the answer) must name the component that
+    # holds it, not the one that is gone, or consolidation loses it for good (the lift
+    # generator, skills_coupled.py seed 106: a member of no component).
+    mix = _mixture(novelty_p=0.4, merge_p=0.1, merge_min_age=1, sigma_init_nu=0.3)
+    rng = np.random.default_rng(0)
+    for j in range(4):
+        mix.learn(rng.normal(0, 0.01, 24), demo_id=f"a{j}")
+    mix.learn(np.full(24, 0.6), demo_id="b")
+    merged_on_update = False
+    for i in range(6):
+        result = mix.learn(np.full(24, 0.3) + rng.normal(0, 0.01, 24), demo_id=f"d{i}")
+        merged_on_update |= result.kind == "update" and bool(result.merged)
+        live = {c.id for c in mix.components}
+        assert result.component_id in live
+        assert {a.component_id for a in mix.memory} <= live
+        assert len(mix.memory) == mix.demonstrations
+    assert merged_on_update  # the case above happened
+
+
 def test_consolidated_components_do_not_merge() -> None:
     mix = _mixture(merge_p=0.1, merge_beta=1.0, merge_min_age=1)
     rng = np.random.default_rng(4)
