@@ -20,10 +20,12 @@ sees the hand stop and starts where it sees it move, so it cannot be identical).
 
 ``--family lift`` streams ``skills_coupled.py``'s other generator (60 Hz, no calibration:
 the training bounding box is the workspace). Measured there (stop 20, seeds 0-2): live end
-0.209 / 0.116 / 0.078 rad against offline 0.208 / 0.064 / 0.071, a FAIL at seed 1 (1.8 x).
-The response's onset, as the service estimates it, is 0.04-0.10 s late on average (the
-reach family: -0.004-0.053 s); the smoothstep's slow start, which the segmenter sees late,
-is the likely cause (not confirmed).
+0.209 / 0.066 / 0.071 rad against offline 0.208 / 0.064 / 0.071 (PASS, worst 1.02 x). It
+failed at first (1.8 x at seed 1): this benchmark held the motion's last noisy sample still
+as the rest after it, a 2-3 cm step that the segmenter read as a new motion, and the
+response scored was that motion's. The rests are now the mean of the motion's first and
+last 0.1 s, which alone passed (1.11 x); the segmenter's speed is now also a least-squares
+slope over its window (``segment.py``), which reads white noise at rest far less.
 
 Usage: ``.venv/bin/python benchmarks/skills_live.py [--quick] [--json] [--seeds N]``.
 The stream is paced at ``--speed`` x real time on the mocap clock (the service replans on
@@ -138,8 +140,16 @@ def run_seed(seed: int, args: argparse.Namespace, router: str) -> dict[str, obje
                 n_before = round(REST_BEFORE_S * rate_hz)
                 n_after = round(REST_AFTER_S * rate_hz)
                 h = demo.human
+                # The hand rests where the motion starts and ends: at the mean of its
+                # first and last 0.1 s, not at one noisy sample held still (6 mm of white
+                # noise frozen into a step read as a new motion, the lift family).
+                edge = max(round(0.1 * rate_hz), 1)
                 path_m = np.concatenate(
-                    [np.repeat(h[:1], n_before, 0), h, np.repeat(h[-1:], n_after, 0)]
+                    [
+                        np.repeat(h[:edge].mean(axis=0, keepdims=True), n_before, 0),
+                        h,
+                        np.repeat(h[-edge:].mean(axis=0, keepdims=True), n_after, 0),
+                    ]
                 )
                 with lock:
                     plans.clear()

@@ -1,7 +1,12 @@
 """Segmenting a wrist stream into motions by speed (start fast, stop after a slow hold).
 
-Speed at sample ``t`` is ``|p_t - p_{t-w}| / (t - t_{t-w})`` over a window ``w`` (seconds),
-robust to 1 cm marker jitter at 150 Hz. A motion starts when the speed exceeds
+Speed at sample ``t`` is the norm of the least-squares slope of the positions over the
+samples of the last ``w`` seconds (a line fitted to the window). The two-point difference
+``|p_t - p_{t-w}| / w`` it replaces is as fast to follow a motion but reads white marker
+noise twice at full weight: at rest under 1 cm of white noise at 100-150 Hz it exceeded
+0.2 m/s on 4.6 % of the samples (10 simulated minutes), the fitted slope on none (99.9th
+percentile 0.12-0.15 m/s), and 6 mm at 60 Hz started a spurious motion at a hand that had
+just stopped (``benchmarks/skills_live.py --family lift``). A motion starts when the speed exceeds
 ``start_speed_m_s`` (it begins at the window's first sample, so the start point is the
 resting position before the rise) and ends once the speed stayed below ``stop_speed_m_s``
 for ``stop_hold_s`` (the samples of that hold stay in the motion: they show where the hand
@@ -55,11 +60,18 @@ class MotionSegmenter:
     def moving(self) -> bool:
         return self._motion is not None
 
-    def _speed(self, t: float) -> float:
-        t0, p0 = self._recent[0]
-        t1, p1 = self._recent[-1]
-        dt = t1 - t0
-        return float(np.linalg.norm(p1 - p0) / dt) if dt > 0.0 else 0.0
+    def _speed(self) -> float:
+        """The norm of the least-squares slope of the window's positions, m/s."""
+        n = len(self._recent)
+        if n < 2:
+            return 0.0
+        t = np.fromiter((s[0] for s in self._recent), dtype=np.float64, count=n)
+        p = np.array([s[1] for s in self._recent])  # (n, D)
+        t -= t.mean()
+        spread = float(t @ t)
+        if not spread > 0.0:
+            return 0.0
+        return float(np.linalg.norm(t @ (p - p.mean(axis=0)) / spread))
 
     def push(self, t: float, position: npt.ArrayLike) -> SegmentEvent | None:
         p = np.array(position, dtype=np.float64)
@@ -70,7 +82,7 @@ class MotionSegmenter:
         self._recent.append((t, p))
         while len(self._recent) > 2 and t - self._recent[1][0] >= self.window_s:
             self._recent.popleft()
-        speed = self._speed(t)
+        speed = self._speed()
         if self._motion is None:
             # Only a window of at least half its length gives a speed above the jitter.
             if speed > self.start_speed and t - self._recent[0][0] >= 0.5 * self.window_s:

@@ -43,6 +43,18 @@ def test_finds_each_motion_under_marker_noise() -> None:
         assert hold.shape[0] > 10 and np.all(np.linalg.norm(hold - goal, axis=1) < 0.05)
 
 
+def test_white_marker_noise_at_rest_starts_no_motion() -> None:
+    # 1 cm of white noise at 150 Hz: the two-point speed over the window read it as
+    # faster than 0.2 m/s on about 5 % of the samples, each a spurious motion start (an
+    # activation, a robot response) at a hand that does not move.
+    rng = np.random.default_rng(1)
+    rate = 150.0
+    seg = MotionSegmenter(0.2, 0.15, 0.25, 0.2, 0.3)
+    rest = rng.normal(0.0, 0.01, (int(60 * rate), 3))
+    events = [seg.push(i / rate, p) for i, p in enumerate(rest)]
+    assert [e.kind for e in events if e is not None] == []
+
+
 def test_out_of_order_samples_ignored() -> None:
     seg = MotionSegmenter(0.1, 0.05, 0.25, 0.2, 0.3)
     assert seg.push(1.0, (0, 0, 0)) is None
