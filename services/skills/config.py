@@ -136,7 +136,7 @@ No value chosen (issue 9, stop 20): the phase window of a partial observation is
 by the component's whole path length measured on its demonstrations' samples
 (``Component.path_length_nu``, library.py), no longer by its smooth mean path's. Found on
 a generator of another family (``benchmarks/skills_coupled.py --family lift``: lift-and-place
-arcs, 6 mm white marker noise at 60 Hz, no calibration), where the mean path measured 0.4-0.6
+arcs, 6 mm white marker noise at 60 Hz, no calibration), where the mean path measured 0.5-0.65
 x what the samples measure and the window's centre sat near twice the true phase. Worst
 seed at observe 0.5 over seeds 0-4 (4, 5 and 6 skills) and 300-304 (4 skills), before ->
 after: conditioned / prior 1.03-1.11 -> 0.97-1.00; correct 0.65-0.88 -> 0.88-0.96; wrong

@@ -16,7 +16,7 @@ seeds, see ``config.py``: as accurate as the grid at observed fractions 0.5 and 
 Both lengths are measured alike, on raw samples: the whole path's is the mean over the
 component's demonstrations (``Component.path_length_nu``, averaged with the weights'
 responsibilities). Marker noise adds length that a smooth path lacks: the component's mean
-path, which stood in before, was 0.5-0.6 x its demonstrations' length on a held-out
+path, which stood in before, was 0.5-0.65 x its demonstrations' length on a held-out
 generator (6 mm noise at 60 Hz), which put every window's centre near twice the true phase
 and made conditioning on half a motion worse than the prior.
 
