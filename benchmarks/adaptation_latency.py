@@ -313,6 +313,14 @@ def main() -> None:
         layout: summary({k: np.concatenate([b[k] for b in parts]) for k in parts[0]})
         for layout, parts in blocks.items()
     }
+    # Each block's own p99, in run order: the spread within a layout beside the difference
+    # between layouts (the check is on the pooled figures).
+    for layout, parts in blocks.items():
+        if results[layout].get("plans"):
+            results[layout]["block_p99_ms"] = [
+                float(np.percentile(b["latency"], 99)) if b["latency"].size else math.nan
+                for b in parts
+            ]
     colocated = results.get("colocated", {})
     separate = results.get("separate", {})
     passed = bool(
@@ -365,6 +373,12 @@ def main() -> None:
         if r.get("plans")
     )
     print(f"warm-up (the first {args.warmup_s:g} s of each block, not in the figures): {warm}")
+    spread = "; ".join(
+        f"{layout} " + ", ".join(f"{x:.2f}" for x in r["block_p99_ms"])
+        for layout, r in results.items()
+        if r.get("plans")
+    )
+    print(f"p99 of each block, in run order (ms): {spread}")
     for layout, r in results.items():
         if r.get("commands_not_seen"):
             print(f"{layout}: {r['commands_not_seen']} plans whose command never came here")
