@@ -4,9 +4,9 @@ Speed at sample ``t`` is the norm of the least-squares slope of the positions ov
 samples of the last ``w`` seconds (a line fitted to the window). The two-point difference
 ``|p_t - p_{t-w}| / w`` it replaces is as fast to follow a motion but reads white marker
 noise twice at full weight: at rest under 1 cm of white noise at 100-150 Hz it exceeded
-0.2 m/s on 4.6 % of the samples (10 simulated minutes), the fitted slope on none (99.9th
-percentile 0.12-0.15 m/s), and 6 mm at 60 Hz started a spurious motion at a hand that had
-just stopped (``benchmarks/skills_live.py --family lift``). A motion starts when the speed exceeds
+0.2 m/s on 4.6 % of the samples (10 simulated minutes), each a chance of a spurious motion
+start, the fitted slope on none (99.9th percentile 0.12-0.15 m/s). A clean minimum-jerk
+start is found within 10 ms of the two-point rule. A motion starts when the speed exceeds
 ``start_speed_m_s`` (it begins at the window's first sample, so the start point is the
 resting position before the rise) and ends once the speed stayed below ``stop_speed_m_s``
 for ``stop_hold_s`` (the samples of that hold stay in the motion: they show where the hand
