@@ -223,10 +223,11 @@ class PerceptionService:
             self._publish_belief(name, update)
         period_s = 1.0 / self.config.prediction_rate_hz
         if update.stamp_s - subject.last_prediction_s >= period_s:
-            # Last of the frame's work: a colocated adaptation starts its replan inside
-            # this put (session-local delivery), and anything this thread did after it
-            # would take the GIL from that replan (belief first: the replan's wait for the
-            # GIL, p99 1.4 -> 0.8 ms in one A/B run of adaptation_latency.py, colocated).
+            # Last of the frame's work: a colocated adaptation is woken inside this put
+            # (session-local delivery) and starts its replan at once, and anything this
+            # thread did after it would take the GIL from that replan (belief first: the
+            # replan's wait for the GIL, p99 1.4 -> 0.8 ms in one A/B run of
+            # adaptation_latency.py, colocated).
             subject.last_prediction_s = update.stamp_s
             prediction = tracker.predict()
             self.bus.publish(
