@@ -57,7 +57,9 @@ and no calibration (the workspace is the training demonstrations' bounding box, 
 skills eval`` takes it without a ``calibration.csv``). The robot goal is again linear in the
 hand's end point. It found that the phase window of a partial observation was centred by
 the length of a component's smooth mean path, about half of what the noisy samples measure
-(see ``kobo.services.skills.library``).
+(see ``kobo.services.skills.library``), and that the response's timing, read off the raw
+samples' progress, erred more than its spatial part (``timing_smoothing_s`` in
+``kobo.services.skills.config``).
 
 Usage: ``.venv/bin/python benchmarks/skills_coupled.py [--quick] [--json] [--plot FILE]``.
 """

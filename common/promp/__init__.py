@@ -24,6 +24,7 @@ Stable API (also used by the task-space ProMPs of ch. 3)::
     arclength_progress(path, min_step)          # (T,) arc-length fraction (dead band)
     arclength(path, min_step)                   # (T,) cumulative arc length (dead band)
     GrowingArclength(min_step)(path)            # the same, walking only appended samples
+    moving_mean(path, times_s, window_s)        # (T, D) centred moving mean
     H = observation_matrix(Phi, D, dims); o = stack_observation(values)   # o = H w
 
 Weight layout (eq. 2.4): ``w[d*N:(d+1)*N]`` is dimension ``d``; the observation matrix
@@ -39,6 +40,7 @@ from kobo.common.promp.resample import (
     GrowingArclength,
     arclength,
     arclength_progress,
+    moving_mean,
     resample_equidistant,
 )
 
@@ -51,6 +53,7 @@ __all__ = [
     "arclength",
     "arclength_progress",
     "estimate_phase_end",
+    "moving_mean",
     "observation_matrix",
     "phase_from_times",
     "resample_equidistant",

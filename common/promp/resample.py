@@ -10,8 +10,15 @@ import math
 
 import numpy as np
 import numpy.typing as npt
+from scipy.ndimage import uniform_filter1d
 
-__all__ = ["GrowingArclength", "arclength", "arclength_progress", "resample_equidistant"]
+__all__ = [
+    "GrowingArclength",
+    "arclength",
+    "arclength_progress",
+    "moving_mean",
+    "resample_equidistant",
+]
 
 Array = npt.NDArray[np.float64]
 
@@ -29,6 +36,22 @@ def arclength_progress(path: npt.ArrayLike, min_step: float = 0.0) -> Array:
     if not total > 0.0:
         return np.linspace(0.0, 1.0, cum.size)
     out: Array = cum / total
+    return out
+
+
+def moving_mean(path: npt.ArrayLike, times_s: npt.ArrayLike, window_s: float) -> Array:
+    """``path`` ``(T, D)`` averaged over a centred window of about ``window_s`` seconds
+    (an odd number of samples at the mean sample rate of ``times_s`` ``(T,)``, the end
+    samples repeated beyond the ends); the path itself when the window is under 3 samples."""
+    p = np.asarray(path, dtype=np.float64)
+    t = np.asarray(times_s, dtype=np.float64)
+    if t.size < 3 or not window_s > 0.0:
+        return p
+    dt = float(t[-1] - t[0]) / (t.size - 1)
+    n = round(window_s / dt) | 1 if dt > 0.0 else 1
+    if n < 3:
+        return p
+    out: Array = uniform_filter1d(p, n, axis=0, mode="nearest")
     return out
 
 

@@ -145,6 +145,20 @@ this does not touch). On the reach family it changed no row's verdict (wrong ans
 skills 0.125 -> 0.100, at 12 skills 0.229 -> 0.271; 6 skills at goal std 0.065, half
 observation ratio 1.01 -> 1.07, a row that fails on recognition either way); salad seed 0
 the same within one test of 150.
+``timing_smoothing_s`` (issue 9, stop 21): 0.1 s chosen on lift seeds 100-104 (4 and 6
+skills) and reach seeds 100-104 (5 and 8 skills). Found by timing the offline responses by
+the true onset and duration instead of the estimated ones (a diagnosis on the reported
+seeds 0-4, no value chosen there): on the lift family that lowered robot error / prior at
+full observation from 0.66-0.87 to 0.40-0.53 (seeds 1-3), on the reach family by at most
+0.04, so the timing, not the coupling, was what the lift family lacked. Worst tuning seed,
+conditioned / prior at observe 1.0, for 0 / 0.05 / 0.1 / 0.15 / 0.3 s: lift 4 skills
+0.75 / 0.58 / 0.56 / 0.56 / 0.56, lift 6 skills 0.70 / 0.53 / 0.54 / 0.52 / 0.52, reach 5
+skills 0.50 / 0.48 / 0.49 / 0.48 / 0.48; a Savitzky-Golay filter (order 2, 0.1-0.3 s) was
+no better (lift 4 skills 0.58-0.60). Salad seeds 100-101 (1 cm of noise correlated over
+0.2 s, which a 0.1 s mean does not remove): the mean robot error at full observation
+0.0299 / 0.0310 rad at 0 s, 0.0313 / 0.0322 at 0.1 s and 0.0330 / 0.0314 at 0.05 s; at
+observe 0.5 the same within 0.0002. A little worse there, and not monotonic in the
+window; kept for the lift family's gain.
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 
@@ -210,6 +224,11 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     # demonstration to the next, and of the noise on the time a progress level is reached.
     timing_speed_log_std: Positive = 0.1
     timing_noise_log_std: Positive = 0.2
+    # The timing statistics read progress off the human path smoothed by a centred moving
+    # mean of this many seconds (library.py): white marker noise moves the times at which
+    # the dead-banded arc length of raw samples reaches a level. 0.1 s chosen on lift and
+    # reach seeds 100-104 (0.05-0.3 s within 0.02 of it in the observe-1.0 ratio; 0 off).
+    timing_smoothing_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.1
     floor_var_nu2: Positive = 0.05  # variance floor added to human-weight covariances
     floor_var_robot_rad2: Positive = 1e-5  # variance floor on robot-weight covariances
     # --- novelty, merging, aging (Algorithm 1, eq. 2.10-2.12) -------------------------------

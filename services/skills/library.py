@@ -35,7 +35,12 @@ onset are the conditional means given the intervals the observation showed
 (:func:`estimate_timing`, eq. 2.14 applied to timing): with one demonstration this is
 close to the proportional rule (the robot as much faster as the person), with more it is
 what the demonstrations show (a robot whose speed is bounded, say, takes as long whatever
-the person's speed). Intervals do not depend on where the observation starts, so a
+the person's speed). The levels are read off the human path smoothed by a centred moving
+mean (``timing_smoothing_s``, 0.1 s): on raw samples, white marker noise (6 mm at 60 Hz on
+a held-out generator) moved the times the dead-banded arc length reached a level enough to
+put the estimated duration off by 6-10 % and the response's timing error above its spatial
+one (robot error / prior at full observation 0.66-0.87 with the estimated timing, 0.40-0.53
+with the true one). Intervals do not depend on where the observation starts, so a
 segmenter that sees a slow start late (the first 10 % of a minimum-jerk reach's time
 covers 1 % of its path) does not delay or shorten the response. The evaluation uses the
 same estimate.
@@ -70,6 +75,7 @@ from kobo.common.promp import (
     RBFBasis,
     arclength,
     arclength_progress,
+    moving_mean,
     phase_from_times,
     ridge_weights,
 )
@@ -265,7 +271,15 @@ class SkillLibrary:
         """Log times ``(L + 1,)``: the duration, then the times at which the human progress
         first reached each of TIMING_LEVELS (module doc)."""
         human = self.normalise_human(demo.human, demo.subject)
-        return log_times(demo.times_s, self.progress(demo.times_s, human))
+        return log_times(demo.times_s, self.timing_progress(demo.times_s, human))
+
+    def timing_progress(self, times_s: npt.ArrayLike, human_norm: Array) -> Array:
+        """Human progress ``(T,)`` for the timing statistics: :meth:`progress` of the path
+        smoothed over ``timing_smoothing_s`` in arc-length mode (module doc)."""
+        if self.config.phase_mode != "arclength":
+            return self.progress(times_s, human_norm)
+        smooth = moving_mean(human_norm, times_s, self.config.timing_smoothing_s)
+        return arclength_progress(smooth, self.config.arclength_min_step_nu)
 
     def _check_workspace(self, subject: str) -> None:
         if self.workspace_for(subject) is None:
@@ -480,7 +494,7 @@ class SkillLibrary:
                 tm.cov,
                 dec.phase_end,
                 t,
-                u,
+                self.timing_progress(t, norm) if self.config.timing_smoothing_s > 0.0 else u,
                 fallback_s=tm.duration_s,
                 complete=complete,
                 gains=tm.gains or None,
@@ -575,17 +589,19 @@ class SkillLibrary:
             record = msgspec.msgpack.decode(data, type=LibraryFile)
         except (msgspec.DecodeError, msgspec.ValidationError) as exc:
             raise LibraryError(f"{source}: not a skill library file ({exc})") from exc
-        lib = cls(record.config)
+        config = record.config
+        if "timing_smoothing_s" not in msgspec.msgpack.decode(data, type=_ConfigKeys).config:
+            # Learned before the timing read a smoothed path: its statistics are of raw ones.
+            config = msgspec.structs.replace(config, timing_smoothing_s=0.0)
+        lib = cls(config)
         lib.human_columns = record.human_columns
         lib.robot_columns = record.robot_columns
         lib.log_sequence = record.log_sequence
         try:
             lib.workspaces = {k: Workspace(w.lower, w.upper) for k, w in record.workspaces.items()}
             if record.human_columns:
-                n = record.config.n_basis
-                mix = IncrementalMixture(
-                    record.config, lib.n_human * n, (lib.n_human + lib.n_robot) * n
-                )
+                n = config.n_basis
+                mix = IncrementalMixture(config, lib.n_human * n, (lib.n_human + lib.n_robot) * n)
                 mix.components = [
                     mix.make_component(
                         c.id,
@@ -663,6 +679,10 @@ def learn_all(library: SkillLibrary, demos: Sequence[Demonstration]) -> list[Lea
 
 class _FormatOnly(msgspec.Struct):
     format: str
+
+
+class _ConfigKeys(msgspec.Struct):
+    config: dict[str, msgspec.Raw]
 
 
 def bounding_workspace(demos: Sequence[Demonstration]) -> Workspace:

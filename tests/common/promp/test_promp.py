@@ -14,6 +14,7 @@ from kobo.common.promp import (
     arclength,
     arclength_progress,
     estimate_phase_end,
+    moving_mean,
     observation_matrix,
     phase_from_times,
     resample_equidistant,
@@ -135,6 +136,18 @@ def test_growing_arclength_equals_arclength_as_a_path_grows_or_changes() -> None
     np.testing.assert_array_equal(grow(other), arclength(other, 0.04))
     with pytest.raises(ValueError):
         GrowingArclength(0.0)
+
+
+def test_moving_mean_keeps_a_line_and_averages_white_noise() -> None:
+    t = np.arange(0.0, 2.0, 0.01)  # 100 Hz: a 0.1 s window is 11 samples
+    line = np.stack([t, -2.0 * t], axis=1)
+    smooth = moving_mean(line, t, 0.1)
+    np.testing.assert_allclose(smooth[5:-5], line[5:-5], atol=1e-12)  # centred: no lag
+    assert smooth[0, 0] > line[0, 0]  # the end samples repeated beyond the ends
+    noise = np.random.default_rng(0).normal(0.0, 1.0, (t.size, 3))
+    assert moving_mean(noise, t, 0.1).std() < 0.4
+    np.testing.assert_array_equal(moving_mean(noise, t, 0.01), noise)  # under 3 samples
+    np.testing.assert_array_equal(moving_mean(noise[:2], t[:2], 1.0), noise[:2])
 
 
 def test_phase_from_times_rejects_unsorted() -> None:

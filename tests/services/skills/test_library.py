@@ -162,6 +162,39 @@ def test_timing_onset_and_duration_from_a_late_start() -> None:
     assert abs(duration - true_d) < 0.1, duration
 
 
+def test_the_timing_of_a_noisy_motion_reads_a_smoothed_path() -> None:
+    # 1 cm of white marker noise at 60 Hz moves the times at which the dead-banded arc
+    # length of raw samples reaches each progress level: the onset of a complete motion was
+    # off by 5-9 % of its duration (rms). Read off the smoothed path, 2-3 %.
+    def onset_error(config: LibraryConfig) -> float:
+        rng = np.random.default_rng(1)
+        lib = SkillLibrary(config)
+        lib.set_workspace("s1", Workspace.from_recording(calibration()))
+        for i in range(8):
+            lib.learn(make_demo("board", rng, demo_id=f"b{i}"))
+        errors = []
+        for _ in range(10):
+            d = make_demo("board", rng)
+            decision = lib.decide(d.times_s, d.human, "s1", complete=True)
+            errors.append(decision.onset_s / (d.times_s[-1] - d.times_s[0]))
+        return float(np.sqrt(np.mean(np.square(errors))))
+
+    assert LibraryConfig().timing_smoothing_s > 0.0
+    assert onset_error(LibraryConfig()) < 0.04
+    assert onset_error(LibraryConfig(timing_smoothing_s=0.0)) > 0.05  # the raw samples'
+
+
+def test_a_library_file_from_before_the_smoothed_timing_keeps_raw_samples(
+    trained: tuple[SkillLibrary, dict[str, str]],
+) -> None:
+    lib, _ = trained
+    assert SkillLibrary.from_bytes(lib.to_bytes()).config == lib.config
+    raw = msgspec.msgpack.decode(lib.to_bytes())
+    del raw["config"]["timing_smoothing_s"]
+    legacy = SkillLibrary.from_bytes(msgspec.msgpack.encode(raw))
+    assert legacy.config.timing_smoothing_s == 0.0  # its timing statistics are of raw samples
+
+
 def test_persistence_keeps_the_remembered_demonstrations(
     trained: tuple[SkillLibrary, dict[str, str]],
 ) -> None:
