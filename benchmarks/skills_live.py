@@ -27,6 +27,14 @@ response scored was that motion's. The rests are now the mean of the motion's fi
 last 0.1 s, which alone passed (1.11 x); the segmenter's speed is now also a least-squares
 slope over its window (``segment.py``), which reads white noise at rest far less.
 
+Stop 21: the offline timing improved (``timing_smoothing_s``: offline 0.208 / 0.027 /
+0.032), and the live figure then fell behind it at seed 2 (0.049, 1.52 x): that seed's
+slowest skill (2.5 s, a short path) crossed the segmenter's start speed 0.5-1.1 s into
+the motion, and the observation missed 7-41 % of its path. The segmenter now begins a
+motion where the hand left rest (``motion_rest_speed_m_s``, ``motion_lookback_s``): live
+end 0.208 / 0.028 / 0.038 (1.19 x; before both changes 0.209 / 0.066 / 0.071); reach
+0.0365 / 0.0376 / 0.0305 against offline 0.0354 / 0.0377 / 0.0302 (1.03 x, was 1.065 x).
+
 Usage: ``.venv/bin/python benchmarks/skills_live.py [--quick] [--json] [--seeds N]``.
 The stream is paced at ``--speed`` x real time on the mocap clock (the service replans on
 the mocap clock, so the pace does not change what it decides, as long as it keeps up).

@@ -159,6 +159,10 @@ no better (lift 4 skills 0.58-0.60). Salad seeds 100-101 (1 cm of noise correlat
 0.0299 / 0.0310 rad at 0 s, 0.0313 / 0.0322 at 0.1 s and 0.0330 / 0.0314 at 0.05 s; at
 observe 0.5 the same within 0.0002. A little worse there, and not monotonic in the
 window; kept for the lift family's gain.
+``motion_rest_speed_m_s`` and ``motion_lookback_s`` (segment.py, stop 21) were set, not
+tuned: 0.1 m/s is the salad noise's 90 % point at rest, and 1 s looks back far enough for
+the slowest reaches of both coupled families (lift seed 2: the start found 0.5-1.1 s late
+and 7-41 % of the path missed before, 0.1-0.3 s and 1-6 % after).
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 
@@ -322,6 +326,11 @@ class SkillsConfig(Config, frozen=True, kw_only=True):
     # 0.06 / 0.10 / 0.14 m/s (median / 90 % / 99 %), reaches have a median of 0.3 m/s.
     motion_start_speed_m_s: Positive = 0.2  # start when faster than this
     motion_stop_speed_m_s: Positive = 0.15  # ... and stop when slower for stop_hold_s
+    # A motion begins where the hand left rest: after the last sample slower than this, at
+    # most motion_lookback_s before the start (segment.py; 0 s: at the start's window).
+    # 0.1 m/s: the salad noise's 90 % point at rest.
+    motion_rest_speed_m_s: Positive = 0.1
+    motion_lookback_s: Annotated[float, msgspec.Meta(ge=0.0)] = 1.0
     stop_hold_s: Positive = 0.25
     speed_window_s: Positive = 0.2  # speed is estimated over this window
     min_motion_s: Positive = 0.3  # shorter motions are ignored

@@ -119,6 +119,8 @@ def record_demonstration(
         cfg.stop_hold_s,
         cfg.speed_window_s,
         cfg.min_motion_s,
+        rest_speed_m_s=cfg.motion_rest_speed_m_s,
+        lookback_s=cfg.motion_lookback_s,
     )
     robot_at: dict[float, tuple[float, ...]] = {}
     pose: m.WristPose | None = first

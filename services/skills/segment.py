@@ -7,10 +7,18 @@ noise twice at full weight: at rest under 1 cm of white noise at 100-150 Hz it e
 0.2 m/s on 4.6 % of the samples (10 simulated minutes), each a chance of a spurious motion
 start, the fitted slope on none (99.9th percentile 0.12-0.15 m/s). A clean minimum-jerk
 start is found within 10 ms of the two-point rule. A motion starts when the speed exceeds
-``start_speed_m_s`` (it begins at the window's first sample, so the start point is the
-resting position before the rise) and ends once the speed stayed below ``stop_speed_m_s``
-for ``stop_hold_s`` (the samples of that hold stay in the motion: they show where the hand
+``start_speed_m_s``. It begins where the hand left rest: at the first sample of the window
+of the last sample, at most ``lookback_s`` before, whose speed was below ``rest_speed_m_s``
+(hysteresis, as onsets are found in motion analysis), so the start point is the resting
+position before the rise. It ends once the speed stayed below ``stop_speed_m_s`` for
+``stop_hold_s`` (the samples of that hold stay in the motion: they show where the hand
 stopped).
+
+Why the look back: a slow, short reach (2.5 s for 25 cm, a lift-and-place generator) stays
+under the start speed through much of its rise, and a motion begun at the window of the
+sample that crossed it missed up to 40 % of its path; the response, timed from that start,
+came late. Without a look back (``lookback_s`` 0) the motion begins at the crossing
+sample's window, as it did before.
 """
 
 from __future__ import annotations
@@ -45,13 +53,20 @@ class MotionSegmenter:
         stop_hold_s: float,
         window_s: float,
         min_motion_s: float,
+        *,
+        rest_speed_m_s: float = 0.0,
+        lookback_s: float = 0.0,
     ) -> None:
         self.start_speed = start_speed_m_s
+        self.rest_speed = rest_speed_m_s
+        self.lookback_s = lookback_s
         self.stop_speed = stop_speed_m_s
         self.stop_hold_s = stop_hold_s
         self.window_s = window_s
         self.min_motion_s = min_motion_s
         self._recent: deque[tuple[float, Array]] = deque()
+        # At rest: the samples of the last lookback_s + window_s and each one's speed.
+        self._history: deque[tuple[float, Array, float]] = deque()
         self._motion: list[tuple[float, Array]] | None = None
         self._slow_since: float | None = None
         self._last_fast_index = 0
@@ -84,9 +99,15 @@ class MotionSegmenter:
             self._recent.popleft()
         speed = self._speed()
         if self._motion is None:
+            if self.lookback_s > 0.0:
+                self._history.append((t, p, speed))
+                horizon = self.lookback_s + self.window_s
+                while len(self._history) > 2 and t - self._history[1][0] >= horizon:
+                    self._history.popleft()
             # Only a window of at least half its length gives a speed above the jitter.
             if speed > self.start_speed and t - self._recent[0][0] >= 0.5 * self.window_s:
-                self._motion = list(self._recent)
+                self._motion = self._onset()
+                self._history.clear()
                 self._slow_since = None
                 self._last_fast_index = len(self._motion) - 1
                 return self._event("start")
@@ -109,6 +130,20 @@ class MotionSegmenter:
         return SegmentEvent(
             "end", np.array([s[0] for s in samples]), np.array([s[1] for s in samples])
         )
+
+    def _onset(self) -> list[tuple[float, Array]]:
+        """The motion's samples so far, from where the hand left rest (module doc)."""
+        begin = self._recent[0][0]
+        if self.lookback_s > 0.0:
+            now = self._history[-1][0]
+            slow = [s[0] for s in self._history if s[2] < self.rest_speed and s[0] < now]
+            earliest = self._history[0][0]
+            if slow and slow[-1] >= now - self.lookback_s:
+                begin = min(begin, slow[-1] - self.window_s)
+            else:  # faster than rest throughout the look back: as far back as it goes
+                begin = min(begin, max(earliest, now - self.lookback_s - self.window_s))
+            return [(s[0], s[1]) for s in self._history if s[0] >= begin]
+        return list(self._recent)
 
     def _event(self, kind: Literal["start", "update"]) -> SegmentEvent:
         assert self._motion is not None

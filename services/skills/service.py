@@ -348,6 +348,8 @@ class SkillsService:
                     c.stop_hold_s,
                     c.speed_window_s,
                     c.min_motion_s,
+                    rest_speed_m_s=c.motion_rest_speed_m_s,
+                    lookback_s=c.motion_lookback_s,
                 )
             )
             self._subjects[subject] = state

@@ -55,6 +55,43 @@ def test_white_marker_noise_at_rest_starts_no_motion() -> None:
     assert [e.kind for e in events if e is not None] == []
 
 
+def test_a_slow_reach_begins_where_the_hand_left_rest() -> None:
+    # 39 cm in 2.5 s (smoothstep, 6 mm white noise at 60 Hz): the speed crosses 0.2 m/s
+    # half a second in, and a motion begun at that sample's window missed a fifth of
+    # the path. Looking back to the last sample slower than 0.1 m/s finds the rest.
+    rate = 60.0
+    u = np.arange(0.0, 2.5, 1.0 / rate) / 2.5
+    reach = np.outer(u * u * (3.0 - 2.0 * u), [0.3, 0.25, 0.0])
+    clean = np.concatenate([np.zeros((60, 3)), reach, np.repeat(reach[-1:], 60, 0)])
+
+    def begin_s(lookback_s: float, seed: int) -> float:
+        path = clean + np.random.default_rng(seed).normal(0.0, 0.006, clean.shape)
+        seg = MotionSegmenter(0.2, 0.15, 0.25, 0.2, 0.3, rest_speed_m_s=0.1, lookback_s=lookback_s)
+        events = [seg.push(i / rate, p) for i, p in enumerate(path)]
+        starts = [e for e in events if e is not None and e.kind == "start"]
+        assert len(starts) == 1 and events[-1] is None
+        return float(starts[0].times_s[0]) - 1.0  # the reach starts after 1 s of rest
+
+    for seed in range(5):
+        assert -0.3 < begin_s(1.0, seed) < 0.35
+        assert begin_s(0.0, seed) > 0.45  # the crossing sample's window alone
+
+
+def test_a_brisk_reach_begins_as_before_with_the_look_back() -> None:
+    rate = 150.0
+    s = np.linspace(0.0, 1.0, int(1.0 * rate))
+    reach = np.outer(10 * s**3 - 15 * s**4 + 6 * s**5, [0.4, 0.1, 0.2])
+    path = np.concatenate([np.zeros((150, 3)), reach, np.repeat(reach[-1:], 150, 0)])
+    path = path + np.random.default_rng(0).normal(0.0, 0.002, path.shape)
+    begins = []
+    for lookback_s in (0.0, 1.0):
+        seg = MotionSegmenter(0.2, 0.15, 0.25, 0.2, 0.3, rest_speed_m_s=0.1, lookback_s=lookback_s)
+        events = [seg.push(i / rate, p) for i, p in enumerate(path)]
+        begins.append(next(e for e in events if e is not None and e.kind == "start").times_s[0])
+    # The reach starts at 1.0 s: found a little earlier, never far into the rest.
+    assert 0.9 <= begins[1] <= begins[0] <= 1.05
+
+
 def test_out_of_order_samples_ignored() -> None:
     seg = MotionSegmenter(0.1, 0.05, 0.25, 0.2, 0.3)
     assert seg.push(1.0, (0, 0, 0)) is None
