@@ -14,11 +14,11 @@ position before the rise. It ends once the speed stayed below ``stop_speed_m_s``
 ``stop_hold_s`` (the samples of that hold stay in the motion: they show where the hand
 stopped).
 
-Why the look back: a slow, short reach (2.5 s for 25 cm, a lift-and-place generator) stays
-under the start speed through much of its rise, and a motion begun at the window of the
-sample that crossed it missed up to 40 % of its path; the response, timed from that start,
-came late. Without a look back (``lookback_s`` 0) the motion begins at the crossing
-sample's window, as it did before.
+Why the look back: a slow reach (the slowest skill of a lift-and-place generator, about 3 s
+with its hold) stayed under the start speed through much of its rise, and a motion begun at
+the window of the sample that crossed it missed 7-41 % of its path; the response, timed
+from that start, came late. Without a look back (``lookback_s`` 0) the motion begins at the
+crossing sample's window, as it did before.
 """
 
 from __future__ import annotations

@@ -57,8 +57,9 @@ def test_white_marker_noise_at_rest_starts_no_motion() -> None:
 
 def test_a_slow_reach_begins_where_the_hand_left_rest() -> None:
     # 39 cm in 2.5 s (smoothstep, 6 mm white noise at 60 Hz): the speed crosses 0.2 m/s
-    # half a second in, and a motion begun at that sample's window missed a fifth of
-    # the path. Looking back to the last sample slower than 0.1 m/s finds the rest.
+    # half a second in, and a motion begun at that sample's window missed up to a
+    # fifth of the path. Looking back to the last sample slower than 0.1 m/s finds the
+    # rest.
     rate = 60.0
     u = np.arange(0.0, 2.5, 1.0 / rate) / 2.5
     reach = np.outer(u * u * (3.0 - 2.0 * u), [0.3, 0.25, 0.0])
