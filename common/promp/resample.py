@@ -84,39 +84,49 @@ def arclength(path: npt.ArrayLike, min_step: float = 0.0) -> Array:
 class GrowingArclength:
     """:func:`arclength` of a path that grows between calls (a motion observed as it unfolds).
 
-    The dead band is sequential from the first sample, so the cumulative length of a prefix
-    never changes as samples are appended: a call whose path starts with the previous
-    call's path (compared exactly) only walks the new samples; any other path starts over.
-    Results are identical to :func:`arclength` with the same ``min_step`` (> 0).
+    The dead band is sequential from the first sample, so the cumulative length up to a
+    sample depends only on the samples before it: a call walks the samples from the first
+    one that differs from the previous call's path (compared exactly), which is only the
+    new ones while a raw path grows, and the last half window and the new ones while a
+    smoothed path (:func:`moving_mean`) does. Results are identical to :func:`arclength`
+    with the same ``min_step`` (> 0).
     """
 
     def __init__(self, min_step: float) -> None:
         if not min_step > 0.0:
             raise ValueError("GrowingArclength needs min_step > 0")
         self.min_step = float(min_step)
-        # (path, cumulative lengths, last kept sample, length), replaced as one tuple so a
-        # call always reads a consistent snapshot (callers may share one across threads).
-        self._state: tuple[Array, list[float], list[float], float] = (np.zeros((0, 0)), [], [], 0.0)
+        # (path, cumulative length at each sample, last kept sample after each sample),
+        # replaced as one tuple so a call always reads a consistent snapshot (callers may
+        # share one across threads).
+        self._state: tuple[Array, list[float], list[list[float]]] = (np.zeros((0, 0)), [], [])
 
     def __call__(self, path: npt.ArrayLike) -> Array:
         """Cumulative (dead-banded) arc length of ``path`` ``(T, D)``, shape ``(T,)``."""
         p = np.asarray(path, dtype=np.float64)
         if p.ndim != 2 or p.shape[0] < 2:
             raise ValueError(f"path must have shape (T, D) with T >= 2, got {p.shape}")
-        prev, cum, anchor, length = self._state
-        n = prev.shape[0]
-        if 0 < n <= p.shape[0] and prev.shape[1] == p.shape[1] and np.array_equal(p[:n], prev):
-            cum = cum[:n]
+        prev, cum, anchors = self._state
+        same = 0
+        if prev.shape[0] > 0 and prev.shape[1] == p.shape[1]:
+            m = min(prev.shape[0], p.shape[0])
+            changed = np.flatnonzero((p[:m] != prev[:m]).any(axis=1))
+            same = int(changed[0]) if changed.size else m
+        if same > 0:
+            cum, anchors = cum[:same], anchors[:same]
+            length, anchor = cum[-1], anchors[-1]
         else:
-            n, cum, anchor, length = 1, [0.0], p[0].tolist(), 0.0
+            same, anchor, length = 1, p[0].tolist(), 0.0
+            cum, anchors = [0.0], [anchor]
         step_min = self.min_step
-        for row in p[n:].tolist():
+        for row in p[same:].tolist():
             step = math.dist(row, anchor)
             if step >= step_min:
                 length += step
                 anchor = row
             cum.append(length)
-        self._state = (p.copy(), cum, anchor, length)
+            anchors.append(anchor)
+        self._state = (p.copy(), cum, anchors)
         return np.array(cum)
 
 

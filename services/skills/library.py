@@ -173,6 +173,7 @@ class SkillLibrary:
         # The observed motion's arc length, extended sample by sample as it grows (decide).
         step = self.config.arclength_min_step_nu
         self._arclength = GrowingArclength(step) if step > 0.0 else None
+        self._timing_arclength = GrowingArclength(step) if step > 0.0 else None  # smoothed
 
     # --- shape ---------------------------------------------------------------------------
     @property
@@ -273,13 +274,20 @@ class SkillLibrary:
         human = self.normalise_human(demo.human, demo.subject)
         return log_times(demo.times_s, self.timing_progress(demo.times_s, human))
 
-    def timing_progress(self, times_s: npt.ArrayLike, human_norm: Array) -> Array:
+    def timing_progress(
+        self, times_s: npt.ArrayLike, human_norm: Array, growing: bool = False
+    ) -> Array:
         """Human progress ``(T,)`` for the timing statistics: :meth:`progress` of the path
-        smoothed over ``timing_smoothing_s`` in arc-length mode (module doc)."""
+        smoothed over ``timing_smoothing_s`` in arc-length mode (module doc). ``growing``:
+        the observation of :meth:`decide`, whose arc length is extended as it grows."""
         if self.config.phase_mode != "arclength":
             return self.progress(times_s, human_norm)
         smooth = moving_mean(human_norm, times_s, self.config.timing_smoothing_s)
-        return arclength_progress(smooth, self.config.arclength_min_step_nu)
+        if not (growing and self._timing_arclength is not None):
+            return arclength_progress(smooth, self.config.arclength_min_step_nu)
+        cum = self._timing_arclength(smooth)
+        out: Array = cum / cum[-1] if cum[-1] > 0.0 else np.linspace(0.0, 1.0, cum.size)
+        return out
 
     def _check_workspace(self, subject: str) -> None:
         if self.workspace_for(subject) is None:
@@ -494,7 +502,9 @@ class SkillLibrary:
                 tm.cov,
                 dec.phase_end,
                 t,
-                self.timing_progress(t, norm) if self.config.timing_smoothing_s > 0.0 else u,
+                self.timing_progress(t, norm, growing=True)
+                if self.config.timing_smoothing_s > 0.0
+                else u,
                 fallback_s=tm.duration_s,
                 complete=complete,
                 gains=tm.gains or None,

@@ -132,8 +132,14 @@ def test_growing_arclength_equals_arclength_as_a_path_grows_or_changes() -> None
     for n in (2, 3, 40, 40, 41, 120, 10):  # growing, repeated, then a shorter prefix
         np.testing.assert_array_equal(grow(path[:n]), arclength(path[:n], 0.04))
     other = path.copy()
-    other[5] += 0.5  # the same length, an earlier sample changed: starts over
+    other[5] += 0.5  # the same length, an earlier sample changed: walks on from there
     np.testing.assert_array_equal(grow(other), arclength(other, 0.04))
+    other[0] -= 0.5  # the first one
+    np.testing.assert_array_equal(grow(other), arclength(other, 0.04))
+    t = np.arange(120) / 60.0
+    for n in (10, 11, 12, 60, 120):  # a smoothed path: its last half window moves as it grows
+        smooth = moving_mean(path[:n], t[:n], 0.1)
+        np.testing.assert_array_equal(grow(smooth), arclength(smooth, 0.04))
     with pytest.raises(ValueError):
         GrowingArclength(0.0)
 
