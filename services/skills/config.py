@@ -153,12 +153,16 @@ full observation from 0.66-0.87 to 0.40-0.53 (seeds 1-3), on the reach family by
 0.04, so the timing, not the coupling, was what the lift family lacked. Worst tuning seed,
 conditioned / prior at observe 1.0, for 0 / 0.05 / 0.1 / 0.15 / 0.3 s: lift 4 skills
 0.75 / 0.58 / 0.56 / 0.56 / 0.56, lift 6 skills 0.70 / 0.53 / 0.54 / 0.52 / 0.52, reach 5
-skills 0.50 / 0.48 / 0.49 / 0.48 / 0.48; a Savitzky-Golay filter (order 2, 0.1-0.3 s) was
-no better (lift 4 skills 0.58-0.60). Salad seeds 100-101 (1 cm of noise correlated over
-0.2 s, which a 0.1 s mean does not remove): the mean robot error at full observation
-0.0299 / 0.0310 rad at 0 s, 0.0313 / 0.0322 at 0.1 s and 0.0330 / 0.0314 at 0.05 s; at
-observe 0.5 the same within 0.0002. A little worse there, and not monotonic in the
-window; kept for the lift family's gain.
+skills 0.50 / 0.48 / 0.49 / 0.48 / 0.48. A Savitzky-Golay filter was no better: order 2
+(0.1-0.3 s) 0.58-0.60 on lift 4 skills; order 1 (a line fitted at the ends, which a
+partial observation's moving end might want) 0.55, and worse on salad. Salad seeds 100 /
+101 (1 cm of noise correlated over 0.2 s, which a 0.1 s mean does not remove), mean robot
+error over subjects at full observation: 0.0299 / 0.0310 rad raw, 0.0313 / 0.0322 with
+the 0.1 s mean, 0.0330 / 0.0314 with a 0.05 s one, 0.0324 / 0.0327 with order 1; at
+observe 0.5 raw and the 0.1 s mean within 0.0002, order 1 0.0333 / 0.0362 against 0.0321 /
+0.0354. A little worse there, and not monotonic in the window; kept for the lift family's
+gain. On the reported salad seed 0 it cost 3 % at full observation and 7 % at 0.5 (0.0352
+-> 0.0363 and 0.0361 -> 0.0387 rad; recognition identical).
 ``motion_rest_speed_m_s`` and ``motion_lookback_s`` (segment.py, stop 21) were set, not
 tuned: 0.1 m/s is the salad noise's 90 % point at rest, and 1 s looks back far enough for
 the slowest reaches of both coupled families (lift seed 2: the start found 0.5-1.1 s late
