@@ -29,7 +29,7 @@ slope over its window (``segment.py``), which reads white noise at rest far less
 
 Stop 21: the offline timing improved (``timing_smoothing_s``: offline 0.208 / 0.027 /
 0.032), and the live figure then fell behind it at seed 2 (0.049, 1.52 x): that seed's
-slowest skill (2.5 s, a short path) crossed the segmenter's start speed 0.5-1.1 s into
+slowest skill (about 3 s with its hold) crossed the segmenter's start speed 0.5-1.1 s into
 the motion, and the observation missed 7-41 % of its path. The segmenter now begins a
 motion where the hand left rest (``motion_rest_speed_m_s``, ``motion_lookback_s``): live
 end 0.208 / 0.028 / 0.038 (1.19 x; before both changes 0.209 / 0.066 / 0.071); reach

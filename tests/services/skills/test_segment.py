@@ -78,7 +78,7 @@ def test_a_slow_reach_begins_where_the_hand_left_rest() -> None:
         assert begin_s(0.0, seed) > 0.45  # the crossing sample's window alone
 
 
-def test_a_brisk_reach_begins_as_before_with_the_look_back() -> None:
+def test_the_look_back_begins_a_brisk_reach_at_its_rest_not_far_into_it() -> None:
     rate = 150.0
     s = np.linspace(0.0, 1.0, int(1.0 * rate))
     reach = np.outer(10 * s**3 - 15 * s**4 + 6 * s**5, [0.4, 0.1, 0.2])
