@@ -587,7 +587,7 @@ class SkillLibrary:
     @classmethod
     def from_bytes(cls, data: bytes, source: str = "library") -> SkillLibrary:
         try:
-            head = msgspec.msgpack.decode(data, type=_FormatOnly)
+            head = msgspec.msgpack.decode(data, type=_Header)
         except (msgspec.DecodeError, msgspec.ValidationError) as exc:
             raise LibraryError(f"{source}: not a skill library file ({exc})") from exc
         if head.format != FORMAT:
@@ -600,7 +600,7 @@ class SkillLibrary:
         except (msgspec.DecodeError, msgspec.ValidationError) as exc:
             raise LibraryError(f"{source}: not a skill library file ({exc})") from exc
         config = record.config
-        if "timing_smoothing_s" not in msgspec.msgpack.decode(data, type=_ConfigKeys).config:
+        if "timing_smoothing_s" not in head.config:
             # Learned before the timing read a smoothed path: its statistics are of raw ones.
             config = msgspec.structs.replace(config, timing_smoothing_s=0.0)
         lib = cls(config)
@@ -687,12 +687,11 @@ def learn_all(library: SkillLibrary, demos: Sequence[Demonstration]) -> list[Lea
     return [library.learn(d) for d in demos]
 
 
-class _FormatOnly(msgspec.Struct):
+class _Header(msgspec.Struct):
+    """What is read before the whole file: its format, and which config fields it has."""
+
     format: str
-
-
-class _ConfigKeys(msgspec.Struct):
-    config: dict[str, msgspec.Raw]
+    config: dict[str, msgspec.Raw] = {}
 
 
 def bounding_workspace(demos: Sequence[Demonstration]) -> Workspace:
