@@ -23,15 +23,18 @@ __all__ = [
 Array = npt.NDArray[np.float64]
 
 
-def arclength_progress(path: npt.ArrayLike, min_step: float = 0.0) -> Array:
+def arclength_progress(
+    path: npt.ArrayLike, min_step: float = 0.0, *, within_step: bool = False
+) -> Array:
     """Cumulative arc length of ``path`` ``(T, D)`` divided by its total, shape ``(T,)``.
 
     With ``min_step > 0`` the arc length is that of the polyline through the samples that
     are at least ``min_step`` away from the previously kept one (a dead band): marker
     jitter while the hand rests would otherwise add spurious length (1 cm noise at 150 Hz
     adds ~0.4 m per second of rest). A path that does not move gets ``linspace(0, 1, T)``.
+    ``within_step``: see :func:`arclength`.
     """
-    cum = arclength(path, min_step)
+    cum = arclength(path, min_step, within_step=within_step)
     total = cum[-1]
     if not total > 0.0:
         return np.linspace(0.0, 1.0, cum.size)
@@ -55,9 +58,17 @@ def moving_mean(path: npt.ArrayLike, times_s: npt.ArrayLike, window_s: float) ->
     return out
 
 
-def arclength(path: npt.ArrayLike, min_step: float = 0.0) -> Array:
+def arclength(path: npt.ArrayLike, min_step: float = 0.0, *, within_step: bool = False) -> Array:
     """Cumulative (dead-banded) arc length of ``path`` ``(T, D)``, shape ``(T,)``, from 0
-    (see :func:`arclength_progress`)."""
+    (see :func:`arclength_progress`).
+
+    ``within_step``: also count, between the dead band's steps, how far the path has got
+    from the last kept sample (its running maximum, so the length never decreases). The
+    dead-banded length rises in steps of at least ``min_step``, and the time at which it
+    passes a level then depends on where the steps happen to fall: one more resting sample
+    before a motion moves them. Within the step the length follows the motion, and the
+    path's last stretch, shorter than a step, counts too.
+    """
     p = np.asarray(path, dtype=np.float64)
     if p.ndim != 2 or p.shape[0] < 2:
         raise ValueError(f"path must have shape (T, D) with T >= 2, got {p.shape}")
@@ -72,8 +83,12 @@ def arclength(path: npt.ArrayLike, min_step: float = 0.0) -> Array:
             if step >= min_step:
                 length += step
                 anchor = rows[i]
-            out_cum[i] = length
+                out_cum[i] = length
+            else:
+                out_cum[i] = length + step if within_step else length
         cum = np.array(out_cum)
+        if within_step:
+            cum = np.maximum.accumulate(cum)
     else:
         steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
         cum = np.concatenate([[0.0], np.cumsum(steps)])
@@ -92,10 +107,11 @@ class GrowingArclength:
     with the same ``min_step`` (> 0).
     """
 
-    def __init__(self, min_step: float) -> None:
+    def __init__(self, min_step: float, *, within_step: bool = False) -> None:
         if not min_step > 0.0:
             raise ValueError("GrowingArclength needs min_step > 0")
         self.min_step = float(min_step)
+        self.within_step = within_step
         # (path, cumulative length at each sample, last kept sample after each sample),
         # replaced as one tuple so a call always reads a consistent snapshot (callers may
         # share one across threads).
@@ -127,7 +143,11 @@ class GrowingArclength:
             cum.append(length)
             anchors.append(anchor)
         self._state = (p.copy(), cum, anchors)
-        return np.array(cum)
+        if not self.within_step:
+            return np.array(cum)
+        # Within a step: the distance from the step's anchor (see arclength), vectorised.
+        out = np.array(cum) + np.linalg.norm(p - np.array(anchors), axis=1)
+        return np.maximum.accumulate(out)
 
 
 def resample_equidistant(path: npt.ArrayLike, n_samples: int) -> Array:

@@ -163,6 +163,33 @@ observe 0.5 raw and the 0.1 s mean within 0.0002, order 1 0.0333 / 0.0362 agains
 0.0354. A little worse there, and not monotonic in the window; kept for the lift family's
 gain. On the reported salad seed 0 it cost 3 % at full observation and 7 % at 0.5 (0.0352
 -> 0.0363 and 0.0361 -> 0.0387 rad; recognition identical).
+``phase_smoothing_s`` (issue 9, stop 22): the human phase and the path lengths read the
+path smoothed as the timing's is. Found by looking at a wrong answer and a false split of the
+lift-and-place family: on raw samples white noise adds arc length at every sample, so the
+gate weights of one noisy path (1 cm at 60 Hz) walked at 1 s and at 3 s differed by 1.21 nu
+(0.47 smoothed, 0.17 without noise): the person's speed read as shape. Tuning seeds, worst
+seed conditioned / prior at observe 1.0, raw -> 0.1 s: lift 4 skills (100-109) 0.94 -> 0.50
+(the one wrong answer at 1.0 gone, and a false split, 5 components for 4); lift 6 skills
+(100-104) 0.54 -> 0.48; reach 5 skills (100-104) 0.49 -> 0.50; reach 8 skills (100-107)
+0.86 -> 0.86, wrong answers at 0.5 10 -> 11 of 256; 10 skills (100-103) and 6 skills at
+goal std 0.065 (100-103) one more wrong answer at 0.5 each; salad seeds 100 / 101, mean
+robot error at full observation 0.0313 / 0.0322 -> 0.0315 / 0.0322 rad, at 0.5 0.0320 /
+0.0356 -> 0.0309 / 0.0357, correct within 0.006 either way. 0.05 s and 0.2 s gave
+the same on lift (0.50 / 0.49); on reach 8 skills 0.05 s made one wrong answer fewer at 1.0
+(of 256), 0.2 s the same as 0.1 s. 0.1 s, the timing's window: one smoothed path for both.
+``timing_within_step`` (stop 22, no value): the timing's arc length counts, between the dead
+band's steps, how far the hand has got from the last kept sample. Found by the live test
+of re-conditioning, whose last revision (the whole motion, complete) was timed 1.36 s for a
+motion of 1.67 s when every revision before had 1.38-1.71 s: the segmented motion began 4
+resting samples early, and one resting sample more or less moved where the steps fell and
+the levels read at them (1.56 s offline without them). With it, on the tuning seeds above
+(with the 0.1 s phase smoothing): lift 4 skills 0.50 -> 0.49, lift 6 skills 0.48 -> 0.43,
+reach 5 skills 0.50 -> 0.49, reach 8 skills 0.86 -> 0.85; salad seeds 100 / 101, mean
+robot error over subjects at full observation 0.0313 / 0.0322 -> 0.0295 / 0.0287 rad and
+at 0.5 0.0320 / 0.0356 -> 0.0310 / 0.0350 (both changes together; recognition within a test
+of 750). Reading each level's time by interpolating within its step, tried first, timed the
+live motion as well but made salad worse (0.0335 rad at full observation, seed 100): a step
+that began at rest was interpolated from the start of the rest.
 ``motion_rest_speed_m_s`` and ``motion_lookback_s`` (segment.py, stop 21) were set, not
 tuned: 0.1 m/s is the salad noise's 90 % point at rest, and 1 s looks back far enough for
 the slowest reaches of both coupled families (lift seed 2: the start found 0.5-1.1 s late
@@ -237,6 +264,18 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     # the dead-banded arc length of raw samples reaches a level. 0.1 s chosen on lift and
     # reach seeds 100-104 (0.05-0.3 s within 0.02 of it in the observe-1.0 ratio; 0 off).
     timing_smoothing_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.1
+    # ... and count their arc length within the dead band's steps too (kobo.common.promp's
+    # arclength): read at the sample completing each step, the levels' times moved with
+    # where the steps fell, which one more resting sample before a motion changes (the
+    # duration of a complete motion 12 % short). False: files from before it.
+    timing_within_step: bool = True
+    # The human phase of a sample (its arc-length fraction) and the path lengths that centre
+    # a partial observation's phase window read the path smoothed the same way; the values
+    # the gate and the experts fit stay the raw samples. White noise adds arc length at
+    # every sample, so on raw samples a slow motion's phase is more linear in time than a
+    # fast one's, and its speed leaks into the shape the gate compares (module doc).
+    # 0: raw samples, as files from before it were learned.
+    phase_smoothing_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.1
     floor_var_nu2: Positive = 0.05  # variance floor added to human-weight covariances
     floor_var_robot_rad2: Positive = 1e-5  # variance floor on robot-weight covariances
     # --- novelty, merging, aging (Algorithm 1, eq. 2.10-2.12) -------------------------------

@@ -13,12 +13,20 @@ component's path the hand has covered, so each component's candidates are 3, spr
 component's whole path length), rather than the whole grid on :math:`[z_{min}, 1]`: 3 K
 factorisations instead of 7 K, which are most of a decision's cost (chosen on the tuning
 seeds, see ``config.py``: as accurate as the grid at observed fractions 0.5 and 0.8).
-Both lengths are measured alike, on raw samples: the whole path's is the mean over the
-component's demonstrations (``Component.path_length_nu``, averaged with the weights'
-responsibilities). Marker noise adds length that a smooth path lacks: the component's mean
-path, which stood in before, was 0.5-0.65 x its demonstrations' length on a held-out
-generator (6 mm noise at 60 Hz), which put every window's centre near twice the true phase
-and made conditioning on half a motion worse than the prior.
+Both lengths are measured alike, on the path the phase reads: the whole path's is the mean
+over the component's demonstrations (``Component.path_length_nu``, averaged with the
+weights' responsibilities). Marker noise adds length that a smooth path lacks: the
+component's mean path, which stood in before, was 0.5-0.65 x its demonstrations' raw
+length on a held-out generator (6 mm noise at 60 Hz), which put every window's centre near
+twice the true phase and made conditioning on half a motion worse than the prior.
+
+The phase's path: the arc length that gives each sample its phase (and the lengths above)
+is read off the human path smoothed by a centred moving mean (``phase_smoothing_s``,
+0.1 s); the gate and the experts still fit the raw samples' values at those phases. On raw
+samples white noise adds arc length at every sample, so a slow motion (more samples) had
+its phase nearer its time fraction than a fast one along the same path, and the gate saw
+the person's speed as a difference of shape (a wrong answer and a false split on the
+lift-and-place generator's tuning seeds; figures in ``config.py``).
 
 Timing: the robot weights use the time phase while the gate (in arc-length mode) is blind
 to speed, so each component also keeps statistics of the demonstrations' timing, with the
@@ -40,10 +48,13 @@ mean (``timing_smoothing_s``, 0.1 s): on raw samples, white marker noise (6 mm a
 a held-out generator) moved the times the dead-banded arc length reached a level enough to
 put the estimated duration off by 6-10 % and the response's timing error above its spatial
 one (robot error / prior at full observation 0.66-0.87 with the estimated timing, 0.40-0.53
-with the true one). Intervals do not depend on where the observation starts, so a
-segmenter that sees a slow start late (the first 10 % of a minimum-jerk reach's time
-covers 1 % of its path) does not delay or shorten the response. The evaluation uses the
-same estimate.
+with the true one). Their arc length also counts how far the hand has got within the dead
+band's steps (``timing_within_step``, :func:`~kobo.common.promp.arclength`): read at the
+sample that completed each step, a level's time moved with where the steps fell, which one
+resting sample more or less before a motion changes. Intervals do not depend on where the
+observation starts, so a segmenter that sees a slow start late (the first 10 % of a
+minimum-jerk reach's time covers 1 % of its path) does not delay or shorten the response.
+The evaluation uses the same estimate.
 
 The workspace (eq. 2.15) must be known before learning: every hyperparameter lives in
 normalised units, and raw metres would merge every skill into one component. ``learn``
@@ -173,7 +184,11 @@ class SkillLibrary:
         # The observed motion's arc length, extended sample by sample as it grows (decide).
         step = self.config.arclength_min_step_nu
         self._arclength = GrowingArclength(step) if step > 0.0 else None
-        self._timing_arclength = GrowingArclength(step) if step > 0.0 else None  # smoothed
+        self._timing_arclength = (  # the smoothed path's (timing_progress)
+            GrowingArclength(step, within_step=self.config.timing_within_step)
+            if step > 0.0
+            else None
+        )
 
     # --- shape ---------------------------------------------------------------------------
     @property
@@ -228,8 +243,14 @@ class SkillLibrary:
     def progress(self, times_s: npt.ArrayLike, human_norm: Array) -> Array:
         """Human progress ``(T,)`` in [0, 1]: time fraction or (dead-banded) arc-length fraction."""
         if self.config.phase_mode == "arclength":
-            return arclength_progress(human_norm, self.config.arclength_min_step_nu)
+            path = self.phase_path(times_s, human_norm)
+            return arclength_progress(path, self.config.arclength_min_step_nu)
         return phase_from_times(times_s)
+
+    def phase_path(self, times_s: npt.ArrayLike, human_norm: Array) -> Array:
+        """The human path ``(T, Dh)`` whose arc length gives the phase and the path lengths:
+        smoothed over ``phase_smoothing_s`` (module doc)."""
+        return moving_mean(human_norm, times_s, self.config.phase_smoothing_s)
 
     def features(self, demo: Demonstration) -> tuple[Array, Array]:
         """Expert weights :math:`[w_h; w_r]` ``(Q,)`` and gate weights ``(P,)`` of a complete
@@ -284,7 +305,8 @@ class SkillLibrary:
             return self.progress(times_s, human_norm)
         smooth = moving_mean(human_norm, times_s, self.config.timing_smoothing_s)
         if not (growing and self._timing_arclength is not None):
-            return arclength_progress(smooth, self.config.arclength_min_step_nu)
+            step, within = self.config.arclength_min_step_nu, self.config.timing_within_step
+            return arclength_progress(smooth, step, within_step=within)
         cum = self._timing_arclength(smooth)
         out: Array = cum / cum[-1] if cum[-1] > 0.0 else np.linspace(0.0, 1.0, cum.size)
         return out
@@ -313,7 +335,7 @@ class SkillLibrary:
         observation's is measured (arc-length mode; 0 in time mode, where it is not used)."""
         if self.config.phase_mode != "arclength":
             return 0.0
-        human = self.normalise_human(demo.human, demo.subject)
+        human = self.phase_path(demo.times_s, self.normalise_human(demo.human, demo.subject))
         return float(arclength(human, self.config.arclength_min_step_nu)[-1])
 
     def learn(self, demo: Demonstration) -> LearnResult:
@@ -449,10 +471,11 @@ class SkillLibrary:
         absolute = self.normalise_human(h, subject, start_relative=False)
         norm = absolute - absolute[:1] if self.config.start_relative else absolute
         if self.config.phase_mode == "arclength":
+            path = self.phase_path(t, norm)
             if self._arclength is not None:
-                cum = self._arclength(norm)
+                cum = self._arclength(path)
             else:
-                cum = arclength(norm, self.config.arclength_min_step_nu)
+                cum = arclength(path, self.config.arclength_min_step_nu)
             u = cum / cum[-1] if cum[-1] > 0.0 else np.linspace(0.0, 1.0, t.size)
         else:
             u = phase_from_times(t)
@@ -502,9 +525,7 @@ class SkillLibrary:
                 tm.cov,
                 dec.phase_end,
                 t,
-                self.timing_progress(t, norm, growing=True)
-                if self.config.timing_smoothing_s > 0.0
-                else u,
+                self.timing_progress(t, norm, growing=True),
                 fallback_s=tm.duration_s,
                 complete=complete,
                 gains=tm.gains or None,
@@ -600,9 +621,15 @@ class SkillLibrary:
         except (msgspec.DecodeError, msgspec.ValidationError) as exc:
             raise LibraryError(f"{source}: not a skill library file ({exc})") from exc
         config = record.config
-        if "timing_smoothing_s" not in head.config:
-            # Learned before the timing read a smoothed path: its statistics are of raw ones.
-            config = msgspec.structs.replace(config, timing_smoothing_s=0.0)
+        # A file learned before the timing or the phase read a smoothed path, or the timing
+        # counted within steps: its statistics and weights are of what it read then.
+        legacy: dict[str, float | bool] = {
+            k: 0.0 for k in ("timing_smoothing_s", "phase_smoothing_s") if k not in head.config
+        }
+        if "timing_within_step" not in head.config:
+            legacy["timing_within_step"] = False
+        if legacy:
+            config = msgspec.structs.replace(config, **legacy)
         lib = cls(config)
         lib.human_columns = record.human_columns
         lib.robot_columns = record.robot_columns

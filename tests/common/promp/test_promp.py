@@ -140,8 +140,23 @@ def test_growing_arclength_equals_arclength_as_a_path_grows_or_changes() -> None
     for n in (10, 11, 12, 60, 120):  # a smoothed path: its last half window moves as it grows
         smooth = moving_mean(path[:n], t[:n], 0.1)
         np.testing.assert_array_equal(grow(smooth), arclength(smooth, 0.04))
+    within = GrowingArclength(0.04, within_step=True)
+    for n in (2, 3, 40, 41, 120, 10):
+        np.testing.assert_array_equal(within(path[:n]), arclength(path[:n], 0.04, within_step=True))
     with pytest.raises(ValueError):
         GrowingArclength(0.0)
+
+
+def test_within_a_step_the_arc_length_follows_the_motion() -> None:
+    x = np.concatenate([np.zeros(5), np.linspace(0.0, 1.0, 11), np.ones(5)])  # rest, 1, rest
+    path = np.stack([x, np.zeros_like(x)], axis=1)
+    stepped = arclength(path, 0.25)  # kept at 0.3, 0.6, 0.9: steps, and the last 0.1 lost
+    within = arclength(path, 0.25, within_step=True)
+    assert stepped[-1] == pytest.approx(0.9) and within[-1] == pytest.approx(1.0)
+    np.testing.assert_allclose(within, x, atol=1e-12)  # a straight motion: its own length
+    back = path.copy()
+    back[17, 0] = 0.95  # jitter back towards the last kept sample: the length never falls
+    assert np.all(np.diff(arclength(back, 0.25, within_step=True)) >= 0.0)
 
 
 def test_moving_mean_keeps_a_line_and_averages_white_noise() -> None:

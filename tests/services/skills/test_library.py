@@ -184,15 +184,50 @@ def test_the_timing_of_a_noisy_motion_reads_a_smoothed_path() -> None:
     assert onset_error(LibraryConfig(timing_smoothing_s=0.0)) > 0.05  # the raw samples'
 
 
-def test_a_library_file_from_before_the_smoothed_timing_keeps_raw_samples(
+def test_resting_samples_before_a_complete_motion_do_not_change_its_timing() -> None:
+    # A segmented motion begins with some of the rest before it. Each resting sample moves
+    # where the dead band's steps fall along the path; read at the sample completing each
+    # step, the levels moved enough to change the estimated duration or onset by up to 11 %
+    # of the motion here (2 % within the steps), and the live response's last revision
+    # with it (test_live: 1.36 s for a motion of 1.67 s, whose revisions before had 1.71 s).
+    def worst_change(config: LibraryConfig) -> float:
+        rng = np.random.default_rng(20)
+        lib = SkillLibrary(config)
+        lib.set_workspace("s1", Workspace.from_recording(calibration()))
+        for i in range(8):
+            lib.learn(make_demo("bowl", rng, noise_m=0.003, demo_id=f"b{i}"))
+        worst = 0.0
+        for draw in range(4):
+            motion = make_demo("bowl", np.random.default_rng(100 + draw), noise_m=0.003)
+            t, h = motion.times_s, motion.human
+            plain = lib.decide(t, h, "s1", complete=True)
+            for rest in (1, 4, 8):
+                tt = np.concatenate([t[0] - np.arange(rest, 0, -1) / 60.0, t])
+                hh = np.concatenate([np.repeat(h[:1], rest, axis=0), h])
+                rested = lib.decide(tt, hh, "s1", complete=True)
+                onset_moved = abs(rested.onset_s - plain.onset_s - rest / 60.0)  # seconds
+                duration_moved = abs(rested.duration_s / plain.duration_s - 1.0)  # fraction
+                worst = max(worst, duration_moved, onset_moved / plain.duration_s)
+        return worst
+
+    assert LibraryConfig().timing_within_step
+    assert worst_change(LibraryConfig()) < 0.03
+    assert worst_change(LibraryConfig(timing_within_step=False)) > 0.08  # read at the steps
+
+
+def test_a_library_file_from_before_the_smoothed_progress_keeps_raw_samples(
     trained: tuple[SkillLibrary, dict[str, str]],
 ) -> None:
     lib, _ = trained
     assert SkillLibrary.from_bytes(lib.to_bytes()).config == lib.config
     raw = msgspec.msgpack.decode(lib.to_bytes())
     del raw["config"]["timing_smoothing_s"]
+    del raw["config"]["phase_smoothing_s"]
+    del raw["config"]["timing_within_step"]
     legacy = SkillLibrary.from_bytes(msgspec.msgpack.encode(raw))
     assert legacy.config.timing_smoothing_s == 0.0  # its timing statistics are of raw samples
+    assert legacy.config.phase_smoothing_s == 0.0  # and its weights' phases
+    assert not legacy.config.timing_within_step
 
 
 def test_persistence_keeps_the_remembered_demonstrations(
@@ -213,13 +248,17 @@ def test_persistence_keeps_the_remembered_demonstrations(
     assert legacy.mixture.consolidate() == ((), (), 0)
 
 
-def test_the_phase_of_half_a_motion_comes_from_path_lengths_measured_alike() -> None:
-    # Marker noise (1 cm at 60 Hz here) adds arc length that a smooth mean path lacks: the
-    # component's mean path is 0.4 x as long as its demonstrations, and a window centred by
-    # it put half of a motion near phase 0.8. The component keeps its demonstrations' own
-    # mean length, which an observation is measured against.
+@pytest.mark.parametrize("phase_smoothing_s", [0.0, LibraryConfig().phase_smoothing_s])
+def test_the_phase_of_half_a_motion_comes_from_path_lengths_measured_alike(
+    phase_smoothing_s: float,
+) -> None:
+    # Marker noise (1 cm at 60 Hz here) adds arc length that a smooth mean path lacks: on
+    # raw samples the component's mean path is 0.4 x as long as its demonstrations, and a
+    # window centred by it put half of a motion near phase 0.8. The component keeps its
+    # demonstrations' own mean length, measured as an observation's is (on the path the
+    # phase reads, raw or smoothed).
     rng = np.random.default_rng(5)
-    lib = SkillLibrary()
+    lib = SkillLibrary(LibraryConfig(phase_smoothing_s=phase_smoothing_s))
     lib.set_workspace("s1", Workspace.from_recording(calibration()))
     demos = [make_demo("board", rng, demo_id=f"b{i}") for i in range(8)]
     for d in demos:
@@ -230,14 +269,37 @@ def test_the_phase_of_half_a_motion_comes_from_path_lengths_measured_alike() -> 
     assert component.path_length_nu == pytest.approx(np.mean(lengths), rel=1e-6)
     mean_path = lib._path_lengths([dataclasses.replace(component, path_length_nu=0.0)],
                                   component.gate_mean[None])[0]  # fmt: skip
-    assert mean_path < 0.6 * component.path_length_nu  # the noise is not negligible here
+    if phase_smoothing_s == 0.0:
+        assert mean_path < 0.6 * component.path_length_nu  # the noise is not negligible here
     for _ in range(6):
         demo = make_demo("board", rng)
         t, h = observe_prefix(demo, 0.5)
-        covered = arclength(lib.normalise_human(demo.human, "s1"), lib.config.arclength_min_step_nu)
+        path = lib.phase_path(demo.times_s, lib.normalise_human(demo.human, "s1"))
+        covered = arclength(path, lib.config.arclength_min_step_nu)
         true_phase = covered[t.size - 1] / covered[-1]
         decision = lib.decide(t, h, "s1")
         assert abs(decision.phase_end - true_phase) < 0.15, (decision.phase_end, true_phase)
+
+
+def test_a_slow_and_a_fast_motion_along_one_path_get_the_same_gate_weights() -> None:
+    # White marker noise (1 cm at 60 Hz) adds arc length at every sample, so on raw samples
+    # a slow motion's phase is nearer its time fraction than a fast one's: its speed leaks
+    # into the shape the gate compares. The phase reads the smoothed path instead.
+    def speed_gap(config: LibraryConfig) -> float:
+        lib = SkillLibrary(config)
+        lib.set_workspace("s1", Workspace.from_recording(calibration()))
+        gaps = []
+        for i in range(10):  # one path per seed (drawn before the noise), two speeds
+            slow, fast = (
+                lib.features(make_demo("board", np.random.default_rng(i), duration_s=d))[1]
+                for d in (3.0, 1.0)
+            )
+            gaps.append(np.linalg.norm(slow - fast))
+        return float(np.mean(gaps))
+
+    assert LibraryConfig().phase_smoothing_s > 0.0
+    assert speed_gap(LibraryConfig()) < 0.7  # 0.47 nu (0.17 without noise)
+    assert speed_gap(LibraryConfig(phase_smoothing_s=0.0)) > 0.9  # raw samples: 1.21 nu
 
 
 def test_a_library_file_without_path_lengths_falls_back_to_the_mean_path(
