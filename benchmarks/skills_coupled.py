@@ -59,7 +59,8 @@ hand's end point. It found that the phase window of a partial observation was ce
 the length of a component's smooth mean path, about half of what the noisy samples measure
 (see ``kobo.services.skills.library``), and that the response's timing, read off the raw
 samples' progress, erred more than its spatial part (``timing_smoothing_s`` in
-``kobo.services.skills.config``).
+``kobo.services.skills.config``), and that the phase of raw noisy samples read a slow
+motion's speed as a difference of shape (``phase_smoothing_s``).
 
 Usage: ``.venv/bin/python benchmarks/skills_coupled.py [--quick] [--json] [--plot FILE]``.
 """

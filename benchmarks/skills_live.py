@@ -35,6 +35,14 @@ motion where the hand left rest (``motion_rest_speed_m_s``, ``motion_lookback_s`
 end 0.208 / 0.028 / 0.038 (1.19 x; before both changes 0.209 / 0.066 / 0.071); reach
 0.0365 / 0.0376 / 0.0305 against offline 0.0354 / 0.0377 / 0.0302 (1.03 x, was 1.065 x).
 
+Stop 22: the phase and the timing read the smoothed path alike and the timing's arc length
+counts within the dead band's steps (``kobo.services.skills.config``); offline lift 0.204 /
+0.025 / 0.028, and live seed 2 fell behind again (0.0368, 1.29 x): one motion of 20, of the
+slowest skill, hovered at 0.06-0.16 m/s for its first second, and the segmenter's look back
+ended at a one-sample dip below the rest speed 0.78 s into it. The look back now ends at a
+run of slow samples (``motion_rest_hold_s``): live 0.206 / 0.027 / 0.030 (1.06 x); reach
+0.0367 / 0.0379 / 0.0287 against offline 0.0350 / 0.0385 / 0.0280 (1.05 x).
+
 Usage: ``.venv/bin/python benchmarks/skills_live.py [--quick] [--json] [--seeds N]``.
 The stream is paced at ``--speed`` x real time on the mocap clock (the service replans on
 the mocap clock, so the pace does not change what it decides, as long as it keeps up).

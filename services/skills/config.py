@@ -194,6 +194,17 @@ that began at rest was interpolated from the start of the rest.
 tuned: 0.1 m/s is the salad noise's 90 % point at rest, and 1 s looks back far enough for
 the slowest reaches of both coupled families (lift seed 2: the start found 0.5-1.1 s late
 and 7-41 % of the path missed before, 0.1-0.3 s and 1-6 % after).
+``motion_rest_hold_s`` (segment.py, stop 22): the look back ends at a run of slow samples
+lasting 0.1 s, not at one slow sample. Found by ``benchmarks/skills_live.py --family lift``,
+seed 2 (live 1.29 x offline): a motion of the slowest skill hovered at 0.06-0.16 m/s for a
+second, dipped below the rest speed at 0.98 s and was begun 0.78 s late. Chosen on lift
+seeds 100-109 and reach seeds 100-104 (the held-out motions streamed with rests, as the
+live benchmark does; latest begin, path missed) and on salad streams 100-104 (120 s each;
+begin against the true reach starts): lift 0 / 0.05 / 0.1 / 0.2 / 0.3 s, latest begin
+0.43 / 0.20 / 0.12 / 0.12 / 0.12 s and up to 11.5 / 4.3 / 3.8 / 3.8 / 3.8 % of the path
+missed; reach the same at 0, 0.1 and 0.2 s (0.29 s, 4.3 %); salad 5th / 95th percentile of the
+begin -0.11 / +0.15 s at 0, -0.14 / +0.12 s at 0.1, -0.25 / +0.07 s at 0.2 with the earliest
+0.82 s early (a run that long is rare in its rest noise, so the look back goes to its end).
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 
@@ -374,6 +385,10 @@ class SkillsConfig(Config, frozen=True, kw_only=True):
     # 0.1 m/s: the salad noise's 90 % point at rest.
     motion_rest_speed_m_s: Positive = 0.1
     motion_lookback_s: Annotated[float, msgspec.Meta(ge=0.0)] = 1.0
+    # ... the last sample of a run slower than that lasting motion_rest_hold_s: under white
+    # marker noise a slow start dips below the rest speed for a sample or two (0 s: the
+    # last slow sample, as before; see the module doc for where it was set).
+    motion_rest_hold_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.1
     stop_hold_s: Positive = 0.25
     speed_window_s: Positive = 0.2  # speed is estimated over this window
     min_motion_s: Positive = 0.3  # shorter motions are ignored

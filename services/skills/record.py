@@ -121,6 +121,7 @@ def record_demonstration(
         cfg.min_motion_s,
         rest_speed_m_s=cfg.motion_rest_speed_m_s,
         lookback_s=cfg.motion_lookback_s,
+        rest_hold_s=cfg.motion_rest_hold_s,
     )
     robot_at: dict[float, tuple[float, ...]] = {}
     pose: m.WristPose | None = first

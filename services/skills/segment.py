@@ -9,16 +9,18 @@ start, the fitted slope on none (99.9th percentile 0.12-0.15 m/s). A clean minim
 start is found within 10 ms of the two-point rule. A motion starts when the speed exceeds
 ``start_speed_m_s``. It begins where the hand left rest: at the first sample of the window
 of the last sample, at most ``lookback_s`` before, whose speed was below ``rest_speed_m_s``
-(hysteresis, as onsets are found in motion analysis), so the start point is the resting
-position before the rise. It ends once the speed stayed below ``stop_speed_m_s`` for
-``stop_hold_s`` (the samples of that hold stay in the motion: they show where the hand
-stopped).
+and had been for ``rest_hold_s`` (hysteresis, as onsets are found in motion analysis), so
+the start point is the resting position before the rise. It ends once the speed stayed
+below ``stop_speed_m_s`` for ``stop_hold_s`` (the samples of that hold stay in the motion:
+they show where the hand stopped).
 
 Why the look back: a slow reach (the slowest skill of a lift-and-place generator, about 3 s
 with its hold) stayed under the start speed through much of its rise, and a motion begun at
 the window of the sample that crossed it missed 7-41 % of its path; the response, timed
 from that start, came late. Without a look back (``lookback_s`` 0) the motion begins at the
-crossing sample's window, as it did before.
+crossing sample's window, as it did before. Why the run: under white marker noise a slow
+start dips below the rest speed for a sample or two; the slowest reach of that generator
+(0.06-0.16 m/s for its first second) was begun at such a dip, 0.78 s late.
 """
 
 from __future__ import annotations
@@ -56,10 +58,12 @@ class MotionSegmenter:
         *,
         rest_speed_m_s: float = 0.0,
         lookback_s: float = 0.0,
+        rest_hold_s: float = 0.0,
     ) -> None:
         self.start_speed = start_speed_m_s
         self.rest_speed = rest_speed_m_s
         self.lookback_s = lookback_s
+        self.rest_hold_s = rest_hold_s
         self.stop_speed = stop_speed_m_s
         self.stop_hold_s = stop_hold_s
         self.window_s = window_s
@@ -136,14 +140,30 @@ class MotionSegmenter:
         begin = self._recent[0][0]
         if self.lookback_s > 0.0:
             now = self._history[-1][0]
-            slow = [s[0] for s in self._history if s[2] < self.rest_speed and s[0] < now]
+            rested = self._last_rest(now)
             earliest = self._history[0][0]
-            if slow and slow[-1] >= now - self.lookback_s:
-                begin = min(begin, slow[-1] - self.window_s)
+            if rested is not None and rested >= now - self.lookback_s:
+                begin = min(begin, rested - self.window_s)
             else:  # faster than rest throughout the look back: as far back as it goes
                 begin = min(begin, max(earliest, now - self.lookback_s - self.window_s))
             return [(s[0], s[1]) for s in self._history if s[0] >= begin]
         return list(self._recent)
+
+    def _last_rest(self, now: float) -> float | None:
+        """The newest sample before ``now`` that ends a run of samples slower than the rest
+        speed lasting at least ``rest_hold_s`` (module doc); None: none in the history."""
+        run_end: float | None = None
+        for t, _, speed in reversed(self._history):
+            if t >= now:
+                continue
+            if speed >= self.rest_speed:
+                run_end = None
+                continue
+            if run_end is None:
+                run_end = t
+            if run_end - t >= self.rest_hold_s:
+                return run_end
+        return None
 
     def _event(self, kind: Literal["start", "update"]) -> SegmentEvent:
         assert self._motion is not None

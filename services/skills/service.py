@@ -350,6 +350,7 @@ class SkillsService:
                     c.min_motion_s,
                     rest_speed_m_s=c.motion_rest_speed_m_s,
                     lookback_s=c.motion_lookback_s,
+                    rest_hold_s=c.motion_rest_hold_s,
                 )
             )
             self._subjects[subject] = state

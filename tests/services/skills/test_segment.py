@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from kobo.services.skills.config import SkillsConfig
 from kobo.services.skills.segment import MotionSegmenter
 
 
@@ -76,6 +77,34 @@ def test_a_slow_reach_begins_where_the_hand_left_rest() -> None:
     for seed in range(5):
         assert -0.3 < begin_s(1.0, seed) < 0.35
         assert begin_s(0.0, seed) > 0.45  # the crossing sample's window alone
+
+
+def test_a_noisy_dip_below_the_rest_speed_does_not_begin_a_slow_reach_late() -> None:
+    # 3 s for 39 cm under 6 mm of white noise at 60 Hz: the speed hovers near the rest speed
+    # for most of a second and dips below it for a sample or two. The look back ends at a
+    # run of slow samples (rest_hold_s), not at the last slow one.
+    rate = 60.0
+    u = np.arange(0.0, 3.0, 1.0 / rate) / 3.0
+    reach = np.outer(u * u * (3.0 - 2.0 * u), [0.3, 0.25, 0.0])
+    clean = np.concatenate([np.zeros((60, 3)), reach, np.repeat(reach[-1:], 60, 0)])
+
+    def latest_begin_s(rest_hold_s: float) -> float:
+        latest = -np.inf
+        for seed in range(40):
+            path = clean + np.random.default_rng(seed).normal(0.0, 0.006, clean.shape)
+            seg = MotionSegmenter(
+                0.2, 0.15, 0.25, 0.2, 0.3, rest_speed_m_s=0.1, lookback_s=1.0,
+                rest_hold_s=rest_hold_s,
+            )  # fmt: skip
+            events = [seg.push(i / rate, p) for i, p in enumerate(path)]
+            starts = [e for e in events if e is not None and e.kind == "start"]
+            assert len(starts) == 1
+            latest = max(latest, float(starts[0].times_s[0]) - 1.0)  # the reach starts at 1 s
+        return latest
+
+    assert SkillsConfig().motion_rest_hold_s > 0.0
+    assert latest_begin_s(SkillsConfig().motion_rest_hold_s) < 0.55  # 0.48 s: 7 % of the path
+    assert latest_begin_s(0.0) > 0.8  # the last slow sample: 0.92 s, 23 % of the path
 
 
 def test_the_look_back_begins_a_brisk_reach_at_its_rest_not_far_into_it() -> None:
