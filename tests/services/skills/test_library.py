@@ -9,6 +9,7 @@ import msgspec
 import numpy as np
 import pytest
 
+from kobo.common.formats import Demonstration
 from kobo.common.promp import arclength
 from kobo.services.skills.config import LibraryConfig
 from kobo.services.skills.evaluation import component_labels, evaluate, observe_prefix
@@ -32,6 +33,18 @@ def trained() -> tuple[SkillLibrary, dict[str, str]]:
         lib.learn(demos[i])
         labels[demos[i].demo_id] = demos[i].demo_id.rstrip("0123456789")
     return lib, labels
+
+
+def one_skill_library(
+    config: LibraryConfig, label: str, rng: np.random.Generator, noise_m: float = 0.01
+) -> tuple[SkillLibrary, list[Demonstration]]:
+    """A library learned from 8 demonstrations of one skill (ids b0 ... b7), and them."""
+    lib = SkillLibrary(config)
+    lib.set_workspace("s1", Workspace.from_recording(calibration()))
+    demos = [make_demo(label, rng, noise_m=noise_m, demo_id=f"b{i}") for i in range(8)]
+    for d in demos:
+        lib.learn(d)
+    return lib, demos
 
 
 def test_recognises_partial_motions_and_conditions(
@@ -168,10 +181,7 @@ def test_the_timing_of_a_noisy_motion_reads_a_smoothed_path() -> None:
     # off by 5-9 % of its duration (rms). Read off the smoothed path, 2-3 %.
     def onset_error(config: LibraryConfig) -> float:
         rng = np.random.default_rng(1)
-        lib = SkillLibrary(config)
-        lib.set_workspace("s1", Workspace.from_recording(calibration()))
-        for i in range(8):
-            lib.learn(make_demo("board", rng, demo_id=f"b{i}"))
+        lib, _ = one_skill_library(config, "board", rng)
         errors = []
         for _ in range(10):
             d = make_demo("board", rng)
@@ -191,11 +201,7 @@ def test_resting_samples_before_a_complete_motion_do_not_change_its_timing() -> 
     # of the motion here (2 % within the steps), and the live response's last revision
     # with it (test_live: 1.36 s for a motion of 1.67 s, whose revisions before had 1.71 s).
     def worst_change(config: LibraryConfig) -> float:
-        rng = np.random.default_rng(20)
-        lib = SkillLibrary(config)
-        lib.set_workspace("s1", Workspace.from_recording(calibration()))
-        for i in range(8):
-            lib.learn(make_demo("bowl", rng, noise_m=0.003, demo_id=f"b{i}"))
+        lib, _ = one_skill_library(config, "bowl", np.random.default_rng(20), noise_m=0.003)
         worst = 0.0
         for draw in range(4):
             motion = make_demo("bowl", np.random.default_rng(100 + draw), noise_m=0.003)
@@ -258,11 +264,7 @@ def test_the_phase_of_half_a_motion_comes_from_path_lengths_measured_alike(
     # demonstrations' own mean length, measured as an observation's is (on the path the
     # phase reads, raw or smoothed).
     rng = np.random.default_rng(5)
-    lib = SkillLibrary(LibraryConfig(phase_smoothing_s=phase_smoothing_s))
-    lib.set_workspace("s1", Workspace.from_recording(calibration()))
-    demos = [make_demo("board", rng, demo_id=f"b{i}") for i in range(8)]
-    for d in demos:
-        lib.learn(d)
+    lib, demos = one_skill_library(LibraryConfig(phase_smoothing_s=phase_smoothing_s), "board", rng)
     assert lib.mixture is not None and lib.components == 1
     lengths = [lib.path_length_of(d) for d in demos]
     component = lib.mixture.components[0]
