@@ -48,6 +48,16 @@ labels, on the same demonstrations, achieves). ``--oracle-per-skill N`` adds
 same from N fresh demonstrations per skill of the same skills (100: the within-skill
 spread nearly known).
 
+Every check is on the worst seed, as the issue's figures are per run. With ``--tests`` 4
+per skill one wrong answer is 1/16 of a seed's tests at 4 skills and 1/20 at 5, so there
+"wrong <= 0.05" allows none, and in ``--family lift`` (random handover configurations per
+skill) one wrong answer also fails both observe-1.0 ratios. Not checks, to read the
+verdict by: ``seeds_passing`` (seeds passing all five checks) and ``seeds_failing``, and
+``recognition_pooled`` / ``labeled_gate_pooled`` / ``oracle_gate_pooled`` (ours, the gate
+from the true labels of the same demonstrations, the one from ``--oracle-per-skill``):
+correct / wrong / unknown counts pooled over the seeds at observe 1.0 ("full") and 0.5
+("half"), with the wrong answers' rate and its exact (Clopper-Pearson) 95 % interval.
+
 ``--set KEY=VALUE`` overrides a ``LibraryConfig`` field (e.g. ``--set gate_covariance=shared``).
 
 ``--family lift`` swaps the generator for one of another kind, to check that the figures do
@@ -72,8 +82,10 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from scipy import stats
 from threadpoolctl import threadpool_limits
 
 from kobo.common.config import load_config
@@ -228,7 +240,8 @@ def dataset(
     skills_of, demo_of = FAMILIES[family]
     skill_rng, data_rng = np.random.default_rng(seed).spawn(2)
     skills = skills_of(n_skills, skill_rng, sensitivity)
-    train, test = [], []
+    train: list[tuple[str, Demonstration]] = []
+    test: list[tuple[str, Demonstration]] = []
     for k, skill in enumerate(skills):
         label = f"skill{k}"
         for i in range(per_skill + tests):
@@ -243,10 +256,10 @@ def oracle_recognition(
     config: LibraryConfig,
     test: list[tuple[str, Demonstration]],
     workspaces: dict[str, Workspace],
-) -> list[tuple[float, float]]:
-    """(correct, wrong) at observe 1.0 and 0.5 of a gate from the true labels built from
-    ``--oracle-per-skill`` fresh demonstrations of the same skills (the within-skill spread
-    nearly known, unlike from 8)."""
+) -> list[dict[str, int]]:
+    """Correct / wrong / unknown counts at observe 1.0 and 0.5 of a gate from the true labels
+    built from ``--oracle-per-skill`` fresh demonstrations of the same skills (the
+    within-skill spread nearly known, unlike from 8)."""
     skills_of, demo_of = FAMILIES[args.family]
     skills = skills_of(args.skills, np.random.default_rng(seed).spawn(2)[0], args.sensitivity)
     rng = np.random.default_rng([seed, 1])  # not the dataset's draws
@@ -258,15 +271,59 @@ def oracle_recognition(
     lib, ids = labeled_library(demos, config, workspaces)
     out = []
     for fraction in (1.0, 0.5):
-        n_right = n_wrong = 0
+        counts = dict.fromkeys(("correct", "wrong", "unknown"), 0)
         for label, d in test:
             t, h = observe_prefix(d, fraction)
             dec = lib.decide(t, h, d.subject, complete=t.size == d.times_s.size)
-            if dec.state != "unknown":
-                n_right += dec.component_id == ids[label]
-                n_wrong += dec.component_id != ids[label]
-        out.append((n_right / len(test), n_wrong / len(test)))
+            if dec.state == "unknown":
+                counts["unknown"] += 1
+            else:
+                counts["correct" if dec.component_id == ids[label] else "wrong"] += 1
+        out.append(counts)
     return out
+
+
+def pooled_recognition(per_seed: list[list[dict[str, int]]]) -> dict[str, dict[str, object]]:
+    """Counts ``[seed][full, half]`` pooled over the seeds, at observe 1.0 ("full") and 0.5
+    ("half"), with the wrong answers' rate and its exact (Clopper-Pearson) 95 % interval."""
+    out: dict[str, dict[str, object]] = {}
+    for i, name in enumerate(("full", "half")):
+        c = {k: sum(seed[i][k] for seed in per_seed) for k in ("correct", "wrong", "unknown")}
+        n = sum(c.values())
+        w = c["wrong"]
+        lo = float(stats.beta.ppf(0.025, w, n - w + 1)) if w > 0 else 0.0
+        hi = float(stats.beta.ppf(0.975, w + 1, n - w)) if w < n else 1.0
+        out[name] = {
+            "tests": n,
+            **c,
+            "wrong_rate": w / n if n else math.nan,
+            "wrong_rate_95": [lo, hi],
+        }
+    return out
+
+
+CHECKS = (
+    "observe 1.0: robot_rmse / unconditioned <= 0.6",
+    "observe 1.0: robot_rmse <= 1.1 x labeled",
+    "observe 0.5: conditioned <= prior",
+    "recognition correct >= 0.9",
+    "recognition wrong <= 0.05",
+)
+
+
+def seed_checks(full: dict[str, Any], half: dict[str, Any]) -> dict[str, bool]:
+    """Issue 9's five checks on one seed's results at observe 1.0 and 0.5."""
+
+    def ratio(r: dict[str, Any], a: str, b: str) -> float:
+        return r[a] / r[b] if r[a] is not None and r[b] else math.nan
+
+    return {
+        CHECKS[0]: ratio(full, "robot_rmse", "robot_rmse_unconditioned") <= 0.6,
+        CHECKS[1]: ratio(full, "robot_rmse", "robot_rmse_labeled") <= 1.1,
+        CHECKS[2]: ratio(half, "robot_rmse", "robot_rmse_unconditioned") <= 1.0,
+        CHECKS[3]: min(full["overall"]["correct"], half["overall"]["correct"]) >= 0.9,
+        CHECKS[4]: max(full["overall"]["wrong"], half["overall"]["wrong"]) <= 0.05,
+    }
 
 
 def goal_separation(
@@ -310,7 +367,7 @@ def write_dirs(
 def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
     rows = []
     curve_rows = []
-    oracle: list[list[tuple[float, float]]] = []
+    oracle: list[list[dict[str, int]]] = []
     first = args.seed_offset
     for seed in range(first, first + args.seeds):
         train, test = dataset(
@@ -375,15 +432,31 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
         ),
     }
     checks = {
-        "observe 1.0: robot_rmse / unconditioned <= 0.6": out["ratio_conditioned_prior_max"] <= 0.6,  # type: ignore[operator]
-        "observe 1.0: robot_rmse <= 1.1 x labeled": out["ratio_labeled_max"] <= 1.1,  # type: ignore[operator]
-        "observe 0.5: conditioned <= prior": out["half_ratio_conditioned_prior_max"] <= 1.0,  # type: ignore[operator]
-        "recognition correct >= 0.9": out["correct_min"] >= 0.9,  # type: ignore[operator]
-        "recognition wrong <= 0.05": out["wrong_max"] <= 0.05,  # type: ignore[operator]
+        CHECKS[0]: out["ratio_conditioned_prior_max"] <= 0.6,  # type: ignore[operator]
+        CHECKS[1]: out["ratio_labeled_max"] <= 1.1,  # type: ignore[operator]
+        CHECKS[2]: out["half_ratio_conditioned_prior_max"] <= 1.0,  # type: ignore[operator]
+        CHECKS[3]: out["correct_min"] >= 0.9,  # type: ignore[operator]
+        CHECKS[4]: out["wrong_max"] <= 0.05,  # type: ignore[operator]
     }
+    # Not checks (module doc): how many seeds pass all five, and the recognition pooled.
+    verdicts = [all(seed_checks(full, half).values()) for full, half in rows]
+    out["seeds_passing"] = sum(verdicts)
+    out["seeds_failing"] = [first + i for i, ok in enumerate(verdicts) if not ok]
+    out["recognition_pooled"] = pooled_recognition(
+        [[r[0]["overall_counts"], r[1]["overall_counts"]] for r in rows]
+    )
+    out["labeled_gate_pooled"] = pooled_recognition(
+        [[r[0]["labeled_gate_counts"], r[1]["labeled_gate_counts"]] for r in rows]
+    )
     for i, name in enumerate(("full", "half") if oracle else ()):
-        out[f"oracle_gate_{name}_correct_min"] = min(o[i][0] for o in oracle)
-        out[f"oracle_gate_{name}_wrong_max"] = max(o[i][1] for o in oracle)
+        out[f"oracle_gate_{name}_correct_min"] = min(
+            o[i]["correct"] / sum(o[i].values()) for o in oracle
+        )
+        out[f"oracle_gate_{name}_wrong_max"] = max(
+            o[i]["wrong"] / sum(o[i].values()) for o in oracle
+        )
+    if oracle:
+        out["oracle_gate_pooled"] = pooled_recognition(oracle)
     out["checks"] = {k: bool(v) for k, v in checks.items()}
     out["pass"] = all(checks.values())
     if args.plot:
@@ -503,6 +576,22 @@ def main() -> int:
         for name, value in targets.items():
             word = "PASS" if out["checks"][name] else "FAIL"  # type: ignore[index]
             print(f"  {word} {name}: worst seed {value:.3f}")
+        print(
+            f"  not checked: seeds passing every check {out['seeds_passing']}/{args.seeds}"
+            f" (failing: {out['seeds_failing'] or 'none'}); wrong answers pooled over the seeds:"
+        )
+        pools = {"ours": "recognition_pooled", "gate from the true labels": "labeled_gate_pooled"}
+        if "oracle_gate_pooled" in out:
+            pools[f"gate from {args.oracle_per_skill} per skill"] = "oracle_gate_pooled"
+        for who, key in pools.items():
+            cells = []
+            for name, observe in (("full", "1.0"), ("half", "0.5")):
+                p = out[key][name]  # type: ignore[index]
+                lo, hi = p["wrong_rate_95"]
+                cells.append(
+                    f"{p['wrong']}/{p['tests']} at {observe} ({100 * lo:.1f}-{100 * hi:.1f} %)"
+                )
+            print(f"    {who}: {', '.join(cells)}")
         if args.plot:
             print(f"  plot: {args.plot}")
     return 0 if out["pass"] else 1

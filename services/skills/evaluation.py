@@ -25,6 +25,8 @@ answer of ours, conditioned on another skill's expert, to the regression):
 
 - ``labeled_gate``: correct / wrong / unknown of the labeled baseline's own gate (eq. 2.13
   on the per-label components, the same reject rules), a gate from the true labels;
+- ``overall_counts`` and ``labeled_gate_counts``: the same as numbers of tests, so that
+  results can be pooled (a fraction of a few tests hides how few there were);
 - ``robot_rmse_correct``, ``robot_rmse_unconditioned_correct`` and
   ``robot_rmse_labeled_correct``: ours, ours without conditioning and the labeled baseline
   on the tests ours recognised correctly only (``robot_tests_correct`` of them).
@@ -233,6 +235,9 @@ def _result(tally: _Tally) -> dict[str, Any]:
         total = sum(c.values())
         return {k: (c[k] / total if total else 0.0) for k in ("correct", "wrong", "unknown")}
 
+    def counts(c: Counter[str]) -> dict[str, int]:
+        return {k: c[k] for k in ("correct", "wrong", "unknown")}
+
     overall: Counter[str] = Counter()
     for c in tally.counts.values():
         overall.update(c)
@@ -243,12 +248,14 @@ def _result(tally: _Tally) -> dict[str, Any]:
     return {
         "per_label": {label: fractions(c) for label, c in sorted(tally.counts.items())},
         "overall": fractions(overall),
+        "overall_counts": counts(overall),
         "robot_rmse": rmse("conditioned"),
         "robot_rmse_unconditioned": rmse("unconditioned"),
         "robot_rmse_labeled": rmse("labeled"),
         "robot_rmse_labeled_unconditioned": rmse("labeled_unconditioned"),
         "robot_tests": tally.n_rmse,
         "labeled_gate": fractions(tally.labeled_gate),
+        "labeled_gate_counts": counts(tally.labeled_gate),
         "robot_rmse_correct": rmse("conditioned_correct", tally.n_rmse_correct),
         "robot_rmse_unconditioned_correct": rmse("unconditioned_correct", tally.n_rmse_correct),
         "robot_rmse_labeled_correct": rmse("labeled_correct", tally.n_rmse_correct),

@@ -345,6 +345,9 @@ def test_evaluation_keeps_recognition_apart_from_regression() -> None:
     n = len(LABELS)
     assert res["overall"]["wrong"] == pytest.approx(1 / n)
     assert res["labeled_gate"]["wrong"] == pytest.approx(1 / n)
+    # The same as counts, so that seeds can be pooled.
+    assert res["overall_counts"] == {"correct": n - 1, "wrong": 1, "unknown": 0}
+    assert res["labeled_gate_counts"] == res["overall_counts"]
     assert res["robot_tests"] == n and res["robot_tests_correct"] == n - 1
     # Ours conditioned the bowl expert; the labeled baseline was handed tomato's.
     assert res["robot_rmse_labeled"] > 1.3 * res["robot_rmse"]
