@@ -43,7 +43,8 @@ ended at a one-sample dip below the rest speed 0.78 s into it. The look back now
 run of slow samples (``motion_rest_hold_s``): live 0.206 / 0.027 / 0.030 (1.06 x); reach
 0.0367 / 0.0379 / 0.0287 against offline 0.0350 / 0.0385 / 0.0280 (1.05 x).
 
-Usage: ``.venv/bin/python benchmarks/skills_live.py [--quick] [--json] [--seeds N]``.
+Usage: ``.venv/bin/python benchmarks/skills_live.py [--quick] [--json] [--seeds N]
+[--family lift] [--set KEY=VALUE]`` (``--set`` overrides a ``LibraryConfig`` field).
 The stream is paced at ``--speed`` x real time on the mocap clock (the service replans on
 the mocap clock, so the pace does not change what it decides, as long as it keeps up).
 """
@@ -65,6 +66,7 @@ from threadpoolctl import threadpool_limits
 
 from kobo.common import messages as m
 from kobo.common.bus import Bus
+from kobo.common.config import load_config
 from kobo.common.formats import Demonstration
 from kobo.common.keys import EVENT
 from kobo.common.logs import configure_logging
@@ -75,7 +77,7 @@ from kobo.common.testing import (
     wait_for_subscriber,
     wait_until,
 )
-from kobo.services.skills.config import SkillsConfig
+from kobo.services.skills.config import LibraryConfig, SkillsConfig
 from kobo.services.skills.evaluation import _learn, _result, _score
 from kobo.services.skills.library import bounding_workspace
 from kobo.services.skills.service import SkillsService
@@ -116,13 +118,15 @@ def timed_error(plan: m.RobotTrajectory, demo: Demonstration, demo_t0: float) ->
     return float(np.mean((pred - demo.robot) ** 2))
 
 
-def run_seed(seed: int, args: argparse.Namespace, router: str) -> dict[str, object]:
+def run_seed(
+    seed: int, args: argparse.Namespace, router: str, config: LibraryConfig
+) -> dict[str, object]:
     train, test = sc.dataset(seed, args.skills, args.per_skill, args.tests, 1.5, 0.05, args.family)
     # lift: no calibration, the training bounding box (as skills_coupled.py takes it)
     space = sc.workspace() if args.family == "reach" else bounding_workspace([d for _, d in train])
     rate_hz = sc.RATE_HZ if args.family == "reach" else sc.LIFT_RATE_HZ
     ws = {SUBJECT: space}
-    learned = _learn(train, None, seed, ws)  # the offline evaluation's library and order
+    learned = _learn(train, config, seed, ws)  # the offline evaluation's library and order
     offline = _result(_score(learned, test, 1.0))
     lo, hi = space.lower, space.upper
     with tempfile.TemporaryDirectory() as tmp:
@@ -212,7 +216,11 @@ def main() -> int:
     parser.add_argument(
         "--family", choices=sorted(sc.FAMILIES), default="reach", help="skills_coupled.py's"
     )
+    parser.add_argument(
+        "--set", dest="overrides", action="append", default=[], help="LibraryConfig key=value"
+    )
     args = parser.parse_args()
+    config = load_config(LibraryConfig, None, args.overrides)
     configure_logging(level="warning")
     if args.seeds is None:
         args.seeds = 1 if args.quick else 3
@@ -220,7 +228,7 @@ def main() -> int:
         args.tests = 2 if args.quick else 4
     with threadpool_limits(1), in_process_router() as router:
         rows = [
-            run_seed(s, args, router)
+            run_seed(s, args, router, config)
             for s in range(args.seed_offset, args.seed_offset + args.seeds)
         ]
     ratios = [

@@ -66,7 +66,7 @@ answers (summed over seeds, the worse of full and half observation; seeds 100-10
 skills 0.28 to 0.16, 100-103 with 10 skills 0.28 to 0.18, 5 skills at goal std 0.08
 0.10 to 0.05, 5 skills at 0.05 none either way) for about one more "unknown" per seed at
 10 skills (mean correct 0.91 to 0.89); on seeds 100-119 (8 skills) and 100-109 (10
-skills) the seeds failing a check went from 5 to 3 each. It stays opt-in: on the salad
+skills) the seeds failing a check went from 5 to 3 each. It stayed opt-in then: on the salad
 benchmark (seed 0) subject 4 went from 0.98 / 0.01 correct / wrong to 0.97 / 0.03 (full)
 and from 1.00 / 0.00 to 0.97 / 0.02 (half), and the library test's tomato / bowl pair
 (synthetic salad skills, 0.6 observed) was wrong on another draw (2 wrong in 20 draws
@@ -205,6 +205,27 @@ begin against the true reach starts): lift 0 / 0.05 / 0.1 / 0.2 / 0.3 s, latest 
 missed; reach the same at 0, 0.1 and 0.2 s (0.29 s, 4.3 %); salad 5th / 95th percentile of the
 begin -0.11 / +0.15 s at 0, -0.14 / +0.12 s at 0.1, -0.25 / +0.07 s at 0.2 with the earliest
 0.82 s early (a run that long is rare in its rest noise, so the look back goes to its end).
+``gate_covariance`` "shared" is the default (issue 9, stop 23; opt-in since stop 19, above).
+Found by a diagnosis of the lift family's wrong answers at full observation: a gate with
+each skill's mean from the same 8 demonstrations as ours but the covariance of a gate from
+100 per skill made 1 of them where ours made 6 (lift, 4 skills, seeds 0, 3, 4, 10, 129;
+the one left, seed 4, ends nearer the other skill's goal than its own). A component's own
+covariance has the pooled one as its prior, and that pool holds Sigma^g_init worth 48
+demonstrations (``merge_pool_prior_weight``, which merging needs), so it blurs the
+directions in which skills differ in shape while people vary little in them
+(``test_the_shared_gate_tells_apart_skills_that_differ_where_people_vary_little``: 87
+against 20 wrong of 2400). Chosen on tuning seeds, seeds passing all five checks of
+``benchmarks/skills_coupled.py``, component -> shared (wrong answers full / half): lift 4
+skills 120-159 35 -> 34 of 40 (1/3 -> 2/4 of 640 tests), lift 6 skills 100-119 19 -> 20 of
+20 (1/1 -> 0/1), reach 5 skills 100-109 8 -> 10 (0/4 -> 0/3), 8 skills 100-109 7 -> 9 (1/14
+-> 1/7 of 320), 10 skills 100-105 3 -> 3 (1/12 -> 1/8 of 240, "unknown" at 0.5 3 -> 11), 6
+skills at goal std 0.065 100-105 2 -> 4 (4/9 -> 1/2 of 144): 74 -> 80 of 102. Salad seeds 100
+/ 101: at full observation the same but one "unknown" of 750 (101); at 0.5 the worst cell
+0.87 -> 0.97 / 0.90 -> 0.87 correct, mean robot error 0.0310 / 0.0350 -> 0.0313 / 0.0340
+rad. Compared on the same seeds and not adopted: the component gate with a pool holding
+Sigma^g_init worth 8 or 0 demonstrations (77 and 77 of 102), or worth 1 with
+``gate_pool_weight`` 32 or 100 (78, 79). The cost is more "unknown", so more "show me"
+requests, where two neighbouring skills explain a partial motion about equally well.
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 
@@ -310,11 +331,12 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     # The run-time gate's covariance: "component", each component's own with the pooled one
     # as its prior (gate_pool_weight), or "shared", one within-skill covariance pooled over
     # all components (linear discriminant analysis; with gate_predictive a Student-t whose
-    # scale also counts each mean's uncertainty; opt-in, see the module doc; mixture.py).
-    gate_covariance: Literal["component", "shared"] = "component"
-    # nu_g > 0: the run-time gate's covariance prior is the pooled within-skill covariance
-    # worth nu_g demonstrations instead of Sigma_init worth nu_0 (mixture.gate_predictive);
-    # 0: off. 8 since consolidation (see the module doc for where it was chosen).
+    # scale also counts each mean's uncertainty; the default since stop 23, see the module
+    # doc; mixture.py).
+    gate_covariance: Literal["component", "shared"] = "shared"
+    # With gate_covariance "component", nu_g > 0: the run-time gate's covariance prior is the
+    # pooled within-skill covariance worth nu_g demonstrations instead of Sigma_init worth
+    # nu_0 (mixture.gate_predictive); 0: off. 8 since consolidation (see the module doc).
     gate_pool_weight: Annotated[float, msgspec.Meta(ge=0.0)] = 8.0
     # Consolidation's hard re-assignment scores each demonstration under its own component
     # without it (leave-one-out, mixture.py); False: with it.

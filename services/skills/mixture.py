@@ -86,7 +86,7 @@ human block (:math:`w^g_n = \\bar w_n[:P]`).
   the demonstrations spread in, and the heavier tails keep one such direction from
   deciding the skill (:func:`kobo.services.skills.decision.score_observation`). "Unknown"
   keeps the chi-square test.
-- Shared gate covariance (``gate_covariance`` "shared", opt-in): at run time every
+- Shared gate covariance (``gate_covariance`` "shared", the default): at run time every
   component's gate has the same covariance, the within-skill gate scatter pooled over all
   components with :math:`\\Sigma^g_{init}` worth :math:`\\nu_0` demonstrations,
   :math:`\\Sigma_{sh} = (\\nu_0\\Sigma^g_{init} + \\sum_k M^g_k)/(\\nu_0 + \\sum_k (s_k -
@@ -104,9 +104,11 @@ human block (:math:`w^g_n = \\bar w_n[:P]`).
   each component's own :math:`\\Sigma^g_k`; learning (novelty, responsibilities,
   merging) and the experts' covariances, which carry each skill's own human-robot
   coupling for eq. (2.14), are unchanged: only the run-time choice of the skill shares
-  the covariance. Off by default (``gate_covariance`` "component", the per-component gate
-  above): it lowered the wrong answers on the coupled generator but not on the salad one
-  (:mod:`kobo.services.skills.config`).
+  the covariance. ``gate_covariance`` "component" keeps the per-component gate above
+  (the default until issue 9's stop 23; figures in :mod:`kobo.services.skills.config`):
+  its prior, the pool, holds :math:`\\Sigma^g_{init}` worth ``merge_pool_prior_weight``
+  demonstrations as merging needs, which blurs the directions in which skills differ in
+  shape while people vary little.
 - Aging out: components with :math:`v_k > v^{del}_{min}` and :math:`s_k < s_{min}` are removed.
 - Reject option (``ambiguity_log_odds``, :func:`kobo.services.skills.decision.decide`): the
   answer is "unknown" also when the posterior log-odds of ``k*`` against the runner-up are

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+from scipy import linalg, special
 
 from kobo.services.skills.config import LibraryConfig
 from kobo.services.skills.mixture import (
@@ -454,3 +457,49 @@ def test_shared_gate_is_the_within_skill_scatter_pooled_over_components() -> Non
     # tight one (0.1) share one covariance, scaled only by their means' uncertainty.
     own = [mix.gate_predictive(c, mix.pooled_gate_covariance())[0] for c in mix.components]
     assert not np.allclose(own[0] @ own[0].T / (1 + 1 / 8), own[1] @ own[1].T / (1 + 1 / 5))
+
+
+def _student_t_logpdf(x: np.ndarray, mean: np.ndarray, chol: np.ndarray, dof: float) -> np.ndarray:
+    z = linalg.solve_triangular(chol, (x - mean).T, lower=True)
+    p = mean.size
+    norm = special.gammaln((dof + p) / 2) - special.gammaln(dof / 2)
+    norm -= 0.5 * p * math.log(dof * math.pi) + float(np.log(np.diag(chol)).sum())
+    out: np.ndarray = norm - 0.5 * (dof + p) * np.log1p((z * z).sum(axis=0) / dof)
+    return out
+
+
+def test_the_shared_gate_tells_apart_skills_that_differ_where_people_vary_little() -> None:
+    # People spread along a few directions (goal, start); skills also differ a little in
+    # shape, where the spread is only the noise's. With 8 demonstrations per skill, the
+    # covariance pooled over every skill sees those quiet directions; a component's own,
+    # with its prior, blurs them (so the run-time gate shares it: mixture module doc).
+    rng = np.random.default_rng(0)
+    p = 16
+    wrong = {"own": 0, "shared": 0}
+    for _ in range(20):
+        mix = _mixture()
+        loud = np.linalg.qr(rng.normal(size=(p, 3)))[0]
+        factor = np.linalg.cholesky(loud @ np.diag([1.0, 0.6, 0.3]) @ loud.T + 0.02 * np.eye(p))
+        means = [loud @ rng.normal(0, 1.5, 3) + rng.normal(0, 0.2, p) for _ in range(4)]
+        for k, m in enumerate(means):
+            gate = m + rng.normal(size=(8, p)) @ factor.T
+            part = np.concatenate([gate, rng.normal(0, 0.1, (8, 8))], axis=1)
+            mean, scatter, n = pooled_statistics(part)
+            mix.components.append(mix.make_component(k, mean, scatter, n, 8))
+        pool = mix.pooled_gate_covariance()
+        shared, count = mix.shared_gate_covariance()
+        gates = {
+            "own": [mix.gate_predictive(c, pool) for c in mix.components],
+            "shared": [mix.gate_predictive_shared(c, shared, count) for c in mix.components],
+        }
+        for k, m in enumerate(means):
+            x = m + rng.normal(size=(30, p)) @ factor.T
+            for name, preds in gates.items():
+                lp = [
+                    _student_t_logpdf(x, c.gate_mean, chol, dof)
+                    for c, (chol, dof) in zip(mix.components, preds, strict=True)
+                ]
+                wrong[name] += int((np.argmax(lp, axis=0) != k).sum())
+    # 2400 tests: 87 wrong with their own covariances, 20 with the shared one.
+    assert wrong["shared"] < 0.4 * wrong["own"]
+    assert wrong["own"] > 40  # the case is hard enough to tell the two apart
