@@ -112,13 +112,22 @@ class GrowingArclength:
             raise ValueError("GrowingArclength needs min_step > 0")
         self.min_step = float(min_step)
         self.within_step = within_step
-        # (path, cumulative length at each sample, last kept sample after each sample),
-        # replaced as one tuple so a call always reads a consistent snapshot (callers may
-        # share one across threads).
-        self._state: tuple[Array, list[float], list[list[float]]] = (np.zeros((0, 0)), [], [])
+        # (path, cumulative length at each sample, index of the last kept sample after each
+        # sample), replaced as one tuple so a call always reads a consistent snapshot
+        # (callers may share one across threads).
+        self._state: tuple[Array, list[float], list[int]] = (np.zeros((0, 0)), [], [])
 
     def __call__(self, path: npt.ArrayLike) -> Array:
         """Cumulative (dead-banded) arc length of ``path`` ``(T, D)``, shape ``(T,)``."""
+        plain, within = self.lengths(path, within_step=self.within_step)
+        return within if within is not None else plain
+
+    def lengths(
+        self, path: npt.ArrayLike, *, within_step: bool = True
+    ) -> tuple[Array, Array | None]:
+        """Both arc lengths of one walk over ``path`` ``(T, D)``: the dead-banded one and,
+        with ``within_step``, the one counting within the steps (None without), ``(T,)``
+        each, as :func:`arclength` gives them without and with ``within_step``."""
         p = np.asarray(path, dtype=np.float64)
         if p.ndim != 2 or p.shape[0] < 2:
             raise ValueError(f"path must have shape (T, D) with T >= 2, got {p.shape}")
@@ -129,25 +138,29 @@ class GrowingArclength:
             changed = np.flatnonzero((p[:m] != prev[:m]).any(axis=1))
             same = int(changed[0]) if changed.size else m
         if same > 0:
+            # The rows before ``same`` are this path's too, so are their anchors.
             cum, anchors = cum[:same], anchors[:same]
-            length, anchor = cum[-1], anchors[-1]
+            length, anchor_i = cum[-1], anchors[-1]
         else:
-            same, anchor, length = 1, p[0].tolist(), 0.0
-            cum, anchors = [0.0], [anchor]
+            same, anchor_i, length = 1, 0, 0.0
+            cum, anchors = [0.0], [0]
+        anchor = p[anchor_i].tolist()
         step_min = self.min_step
-        for row in p[same:].tolist():
+        for i, row in enumerate(p[same:].tolist(), start=same):
             step = math.dist(row, anchor)
             if step >= step_min:
                 length += step
-                anchor = row
+                anchor, anchor_i = row, i
             cum.append(length)
-            anchors.append(anchor)
+            anchors.append(anchor_i)
         self._state = (p.copy(), cum, anchors)
-        if not self.within_step:
-            return np.array(cum)
+        plain = np.array(cum)
+        if not within_step:
+            return plain, None
         # Within a step: the distance from the step's anchor (see arclength), vectorised.
-        out = np.array(cum) + np.linalg.norm(p - np.array(anchors), axis=1)
-        return np.maximum.accumulate(out)
+        gap = p - p[anchors]
+        out = plain + np.sqrt(np.einsum("td,td->t", gap, gap))
+        return plain, np.maximum.accumulate(out)
 
 
 def resample_equidistant(path: npt.ArrayLike, n_samples: int) -> Array:

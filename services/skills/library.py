@@ -307,9 +307,7 @@ class SkillLibrary:
         if not (growing and self._timing_arclength is not None):
             step, within = self.config.arclength_min_step_nu, self.config.timing_within_step
             return arclength_progress(smooth, step, within_step=within)
-        cum = self._timing_arclength(smooth)
-        out: Array = cum / cum[-1] if cum[-1] > 0.0 else np.linspace(0.0, 1.0, cum.size)
-        return out
+        return _fraction(self._timing_arclength(smooth))
 
     def _check_workspace(self, subject: str) -> None:
         if self.workspace_for(subject) is None:
@@ -470,13 +468,19 @@ class SkillLibrary:
         # The experts' coordinates (eq. 2.15 without the start term) and the gate's.
         absolute = self.normalise_human(h, subject, start_relative=False)
         norm = absolute - absolute[:1] if self.config.start_relative else absolute
+        timing_u: Array | None = None  # the timing's progress, when it reads the same path
         if self.config.phase_mode == "arclength":
             path = self.phase_path(t, norm)
-            if self._arclength is not None:
-                cum = self._arclength(path)
-            else:
+            if self._arclength is None:
                 cum = arclength(path, self.config.arclength_min_step_nu)
-            u = cum / cum[-1] if cum[-1] > 0.0 else np.linspace(0.0, 1.0, t.size)
+            elif self.config.timing_smoothing_s == self.config.phase_smoothing_s:
+                # The timing smooths the path alike (the default): one walk gives both.
+                within = self.config.timing_within_step
+                cum, cum_within = self._arclength.lengths(path, within_step=within)
+                timing_u = _fraction(cum if cum_within is None else cum_within)
+            else:
+                cum = self._arclength(path)
+            u = _fraction(cum)
         else:
             u = phase_from_times(t)
         # Evenly spread samples; with at least one sample per step the rounded indices are
@@ -525,7 +529,7 @@ class SkillLibrary:
                 tm.cov,
                 dec.phase_end,
                 t,
-                self.timing_progress(t, norm, growing=True),
+                self.timing_progress(t, norm, growing=True) if timing_u is None else timing_u,
                 fallback_s=tm.duration_s,
                 complete=complete,
                 gains=tm.gains or None,
@@ -707,6 +711,12 @@ class SkillLibrary:
             }
             for c, a in zip(self.mixture.components, alphas, strict=True)
         ]
+
+
+def _fraction(cum: Array) -> Array:
+    """An arc length ``(T,)`` as the fraction of its end (evenly spread when it is 0)."""
+    out: Array = cum / cum[-1] if cum[-1] > 0.0 else np.linspace(0.0, 1.0, cum.size)
+    return out
 
 
 def learn_all(library: SkillLibrary, demos: Sequence[Demonstration]) -> list[LearnResult]:

@@ -143,6 +143,12 @@ def test_growing_arclength_equals_arclength_as_a_path_grows_or_changes() -> None
     within = GrowingArclength(0.04, within_step=True)
     for n in (2, 3, 40, 41, 120, 10):
         np.testing.assert_array_equal(within(path[:n]), arclength(path[:n], 0.04, within_step=True))
+    both = GrowingArclength(0.04)  # one walk, both lengths (the phase's and the timing's)
+    for n in (2, 40, 41, 120, 10):
+        plain, counted = both.lengths(path[:n])
+        np.testing.assert_array_equal(plain, arclength(path[:n], 0.04))
+        np.testing.assert_array_equal(counted, arclength(path[:n], 0.04, within_step=True))
+    assert both.lengths(path, within_step=False)[1] is None
     with pytest.raises(ValueError):
         GrowingArclength(0.0)
 
