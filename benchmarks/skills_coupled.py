@@ -58,7 +58,8 @@ from the true labels of the same demonstrations, the one from ``--oracle-per-ski
 correct / wrong / unknown counts pooled over the seeds at observe 1.0 ("full") and 0.5
 ("half"), with the wrong answers' rate and its exact (Clopper-Pearson) 95 % interval.
 
-``--set KEY=VALUE`` overrides a ``LibraryConfig`` field (e.g. ``--set gate_covariance=shared``).
+``--set KEY=VALUE`` overrides a ``LibraryConfig`` field (e.g. ``--set
+gate_covariance=component``, the gate before stop 23).
 
 ``--family lift`` swaps the generator for one of another kind, to check that the figures do
 not hold on one family only: lift-and-place arcs from a common start to goals on a table

@@ -43,6 +43,11 @@ ended at a one-sample dip below the rest speed 0.78 s into it. The look back now
 run of slow samples (``motion_rest_hold_s``): live 0.206 / 0.027 / 0.030 (1.06 x); reach
 0.0367 / 0.0379 / 0.0287 against offline 0.0350 / 0.0385 / 0.0280 (1.05 x).
 
+Stop 23: the gate shares one within-skill covariance (``gate_covariance``): lift seed 0's
+wrong answer at full observation is gone, live 0.046 / 0.027 / 0.030 against offline 0.044
+/ 0.025 / 0.028 (1.07 x; ``--set gate_covariance=component`` in the same session 0.206 /
+0.027 / 0.030, 1.06 x); reach unchanged within 0.0001 rad (1.05 x).
+
 Usage: ``.venv/bin/python benchmarks/skills_live.py [--quick] [--json] [--seeds N]
 [--family lift] [--set KEY=VALUE]`` (``--set`` overrides a ``LibraryConfig`` field).
 The stream is paced at ``--speed`` x real time on the mocap clock (the service replans on
