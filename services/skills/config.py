@@ -206,10 +206,12 @@ missed; reach the same at 0, 0.1 and 0.2 s (0.29 s, 4.3 %); salad 5th / 95th per
 begin -0.11 / +0.15 s at 0, -0.14 / +0.12 s at 0.1, -0.25 / +0.07 s at 0.2 with the earliest
 0.82 s early (a run that long is rare in its rest noise, so the look back goes to its end).
 ``gate_covariance`` "shared" is the default (issue 9, stop 23; opt-in since stop 19, above).
-Found by a diagnosis of the lift family's wrong answers at full observation: a gate with
-each skill's mean from the same 8 demonstrations as ours but the covariance of a gate from
-100 per skill made 1 of them where ours made 6 (lift, 4 skills, seeds 0, 3, 4, 10, 129;
-the one left, seed 4, ends nearer the other skill's goal than its own). A component's own
+Found by a diagnosis of the lift family's wrong answers at full observation (a look, no
+value chosen there): a gate from the true labels with each skill's mean from the same 8
+demonstrations but the covariance of a gate from 100 per skill made 1 wrong answer where
+the one from the same 8 made 6, and the 8-demonstration covariance with the 100's means 3
+(lift, 4 skills, seeds 0, 3, 4, 10, 129, 158; the one left, seed 4, ends nearer the other
+skill's goal than its own). A component's own
 covariance has the pooled one as its prior, and that pool holds Sigma^g_init worth 48
 demonstrations (``merge_pool_prior_weight``, which merging needs), so it blurs the
 directions in which skills differ in shape while people vary little in them
@@ -226,6 +228,11 @@ rad. Compared on the same seeds and not adopted: the component gate with a pool 
 Sigma^g_init worth 8 or 0 demonstrations (77 and 77 of 102), or worth 1 with
 ``gate_pool_weight`` 32 or 100 (78, 79). The cost is more "unknown", so more "show me"
 requests, where two neighbouring skills explain a partial motion about equally well.
+Looked at after the choice, on the reported seeds (15 rows of ``skills_coupled.py``, offsets
+0 and 300): seeds passing every check 44 -> 54 of 75, wrong answers 52 / 114 -> 42 / 91
+(full / half), "unknown" 27 -> 74; 6 skills at goal std 0.065 kept its one wrong answer at
+full observation, on a costlier skill (1.63 -> 4.13 x labeled); salad seed 0, correct at
+full observation and at 0.5, 0.968 / 0.970 -> 0.963 / 0.961.
 Units: human quantities are in normalised workspace units ("nu", the ``[0, 10]`` range of
 eq. 2.15); robot quantities in radians.
 
