@@ -432,15 +432,11 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
             for seed in range(first, first + args.seeds)
         ),
     }
-    checks = {
-        CHECKS[0]: out["ratio_conditioned_prior_max"] <= 0.6,  # type: ignore[operator]
-        CHECKS[1]: out["ratio_labeled_max"] <= 1.1,  # type: ignore[operator]
-        CHECKS[2]: out["half_ratio_conditioned_prior_max"] <= 1.0,  # type: ignore[operator]
-        CHECKS[3]: out["correct_min"] >= 0.9,  # type: ignore[operator]
-        CHECKS[4]: out["wrong_max"] <= 0.05,  # type: ignore[operator]
-    }
+    # A check passes when it passes on every seed (on the worst seed's figure above).
+    per_seed = [seed_checks(full, half) for full, half in rows]
+    checks = {name: all(c[name] for c in per_seed) for name in CHECKS}
     # Not checks (module doc): how many seeds pass all five, and the recognition pooled.
-    verdicts = [all(seed_checks(full, half).values()) for full, half in rows]
+    verdicts = [all(c.values()) for c in per_seed]
     out["seeds_passing"] = sum(verdicts)
     out["seeds_failing"] = [first + i for i, ok in enumerate(verdicts) if not ok]
     out["recognition_pooled"] = pooled_recognition(
