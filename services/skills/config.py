@@ -222,7 +222,7 @@ skills 120-159 35 -> 34 of 40 (1/3 -> 2/4 of 640 tests), lift 6 skills 100-119 1
 20 (1/1 -> 0/1), reach 5 skills 100-109 8 -> 10 (0/4 -> 0/3), 8 skills 100-109 7 -> 9 (1/14
 -> 1/7 of 320), 10 skills 100-105 3 -> 3 (1/12 -> 1/8 of 240, "unknown" at 0.5 3 -> 11), 6
 skills at goal std 0.065 100-105 2 -> 4 (4/9 -> 1/2 of 144): 74 -> 80 of 102. Salad seeds 100
-/ 101: at full observation the same but one "unknown" of 750 (101); at 0.5 the worst cell
+/ 101: at full observation the same but one "unknown" of 900 (101); at 0.5 the worst cell
 0.87 -> 0.97 / 0.90 -> 0.87 correct, mean robot error 0.0310 / 0.0350 -> 0.0313 / 0.0340
 rad. Compared on the same seeds and not adopted: the component gate with a pool holding
 Sigma^g_init worth 8 or 0 demonstrations (77 and 77 of 102), or worth 1 with
