@@ -312,12 +312,13 @@ CHECKS = (
 )
 
 
+def ratio(r: dict[str, Any], a: str, b: str) -> float:
+    """``r[a] / r[b]`` of one seed's results; NaN when either is missing (no decided test)."""
+    return float(r[a] / r[b]) if r[a] is not None and r[b] else math.nan
+
+
 def seed_checks(full: dict[str, Any], half: dict[str, Any]) -> dict[str, bool]:
     """Issue 9's five checks on one seed's results at observe 1.0 and 0.5."""
-
-    def ratio(r: dict[str, Any], a: str, b: str) -> float:
-        return r[a] / r[b] if r[a] is not None and r[b] else math.nan
-
     return {
         CHECKS[0]: ratio(full, "robot_rmse", "robot_rmse_unconditioned") <= 0.6,
         CHECKS[1]: ratio(full, "robot_rmse", "robot_rmse_labeled") <= 1.1,
@@ -396,8 +397,8 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
         vals = [r[which][key] for r in rows if r[which][key] is not None]
         return float(np.mean(vals)) if vals else math.nan
 
-    def ratio(which: int, a: str, b: str) -> list[float]:
-        return [r[which][a] / r[which][b] for r in rows if r[which][a] is not None and r[which][b]]
+    def ratios(which: int, a: str, b: str) -> list[float]:
+        return [x for r in rows if not math.isnan(x := ratio(r[which], a, b))]
 
     out: dict[str, object] = {
         "family": args.family,
@@ -406,9 +407,11 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
         "robot_rmse": mean("robot_rmse", 0),
         "robot_rmse_unconditioned": mean("robot_rmse_unconditioned", 0),
         "robot_rmse_labeled": mean("robot_rmse_labeled", 0),
-        "ratio_conditioned_prior_max": max(ratio(0, "robot_rmse", "robot_rmse_unconditioned")),
-        "ratio_labeled_max": max(ratio(0, "robot_rmse", "robot_rmse_labeled")),
-        "half_ratio_conditioned_prior_max": max(ratio(1, "robot_rmse", "robot_rmse_unconditioned")),
+        "ratio_conditioned_prior_max": max(ratios(0, "robot_rmse", "robot_rmse_unconditioned")),
+        "ratio_labeled_max": max(ratios(0, "robot_rmse", "robot_rmse_labeled")),
+        "half_ratio_conditioned_prior_max": max(
+            ratios(1, "robot_rmse", "robot_rmse_unconditioned")
+        ),
         "correct_min": min(
             min(r[0]["overall"]["correct"], r[1]["overall"]["correct"]) for r in rows
         ),
@@ -416,10 +419,10 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
         "components_mean": float(np.mean([r[0]["components"] for r in rows])),
         # Not checks (see the module doc): recognition and regression apart.
         "ratio_conditioned_prior_correct_max": max(
-            ratio(0, "robot_rmse_correct", "robot_rmse_unconditioned_correct"), default=math.nan
+            ratios(0, "robot_rmse_correct", "robot_rmse_unconditioned_correct"), default=math.nan
         ),
         "ratio_labeled_correct_max": max(
-            ratio(0, "robot_rmse_correct", "robot_rmse_labeled_correct"), default=math.nan
+            ratios(0, "robot_rmse_correct", "robot_rmse_labeled_correct"), default=math.nan
         ),
         "labeled_gate_correct_min": min(
             min(r[0]["labeled_gate"]["correct"], r[1]["labeled_gate"]["correct"]) for r in rows
