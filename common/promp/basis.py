@@ -56,17 +56,25 @@ class RBFBasis:
         out.setflags(write=False)
         return out
 
+    @cached_property
+    def _recurrence(self) -> tuple[float, bool]:
+        """``(dc / h^2, usable)`` of the recurrence in :meth:`__call__`: its rate, and
+        whether its factors stay within exp(+-600) on phases in [-1, 2]."""
+        inv_h2 = 1.0 / (self.h * self.h)
+        dc = float(self.centres[1] - self.centres[0])
+        return dc * inv_h2, 2.0 * inv_h2 < 600.0
+
     def __call__(self, phase: npt.ArrayLike) -> Array:
         """:math:`\\Phi`, shape ``(T, N)`` for phase values ``(T,)`` (the thesis' Phi^T)."""
         z = np.asarray(phase, dtype=np.float64)
         if z.ndim != 1:
             raise ValueError(f"phase must have shape (T,), got {z.shape}")
-        inv_h2 = 1.0 / (self.h * self.h)
         if z.size:
             lo, hi = float(z.min()), float(z.max())
         else:
             lo = hi = 0.0
-        if lo >= -1.0 and hi <= 2.0 and 2.0 * inv_h2 < 600.0:
+        rate, usable = self._recurrence
+        if usable and lo >= -1.0 and hi <= 2.0:
             # The row factor exp(-z^2 / 2h^2) cancels in the normalisation, so b_i(z) can be
             # taken as exp((z c_i - c_i^2 / 2) / h^2); with evenly spaced centres that is
             # b_{i-1}(z) q(z) exp(-(c_i^2 - c_{i-1}^2) / 2h^2) with q = exp(z dc / h^2): one
@@ -74,8 +82,7 @@ class RBFBasis:
             # Every factor stays within exp(+-600) on this range, so nothing over- or
             # underflows.
             # Basis-major layout: the recurrence runs over N rows of T contiguous values.
-            dc = float(self.centres[1] - self.centres[0])
-            bt = np.multiply.outer(self._steps, np.exp(z * (dc * inv_h2)))
+            bt = np.multiply.outer(self._steps, np.exp(z * rate))
             bt[0] = 1.0  # the first step factor is 1
             if z.size < 200:  # the same running product; numpy's per-call overhead dominates
                 np.cumprod(bt, axis=0, out=bt)

@@ -135,8 +135,9 @@ class GrowingArclength:
         same = 0
         if prev.shape[0] > 0 and prev.shape[1] == p.shape[1]:
             m = min(prev.shape[0], p.shape[0])
-            changed = np.flatnonzero((p[:m] != prev[:m]).any(axis=1))
-            same = int(changed[0]) if changed.size else m
+            differs = (p[:m] != prev[:m]).reshape(-1)
+            first = int(differs.argmax()) if differs.size else 0  # the first that differs
+            same = first // p.shape[1] if differs.size and differs[first] else m
         if same > 0:
             # The rows before ``same`` are this path's too, so are their anchors.
             cum, anchors = cum[:same], anchors[:same]
@@ -158,7 +159,7 @@ class GrowingArclength:
         if not within_step:
             return plain, None
         # Within a step: the distance from the step's anchor (see arclength), vectorised.
-        gap = p - p[anchors]
+        gap = p - np.take(p, anchors, axis=0)
         out = plain + np.sqrt(np.einsum("td,td->t", gap, gap))
         return plain, np.maximum.accumulate(out)
 

@@ -76,8 +76,8 @@ class GateCache:
     # Student-t degrees of freedom ``(K,)`` of the posterior predictive (mixture.py); empty:
     # the Gaussian evidence.
     dofs: Array = field(default_factory=lambda: np.zeros(0))
-    # student_constant per observation dimension M (the same few recur as a motion grows).
-    _student: dict[int, Array] = field(default_factory=dict, repr=False)
+    # student_terms per observation dimension M (the same few recur as a motion grows).
+    _student: dict[int, tuple[Array, Array]] = field(default_factory=dict, repr=False)
 
     @classmethod
     def build(
@@ -92,16 +92,19 @@ class GateCache:
         d = np.zeros(0) if dofs is None else np.asarray(dofs, dtype=np.float64).copy()
         return cls(means.copy(), precisions, log_dets, log_alphas.copy(), ids, d)
 
-    def student_constant(self, m: int) -> Array:
-        """:math:`\\log\\Gamma((\\nu + M)/2) - \\log\\Gamma(\\nu/2) - (M/2)\\log(\\nu\\pi)`,
-        ``(K,)``, of the Student-t evidence of an ``M``-dimensional observation (cached)."""
+    def student_terms(self, m: int) -> tuple[Array, Array]:
+        """The terms of the Student-t evidence of an ``M``-dimensional observation that do
+        not depend on it, ``(K,)`` each (cached): the normalising constant
+        :math:`\\log\\Gamma((\\nu + M)/2) - \\log\\Gamma(\\nu/2) - (M/2)\\log(\\nu\\pi)` and
+        the exponent :math:`(\\nu + M)/2`."""
         out = self._student.get(m)
         if out is None:
             nu = self.dofs
             out = (
                 special.gammaln(0.5 * (nu + m))
                 - special.gammaln(0.5 * nu)
-                - 0.5 * m * np.log(nu * math.pi)
+                - 0.5 * m * np.log(nu * math.pi),
+                0.5 * (nu + m),
             )
             if len(self._student) < 1024:
                 self._student[m] = out
@@ -223,7 +226,8 @@ def score_observation(
     mu_t = cache.means.reshape(K, n_human, n).transpose(0, 2, 1)  # (K, N, Dh)
     r = y - phi @ mu_t  # (G, K, T, Dh)
     # The bordered matrix, filled in place: A = Sigma^-1 + I_Dh (x) gram, the block-diagonal
-    # term added to the precisions block by block (no (G, K, P, P) temporary).
+    # term added to the precisions block by block (no (G, K, P, P) temporary; at this size
+    # three strided adds cost less than one indexed add).
     B = np.empty((G, K, P + 1, P + 1))
     A = B[:, :, :P, :P]
     A[...] = cache.precisions
@@ -247,7 +251,7 @@ def score_observation(
     # log|A| from the product of the pivots: one log per pair instead of P (the pivots of
     # these P x P factors stay far inside the float range; the sum of logs otherwise).
     pivots = diag[..., :P].prod(axis=2)
-    if np.all(pivots > 1e-280) and np.all(pivots < 1e280):
+    if pivots.min() > 1e-280 and pivots.max() < 1e280:
         log_det_a = 2.0 * np.log(pivots)
     else:
         log_det_a = 2.0 * np.log(diag[..., :P]).sum(axis=2)
@@ -257,9 +261,9 @@ def score_observation(
     if cache.dofs.size:
         # Student-t marginal of the observation (same location and scale as the Gaussian);
         # its normalising constant depends on M only (cached per M).
-        nu = cache.dofs
-        log_ml = cache.student_constant(m) - 0.5 * log_det_s
-        log_ml -= (0.5 * (nu + m)) * np.log1p(d2 / nu)
+        constant, exponent = cache.student_terms(m)
+        log_ml = constant - 0.5 * log_det_s
+        log_ml -= exponent * np.log1p(d2 / cache.dofs)
         return log_ml, d2
     log_ml = -0.5 * (m * _LOG_2PI + log_det_s + d2)
     return log_ml, d2
@@ -286,10 +290,8 @@ def condition_response(
     r = values - phi @ experts.means_h[k].reshape(n_human, n).T  # (T, Dh)
     b = (phi.T @ r).T.reshape(p)  # H^T r
     gram = phi.T @ phi
-    gram_s = gram * (1.0 / noise_var)
     A = experts.precisions_h[k].copy()
-    for d in range(n_human):
-        A[d * n : (d + 1) * n, d * n : (d + 1) * n] += gram_s
+    A.reshape(-1)[_diagonal_blocks(n_human, n, p)] += gram.reshape(n * n) * (1.0 / noise_var)
     # LAPACK posv directly: scipy's cho_factor + cho_solve wrappers cost 3x the solve here.
     _, a, info = linalg.lapack.dposv(A, b, lower=1)
     if info != 0:
@@ -417,17 +419,17 @@ def decide(
     best_g = np.argmax(log_ml, axis=0)  # (K,)
     z_best = gr[best_g] if gr.ndim == 1 else gr[best_g, cols]
     ev, maha = log_ml[best_g, cols], d2[best_g, cols]
+    lg = cache.log_alphas + ev
     if gr.shape[0] > 2:
         # Refine the leading component's phase end (it decides k* and the response) to
         # the vertex of the parabola through its best candidate and the neighbours; the
         # evidences stay those of the grid (a second scoring pass would double the cost).
-        lead = int(np.argmax(cache.log_alphas + ev))
+        lead = int(np.argmax(lg))
         column = gr if gr.ndim == 1 else gr[:, lead]
         z_fine = _parabola_vertex(column, log_ml[:, lead], int(best_g[lead]))
         if z_fine is not None:
             z_best = z_best.copy()
             z_best[lead] = z_fine
-    lg = cache.log_alphas + ev
     e = np.exp(lg - lg.max())  # log-sum-exp (scipy's costs ~0.2 ms per call here)
     resp = e / e.sum()
     threshold = _chi2_isf(u.size * n_human, novelty_p)
@@ -438,7 +440,7 @@ def decide(
     if not force and ambiguity_log_odds > 0.0 and K > 1:
         # Reject option: two skills explain the observation about equally well (posterior
         # odds of the best against the runner-up below the bound): "unknown", not a guess.
-        second = float(np.partition(lg, K - 2)[K - 2])
+        second = sorted(lg.tolist())[-2]  # a few components: cheaper than np.partition
         if float(lg[k]) - second < ambiguity_log_odds:
             return Decision(
                 "unknown", -1, resp, ev, maha, threshold, phase_end, int(u.size), cache.ids
@@ -463,6 +465,17 @@ def decide(
         robot,
         prior,
     )
+
+
+@functools.lru_cache(maxsize=64)
+def _diagonal_blocks(n_human: int, n: int, stride: int) -> npt.NDArray[np.intp]:
+    """Flat indices ``(Dh, N N)`` of the ``Dh`` diagonal ``N x N`` blocks of a square
+    matrix with ``stride`` columns (read-only): where :math:`I_{Dh} \\otimes G` adds."""
+    i = np.arange(n)
+    block = (i[:, None] * stride + i[None, :]).reshape(-1)
+    out = np.arange(n_human)[:, None] * (n * stride + n) + block
+    out.setflags(write=False)
+    return out
 
 
 @functools.lru_cache(maxsize=1024)

@@ -67,6 +67,7 @@ pickle), written atomically with :func:`kobo.common.persist.atomic_write_bytes`.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -101,7 +102,8 @@ Array = npt.NDArray[np.float64]
 FORMAT = "kobo-skill-library@2"  # @2: sufficient statistics (scatter), timing
 TIMING_LEVELS = np.linspace(0.1, 1.0, 10)  # human progress levels of the timing profile
 _TIMING_TOP = 0.8  # highest level used to estimate the timing (estimate_timing)
-_LEVEL_INDICES = np.arange(TIMING_LEVELS.size)
+_LEVELS = tuple(TIMING_LEVELS.tolist())  # for bisect (numpy's per-call cost dominates)
+_LEVELS_BELOW = TIMING_LEVELS - 1e-9  # a level counts as reached within rounding
 
 
 @dataclass(frozen=True)
@@ -415,9 +417,12 @@ class SkillLibrary:
         """Candidate phase ends ``(3, K)`` around ``observed / length`` per component."""
         lo_z, w = self.config.phase_grid_min, self.config.phase_window
         centre = np.minimum(np.maximum(observed_nu / np.maximum(lengths, 1e-9), lo_z), 1.0)
-        lo = np.maximum(lo_z, centre * (1.0 - w))
-        hi = np.minimum(1.0, centre * (1.0 + w))
-        out: Array = np.stack([lo, 0.5 * (lo + hi), hi])
+        out: Array = np.empty((3, centre.size))
+        lo, mid, hi = out
+        np.maximum(lo_z, centre * (1.0 - w), out=lo)
+        np.minimum(1.0, centre * (1.0 + w), out=hi)
+        np.add(lo, hi, out=mid)
+        mid *= 0.5
         return out
 
     def _timing_cache(self) -> dict[int, _Timing]:
@@ -824,19 +829,20 @@ def estimate_timing(
         return max(fallback_s, elapsed), 0.0
     top = 1.0 if complete else min(max(phase, 0.0), _TIMING_TOP)
     # TIMING_LEVELS ascend: the levels used are a leading run of them.
-    use = _LEVEL_INDICES[: int(np.searchsorted(TIMING_LEVELS, top + 1e-9, side="right"))]
-    if use.size == 0:
+    used = bisect.bisect_right(_LEVELS, top + 1e-9)
+    if used == 0:
         return max(float(np.exp(mu[0])), elapsed), 0.0
     # The progress is a cumulative fraction (non-decreasing): the first sample at or above
     # each level by bisection.
-    idx = np.minimum(np.searchsorted(u * phase, TIMING_LEVELS[use] - 1e-9), t.size - 1)
+    idx = np.minimum(np.searchsorted(u * phase, _LEVELS_BELOW[:used]), t.size - 1)
     reached = t[idx] - t[0]
     step = max(elapsed / max(t.size - 1, 1), 1e-6)
     est = mu[:2]
-    if use.size > 1:
-        obs = use[1:] + 1  # features [log D, log t_1, log(t_l - t_1) ...]
-        gain = timing_gain(cov, use.size) if gains is None else gains[use.size]  # (2, |O|)
-        est = mu[:2] + gain @ (np.log(np.maximum(reached[1:] - reached[0], step)) - mu[obs])
+    if used > 1:
+        # Features [log D, log t_1, log(t_l - t_1) ...]: the observed ones are 2 .. used.
+        gain = timing_gain(cov, used) if gains is None else gains[used]  # (2, used - 1)
+        intervals = np.log(np.maximum(reached[1:] - reached[0], step))
+        est = mu[:2] + gain @ (intervals - mu[2 : used + 1])
     duration, first = float(np.exp(est[0])), float(np.exp(est[1]))
     onset = float(reached[0]) - first
     # A demonstration lasts at least as long as the person's motion: until the last
