@@ -226,8 +226,9 @@ def score_observation(
     mu_t = cache.means.reshape(K, n_human, n).transpose(0, 2, 1)  # (K, N, Dh)
     r = y - phi @ mu_t  # (G, K, T, Dh)
     # The bordered matrix, filled in place: A = Sigma^-1 + I_Dh (x) gram, the block-diagonal
-    # term added to the precisions block by block (no (G, K, P, P) temporary; at this size
-    # three strided adds cost less than one indexed add).
+    # term added to the precisions block by block (no (G, K, P, P) temporary; over the batch
+    # three strided adds cost less than one indexed add, 35 against 48 us, where for one
+    # matrix in condition_response the indexed add is cheaper).
     B = np.empty((G, K, P + 1, P + 1))
     A = B[:, :, :P, :P]
     A[...] = cache.precisions
@@ -260,7 +261,7 @@ def score_observation(
     log_det_s = m * math.log(noise_var) + cache.log_dets + log_det_a
     if cache.dofs.size:
         # Student-t marginal of the observation (same location and scale as the Gaussian);
-        # its normalising constant depends on M only (cached per M).
+        # its normalising constant and exponent depend on M only (cached per M).
         constant, exponent = cache.student_terms(m)
         log_ml = constant - 0.5 * log_det_s
         log_ml -= exponent * np.log1p(d2 / cache.dofs)
