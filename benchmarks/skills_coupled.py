@@ -73,6 +73,13 @@ samples' progress, erred more than its spatial part (``timing_smoothing_s`` in
 ``kobo.services.skills.config``), and that the phase of raw noisy samples read a slow
 motion's speed as a difference of shape (``phase_smoothing_s``).
 
+``--family via`` (added at stop 24, after every hyperparameter was chosen, so none was
+tuned on it) pairs skills that share a goal region and differ only in the path there, over
+or under it (0.12 m in height; demonstrations as in the reach family, with its
+calibration): the hand's end point cannot tell such a pair apart, the shape of the path
+must, and at half observation only its first half is seen. Its
+``goal_separation_min_std`` is near 0 by construction.
+
 Usage: ``.venv/bin/python benchmarks/skills_coupled.py [--quick] [--json] [--plot FILE]``.
 """
 
@@ -226,7 +233,41 @@ def lift_demo(
     )
 
 
-FAMILIES = {"reach": (make_skills, coupled_demo), "lift": (make_lift_skills, lift_demo)}
+def make_via_skills(
+    n: int, rng: np.random.Generator, sensitivity: float
+) -> list[dict[str, np.ndarray]]:
+    """``--family via``: skills in pairs that share a goal region and differ in the path
+    there, over or under (a via of +-``VIA_M`` in height), so that the hand's end point
+    alone cannot tell the two apart; demonstrations as in the reach family."""
+    skills = []
+    n_goals = -(-n // 2)
+    angles = np.linspace(-0.35 * math.pi, 0.35 * math.pi, n_goals) + rng.normal(0.0, 0.05, n_goals)
+    for k in range(n):
+        angle = angles[k // 2]
+        goal = REST_M + np.array(
+            [-0.42 * math.cos(angle), 0.42 * math.sin(angle), 0.15 + rng.uniform(0.0, 0.05)]
+        )
+        side = 1.0 if k % 2 == 0 else -1.0
+        skills.append(
+            {
+                "goal": goal,
+                "via": np.array([0.0, 0.0, side * VIA_M]) + rng.normal(0.0, 0.02, 3),
+                "duration": np.array(rng.uniform(1.0, 1.8)),
+                "q_goal": HOME_RAD + rng.normal(0.0, 0.5, 7),
+                "A": rng.normal(0.0, sensitivity, (7, 3)),
+            }
+        )
+    return skills
+
+
+VIA_M = 0.12
+FAMILIES = {
+    "reach": (make_skills, coupled_demo),
+    "lift": (make_lift_skills, lift_demo),
+    "via": (make_via_skills, coupled_demo),
+}
+CALIBRATED = ("reach", "via")  # families recorded with a calibration (the reach workspace)
+SAMPLE_RATE_HZ = {"reach": RATE_HZ, "lift": LIFT_RATE_HZ, "via": RATE_HZ}
 
 
 def dataset(
@@ -379,7 +420,7 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
         # lift: no calibration, the training bounding box (as kobo skills eval without one)
         ws = {
             "p": workspace()
-            if args.family == "reach"
+            if args.family in CALIBRATED
             else bounding_workspace([d for _, d in train])
         }
         full = evaluate(train, test, config, observe=1.0, seed=seed, workspaces=ws)
@@ -391,7 +432,7 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
             fr = [round(0.1 * i, 1) for i in range(1, 11)]
             curve_rows.append(observe_curve(train, test, fr, config, seed=seed, workspaces=ws))
         if seed == first and args.write:
-            write_dirs(args.write, train, test, calibrated=args.family == "reach")
+            write_dirs(args.write, train, test, calibrated=args.family in CALIBRATED)
 
     def mean(key: str, which: int) -> float:
         vals = [r[which][key] for r in rows if r[which][key] is not None]

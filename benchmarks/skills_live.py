@@ -128,8 +128,12 @@ def run_seed(
 ) -> dict[str, object]:
     train, test = sc.dataset(seed, args.skills, args.per_skill, args.tests, 1.5, 0.05, args.family)
     # lift: no calibration, the training bounding box (as skills_coupled.py takes it)
-    space = sc.workspace() if args.family == "reach" else bounding_workspace([d for _, d in train])
-    rate_hz = sc.RATE_HZ if args.family == "reach" else sc.LIFT_RATE_HZ
+    space = (
+        sc.workspace()
+        if args.family in sc.CALIBRATED
+        else bounding_workspace([d for _, d in train])
+    )
+    rate_hz = sc.SAMPLE_RATE_HZ[args.family]
     ws = {SUBJECT: space}
     learned = _learn(train, config, seed, ws)  # the offline evaluation's library and order
     offline = _result(_score(learned, test, 1.0))
