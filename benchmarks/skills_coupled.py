@@ -78,7 +78,10 @@ tuned on it) pairs skills that share a goal region and differ only in the path t
 or under it (0.12 m in height; demonstrations as in the reach family, with its
 calibration): the hand's end point cannot tell such a pair apart, the shape of the path
 must, and at half observation only its first half is seen. Its
-``goal_separation_min_std`` is near 0 by construction.
+``goal_separation_min_std`` is near 0 by construction. ``--time-scale F`` multiplies every
+skill's duration (0.4: reaches of 0.4-0.7 s) and ``--rate-hz R`` samples the
+demonstrations at ``R`` Hz instead of the family's (30: a webcam tracker, 240: optical
+mocap); neither changes a random draw, so the same seed gives the same skills and people.
 
 Usage: ``.venv/bin/python benchmarks/skills_coupled.py [--quick] [--json] [--plot FILE]``.
 """
@@ -89,6 +92,7 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -148,17 +152,18 @@ def coupled_demo(
     demo_id: str,
     subject: str,
     goal_std_m: float = 0.05,
+    rate_hz: float = RATE_HZ,
 ) -> Demonstration:
     goal = skill["goal"] + rng.normal(0.0, goal_std_m, 3)
     start = REST_M + rng.normal(0.0, 0.01, 3)
     reach_s = float(skill["duration"]) * math.exp(rng.normal(0.0, 0.1))
     lag_s = 0.1 * reach_s
     total_s = reach_s * 1.15  # the robot finishes a little after the hand
-    t = np.arange(0.0, total_s, 1.0 / RATE_HZ)
+    t = np.arange(0.0, total_s, 1.0 / rate_hz)
     s = min_jerk(np.clip(t / reach_s, 0.0, 1.0))
     via = skill["via"] * (1.0 + rng.normal(0.0, 0.1))
     human = start + np.outer(s, goal - start) + np.outer(np.sin(np.pi * s), via)
-    human = human + MarkerNoise(rng, std_m=0.01, rate_hz=RATE_HZ).sample(t.size)
+    human = human + MarkerNoise(rng, std_m=0.01, rate_hz=rate_hz).sample(t.size)
     q_goal = skill["q_goal"] + skill["A"] @ (goal - skill["goal"]) + rng.normal(0.0, 0.005, 7)
     q0 = HOME_RAD + rng.normal(0.0, 0.005, 7)
     sr = np.clip((t - lag_s) / (total_s - lag_s), 0.0, 1.0)
@@ -207,12 +212,13 @@ def lift_demo(
     demo_id: str,
     subject: str,
     goal_std_m: float = 0.05,
+    rate_hz: float = LIFT_RATE_HZ,
 ) -> Demonstration:
     goal = skill["goal"] + rng.normal(0.0, goal_std_m, 3)
     start = LIFT_START_M + rng.normal(0.0, 0.015, 3)
     reach_s = float(skill["duration"]) * math.exp(rng.normal(0.0, 0.12))
     total_s = 1.2 * reach_s
-    t = np.arange(0.0, total_s, 1.0 / LIFT_RATE_HZ)
+    t = np.arange(0.0, total_s, 1.0 / rate_hz)
     u = np.clip(t / reach_s, 0.0, 1.0)
     s = u * u * (3.0 - 2.0 * u)
     human = start + np.outer(s, goal - start)
@@ -268,6 +274,30 @@ FAMILIES = {
 }
 CALIBRATED = ("reach", "via")  # families recorded with a calibration (the reach workspace)
 SAMPLE_RATE_HZ = {"reach": RATE_HZ, "lift": LIFT_RATE_HZ, "via": RATE_HZ}
+SkillsOf = Callable[[int, np.random.Generator, float], list[dict[str, np.ndarray]]]
+DemoOf = Callable[..., Demonstration]
+
+
+def generator(
+    family: str, time_scale: float = 1.0, rate_hz: float | None = None
+) -> tuple[SkillsOf, DemoOf]:
+    """The family's skill and demonstration makers, every skill's duration scaled by
+    ``time_scale`` (``--time-scale``) and the demonstrations sampled at ``rate_hz``
+    (``--rate-hz``; default: the family's). Neither changes a random draw."""
+    skills_of, demo_of = FAMILIES[family]
+    rate = SAMPLE_RATE_HZ[family] if rate_hz is None else rate_hz
+
+    def skills(n: int, rng: np.random.Generator, sensitivity: float) -> list[dict[str, np.ndarray]]:
+        out = skills_of(n, rng, sensitivity)
+        if time_scale != 1.0:
+            for skill in out:
+                skill["duration"] = skill["duration"] * time_scale
+        return out
+
+    def demo(skill: dict[str, np.ndarray], rng: np.random.Generator, **kw: Any) -> Demonstration:
+        return demo_of(skill, rng, rate_hz=rate, **kw)
+
+    return skills, demo
 
 
 def dataset(
@@ -278,8 +308,10 @@ def dataset(
     sensitivity: float,
     goal_std_m: float,
     family: str = "reach",
+    time_scale: float = 1.0,
+    rate_hz: float | None = None,
 ) -> tuple[list[tuple[str, Demonstration]], list[tuple[str, Demonstration]]]:
-    skills_of, demo_of = FAMILIES[family]
+    skills_of, demo_of = generator(family, time_scale, rate_hz)
     skill_rng, data_rng = np.random.default_rng(seed).spawn(2)
     skills = skills_of(n_skills, skill_rng, sensitivity)
     train: list[tuple[str, Demonstration]] = []
@@ -302,7 +334,7 @@ def oracle_recognition(
     """Correct / wrong / unknown counts at observe 1.0 and 0.5 of a gate from the true labels
     built from ``--oracle-per-skill`` fresh demonstrations of the same skills (the
     within-skill spread nearly known, unlike from 8)."""
-    skills_of, demo_of = FAMILIES[args.family]
+    skills_of, demo_of = generator(args.family, args.time_scale, args.rate_hz)
     skills = skills_of(args.skills, np.random.default_rng(seed).spawn(2)[0], args.sensitivity)
     rng = np.random.default_rng([seed, 1])  # not the dataset's draws
     demos = [
@@ -415,7 +447,7 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
     for seed in range(first, first + args.seeds):
         train, test = dataset(
             seed, args.skills, args.per_skill, args.tests, args.sensitivity, args.goal_std,
-            args.family,
+            args.family, args.time_scale, args.rate_hz,
         )  # fmt: skip
         # lift: no calibration, the training bounding box (as kobo skills eval without one)
         ws = {
@@ -443,6 +475,8 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
 
     out: dict[str, object] = {
         "family": args.family,
+        "time_scale": args.time_scale,
+        "rate_hz": SAMPLE_RATE_HZ[args.family] if args.rate_hz is None else args.rate_hz,
         "seeds": args.seeds,
         "per_skill": args.per_skill,
         "robot_rmse": mean("robot_rmse", 0),
@@ -556,6 +590,12 @@ def main() -> int:
     parser.add_argument(
         "--family", choices=sorted(FAMILIES), default="reach", help="generator (module doc)"
     )
+    parser.add_argument(
+        "--time-scale", type=float, default=1.0, help="every skill's duration times F"
+    )
+    parser.add_argument(
+        "--rate-hz", type=float, default=None, help="sample rate (default: the family's)"
+    )
     parser.add_argument("--write", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
     parser.add_argument(
@@ -573,6 +613,10 @@ def main() -> int:
     args = parser.parse_args()
     if args.seeds is None:
         args.seeds = 2 if args.quick else 5
+    rate = 1.0 if args.rate_hz is None else args.rate_hz
+    for flag, value in (("--time-scale", args.time_scale), ("--rate-hz", rate)):
+        if not (math.isfinite(value) and value > 0.0):
+            parser.error(f"{flag} must be a positive number, got {value}")
     with threadpool_limits(1):
         out = run(args, load_config(LibraryConfig, None, args.overrides))
     if args.json:
@@ -581,7 +625,8 @@ def main() -> int:
         print(
             f"coupled generator ({args.family}), {args.seeds} seeds x {args.skills} skills, "
             f"{args.per_skill} train + {args.tests} test per skill, sensitivity "
-            f"{args.sensitivity} rad/m, goal std {args.goal_std} m"
+            f"{args.sensitivity} rad/m, goal std {args.goal_std} m, durations x "
+            f"{args.time_scale}, {out['rate_hz']} Hz"
         )
         print(
             f"  observe 1.0: robot RMSE {out['robot_rmse']:.4f} rad conditioned, "
