@@ -104,6 +104,7 @@ TIMING_LEVELS = np.linspace(0.1, 1.0, 10)  # human progress levels of the timing
 _TIMING_TOP = 0.8  # highest level used to estimate the timing (estimate_timing)
 _LEVELS = tuple(TIMING_LEVELS.tolist())  # for bisect (numpy's per-call cost dominates)
 _LEVELS_BELOW = TIMING_LEVELS - 1e-9  # a level counts as reached within rounding
+_LEVELS_BELOW.setflags(write=False)
 
 
 @dataclass(frozen=True)
