@@ -239,6 +239,9 @@ def lift_demo(
     )
 
 
+VIA_M = 0.12  # the via family's over / under height (m)
+
+
 def make_via_skills(
     n: int, rng: np.random.Generator, sensitivity: float
 ) -> list[dict[str, np.ndarray]]:
@@ -266,7 +269,6 @@ def make_via_skills(
     return skills
 
 
-VIA_M = 0.12
 FAMILIES = {
     "reach": (make_skills, coupled_demo),
     "lift": (make_lift_skills, lift_demo),
