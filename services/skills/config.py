@@ -250,6 +250,23 @@ Mapping of the thesis' thresholds to dimension-aware tests
   statistic of the gate means under the pooled within-skill covariance (mixture.py);
   consolidated components (large ``s_j``) need ever closer means, and never merge once
   ``merge_p s_j^beta >= 1``.
+Consolidation on the expert weights too (``split_on_expert``, ``consolidation_expert_scale``
+2, mixture.py; issue 9, stop 24), opt-in. Chosen on the tuning seeds (coupled lift 120-159
+with 4 skills and 100-119 with 6, reach 100-109 with 5 and 8, 100-105 with 10 and with 6 at
+goal std 0.065, 102 seeds, plus reach 100-104 with 12 skills, salad 100 and 101). At scale 2
+the six rows were identical to the default's (80 seeds of 102 passing every check) and the
+salad figures too, while 12 skills went from 37 / 42 wrong answers of 240 (full / half
+observation) to 1 / 7. Compared there: the expert test alone deciding splits, with merges
+needing both tests (68 of 102 at scale 1, lift 4 skills 25 of 40; at scale 2, 80 but 10
+skills 13 / 18 wrong instead of 1 / 8). Looked at after the choice, on the reported seeds
+(``benchmarks/skills_coupled.py --set split_on_expert=true``, 18 rows, 5 seeds each): 69
+seeds of 90 pass every check instead of 65, wrong answers 7 / 69 instead of 59 / 109 (12
+skills 30 / 34 to 2 / 12, the gate from the true labels' figure; via 8 skills 8 / 9 to
+0 / 2), but 5 skills at goal std 0.08 m split one skill (5.4 components: seeds passing
+5 -> 4 at offset 300, 4 -> 3 at 0), and at sensitivity 3 rad/m with goal std 0.08 m
+(``--sensitivity 3 --goal-std 0.08``) 6.0 components for 5 (seeds 4 -> 2). A generator
+whose robot follows the hand strongly is what the issue's held-out data is, so the
+default stays off until the split test knows each skill's own coupling.
 """
 
 from __future__ import annotations
@@ -363,6 +380,12 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     # kappa_m <= kappa: merge when T^2 < kappa_m (P + 1) log n (a band between the two keeps
     # what the last step decided; BIC's log n under-fits a singleton of a close skill).
     consolidation_merge_bic_scale: Positive = 1.0
+    # The split and merge tests on the expert weights too (Q dims, human and robot): split
+    # where the gate's or the expert's test says so, merge only where both agree; the
+    # expert's kappa and kappa_m are consolidation_expert_scale times the gate's. Opt-in
+    # (issue 9, stop 24; see the module doc).
+    split_on_expert: bool = False
+    consolidation_expert_scale: Positive = 2.0
     split_min_size: Annotated[int, msgspec.Meta(ge=2)] = 3  # demonstrations per part
     consolidation_rounds: Annotated[int, msgspec.Meta(ge=1)] = 4
     runtime_novelty_p: Probability = 1e-4  # "unknown" when the observation is novel for all k

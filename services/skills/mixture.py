@@ -206,6 +206,23 @@ for where they were tried):
   assumes, estimated from every component instead of 8 demonstrations in 24 dims).
 - ``merge_new``: the merge pass also runs right after a new component (eq. 2.9), so a stray
   split is repaired at once rather than at the next update.
+- ``split_on_expert`` (stop 24): consolidation's split and merge tests also run on the
+  expert weights :math:`\\bar w_n` (``Q`` dims, human and robot), whitened by the pooled
+  within-skill expert covariance over the other components (prior :math:`\\Sigma_{init}`
+  worth ``merge_pool_prior_weight_expert``), with thresholds
+  ``consolidation_expert_scale`` times the gate's (:math:`\\kappa (Q + 1) \\log n` and
+  :math:`\\kappa_m (Q + 1) \\log n`). A component splits where either test says so (the
+  larger margin decides the partition), two merge only where both agree, so neither undoes
+  the other (a split on the expert test and a merge on the gate's alone, tried first,
+  flipped back and forth: 170 splits and as many merges over one 12-skill library's 96
+  steps). Two neighbouring skills whose people move alike but whose robot responses differ
+  (handover configurations drawn per skill) then separate, where with 8 demonstrations in
+  24 dims the gate's test cannot tell them apart (``skills_coupled.py --skills 12``: 12.0
+  components for 12 instead of 10.6). The cost: the pooled covariance of the other skills
+  does not know a skill's own coupling, so a skill whose robot part follows a widely
+  spread hand end point can split in two (goal std 0.08 m: 5.4 components for 5;
+  sensitivity 3 rad/m at 0.08 m: 6.0). So it stays opt-in; figures in
+  :mod:`kobo.services.skills.config`.
 
 Where this departs from the thesis, and why:
 
@@ -372,8 +389,12 @@ class IncrementalMixture:
         # Novelty and merging also on the whole demonstration (human and robot): see the
         # module doc ("learning on the expert").
         self._joint = self.config.learn_on_expert and self.n_total > self.n_gate
-        # Pooled gate scatter and count over all components, within one consolidation step.
+        # Consolidation's split and merge tests on the expert weights too (module doc).
+        self._split_joint = self.config.split_on_expert and self.n_total > self.n_gate
+        # Pooled gate and expert scatter and count over all components, within one
+        # consolidation step.
         self._pool_total: tuple[Array, float] | None = None
+        self._pool_total_expert: tuple[Array, float] | None = None
 
     # --- derived quantities ----------------------------------------------------------------
     @property
@@ -697,18 +718,25 @@ class IncrementalMixture:
             length,
         )  # fmt: skip
 
-    def _whitener(self, exclude: Sequence[int]) -> Array:
+    def _whitener(self, exclude: Sequence[int], *, expert: bool = False) -> Array:
         """Lower Cholesky factor ``(P, P)`` of the pooled within-skill gate covariance over
         every component but ``exclude`` (a component that mixes two skills would otherwise
-        inflate the very spread its split is tested against), with the floor."""
-        if self._pool_total is None:
-            self._pool_total = self._pooled_scatter(expert=False)
-        scatter, count = self._pool_total
+        inflate the very spread its split is tested against), with the floor; ``(Q, Q)`` of
+        the expert covariance with ``expert``."""
+        if expert:
+            if self._pool_total_expert is None:
+                self._pool_total_expert = self._pooled_scatter(expert=True)
+            scatter, count = self._pool_total_expert
+        else:
+            if self._pool_total is None:
+                self._pool_total = self._pooled_scatter(expert=False)
+            scatter, count = self._pool_total
         for c in self.components:
             if c.id in exclude:
-                scatter = scatter - c.gate_scatter
+                scatter = scatter - (c.scatter if expert else c.gate_scatter)
                 count -= max(c.support - 1.0, 0.0)
-        return robust_cholesky(scatter / count + np.diag(self._gate_floor))
+        floor = self._floor if expert else self._gate_floor
+        return robust_cholesky(scatter / count + np.diag(floor))
 
     def split_penalty(self, n: float, dims: int = 0, *, merge: bool = False) -> float:
         """BIC threshold on :math:`T^2` for two components against one of ``n`` samples:
@@ -719,14 +747,24 @@ class IncrementalMixture:
         kappa = cfg.consolidation_merge_bic_scale if merge else cfg.consolidation_bic_scale
         return kappa * (d + 1) * math.log(max(n, 2.0))
 
-    def _best_split(self, members: Sequence[Absorbed], chol: Array) -> tuple[float, Array] | None:
-        """Two-means of the whitened gate weights (started on the main axis): the two-sample
-        statistic :math:`T^2 = \\frac{n_1 n_2}{n} \\|\\bar z_1 - \\bar z_2\\|^2` and the
-        boolean assignment ``(n,)``, or None when a part would be smaller than the minimum."""
+    def expert_split_penalty(self, n: float, *, merge: bool = False) -> float:
+        """The split (merge) threshold of the expert weights' test, ``Q`` dims, with
+        ``split_on_expert``: :meth:`split_penalty` times ``consolidation_expert_scale``."""
+        scale = self.config.consolidation_expert_scale
+        return scale * self.split_penalty(n, self.n_total, merge=merge)
+
+    def _best_split(
+        self, members: Sequence[Absorbed], chol: Array, *, expert: bool = False
+    ) -> tuple[float, Array] | None:
+        """Two-means of the whitened gate weights (expert weights with ``expert``; started
+        on the main axis): the two-sample statistic
+        :math:`T^2 = \\frac{n_1 n_2}{n} \\|\\bar z_1 - \\bar z_2\\|^2` and the boolean
+        assignment ``(n,)``, or None when a part would be smaller than the minimum."""
         m = self.config.split_min_size
         if len(members) < 2 * m:
             return None
-        z = linalg.solve_triangular(chol, np.stack([a.gate for a in members]).T, lower=True).T
+        x = np.stack([a.weights if expert else a.gate for a in members])
+        z = linalg.solve_triangular(chol, x.T, lower=True).T
         zc = z - z.mean(axis=0)
         axis = np.linalg.svd(zc, full_matrices=False)[2][0]
         part = zc @ axis > 0.0
@@ -771,7 +809,7 @@ class IncrementalMixture:
         for _ in range(self.config.consolidation_rounds):
             changed = False
             n_moved = self._reassign()
-            self._pool_total = None
+            self._pool_total = self._pool_total_expert = None
             moved += n_moved
             changed |= n_moved > 0
             members = self._members()
@@ -781,12 +819,21 @@ class IncrementalMixture:
                 mem = members[c.id]
                 if not mem:
                     continue
+                # Each test's margin over its threshold; with split_on_expert the component
+                # splits where either test says so, by the larger margin.
+                tests = []
                 found = self._best_split(mem, self._whitener((c.id,)))
-                if found is None:
+                if found is not None:
+                    tests.append((found[0] - self.split_penalty(len(mem)), found[1]))
+                if self._split_joint:
+                    found = self._best_split(mem, self._whitener((c.id,), expert=True), expert=True)
+                    if found is not None:
+                        tests.append((found[0] - self.expert_split_penalty(len(mem)), found[1]))
+                if not tests:
                     continue
-                margin = found[0] - self.split_penalty(len(mem))
+                margin, part = max(tests, key=lambda test: test[0])
                 if margin > 0.0 and (best is None or margin > best[0]):
-                    best = (margin, c.id, found[1])
+                    best = (margin, c.id, part)
             if best is not None:
                 _, cid, part = best
                 mem = members[cid]
@@ -812,7 +859,7 @@ class IncrementalMixture:
                 splits.append((cid, new_id))
                 changed = True
                 members = self._members()
-                self._pool_total = None
+                self._pool_total = self._pool_total_expert = None
             # Merge: the pair whose union the criterion prefers most.
             chol_e = self.pooled_expert() if self._joint and self.config.merge_on_expert else None
             best_m: tuple[float, int, int] | None = None
@@ -824,7 +871,13 @@ class IncrementalMixture:
                     t2 = self._pair_t2(a, b, self._whitener((ci.id, cj.id)))
                     n = len(a) + len(b)
                     margin = self.split_penalty(n, merge=True) - t2
-                    if margin > 0.0 and chol_e is not None:
+                    if margin > 0.0 and self._split_joint:
+                        # split_on_expert: merge only when the expert test agrees too, with
+                        # the whitener its split used (so a split is never undone).
+                        whitener = self._whitener((ci.id, cj.id), expert=True)
+                        t2e = self._pair_t2(a, b, whitener, expert=True)
+                        margin = min(margin, self.expert_split_penalty(n, merge=True) - t2e)
+                    elif margin > 0.0 and chol_e is not None:
                         # learn_on_expert: the same skill also in the robot's part.
                         t2e = self._pair_t2(a, b, chol_e, expert=True)
                         margin = min(margin, self.split_penalty(n, self.n_total, merge=True) - t2e)

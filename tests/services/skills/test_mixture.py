@@ -349,6 +349,29 @@ def test_consolidation_splits_a_component_that_holds_two_skills() -> None:
         assert all(held[d] == c.id for d in c.demo_ids)
 
 
+def test_split_on_expert_separates_skills_that_differ_in_the_robot_only() -> None:
+    # Two skills with the same human motion (gate weights w[:16]) and robot parts (w[16:])
+    # 3 apart: the gate's test cannot see them, the expert's can (split_on_expert); and
+    # the merge, which then needs both tests to agree, does not undo the split.
+    rng = np.random.default_rng(15)
+    data = []
+    for i in range(10):
+        for label, shift in (("a", 0.0), ("b", 3.0)):
+            w = rng.normal(0, 0.1, 24)
+            w[16:] += shift
+            data.append((f"{label}{i}", w))
+    gate_only, both = _mixture(), _mixture(split_on_expert=True)
+    for demo_id, w in data:
+        gate_only.learn(w, demo_id)
+        both.learn(w, demo_id)
+    assert len(gate_only.components) == 1
+    assert len(both.components) == 2
+    for c in both.components:
+        assert len({d[0] for d in c.demo_ids}) == 1 and len(c.demo_ids) == 10
+    splits, merges, moved = both.consolidate()  # a fixed point: nothing left to change
+    assert not splits and not merges and moved == 0
+
+
 def test_consolidation_merges_a_split_skill_and_leaves_separated_skills_alone() -> None:
     # One skill held by two components of 6 (a stray split, as a loaded library might
     # have it): consolidation merges them into the statistics of all 12.
