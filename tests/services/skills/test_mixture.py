@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
-from scipy import linalg, special
+from scipy import stats
 
 from kobo.services.skills.config import LibraryConfig
 from kobo.services.skills.mixture import (
@@ -482,15 +480,6 @@ def test_shared_gate_is_the_within_skill_scatter_pooled_over_components() -> Non
     assert not np.allclose(own[0] @ own[0].T / (1 + 1 / 8), own[1] @ own[1].T / (1 + 1 / 5))
 
 
-def _student_t_logpdf(x: np.ndarray, mean: np.ndarray, chol: np.ndarray, dof: float) -> np.ndarray:
-    z = linalg.solve_triangular(chol, (x - mean).T, lower=True)
-    p = mean.size
-    norm = special.gammaln((dof + p) / 2) - special.gammaln(dof / 2)
-    norm -= 0.5 * p * math.log(dof * math.pi) + float(np.log(np.diag(chol)).sum())
-    out: np.ndarray = norm - 0.5 * (dof + p) * np.log1p((z * z).sum(axis=0) / dof)
-    return out
-
-
 def test_the_shared_gate_tells_apart_skills_that_differ_where_people_vary_little() -> None:
     # People spread along a few directions (goal, start); skills also differ a little in
     # shape, where the spread is only the noise's. With 8 demonstrations per skill, the
@@ -519,7 +508,7 @@ def test_the_shared_gate_tells_apart_skills_that_differ_where_people_vary_little
             x = m + rng.normal(size=(30, p)) @ factor.T
             for name, preds in gates.items():
                 lp = [
-                    _student_t_logpdf(x, c.gate_mean, chol, dof)
+                    stats.multivariate_t(c.gate_mean, chol @ chol.T, df=dof).logpdf(x)
                     for c, (chol, dof) in zip(mix.components, preds, strict=True)
                 ]
                 wrong[name] += int((np.argmax(lp, axis=0) != k).sum())
