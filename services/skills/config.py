@@ -251,22 +251,36 @@ Mapping of the thesis' thresholds to dimension-aware tests
   consolidated components (large ``s_j``) need ever closer means, and never merge once
   ``merge_p s_j^beta >= 1``.
 Consolidation on the expert weights too (``split_on_expert``, ``consolidation_expert_scale``
-2, mixture.py; issue 9, stop 24), opt-in. Chosen on the tuning seeds (coupled lift 120-159
-with 4 skills and 100-119 with 6, reach 100-109 with 5 and 8, 100-105 with 10 and with 6 at
-goal std 0.065, 102 seeds, plus reach 100-104 with 12 skills, salad 100 and 101). At scale 2
-the six rows were identical to the default's (80 seeds of 102 passing every check) and the
-salad figures too, while 12 skills went from 37 / 42 wrong answers of 240 (full / half
-observation) to 1 / 7. Compared there: the expert test alone deciding splits, with merges
-needing both tests (68 of 102 at scale 1, lift 4 skills 25 of 40; at scale 2, 80 but 10
-skills 13 / 18 wrong instead of 1 / 8). Looked at after the choice, on the reported seeds
-(``benchmarks/skills_coupled.py --set split_on_expert=true``, 18 rows, 5 seeds each): 69
-seeds of 90 pass every check instead of 65, wrong answers 7 / 69 instead of 59 / 109 (12
-skills 30 / 34 to 2 / 12, the gate from the true labels' figure; via 8 skills 8 / 9 to
-0 / 2), but 5 skills at goal std 0.08 m split one skill (5.4 components: seeds passing
-5 -> 4 at offset 300, 4 -> 3 at 0), and at sensitivity 3 rad/m with goal std 0.08 m
-(``--sensitivity 3 --goal-std 0.08``) 6.0 components for 5 (seeds 4 -> 2). A generator
-whose robot follows the hand strongly is what the issue's held-out data is, so the
-default stays off until the split test knows each skill's own coupling.
+2, mixture.py; issue 9), opt-in at stop 24, the default since stop 25 with the gap
+``consolidation_expert_min_separation`` 48. Chosen on the tuning seeds (coupled lift
+120-159 with 4 skills and 100-119 with 6, reach 100-109 with 5 and 8, 100-105 with 10 and
+with 6 at goal std 0.065, 102 seeds, plus reach 100-114 with 12 skills, reach 100-109 with 5
+at goal std 0.08 m and at sensitivity 3 rad/m with 0.08 m, salad 100 and 101).
+
+- Stop 24, scale 2 without the gap: the six rows identical to the default's (80 seeds of 102
+  passing every check), 12 skills (100-104) from 37 / 42 wrong answers of 240 (full / half
+  observation) to 1 / 7. Compared there: the expert test alone deciding splits, with merges
+  needing both tests (68 of 102 at scale 1, lift 4 skills 25 of 40; at scale 2, 80 but 10
+  skills 13 / 18 wrong instead of 1 / 8). On the reported seeds (18 rows, 5 seeds each) it
+  split one skill whose robot follows a widely spread hand (goal std 0.08 m: 5.4
+  components for 5), so it stayed opt-in.
+- Stop 25, the gap, seeds passing every check (the six rows stay at 80 at gaps 16, 32
+  and 48; "-": not run):
+
+  | gap | 0.08 m, 10 seeds | 0.08 m at 3 rad/m | 12 skills 100-104, wrong |
+  |---|---|---|---|
+  | gate test alone | 8 | 9 | 37 / 42 |
+  | 0 (stop 24) | 7 (seed 102: 6 components) | 7 (102: 7, 108, 109: 6) | 1 / 7 |
+  | 16 | 8 | 8 (109: 6) | 1 / 7 |
+  | 32, 48 | 8 | 9 | 1 / 7 |
+  | 64 | - | 9 | 1 / 7 |
+  | 128 | - | 9 | 5 / 11 |
+
+  48 is in the middle of the range that keeps both. On 12 skills 105-114, checked after,
+  48 gave 11 / 34 wrong of 480 against the gate test alone's 42 / 59. Salad 100 and 101
+  pass as before (worst cell at half observation 0.87 -> 0.97 and 0.90 -> 0.87).
+- The merge's expert test has no gap (mixture.py). With the gap there too the tuning
+  seeds gave the same figures, seed for seed.
 """
 
 from __future__ import annotations
@@ -382,10 +396,13 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     consolidation_merge_bic_scale: Positive = 1.0
     # The split and merge tests on the expert weights too (Q dims, human and robot): split
     # where the gate's or the expert's test says so, merge only where both agree; the
-    # expert's kappa and kappa_m are consolidation_expert_scale times the gate's. Opt-in
-    # (issue 9, stop 24; see the module doc).
-    split_on_expert: bool = False
+    # expert's kappa and kappa_m are consolidation_expert_scale times the gate's. The
+    # expert's split also needs a gap along the split line: squared distance of the parts'
+    # means over their within-part variance there (one Gaussian cut in two: 7); 0: no gap.
+    # See the module doc (issue 9, stops 24-25).
+    split_on_expert: bool = True
     consolidation_expert_scale: Positive = 2.0
+    consolidation_expert_min_separation: Annotated[float, msgspec.Meta(ge=0.0)] = 48.0
     split_min_size: Annotated[int, msgspec.Meta(ge=2)] = 3  # demonstrations per part
     consolidation_rounds: Annotated[int, msgspec.Meta(ge=1)] = 4
     runtime_novelty_p: Probability = 1e-4  # "unknown" when the observation is novel for all k

@@ -206,10 +206,10 @@ for where they were tried):
   assumes, estimated from every component instead of 8 demonstrations in 24 dims).
 - ``merge_new``: the merge pass also runs right after a new component (eq. 2.9), so a stray
   split is repaired at once rather than at the next update.
-- ``split_on_expert`` (stop 24): consolidation's split and merge tests also run on the
-  expert weights :math:`\\bar w_n` (``Q`` dims, human and robot), whitened by the pooled
-  within-skill expert covariance over the other components (prior :math:`\\Sigma_{init}`
-  worth ``merge_pool_prior_weight_expert``), with thresholds
+- ``split_on_expert`` (default since stop 25; opt-in at stop 24): consolidation's split
+  and merge tests also run on the expert weights :math:`\\bar w_n` (``Q`` dims, human and
+  robot), whitened by the pooled within-skill expert covariance over the other components
+  (prior :math:`\\Sigma_{init}` worth ``merge_pool_prior_weight_expert``), with thresholds
   ``consolidation_expert_scale`` times the gate's (:math:`\\kappa (Q + 1) \\log n` and
   :math:`\\kappa_m (Q + 1) \\log n`). A component splits where either test says so (the
   larger margin decides the partition), two merge only where both agree, so neither undoes
@@ -218,11 +218,29 @@ for where they were tried):
   steps). Two neighbouring skills whose people move alike but whose robot responses differ
   (handover configurations drawn per skill) then separate, where with 8 demonstrations in
   24 dims the gate's test cannot tell them apart (``skills_coupled.py --skills 12``: 12.0
-  components for 12 instead of 10.6). The cost: the pooled covariance of the other skills
-  does not know a skill's own coupling, so a skill whose robot part follows a widely
-  spread hand end point can split in two (goal std 0.08 m: 5.4 components for 5;
-  sensitivity 3 rad/m at 0.08 m: 6.0). So it stays opt-in; figures in
-  :mod:`kobo.services.skills.config`.
+  components for 12 instead of 10.6).
+
+  The expert's split also needs a gap (``consolidation_expert_min_separation``
+  :math:`g_{min}`): along the line through the two parts' whitened means, the squared
+  distance of the means over the parts' pooled variance along that line,
+  :math:`(\\bar p_1 - \\bar p_2)^2 (n - 2) / \\sum_i (p_i - \\bar p_{part(i)})^2
+  \\ge g_{min}` (one Gaussian cut at its median gives 7). The pooled covariance of the
+  other skills does not know a skill's own coupling: a skill whose robot part follows a
+  widely spread hand with a large gain is long along one line of the whitened space
+  (25-80 times the pooled variance there, scratch diagnosis of a 0.08 m goal std), and the
+  two-means statistic of one long Gaussian is large without two skills in it (5.4
+  components for 5 at goal std 0.08 m, 6.0 at sensitivity 3 rad/m, before the gap): its
+  gap was 14. Two skills put together (scratch, every pair of one 5-skill seed, the merged
+  pairs of 12-skill seeds) gave 11-470, the two lowest (11, 17) pairs that the gate's test
+  separates anyway; single skills of 8 cut in two gave 5-76, but with a two-means
+  statistic far under the threshold. So the gap decides only with the statistic, and
+  :math:`g_{min}` = 48 sits in the range the tuning seeds allow (``config.py``).
+  Keeping two skills apart needs no gap: the merge's expert test is the :math:`T^2` alone,
+  the same hysteresis as :math:`\\kappa_m \\le \\kappa`. Tried and rejected: testing the
+  robot part's residual after a regression on the component's own leading human
+  directions (2-6 of them), which would know each skill's coupling. Two neighbouring
+  skills' goals differ along exactly those directions, so the regression explains their
+  robot difference too (the true partition's statistic fell from about 1000 to 2).
 
 Where this departs from the thesis, and why:
 
@@ -779,8 +797,24 @@ class IncrementalMixture:
         n1, n0 = int(part.sum()), int((~part).sum())
         if n1 < m or n0 < m:
             return None
+        if expert and not self._gapped(z[part], z[~part]):
+            return None
         d = z[part].mean(axis=0) - z[~part].mean(axis=0)
         return float(n1 * n0 / (n1 + n0) * (d @ d)), part
+
+    def _gapped(self, za: Array, zb: Array) -> bool:
+        """Whether two parts of a component's whitened expert weights ``(n_a, Q)``,
+        ``(n_b, Q)`` are apart by a gap, not only by a spread: along the line through their
+        means, the squared distance of the means over the pooled within-part variance along
+        that line is at least ``consolidation_expert_min_separation`` (module doc)."""
+        d = za.mean(axis=0) - zb.mean(axis=0)
+        norm = float(np.linalg.norm(d))
+        if norm == 0.0:
+            return False
+        pa, pb = za @ (d / norm), zb @ (d / norm)
+        within = float(((pa - pa.mean()) ** 2).sum() + ((pb - pb.mean()) ** 2).sum())
+        dof = len(pa) + len(pb) - 2
+        return norm * norm * dof >= self.config.consolidation_expert_min_separation * within
 
     def _pair_t2(
         self, a: Sequence[Absorbed], b: Sequence[Absorbed], chol: Array, *, expert: bool = False
@@ -874,6 +908,8 @@ class IncrementalMixture:
                     if margin > 0.0 and self._split_joint:
                         # split_on_expert: merge only when the expert test agrees too, with
                         # the whitener its split used (so a split is never undone).
+                        # No gap test here: keeping two skills apart needs less evidence
+                        # than splitting one (the hysteresis of kappa_m <= kappa).
                         whitener = self._whitener((ci.id, cj.id), expert=True)
                         t2e = self._pair_t2(a, b, whitener, expert=True)
                         margin = min(margin, self.expert_split_penalty(n, merge=True) - t2e)

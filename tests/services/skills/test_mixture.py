@@ -293,19 +293,26 @@ def test_gate_predictive_is_wider_with_fewer_demonstrations() -> None:
 def test_close_human_motions_with_different_robot_responses_stay_apart() -> None:
     # Two skills whose human weights differ by about one within-skill std (the gate alone
     # takes them for one) but whose robot responses are far apart: novelty and merging on
-    # the whole demonstration keep two components; on the gate alone they become one.
+    # the whole demonstration (learn_on_expert) keep two components, and so does the
+    # default's consolidation on the expert weights (split_on_expert); on the gate alone
+    # they become one.
     rng = np.random.default_rng(6)
     a = np.concatenate([np.zeros(8), np.full(8, -0.6)])
     b = np.concatenate([np.full(8, 0.15), np.full(8, 0.6)])
     demos = [c + rng.normal(0.0, 0.1, 16) for _ in range(8) for c in (a, b)]
     out = {}
-    for joint in (True, False):
-        mix = IncrementalMixture(LibraryConfig(learn_on_expert=joint), n_gate=8, n_total=16)
+    configs = {
+        "learn_on_expert": LibraryConfig(learn_on_expert=True, split_on_expert=False),
+        "default": LibraryConfig(),
+        "gate alone": LibraryConfig(split_on_expert=False),
+    }
+    for name, config in configs.items():
+        mix = IncrementalMixture(config, n_gate=8, n_total=16)
         for i, x in enumerate(demos):
             mix.learn(x, f"{'ab'[i % 2]}{i}")
-        out[joint] = sorted(sorted({d[0] for d in c.demo_ids}) for c in mix.components)
-    assert out[True] == [["a"], ["b"]]
-    assert ["a", "b"] in out[False]
+        out[name] = sorted(sorted({d[0] for d in c.demo_ids}) for c in mix.components)
+    assert out["learn_on_expert"] == out["default"] == [["a"], ["b"]]
+    assert ["a", "b"] in out["gate alone"]
 
 
 def _two_close_skills(rng: np.random.Generator, n: int) -> list[tuple[str, np.ndarray]]:
@@ -358,7 +365,7 @@ def test_split_on_expert_separates_skills_that_differ_in_the_robot_only() -> Non
             w = rng.normal(0, 0.1, 24)
             w[16:] += shift
             data.append((f"{label}{i}", w))
-    gate_only, both = _mixture(), _mixture(split_on_expert=True)
+    gate_only, both = _mixture(split_on_expert=False), _mixture()
     for demo_id, w in data:
         gate_only.learn(w, demo_id)
         both.learn(w, demo_id)
@@ -368,6 +375,30 @@ def test_split_on_expert_separates_skills_that_differ_in_the_robot_only() -> Non
         assert len({d[0] for d in c.demo_ids}) == 1 and len(c.demo_ids) == 10
     splits, merges, moved = both.consolidate()  # a fixed point: nothing left to change
     assert not splits and not merges and moved == 0
+
+
+def test_a_skill_whose_robot_follows_a_spread_hand_is_not_split_on_the_expert() -> None:
+    # Skill "a": the hand's end point spreads (one latent t per demonstration) and the robot
+    # part follows it with a large gain, so along one line the expert weights spread far
+    # more than the other skill's ("b", which sets the pooled covariance). Without the gap
+    # the expert's two-means statistic cuts "a" in two; with it, "a" stays one component.
+    rng = np.random.default_rng(0)
+    data = []
+    for i in range(10):
+        for label, shift in (("a", 0.0), ("b", 6.0)):
+            w = rng.normal(0, 0.1, 24) + shift
+            if label == "a":
+                t = rng.normal()
+                w[:16] += 0.1 * t
+                w[16:] += 2.0 * t
+            data.append((f"{label}{i}", w))
+    gapped, ungapped = _mixture(), _mixture(consolidation_expert_min_separation=0.0)
+    for demo_id, w in data:
+        gapped.learn(w, demo_id)
+        ungapped.learn(w, demo_id)
+    labels = sorted(sorted({d[0] for d in c.demo_ids}) for c in gapped.components)
+    assert labels == [["a"], ["b"]]
+    assert len(ungapped.components) == 3
 
 
 def test_consolidation_merges_a_split_skill_and_leaves_separated_skills_alone() -> None:
