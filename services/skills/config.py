@@ -254,8 +254,8 @@ Consolidation on the expert weights too (``split_on_expert``, ``consolidation_ex
 2, mixture.py; issue 9), opt-in at stop 24, the default since stop 25 with the gap
 ``consolidation_expert_min_separation`` 48. Chosen on the tuning seeds (coupled lift
 120-159 with 4 skills and 100-119 with 6, reach 100-109 with 5 and 8, 100-105 with 10 and
-with 6 at goal std 0.065, 102 seeds, plus reach 100-114 with 12 skills, reach 100-109 with 5
-at goal std 0.08 m and at sensitivity 3 rad/m with 0.08 m, salad 100 and 101).
+with 6 at goal std 0.065, 102 seeds, plus reach 100-124 with 12 skills, reach 100-129 with 5
+at goal std 0.08 m and 100-139 at sensitivity 3 rad/m with 0.08 m, salad 100 and 101).
 
 - Stop 24, scale 2 without the gap: the six rows identical to the default's (80 seeds of 102
   passing every check), 12 skills (100-104) from 37 / 42 wrong answers of 240 (full / half
@@ -276,11 +276,15 @@ at goal std 0.08 m and at sensitivity 3 rad/m with 0.08 m, salad 100 and 101).
   | 64 | - | 9 | 1 / 7 |
   | 128 | - | 9 | 5 / 11 |
 
-  48 is in the middle of the range that keeps both. On 12 skills 105-114, checked after,
-  48 gave 11 / 34 wrong of 480 against the gate test alone's 42 / 59. Salad 100 and 101
-  pass as before (worst cell at half observation 0.87 -> 0.97 and 0.90 -> 0.87).
-- The merge's expert test has no gap (mixture.py). With the gap there too the tuning
-  seeds gave the same figures, seed for seed.
+  48 is in the middle of the range that keeps both. Checked after, on more tuning seeds
+  (the gate test alone / 48): 12 skills 105-114 wrong 42 / 59 -> 11 / 34 of 480, 115-124
+  70 / 85 -> 4 / 29; goal std 0.08 m 110-129 15 -> 15 of 20 seeds passing; at 3 rad/m
+  110-139 22 -> 21 of 30 (one seed's skill splits on the gate's test, and the expert's
+  merge test then keeps the parts apart). Salad 100 and 101 pass as before (worst cell at
+  half observation 0.87 -> 0.97 and 0.90 -> 0.87).
+- The merge's expert test has no gap (mixture.py). With the gap there too: 3 rad/m
+  110-139 22 of 30 (that seed's parts merge again) but 12 skills 115-124 12 / 34 wrong
+  instead of 4 / 29 (true skills merge); the other rows seed for seed the same.
 """
 
 from __future__ import annotations

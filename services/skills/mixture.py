@@ -236,7 +236,8 @@ for where they were tried):
   statistic far under the threshold. So the gap decides only with the statistic, and
   :math:`g_{min}` = 48 sits in the range the tuning seeds allow (``config.py``).
   Keeping two skills apart needs no gap: the merge's expert test is the :math:`T^2` alone,
-  the same hysteresis as :math:`\\kappa_m \\le \\kappa`. Tried and rejected: testing the
+  the same hysteresis as :math:`\\kappa_m \\le \\kappa` (with the gap there too, true
+  neighbours of 12-skill tuning seeds merged; ``config.py``). Tried and rejected: testing the
   robot part's residual after a regression on the component's own leading human
   directions (2-6 of them), which would know each skill's coupling. Two neighbouring
   skills' goals differ along exactly those directions, so the regression explains their
