@@ -279,12 +279,13 @@ at goal std 0.08 m and 100-139 at sensitivity 3 rad/m with 0.08 m, salad 100 and
   48 is in the middle of the range that keeps both. Checked after, on more tuning seeds
   (the gate test alone / 48): 12 skills 105-114 wrong 42 / 59 -> 11 / 34 of 480, 115-124
   70 / 85 -> 4 / 29; goal std 0.08 m 110-129 15 -> 15 of 20 seeds passing; at 3 rad/m
-  110-139 22 -> 21 of 30 (one seed's skill splits on the gate's test, and the expert's
-  merge test then keeps the parts apart). Salad 100 and 101 pass as before (worst cell at
-  half observation 0.87 -> 0.97 and 0.90 -> 0.87).
+  110-139 22 -> 21 of 30 (one seed's skill in two parts that the expert's merge test
+  keeps apart; on reported seed 0 of that row, looked at after, the gate's test made
+  the split). Salad 100 and 101 pass as before (worst cell at half observation
+  0.87 -> 0.97 and 0.90 -> 0.87).
 - The merge's expert test has no gap (mixture.py). With the gap there too: 3 rad/m
-  110-139 22 of 30 (that seed's parts merge again) but 12 skills 115-124 12 / 34 wrong
-  instead of 4 / 29 (true skills merge); the other rows seed for seed the same.
+  110-139 22 of 30 (one seed more) but 12 skills 115-124 12 / 34 wrong instead of 4 / 29
+  (true skills merge); the other tuning rows gave the same totals.
 """
 
 from __future__ import annotations
