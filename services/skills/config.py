@@ -251,11 +251,12 @@ Mapping of the thesis' thresholds to dimension-aware tests
   consolidated components (large ``s_j``) need ever closer means, and never merge once
   ``merge_p s_j^beta >= 1``.
 Consolidation on the expert weights too (``split_on_expert``, ``consolidation_expert_scale``
-2, mixture.py; issue 9), opt-in at stop 24, the default since stop 25 with the gap
-``consolidation_expert_min_separation`` 48. Chosen on the tuning seeds (coupled lift
-120-159 with 4 skills and 100-119 with 6, reach 100-109 with 5 and 8, 100-105 with 10 and
-with 6 at goal std 0.065, 102 seeds, plus reach 100-124 with 12 skills, reach 100-129 with 5
-at goal std 0.08 m and 100-139 at sensitivity 3 rad/m with 0.08 m, salad 100 and 101).
+2, mixture.py; issue 9), opt-in at stop 24, the default since stop 25 with the gaps
+``consolidation_expert_min_separation`` 48 (split) and ``consolidation_expert_merge_separation``
+7 (merge). Chosen on the tuning seeds (coupled lift 120-159 with 4 skills and 100-119
+with 6, reach 100-109 with 5 and 8, 100-105 with 10 and with 6 at goal std 0.065, 102
+seeds, plus reach 100-124 with 12 skills, reach 100-129 with 5 at goal std 0.08 m and
+100-139 at sensitivity 3 rad/m with 0.08 m, salad 100 and 101).
 
 - Stop 24, scale 2 without the gap: the six rows identical to the default's (80 seeds of 102
   passing every check), 12 skills (100-104) from 37 / 42 wrong answers of 240 (full / half
@@ -277,15 +278,17 @@ at goal std 0.08 m and 100-139 at sensitivity 3 rad/m with 0.08 m, salad 100 and
   | 128 | - | 9 | 5 / 11 |
 
   48 is in the middle of the range that keeps both. Checked after, on more tuning seeds
-  (the gate test alone / 48): 12 skills 105-114 wrong 42 / 59 -> 11 / 34 of 480, 115-124
-  70 / 85 -> 4 / 29; goal std 0.08 m 110-129 15 -> 15 of 20 seeds passing; at 3 rad/m
-  110-139 22 -> 21 of 30 (one seed's skill in two parts that the expert's merge test
-  keeps apart; on reported seed 0 of that row, looked at after, the gate's test made
-  the split). Salad 100 and 101 pass as before (worst cell at half observation
-  0.87 -> 0.97 and 0.90 -> 0.87).
-- The merge's expert test has no gap (mixture.py). With the gap there too: 3 rad/m
-  110-139 22 of 30 (one seed more) but 12 skills 115-124 12 / 34 wrong instead of 4 / 29
-  (true skills merge); the other tuning rows gave the same totals.
+  (the gate test alone / 48, without a merge gap): 12 skills 105-114 wrong 42 / 59 ->
+  11 / 34 of 480, 115-124 70 / 85 -> 4 / 29; goal std 0.08 m 110-129 15 -> 15 of 20 seeds
+  passing; at 3 rad/m 110-139 22 -> 21 of 30 (one seed's skill in two parts that the
+  expert's merge test kept apart: the merge gap below). Salad 100 and 101 pass as before
+  (worst cell at half observation 0.87 -> 0.97 and 0.90 -> 0.87).
+- The merge's expert test has a gap of its own, ``consolidation_expert_merge_separation``
+  7 (one Gaussian cut in two, mixture.py), set a priori; 16 and the split's 48 were tried
+  against it. At 7: 3 rad/m 110-139 22 of 30 seeds passing instead of 21 (without a merge
+  gap), every other tuning row above the same totals (12 skills 115-124: 4 / 29 wrong, 43
+  unknown at half observation instead of 41). At 16: 12 skills 115-124 8 / 30 wrong. At
+  48: 12 / 34 (true skills merge).
 """
 
 from __future__ import annotations
@@ -408,6 +411,9 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     split_on_expert: bool = True
     consolidation_expert_scale: Positive = 2.0
     consolidation_expert_min_separation: Annotated[float, msgspec.Meta(ge=0.0)] = 48.0
+    # The expert's merge test keeps two components apart only above this gap (one Gaussian
+    # cut in two: 7; 0: always).
+    consolidation_expert_merge_separation: Annotated[float, msgspec.Meta(ge=0.0)] = 7.0
     split_min_size: Annotated[int, msgspec.Meta(ge=2)] = 3  # demonstrations per part
     consolidation_rounds: Annotated[int, msgspec.Meta(ge=1)] = 4
     runtime_novelty_p: Probability = 1e-4  # "unknown" when the observation is novel for all k

@@ -235,13 +235,17 @@ for where they were tried):
   separates anyway; single skills of 8 cut in two gave 5-76, but with a two-means
   statistic far under the threshold. So the gap decides only with the statistic, and
   :math:`g_{min}` = 48 sits in the range the tuning seeds allow (``config.py``).
-  Keeping two skills apart needs no gap: the merge's expert test is the :math:`T^2` alone,
-  the same hysteresis as :math:`\\kappa_m \\le \\kappa` (with the gap there too, true
-  neighbours of 12-skill tuning seeds merged; ``config.py``). Tried and rejected: testing the
+  Keeping two skills apart needs a smaller gap than splitting one (the same hysteresis as
+  :math:`\\kappa_m \\le \\kappa`): the merge's expert test counts only when the two
+  components are further apart than the halves of one Gaussian
+  (``consolidation_expert_merge_separation``, 7). Otherwise the gate's test decides alone,
+  so two parts of one long skill (split by the gate's test) are not held apart by the
+  expert's :math:`T^2` along the skill's own long line. With the split's 48 there too,
+  true neighbours of 12-skill tuning seeds merged (``config.py``). Tried and rejected: testing the
   robot part's residual after a regression on the component's own leading human
   directions (2-6 of them), which would know each skill's coupling. Two neighbouring
   skills' goals differ along exactly those directions, so the regression explains their
-  robot difference too (the true partition's statistic fell from about 1000 to 2).
+  robot difference too (the true partition's statistic fell from about 1000 to 1-27).
 
 Where this departs from the thesis, and why:
 
@@ -798,16 +802,19 @@ class IncrementalMixture:
         n1, n0 = int(part.sum()), int((~part).sum())
         if n1 < m or n0 < m:
             return None
-        if expert and not self._gapped(z[part], z[~part]):
+        if expert and not self._gapped(
+            z[part], z[~part], self.config.consolidation_expert_min_separation
+        ):
             return None
         d = z[part].mean(axis=0) - z[~part].mean(axis=0)
         return float(n1 * n0 / (n1 + n0) * (d @ d)), part
 
-    def _gapped(self, za: Array, zb: Array) -> bool:
-        """Whether two parts of a component's whitened expert weights ``(n_a, Q)``,
-        ``(n_b, Q)`` are apart by a gap, not only by a spread: along the line through their
-        means, the squared distance of the means over the pooled within-part variance along
-        that line is at least ``consolidation_expert_min_separation`` (module doc)."""
+    @staticmethod
+    def _gapped(za: Array, zb: Array, min_separation: float) -> bool:
+        """Whether two sets of whitened expert weights ``(n_a, Q)``, ``(n_b, Q)`` are apart
+        by a gap, not only by a spread: along the line through their means, the squared
+        distance of the means over the pooled within-set variance along that line is at
+        least ``min_separation`` (module doc)."""
         d = za.mean(axis=0) - zb.mean(axis=0)
         norm = float(np.linalg.norm(d))
         if norm == 0.0:
@@ -815,7 +822,13 @@ class IncrementalMixture:
         pa, pb = za @ (d / norm), zb @ (d / norm)
         within = float(((pa - pa.mean()) ** 2).sum() + ((pb - pb.mean()) ** 2).sum())
         dof = len(pa) + len(pb) - 2
-        return norm * norm * dof >= self.config.consolidation_expert_min_separation * within
+        return norm * norm * dof >= min_separation * within
+
+    @staticmethod
+    def _whitened(members: Sequence[Absorbed], chol: Array) -> Array:
+        """The members' expert weights ``(n, Q)`` whitened by the factor ``chol``."""
+        x = np.stack([a.weights for a in members])
+        return np.asarray(linalg.solve_triangular(chol, x.T, lower=True).T)
 
     def _pair_t2(
         self, a: Sequence[Absorbed], b: Sequence[Absorbed], chol: Array, *, expert: bool = False
@@ -909,11 +922,17 @@ class IncrementalMixture:
                     if margin > 0.0 and self._split_joint:
                         # split_on_expert: merge only when the expert test agrees too, with
                         # the whitener its split used (so a split is never undone).
-                        # No gap test here: keeping two skills apart needs less evidence
-                        # than splitting one (the hysteresis of kappa_m <= kappa).
+                        # It keeps two components apart only when they are further apart
+                        # than the halves of one Gaussian (a smaller gap than a split needs:
+                        # the hysteresis of kappa_m <= kappa; module doc).
                         whitener = self._whitener((ci.id, cj.id), expert=True)
-                        t2e = self._pair_t2(a, b, whitener, expert=True)
-                        margin = min(margin, self.expert_split_penalty(n, merge=True) - t2e)
+                        if self._gapped(
+                            self._whitened(a, whitener),
+                            self._whitened(b, whitener),
+                            self.config.consolidation_expert_merge_separation,
+                        ):
+                            t2e = self._pair_t2(a, b, whitener, expert=True)
+                            margin = min(margin, self.expert_split_penalty(n, merge=True) - t2e)
                     elif margin > 0.0 and chol_e is not None:
                         # learn_on_expert: the same skill also in the robot's part.
                         t2e = self._pair_t2(a, b, chol_e, expert=True)

@@ -401,6 +401,22 @@ def test_a_skill_whose_robot_follows_a_spread_hand_is_not_split_on_the_expert() 
     assert len(ungapped.components) == 3
 
 
+def test_the_gap_of_one_gaussian_cut_at_its_median_is_seven_and_two_clusters_have_more() -> None:
+    # The yardstick of both gaps (split 48, merge 7): the halves of one Gaussian, cut at
+    # the median across its long axis, are (4 phi(0))^2 / (1 - 2/pi) ~ 7.0 apart.
+    rng = np.random.default_rng(16)
+    z = rng.normal(0.0, 1.0, (20_000, 8)) * np.array([10.0, 1, 1, 1, 1, 1, 1, 1])
+    half = z[:, 0] > np.median(z[:, 0])
+    assert IncrementalMixture._gapped(z[half], z[~half], 6.8)
+    assert not IncrementalMixture._gapped(z[half], z[~half], 7.2)
+    # Two clusters 8 sd apart: a gap of 64 along the line through their means.
+    a, b = rng.normal(0.0, 1.0, (500, 8)), rng.normal(0.0, 1.0, (500, 8))
+    b[:, 3] += 8.0
+    assert IncrementalMixture._gapped(a, b, 55.0)
+    assert not IncrementalMixture._gapped(a, b, 75.0)
+    assert not IncrementalMixture._gapped(a, a.copy(), 0.1)  # no line, no gap
+
+
 def test_consolidation_merges_a_split_skill_and_leaves_separated_skills_alone() -> None:
     # One skill held by two components of 6 (a stray split, as a loaded library might
     # have it): consolidation merges them into the statistics of all 12.
