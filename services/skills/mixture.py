@@ -786,8 +786,7 @@ class IncrementalMixture:
         m = self.config.split_min_size
         if len(members) < 2 * m:
             return None
-        x = np.stack([a.weights if expert else a.gate for a in members])
-        z = linalg.solve_triangular(chol, x.T, lower=True).T
+        z = self._whitened(members, chol, expert=expert)
         zc = z - z.mean(axis=0)
         axis = np.linalg.svd(zc, full_matrices=False)[2][0]
         part = zc @ axis > 0.0
@@ -825,9 +824,10 @@ class IncrementalMixture:
         return norm * norm * dof >= min_separation * within
 
     @staticmethod
-    def _whitened(members: Sequence[Absorbed], chol: Array) -> Array:
-        """The members' expert weights ``(n, Q)`` whitened by the factor ``chol``."""
-        x = np.stack([a.weights for a in members])
+    def _whitened(members: Sequence[Absorbed], chol: Array, *, expert: bool = True) -> Array:
+        """The members' expert weights ``(n, Q)`` (gate weights ``(n, P)`` without
+        ``expert``) whitened by the lower factor ``chol``."""
+        x = np.stack([a.weights if expert else a.gate for a in members])
         return np.asarray(linalg.solve_triangular(chol, x.T, lower=True).T)
 
     def _pair_t2(
