@@ -151,7 +151,16 @@ incremental step, consolidates:
    covariance beats one's: :math:`\\Delta\\mathrm{BIC} = T^2 - \\kappa (P + 1)\\log n > 0`,
    :math:`T^2 = \\frac{n_1 n_2}{n}(\\bar z_1 - \\bar z_2)^T(\\bar z_1 - \\bar z_2)` twice the
    log-likelihood gain of separate means, :math:`P + 1` the extra parameters (a mean and a
-   weight), ``kappa`` = ``consolidation_bic_scale``;
+   weight), ``kappa`` = ``consolidation_bic_scale``. A split is made only once it has
+   settled: hard E-steps between the two parts alone, each member scored as in step 1,
+   until the partition repeats; the settled parts must still hold ``split_min_size`` members each
+   and not be joined by the merge test of step 3. Without that, a split of one skill
+   whose statistic only just passed (a skill more spread along one line than the others,
+   with many demonstrations: :math:`T^2` grows with ``n`` and the penalty with
+   :math:`\\log n`) came back every round: re-assignment moved most of the smaller part's
+   members back, the merge joined the rest, and the next round split again (generated
+   salad weights, one subject, from the 191st demonstration on: a split and a merge at
+   every update, 110 ms per update at 200 instead of 22 ms);
 3. merge: the pair of components whose union the criterion prefers with the merge's
    scale :math:`\\kappa_m \\le \\kappa` (:math:`T^2_{ij} < \\kappa_m (P + 1)
    \\log(n_i + n_j)`, pooled over the others; ``consolidation_merge_bic_scale``) is merged
@@ -309,6 +318,8 @@ Array = npt.NDArray[np.float64]
 _SKIP_RESPONSIBILITY = 1e-12
 # A singleton's spread is the prior's alone: it never absorbs another component.
 _MIN_ABSORBING_SUPPORT = 2.0
+# Hard E-steps that a split's two parts get to settle (consolidation, module doc).
+_SETTLE_STEPS = 16
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
@@ -861,8 +872,9 @@ class IncrementalMixture:
             moved += n_moved
             changed |= n_moved > 0
             members = self._members()
-            # Split: the component with the most decisive split first.
-            best: tuple[float, int, Array] | None = None
+            # Split: the component with the most decisive split first, of those whose
+            # parts survive re-assignment (module doc).
+            candidates: list[tuple[float, int, Array]] = []
             for c in self.components:
                 mem = members[c.id]
                 if not mem:
@@ -880,18 +892,18 @@ class IncrementalMixture:
                 if not tests:
                     continue
                 margin, part = max(tests, key=lambda test: test[0])
-                if margin > 0.0 and (best is None or margin > best[0]):
-                    best = (margin, c.id, part)
-            if best is not None:
-                _, cid, part = best
+                if margin > 0.0:
+                    candidates.append((margin, c.id, part))
+            for _, cid, part in sorted(candidates, key=lambda x: -x[0]):
                 mem = members[cid]
                 comp = self.component(cid)
+                settled = self._settled_split(comp, mem, part)
+                if settled is None:
+                    continue
+                keep, other = settled
                 new_id = self.next_id
                 self.next_id += 1
-                ones = [a for a, p in zip(mem, part, strict=True) if p]
-                rest = [a for a, p in zip(mem, part, strict=True) if not p]
-                keep = ones if len(ones) >= len(rest) else rest
-                other = rest if keep is ones else ones
+                kept, split_off = self._rebuild(comp, keep, cid), self._rebuild(comp, other, new_id)
                 moved_ids = {id(a) for a in other}
                 self.memory = [
                     replace(a, component_id=new_id) if id(a) in moved_ids else a
@@ -900,7 +912,7 @@ class IncrementalMixture:
                 out = []
                 for c in self.components:
                     if c.id == cid:
-                        out += [self._rebuild(comp, keep, cid), self._rebuild(comp, other, new_id)]
+                        out += [kept, split_off]
                     else:
                         out.append(c)
                 self.components = out
@@ -908,6 +920,7 @@ class IncrementalMixture:
                 changed = True
                 members = self._members()
                 self._pool_total = self._pool_total_expert = None
+                break
             # Merge: the pair whose union the criterion prefers most.
             chol_e = self.pooled_expert() if self._joint and self.config.merge_on_expert else None
             best_m: tuple[float, int, int] | None = None
@@ -916,27 +929,7 @@ class IncrementalMixture:
                     a, b = members[ci.id], members[cj.id]
                     if not a or not b:
                         continue
-                    t2 = self._pair_t2(a, b, self._whitener((ci.id, cj.id)))
-                    n = len(a) + len(b)
-                    margin = self.split_penalty(n, merge=True) - t2
-                    if margin > 0.0 and self._split_joint:
-                        # split_on_expert: merge only when the expert test agrees too, with
-                        # the whitener its split used (so a split is never undone).
-                        # It keeps two components apart only when they are further apart
-                        # than the halves of one Gaussian (a smaller gap than a split needs:
-                        # the hysteresis of kappa_m <= kappa; module doc).
-                        whitener = self._whitener((ci.id, cj.id), expert=True)
-                        if self._gapped(
-                            self._whitened(a, whitener),
-                            self._whitened(b, whitener),
-                            self.config.consolidation_expert_merge_separation,
-                        ):
-                            t2e = self._pair_t2(a, b, whitener, expert=True)
-                            margin = min(margin, self.expert_split_penalty(n, merge=True) - t2e)
-                    elif margin > 0.0 and chol_e is not None:
-                        # learn_on_expert: the same skill also in the robot's part.
-                        t2e = self._pair_t2(a, b, chol_e, expert=True)
-                        margin = min(margin, self.split_penalty(n, self.n_total, merge=True) - t2e)
+                    margin = self._merge_margin(a, b, (ci.id, cj.id), chol_e)
                     if margin > 0.0 and (best_m is None or margin > best_m[0]):
                         best_m = (
                             (margin, ci.id, cj.id) if len(a) >= len(b) else (margin, cj.id, ci.id)
@@ -953,6 +946,84 @@ class IncrementalMixture:
             if not changed:
                 break
         return tuple(splits), tuple(merges), moved
+
+    def _merge_margin(
+        self,
+        a: Sequence[Absorbed],
+        b: Sequence[Absorbed],
+        exclude: Sequence[int],
+        chol_e: Array | None = None,
+    ) -> float:
+        """Consolidation's merge test of two member sets, pooled over every component but
+        ``exclude``: the margin of the merge threshold over :math:`T^2` (positive: merge).
+        With ``split_on_expert`` the expert's test must agree, when the two are apart by a
+        gap; ``chol_e``: the pooled expert factor of ``learn_on_expert``'s test."""
+        t2 = self._pair_t2(a, b, self._whitener(exclude))
+        n = len(a) + len(b)
+        margin = self.split_penalty(n, merge=True) - t2
+        if margin > 0.0 and self._split_joint:
+            # split_on_expert: merge only when the expert test agrees too, with the
+            # whitener its split used (so a split is never undone). It keeps two
+            # components apart only when they are further apart than the halves of one
+            # Gaussian (a smaller gap than a split needs: the hysteresis of
+            # kappa_m <= kappa; module doc).
+            whitener = self._whitener(exclude, expert=True)
+            if self._gapped(
+                self._whitened(a, whitener),
+                self._whitened(b, whitener),
+                self.config.consolidation_expert_merge_separation,
+            ):
+                t2e = self._pair_t2(a, b, whitener, expert=True)
+                margin = min(margin, self.expert_split_penalty(n, merge=True) - t2e)
+        elif margin > 0.0 and chol_e is not None:
+            # learn_on_expert: the same skill also in the robot's part.
+            t2e = self._pair_t2(a, b, chol_e, expert=True)
+            margin = min(margin, self.split_penalty(n, self.n_total, merge=True) - t2e)
+        return margin
+
+    def _settled_split(
+        self, comp: Component, members: Sequence[Absorbed], part: Array
+    ) -> tuple[list[Absorbed], list[Absorbed]] | None:
+        """The two member sets of a split of ``comp`` once re-assignment has settled them,
+        or None when the split does not hold (module doc): hard E-steps between the two
+        parts only, each member scored as :meth:`_reassign` scores it (leave-one-out under
+        its own part), until the partition repeats (no member moves, or members on the
+        boundary flip back and forth; a split still drifting after 16 steps is not made);
+        the parts must still have ``split_min_size`` members and not be joined by the merge
+        test
+        (:meth:`_merge_margin`). Otherwise the next re-assignment moves the members back and
+        the merge joins what is left: a split and a merge in every round."""
+        m = self.config.split_min_size
+        x = np.stack([a.weights for a in members])
+        side = np.asarray(part, dtype=bool).copy()
+        seen = {side.tobytes()}
+        for _ in range(_SETTLE_STEPS):
+            if side.sum() < m or (~side).sum() < m:
+                return None
+            one = self._rebuild(comp, [a for a, p in zip(members, side, strict=True) if p], -1)
+            two = self._rebuild(comp, [a for a, p in zip(members, side, strict=True) if not p], -1)
+            score_one = math.log(one.support) + np.asarray(one.expert.logpdf(x))
+            score_two = math.log(two.support) + np.asarray(two.expert.logpdf(x))
+            if self.config.reassign_leave_one_out:
+                score_one[side] = self._leave_one_out(one, x[side])
+                score_two[~side] = self._leave_one_out(two, x[~side])
+            new = score_one >= score_two
+            if new.tobytes() in seen:
+                # Settled, or members flip back and forth: a few on the boundary are
+                # tolerated, a part that swaps wholesale is not a partition.
+                if np.count_nonzero(new != side) >= m:
+                    return None
+                break
+            seen.add(new.tobytes())
+            side = new
+        else:
+            return None  # still drifting
+        ones = [a for a, p in zip(members, side, strict=True) if p]
+        rest = [a for a, p in zip(members, side, strict=True) if not p]
+        chol_e = self.pooled_expert() if self._joint and self.config.merge_on_expert else None
+        if len(ones) < m or len(rest) < m or self._merge_margin(ones, rest, (comp.id,), chol_e) > 0:
+            return None
+        return (ones, rest) if len(ones) >= len(rest) else (rest, ones)
 
     def _reassign(self) -> int:
         """Hard E-step: every remembered demonstration to the component of its largest

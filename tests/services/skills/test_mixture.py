@@ -417,6 +417,26 @@ def test_the_gap_of_one_gaussian_cut_at_its_median_is_seven_and_two_clusters_hav
     assert not IncrementalMixture._gapped(a, a.copy(), 0.1)  # no line, no gap
 
 
+def test_a_split_that_re_assignment_would_undo_is_not_made() -> None:
+    # Skill "a" spreads along one line of the gate space far more than "b" (which sets the
+    # pooled covariance), and with 40 demonstrations its two-means statistic passes the
+    # split threshold. Split, its halves' members are re-assigned to the larger half and the
+    # merge joins the rest: without the settled split, the same split and merge came back
+    # at the next update (30 times over these six seeds), each learn paying for four rounds.
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        mix = _mixture()
+        for i in range(40):
+            for label, shift in (("a", 0.0), ("b", 6.0)):
+                w = rng.normal(0, 0.1, 24) + shift
+                if label == "a":
+                    w[:16] += rng.normal() / 4
+                result = mix.learn(w, f"{label}{i}")
+                made = {frozenset(pair) for pair in result.split}
+                assert not any(frozenset(pair) in made for pair in result.merged), (seed, i)
+        assert mix.consolidate() == ((), (), 0)  # settled
+
+
 def test_consolidation_merges_a_split_skill_and_leaves_separated_skills_alone() -> None:
     # One skill held by two components of 6 (a stray split, as a loaded library might
     # have it): consolidation merges them into the statistics of all 12.
