@@ -289,6 +289,46 @@ seeds, plus reach 100-124 with 12 skills, reach 100-129 with 5 at goal std 0.08 
   gap), every other tuning row above the same totals (12 skills 115-124: 4 / 29 wrong, 43
   unknown at half observation instead of 41). At 16: 12 skills 115-124 8 / 30 wrong. At
   48: 12 / 34 (true skills merge).
+
+The response's own noise and floor (issue 9, stop 26): ``observation_noise_var_nu2``, the
+:math:`\\Sigma_o` of eq. (2.14), 0.1 (it was 0.3, shared with the gate);
+``gate_observation_noise_var_nu2`` 0.3 (the gate's, so recognition is unchanged); and
+``response_floor_var_nu2`` 0.01, the floor on the human block of the experts' covariance in
+eq. (2.14) (it was the learning floor ``floor_var_nu2``, 0.05, which learning keeps). Why:
+a coupled generator written for this stop from the issue's text and the CSV format alone,
+without reading ours (minimum-jerk
+reaches with a bulge and rests of 0.05-0.25 s, 7 joints, the robot goal linear in the
+hand's end point, 3 cm goal scatter) gave ``robot_rmse / robot_rmse_unconditioned`` of
+0.50-0.72 at observe 1.0, the labeled baseline the same, where a least-squares fit of the
+robot weights on the hand's end point from the same 8 demonstrations gets 0.35-0.45
+(scratch, in weight space). With 8 demonstrations the response is a regression of the
+robot weights on 24 human weights, and its ridge is the prior (:math:`\\nu_0\\Sigma_{init}`),
+the floor and :math:`\\Sigma_o` together: at 0.3 and 0.05 it was as large as the spread that
+the goal puts into the human weights, so conditioning kept about half of what the data
+allow. Chosen on seed 1 of that generator's 12 settings (4-8 skills, goal scatter 3 and 7
+cm, 60 and 200 Hz, goals 10 cm apart, robot timing jitter, rests fixed or none) and on
+our tuning rows (reach 5 and 8 skills 100-105, lift 4 skills 120-129, via 6 skills
+100-105), over :math:`\\Sigma_o` 0.3 / 0.1 / 0.03 / 0.01 and floor 0.05 / 0.01 / 0.003.
+Cells: the other generator's settings passing <= 0.6 at observe 1.0 and <= 1 at 0.5 (of
+12) and their mean ratios; ours, the mean ratio at observe 1.0 on each row (reach 5, reach 8,
+lift 4, via 6):
+
+  | Sigma_o / floor | other: passing 1.0, 0.5 | other: mean 1.0 / 0.5 | ours: r5, r8, l4, v6 |
+  |---|---|---|---|
+  | 0.3 / 0.05 (before) | 10, 12 | 0.521 / 0.923 | 0.420, 0.482, 0.515, 0.452 |
+  | 0.1 / 0.05 | 10, 12 | 0.487 / 0.912 | 0.407, -, 0.497, 0.433 |
+  | **0.1 / 0.01** | **12, 12** | **0.448 / 0.909** | **0.385, 0.452, 0.476, 0.403** |
+  | 0.03 / 0.05 | 11, 12 | 0.475 / 0.907 | 0.403, 0.472, 0.489, 0.427 |
+  | 0.03 / 0.01 | 12, 10 | 0.436 / 0.905 | 0.387, 0.457, 0.469, 0.403 |
+  | 0.03 / 0.003 | 12, 10 | 0.428 / 0.906 | 0.385, -, 0.466, 0.398 |
+  | 0.01 / 0.003 | 12, 10 | 0.426 / 0.905 | 0.388, 0.455, 0.464, 0.398 |
+
+  Less noise and floor than 0.1 / 0.01 lowered the ratio at observe 1.0 a little more but
+  took two settings of the other generator over 1 at half observation (1.002-1.023: the
+  first half of a reach says little about where it ends, and the regression then follows
+  the demonstrations' chance correlations). Recognition is the same in every cell (the gate
+  and learning do not read these), as are the seeds passing on our rows. A dash: a run
+  lost to a race with an edit of the tree.
 """
 
 from __future__ import annotations
@@ -355,6 +395,9 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     # 0: raw samples, as files from before it were learned.
     phase_smoothing_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.1
     floor_var_nu2: Positive = 0.05  # variance floor added to human-weight covariances
+    # The same floor on the human block of the experts' covariance in eq. (2.14) at run time
+    # (the response; learning keeps floor_var_nu2): see the module doc.
+    response_floor_var_nu2: Positive = 0.01
     floor_var_robot_rad2: Positive = 1e-5  # variance floor on robot-weight covariances
     # --- novelty, merging, aging (Algorithm 1, eq. 2.10-2.12) -------------------------------
     novelty_p: Probability = 1e-4  # T_nov as a chi^2 tail probability (see module doc)
@@ -367,10 +410,11 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     prune_min_support: Annotated[float, msgspec.Meta(ge=0.0)] = 1.5  # s_min
     prune_min_age: Annotated[int, msgspec.Meta(ge=1)] = 40  # v_min^del
     # --- run time (eq. 2.13-2.14) ---------------------------------------------------------
-    observation_noise_var_nu2: Positive = 0.3  # Sigma_o = I sigma_o
+    # Sigma_o = I sigma_o of the response, eq. (2.14) (0.3 until stop 26, see the module doc)
+    observation_noise_var_nu2: Positive = 0.1
     # The gate's own observation noise (evidence and "unknown" test of eq. 2.13 on a partial
-    # observation; the response, eq. 2.14, keeps Sigma_o); 0: Sigma_o (see the module doc).
-    gate_observation_noise_var_nu2: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
+    # observation; the response, eq. 2.14, has Sigma_o); 0: Sigma_o (see the module doc).
+    gate_observation_noise_var_nu2: Annotated[float, msgspec.Meta(ge=0.0)] = 0.3
     # The gate's evidence: the Student-t posterior predictive of each component (True) or
     # the Gaussian with the plug-in covariance (False; mixture.py).
     gate_predictive: bool = True

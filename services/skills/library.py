@@ -387,9 +387,10 @@ class SkillLibrary:
             else:
                 chols = np.array([c.gating.chol for c in comps]).reshape(k, p, p)
                 gate = GateCache.build(means, chols, log_alphas, ids)
+            responses = [self.mixture.response_expert(c) for c in comps]
             experts = ExpertCache.build(
-                np.array([c.expert.mean for c in comps]).reshape(k, q),
-                np.array([c.expert.chol for c in comps]).reshape(k, q, q),
+                np.array([e.mean for e in responses]).reshape(k, q),
+                np.array([e.chol for e in responses]).reshape(k, q, q),
                 self.n_human,
                 self.basis,
                 self.config.trajectory_samples,
@@ -439,10 +440,12 @@ class SkillLibrary:
         return self._timings
 
     def expert(self, component_id: int) -> ProMP:
-        """The Interaction ProMP of a component (expert coordinates)."""
+        """The Interaction ProMP of a component (expert coordinates) as :meth:`decide`
+        conditions it, eq. (2.14): the response's covariance
+        (:meth:`~kobo.services.skills.mixture.IncrementalMixture.response_expert`)."""
         assert self.mixture is not None
         comp = self.mixture.component(component_id)
-        return ProMP(self.basis, self.n_human + self.n_robot, comp.expert)
+        return ProMP(self.basis, self.n_human + self.n_robot, self.mixture.response_expert(comp))
 
     def decide(
         self,

@@ -415,6 +415,8 @@ class IncrementalMixture:
         init = np.full(self.n_total, self.config.sigma_init_robot_rad**2)
         init[: self.n_gate] = self.config.sigma_init_nu**2
         self._floor = floor
+        self._response_floor = floor.copy()
+        self._response_floor[: self.n_gate] = self.config.response_floor_var_nu2
         self._init = init
         self._gate_floor = np.full(self.n_gate, self.config.floor_var_nu2)
         self._gate_init = np.full(self.n_gate, self.config.sigma_init_nu**2)
@@ -453,6 +455,17 @@ class IncrementalMixture:
             # Rounding in the rank-one updates: lift the spectrum to the floor.
             chol = robust_cholesky(psd_floor(cov, float(floor.min())) + np.diag(floor))
         return Gaussian(mean, chol)
+
+    def response_expert(self, c: Component) -> Gaussian:
+        """The expert of eq. (2.14) at run time: :math:`\\Sigma_k` as in learning, but with
+        the response's variance floor on the human weights (``response_floor_var_nu2``;
+        ``c.expert`` itself when it equals the learning floor). The floor on the human block
+        acts on the response like noise on the human weights: it shrinks the human-robot
+        regression towards the prior mean (see :mod:`kobo.services.skills.config`)."""
+        floor = self._response_floor
+        if np.array_equal(floor, self._floor):
+            return c.expert
+        return self._gaussian(c.mean, self.covariance(c.scatter, c.support), floor)
 
     def make_component(
         self,

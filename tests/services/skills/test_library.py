@@ -370,3 +370,49 @@ def test_the_gate_noise_changes_the_evidence_not_the_response(
     assert not np.allclose(a.log_evidence, b.log_evidence)
     assert a.robot_trajectory is not None and b.robot_trajectory is not None
     np.testing.assert_allclose(a.robot_trajectory, b.robot_trajectory)
+
+
+def test_the_response_floor_changes_the_response_not_the_evidence(
+    trained: tuple[SkillLibrary, dict[str, str]],
+) -> None:
+    lib, _ = trained
+    record = lib.to_file()
+    config = msgspec.structs.replace(record.config, response_floor_var_nu2=0.05)
+    other = SkillLibrary.from_bytes(
+        msgspec.msgpack.encode(msgspec.structs.replace(record, config=config))
+    )
+    demo = make_demo("tomato", np.random.default_rng(12))
+    a = lib.decide(demo.times_s, demo.human, "s1", complete=True)
+    b = other.decide(demo.times_s, demo.human, "s1", complete=True)
+    assert a.component_id == b.component_id
+    np.testing.assert_array_equal(a.log_evidence, b.log_evidence)
+    assert a.robot_trajectory is not None and b.robot_trajectory is not None
+    assert not np.allclose(a.robot_trajectory, b.robot_trajectory)
+
+
+def test_with_eight_demonstrations_the_response_follows_the_coupling_closer() -> None:
+    # The robot's goal is linear in where the hand ends, 8 demonstrations of one skill. The
+    # response is a regression of the robot weights on 24 human weights; the floor and
+    # Sigma_o shared with learning and the gate (0.05, 0.3) shrink it by about as much as
+    # the goal spreads the human weights, the response's own (config.py) far less: over
+    # seeds 15-26 the error fell to 0.64-0.79 of the shared one's.
+    rng = np.random.default_rng(21)
+    demos = []
+    for i in range(14):
+        d = make_demo("tomato", rng, demo_id=f"t{i}", noise_m=0.003)
+        end = d.human[-1] - np.array([0.55, 0.2, 0.2])
+        ramp = np.linspace(0, 1, d.times_s.size)[:, None]
+        robot = d.robot + ramp * (np.array([3.0, -2.0, 1.5, 0.0, 2.5, -1.0, 0.5]) * end[1])
+        demos.append(("tomato", dataclasses.replace(d, robot=robot)))
+    ws = {"s1": Workspace.from_recording(calibration())}
+    shared = LibraryConfig(
+        phase_mode="time",
+        observation_noise_var_nu2=0.3,
+        gate_observation_noise_var_nu2=0.0,
+        response_floor_var_nu2=0.05,
+    )
+    own = LibraryConfig(phase_mode="time")
+    before = evaluate(demos[:8], demos[8:], shared, observe=1.0, workspaces=ws)
+    after = evaluate(demos[:8], demos[8:], own, observe=1.0, workspaces=ws)
+    assert before["overall_counts"] == after["overall_counts"]
+    assert after["robot_rmse"] < 0.8 * before["robot_rmse"]
