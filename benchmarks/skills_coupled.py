@@ -83,6 +83,24 @@ skill's duration (0.4: reaches of 0.4-0.7 s) and ``--rate-hz R`` samples the
 demonstrations at ``R`` Hz instead of the family's (30: a webcam tracker, 240: optical
 mocap); neither changes a random draw, so the same seed gives the same skills and people.
 
+``--family minjerk`` (stop 26) ports a generator written from the issue's text and the CSV
+format alone, without reading this file; it is what found that the response under-used the
+coupling. A person (shoulder 0.95 m out from the robot base, facing it, 0.72 m reach)
+reaches from a start region near the hip to goal centres drawn at random at least 0.22 m
+apart: minimum-jerk with a bulge, 1.1-2.4 s per skill times 0.8-1.25 per demonstration,
+rests of 0.05-0.25 s before and after, start scatter 1.2 cm, goal scatter ``--goal-std``
+(default 0.03 m for this family), 3 mm white sensor noise at 100 Hz. The robot goes from a
+start configuration of its own per skill to ``q_goal + A (g - g_k)`` (rows of ``A`` 2.5-5
+rad/m RMS, drawn per skill: ``--sensitivity`` is not used) with a minimum-jerk profile
+after a lag of 0-0.25 s (scaled with the duration, ``--time-scale`` included), a joint-space
+bulge and 5 mrad noise. The workspace is the person's calibration recording's (half
+circles at 5 elevations, at 0.4 m and at full reach; ``Workspace.from_recording`` with
+``z_range_fraction``, as ``kobo skills eval`` reads the ``calibration.csv`` that
+``--write`` writes). Stop 26 chose ``observation_noise_var_nu2`` and
+``response_floor_var_nu2`` on data of the original generator (seed 1 of its 12 settings;
+see ``kobo.services.skills.config``). This port draws other numbers from a seed, so none
+of its seeds took part; the design did.
+
 Usage: ``.venv/bin/python benchmarks/skills_coupled.py [--quick] [--json] [--plot FILE]``.
 """
 
@@ -97,6 +115,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from scipy import stats
 from threadpoolctl import threadpool_limits
 
@@ -269,13 +288,168 @@ def make_via_skills(
     return skills
 
 
+# --family minjerk: a port of a generator written for stop 26 from the issue's text alone,
+# without reading the three above (module doc). A person stands facing the robot and
+# reaches from a rest near the hip to targets in front of them; coordinates are the robot
+# base frame, the person faces -x.
+MJ_SHOULDER_M = np.array([0.95, 0.0, 0.45])
+MJ_REACH_M = 0.72  # the arm's full reach from the shoulder (the calibration's outer sweep)
+MJ_HIP_M = MJ_SHOULDER_M + np.array([-0.22, 0.0, -0.38])  # centre of the skills' starts
+MJ_SEPARATION_M = 0.22  # the least distance between two skills' goal centres
+MJ_GOAL_STD_M = 0.03  # the family's goal scatter when --goal-std is not given
+MJ_RATE_HZ = 100.0
+# The arm's joint limits: start configurations are drawn 0.3 rad inside them, nominal goal
+# configurations clipped to them (a demonstration's coupled goal may leave them slightly).
+MJ_Q_LOW_RAD = np.array([-2.5, -1.6, -2.5, -2.8, -2.5, 0.3, -2.5])
+MJ_Q_HIGH_RAD = np.array([2.5, 1.6, 2.5, -0.4, 2.5, 3.0, 2.5])
+
+
+def arm_direction(azimuth_rad: npt.ArrayLike, elevation_rad: npt.ArrayLike) -> np.ndarray:
+    """Unit vectors from the shoulder of a person facing -x, shape ``(..., 3)``: azimuth
+    positive to the robot's +y, elevation positive up."""
+    az, el = np.broadcast_arrays(np.asarray(azimuth_rad, float), np.asarray(elevation_rad, float))
+    return np.stack([-np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
+
+
+def minjerk_target(rng: np.random.Generator) -> np.ndarray:
+    """A goal centre in front of the person, 0.35-0.62 m from the shoulder (within reach),
+    +-1 rad left / right, from 0.55 rad below the shoulder to 0.25 rad above it."""
+    radius_m = rng.uniform(0.35, 0.62)
+    azimuth_rad = rng.uniform(-1.0, 1.0)
+    elevation_rad = rng.uniform(-0.55, 0.25)
+    return MJ_SHOULDER_M + radius_m * arm_direction(azimuth_rad, elevation_rad)
+
+
+def make_minjerk_skills(
+    n: int, rng: np.random.Generator, sensitivity: float
+) -> list[dict[str, np.ndarray]]:
+    """``--family minjerk``: goal centres drawn at random at least ``MJ_SEPARATION_M``
+    apart, a start region near the hip, a bulge, a duration, and a robot of its own (start
+    and nominal goal configurations, coupling ``A``, joint-space bulge, reaction lag).
+
+    ``sensitivity`` is not used: the generator draws its own coupling scale, the rows of
+    ``A`` with an RMS norm of 2.5-5 rad/m per skill (about 1.4-2.9 rad/m per entry, near
+    ``--sensitivity``'s default 1.5), and the port keeps that design."""
+    del sensitivity
+    skills: list[dict[str, np.ndarray]] = []
+    for _ in range(20000):
+        if len(skills) == n:
+            break
+        goal_m = minjerk_target(rng)
+        if any(np.linalg.norm(goal_m - sk["goal"]) < MJ_SEPARATION_M for sk in skills):
+            continue
+        start_m = MJ_HIP_M + rng.uniform([-0.06, -0.12, -0.04], [0.06, 0.12, 0.04])
+        if np.linalg.norm(goal_m - start_m) < 0.2:  # a reach, not a twitch
+            continue
+        # The bulge at mid-motion: a random direction across the straight path.
+        across = np.cross(goal_m - start_m, rng.normal(size=3))
+        via_m = across / np.linalg.norm(across) * rng.uniform(0.03, 0.12)
+        duration_s = rng.uniform(1.1, 2.4)
+        q_start_rad = rng.uniform(MJ_Q_LOW_RAD + 0.3, MJ_Q_HIGH_RAD - 0.3)
+        q_goal_rad = np.clip(q_start_rad + rng.uniform(-1.2, 1.2, 7), MJ_Q_LOW_RAD, MJ_Q_HIGH_RAD)
+        a_rad_per_m = rng.normal(size=(7, 3))
+        a_rad_per_m *= rng.uniform(2.5, 5.0) / np.sqrt((a_rad_per_m**2).sum(axis=1).mean())
+        skills.append(
+            {
+                "goal": goal_m,
+                "start": start_m,
+                "via": via_m,
+                "duration": np.array(duration_s),
+                "q0": q_start_rad,
+                "q_goal": q_goal_rad,
+                "A": a_rad_per_m,
+                "q_via": rng.normal(0.0, 0.15, 7),
+                # The robot starts 0-0.25 s after the hand; kept as a fraction of the
+                # duration so that --time-scale stretches it too (and the robot's own
+                # reach, duration minus lag, stays positive at any scale).
+                "lag": np.array(rng.uniform(0.0, 0.25) / duration_s),
+            }
+        )
+    if len(skills) < n:
+        raise SystemExit(f"--family minjerk: cannot place {n} goals {MJ_SEPARATION_M} m apart")
+    return skills
+
+
+def minjerk_demo(
+    skill: dict[str, np.ndarray],
+    rng: np.random.Generator,
+    *,
+    demo_id: str,
+    subject: str,
+    goal_std_m: float = MJ_GOAL_STD_M,
+    rate_hz: float = MJ_RATE_HZ,
+) -> Demonstration:
+    # The person rests 0.05-0.25 s before and after the reach (the recording is not cut at
+    # the motion's ends) and moves at 0.8-1.25 x the skill's duration.
+    speed_scale = rng.uniform(0.8, 1.25)
+    reach_s = float(skill["duration"]) * speed_scale
+    rest_before_s = rng.uniform(0.05, 0.25)
+    rest_after_s = rng.uniform(0.05, 0.25)
+    total_s = rest_before_s + reach_s + rest_after_s
+    t = np.arange(round(total_s * rate_hz) + 1) / rate_hz
+    start_m = skill["start"] + rng.normal(0.0, 0.012, 3)
+    end_m = skill["goal"] + rng.normal(0.0, goal_std_m, 3)
+    via_m = skill["via"] * rng.uniform(0.7, 1.3) + rng.normal(0.0, 0.01, 3)
+    s = min_jerk((t - rest_before_s) / reach_s)  # clipped: still during the rests
+    human = start_m + np.outer(s, end_m - start_m) + np.outer(np.sin(np.pi * s) ** 2, via_m)
+    human = human + rng.normal(0.0, 0.003, human.shape)  # white sensor noise
+    # The robot: its goal linear in where the hand ended, reached with its own minimum-jerk
+    # profile that starts after the lag and ends with the hand.
+    q_start_rad = skill["q0"] + rng.normal(0.0, 0.01, 7)
+    q_goal_rad = skill["q_goal"] + skill["A"] @ (end_m - skill["goal"])
+    lag_s = float(skill["lag"]) * reach_s
+    sr = min_jerk((t - rest_before_s - lag_s) / (reach_s - lag_s))
+    robot = (
+        q_start_rad
+        + np.outer(sr, q_goal_rad - q_start_rad)
+        + np.outer(np.sin(np.pi * sr) ** 2, skill["q_via"])
+    )
+    robot = robot + rng.normal(0.0, 0.005, robot.shape)
+    return Demonstration(
+        times_s=t,
+        human=human,
+        human_columns=("x", "y", "z"),
+        robot=robot,
+        robot_columns=tuple(f"q{i}" for i in range(1, 8)),
+        demo_id=demo_id,
+        subject=subject,
+    )
+
+
+def minjerk_calibration(
+    rng: np.random.Generator, rate_hz: float = MJ_RATE_HZ
+) -> tuple[np.ndarray, np.ndarray]:
+    """The person's calibration recording, times ``(T,)`` s and wrist ``(T, 3)`` m: half
+    circles (+-1.45 rad, 2.5 s each) at 5 elevations from -0.8 to 0.6 rad, at 0.4 m and at
+    full reach, with the demonstrations' 3 mm sensor noise. Always at 100 Hz, as the
+    generator records it, whatever ``--rate-hz`` (that is the demonstrations')."""
+    times_s: list[np.ndarray] = []
+    points_m: list[np.ndarray] = []
+    t0_s = 0.0
+    for elevation_rad in np.linspace(-0.8, 0.6, 5):
+        for radius_m in (0.4, MJ_REACH_M):
+            azimuth_rad = np.linspace(-1.45, 1.45, int(2.5 * rate_hz))
+            sweep_m = MJ_SHOULDER_M + radius_m * arm_direction(azimuth_rad, elevation_rad)
+            points_m.append(sweep_m + rng.normal(0.0, 0.003, sweep_m.shape))
+            times_s.append(t0_s + np.arange(azimuth_rad.size) / rate_hz)
+            t0_s = float(times_s[-1][-1]) + 1.0 / rate_hz
+    return np.concatenate(times_s), np.vstack(points_m)
+
+
 FAMILIES = {
     "reach": (make_skills, coupled_demo),
     "lift": (make_lift_skills, lift_demo),
     "via": (make_via_skills, coupled_demo),
+    "minjerk": (make_minjerk_skills, minjerk_demo),
 }
 CALIBRATED = ("reach", "via")  # families recorded with a calibration (the reach workspace)
-SAMPLE_RATE_HZ = {"reach": RATE_HZ, "lift": LIFT_RATE_HZ, "via": RATE_HZ}
+# Families with a calibration recording of their own (the workspace read from it as kobo
+# skills eval reads calibration.csv).
+RECORDINGS: dict[str, Callable[[np.random.Generator], tuple[np.ndarray, np.ndarray]]] = {
+    "minjerk": minjerk_calibration
+}
+SAMPLE_RATE_HZ = {"reach": RATE_HZ, "lift": LIFT_RATE_HZ, "via": RATE_HZ, "minjerk": MJ_RATE_HZ}
+GOAL_STD_M = {"minjerk": MJ_GOAL_STD_M}  # --goal-std when not given; the others' 0.05
 SkillsOf = Callable[[int, np.random.Generator, float], list[dict[str, np.ndarray]]]
 DemoOf = Callable[..., Demonstration]
 
@@ -422,11 +596,20 @@ def workspace() -> Workspace:
     return Workspace(tuple(float(x) for x in lo), tuple(float(x) for x in hi))
 
 
+def calibration_recording(family: str, seed: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The family's own calibration recording at ``seed`` (times s, wrist m), or None."""
+    record = RECORDINGS.get(family)
+    # A stream of its own: neither the skills' nor the demonstrations' draws (nor the
+    # oracle's, [seed, 1]), so adding it moved no other figure.
+    return None if record is None else record(np.random.default_rng([seed, 2]))
+
+
 def write_dirs(
     root: Path,
     train: list[tuple[str, Demonstration]],
     test: list[tuple[str, Demonstration]],
     calibrated: bool = True,
+    recording: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> None:
     lo, hi = WORKSPACE_M
     corners = np.array([lo, hi, [lo[0], hi[1], lo[2]], [hi[0], lo[1], hi[2]]])
@@ -435,7 +618,9 @@ def write_dirs(
     corners[:, 2] = np.where(corners[:, 2] > lo[2], lo[2] + (hi[2] - lo[2]) / 0.9, lo[2])
     for name, items in (("train", train), ("test", test)):
         folder = root / name
-        if calibrated:
+        if recording is not None:  # the family's own recording, as it was recorded
+            write_stream(folder / "calibration.csv", WristStream(*recording))
+        elif calibrated:
             write_stream(folder / "calibration.csv", WristStream(np.arange(4) / 10.0, corners))
         for label, d in items:
             write_demonstration(folder / label / f"{d.demo_id.split('/')[-1]}.csv", d)
@@ -451,12 +636,20 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
             seed, args.skills, args.per_skill, args.tests, args.sensitivity, args.goal_std,
             args.family, args.time_scale, args.rate_hz,
         )  # fmt: skip
-        # lift: no calibration, the training bounding box (as kobo skills eval without one)
-        ws = {
-            "p": workspace()
-            if args.family in CALIBRATED
-            else bounding_workspace([d for _, d in train])
-        }
+        # lift: no calibration, the training bounding box (as kobo skills eval without one);
+        # minjerk: its calibration.csv's, read as kobo skills eval reads it.
+        recording = calibration_recording(args.family, seed)
+        if recording is not None:
+            recorded = Workspace.from_recording(
+                recording[1], z_range_fraction=config.z_range_fraction
+            )
+            ws = {"p": recorded}
+        else:
+            ws = {
+                "p": workspace()
+                if args.family in CALIBRATED
+                else bounding_workspace([d for _, d in train])
+            }
         full = evaluate(train, test, config, observe=1.0, seed=seed, workspaces=ws)
         half = evaluate(train, test, config, observe=0.5, seed=seed, workspaces=ws)
         rows.append((full, half))
@@ -466,7 +659,9 @@ def run(args: argparse.Namespace, config: LibraryConfig) -> dict[str, object]:
             fr = [round(0.1 * i, 1) for i in range(1, 11)]
             curve_rows.append(observe_curve(train, test, fr, config, seed=seed, workspaces=ws))
         if seed == first and args.write:
-            write_dirs(args.write, train, test, calibrated=args.family in CALIBRATED)
+            write_dirs(
+                args.write, train, test, calibrated=args.family in CALIBRATED, recording=recording
+            )
 
     def mean(key: str, which: int) -> float:
         vals = [r[which][key] for r in rows if r[which][key] is not None]
@@ -587,8 +782,12 @@ def main() -> int:
     parser.add_argument("--skills", type=int, default=5)
     parser.add_argument("--per-skill", type=int, default=8)
     parser.add_argument("--tests", type=int, default=4)
-    parser.add_argument("--sensitivity", type=float, default=1.5, help="rad/m")
-    parser.add_argument("--goal-std", type=float, default=0.05, help="m per axis")
+    parser.add_argument(
+        "--sensitivity", type=float, default=1.5, help="rad/m (not used by --family minjerk)"
+    )
+    parser.add_argument(
+        "--goal-std", type=float, default=None, help="m per axis (default 0.05; minjerk 0.03)"
+    )
     parser.add_argument(
         "--family", choices=sorted(FAMILIES), default="reach", help="generator (module doc)"
     )
@@ -615,19 +814,26 @@ def main() -> int:
     args = parser.parse_args()
     if args.seeds is None:
         args.seeds = 2 if args.quick else 5
+    if args.goal_std is None:
+        args.goal_std = GOAL_STD_M.get(args.family, 0.05)
     rate = 1.0 if args.rate_hz is None else args.rate_hz
     for flag, value in (("--time-scale", args.time_scale), ("--rate-hz", rate)):
         if not (math.isfinite(value) and value > 0.0):
             parser.error(f"{flag} must be a positive number, got {value}")
     with threadpool_limits(1):
         out = run(args, load_config(LibraryConfig, None, args.overrides))
+    sensitivity = (
+        "not used (rows of A 2.5-5 rad/m)"
+        if args.family == "minjerk"
+        else f"{args.sensitivity} rad/m"
+    )
     if args.json:
         print(json.dumps(out))
     else:
         print(
             f"coupled generator ({args.family}), {args.seeds} seeds x {args.skills} skills, "
             f"{args.per_skill} train + {args.tests} test per skill, sensitivity "
-            f"{args.sensitivity} rad/m, goal std {args.goal_std} m, durations x "
+            f"{sensitivity}, goal std {args.goal_std} m, durations x "
             f"{args.time_scale}, {out['rate_hz']} Hz"
         )
         print(
