@@ -12,6 +12,7 @@ import pytest
 from kobo.common.formats import Demonstration
 from kobo.common.promp import arclength
 from kobo.services.skills.config import LibraryConfig
+from kobo.services.skills.decision import Decision
 from kobo.services.skills.evaluation import component_labels, evaluate, observe_prefix
 from kobo.services.skills.library import LibraryError, SkillLibrary, estimate_timing, log_times
 from kobo.services.skills.mixture import pooled_statistics
@@ -354,18 +355,24 @@ def test_evaluation_keeps_recognition_apart_from_regression() -> None:
     assert res["robot_rmse_labeled_correct"] < res["robot_rmse_labeled"]
 
 
+def _decided_both_ways(lib: SkillLibrary, **config: object) -> tuple[Decision, Decision]:
+    """One motion decided by ``lib`` and by the same learned library under ``config``."""
+    record = lib.to_file()
+    changed = msgspec.structs.replace(record.config, **config)
+    other = SkillLibrary.from_bytes(
+        msgspec.msgpack.encode(msgspec.structs.replace(record, config=changed))
+    )
+    demo = make_demo("tomato", np.random.default_rng(12))
+    return (
+        lib.decide(demo.times_s, demo.human, "s1", complete=True),
+        other.decide(demo.times_s, demo.human, "s1", complete=True),
+    )
+
+
 def test_the_gate_noise_changes_the_evidence_not_the_response(
     trained: tuple[SkillLibrary, dict[str, str]],
 ) -> None:
-    lib, _ = trained
-    record = lib.to_file()
-    config = msgspec.structs.replace(record.config, gate_observation_noise_var_nu2=0.03)
-    other = SkillLibrary.from_bytes(
-        msgspec.msgpack.encode(msgspec.structs.replace(record, config=config))
-    )
-    demo = make_demo("tomato", np.random.default_rng(12))
-    a = lib.decide(demo.times_s, demo.human, "s1", complete=True)
-    b = other.decide(demo.times_s, demo.human, "s1", complete=True)
+    a, b = _decided_both_ways(trained[0], gate_observation_noise_var_nu2=0.03)
     assert a.component_id == b.component_id
     assert not np.allclose(a.log_evidence, b.log_evidence)
     assert a.robot_trajectory is not None and b.robot_trajectory is not None
@@ -375,15 +382,7 @@ def test_the_gate_noise_changes_the_evidence_not_the_response(
 def test_the_response_floor_changes_the_response_not_the_evidence(
     trained: tuple[SkillLibrary, dict[str, str]],
 ) -> None:
-    lib, _ = trained
-    record = lib.to_file()
-    config = msgspec.structs.replace(record.config, response_floor_var_nu2=0.05)
-    other = SkillLibrary.from_bytes(
-        msgspec.msgpack.encode(msgspec.structs.replace(record, config=config))
-    )
-    demo = make_demo("tomato", np.random.default_rng(12))
-    a = lib.decide(demo.times_s, demo.human, "s1", complete=True)
-    b = other.decide(demo.times_s, demo.human, "s1", complete=True)
+    a, b = _decided_both_ways(trained[0], response_floor_var_nu2=0.05)
     assert a.component_id == b.component_id
     np.testing.assert_array_equal(a.log_evidence, b.log_evidence)
     assert a.robot_trajectory is not None and b.robot_trajectory is not None
