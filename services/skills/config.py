@@ -296,9 +296,9 @@ The response's own noise and floor (issue 9, stop 26): ``observation_noise_var_n
 ``response_floor_var_nu2`` 0.01, the floor on the human block of the experts' covariance in
 eq. (2.14) (it was the learning floor ``floor_var_nu2``, 0.05, which learning keeps). Why:
 a coupled generator written for this stop from the issue's text and the CSV format alone,
-without reading ours (minimum-jerk
-reaches with a bulge and rests of 0.05-0.25 s, 7 joints, the robot goal linear in the
-hand's end point, 3 cm goal scatter) gave ``robot_rmse / robot_rmse_unconditioned`` of
+without reading ours (minimum-jerk reaches with a bulge and rests of 0.05-0.25 s, 7 joints,
+the robot goal linear in the hand's end point, 3 cm goal scatter; ported as
+``benchmarks/skills_coupled.py --family minjerk``) gave ``robot_rmse / robot_rmse_unconditioned`` of
 0.50-0.72 at observe 1.0, the labeled baseline the same, where a least-squares fit of the
 robot weights on the hand's end point from the same 8 demonstrations gets 0.35-0.45
 (scratch, in weight space). With 8 demonstrations the response is a regression of the

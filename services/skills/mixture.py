@@ -153,14 +153,14 @@ incremental step, consolidates:
    log-likelihood gain of separate means, :math:`P + 1` the extra parameters (a mean and a
    weight), ``kappa`` = ``consolidation_bic_scale``. A split is made only once it has
    settled: hard E-steps between the two parts alone, each member scored as in step 1,
-   until the partition repeats; the settled parts must still hold ``split_min_size`` members each
-   and not be joined by the merge test of step 3. Without that, a split of one skill
-   whose statistic only just passed (a skill more spread along one line than the others,
-   with many demonstrations: :math:`T^2` grows with ``n`` and the penalty with
-   :math:`\\log n`) came back every round: re-assignment moved most of the smaller part's
-   members back, the merge joined the rest, and the next round split again (generated
-   salad weights, one subject, from the 191st demonstration on: a split and a merge at
-   every update, 110 ms per update at 200 instead of 22 ms);
+   until the partition repeats; the settled parts must still hold ``split_min_size``
+   members each and not be joined by the merge test of step 3. Without that, a split of
+   one skill whose statistic only just passed (a skill more spread along one line than
+   the others, with many demonstrations: :math:`T^2` grows with ``n`` and the penalty
+   with :math:`\\log n`) came back every round: re-assignment moved most of the smaller
+   part's members back, the merge joined the rest, and the next round split again
+   (generated salad weights, one subject, from the 191st demonstration on: a split and a
+   merge at every update, 100-180 ms per update at 191-200 instead of 22-50 ms);
 3. merge: the pair of components whose union the criterion prefers with the merge's
    scale :math:`\\kappa_m \\le \\kappa` (:math:`T^2_{ij} < \\kappa_m (P + 1)
    \\log(n_i + n_j)`, pooled over the others; ``consolidation_merge_bic_scale``) is merged
@@ -1003,9 +1003,8 @@ class IncrementalMixture:
         its own part), until the partition repeats (no member moves, or members on the
         boundary flip back and forth; a split still drifting after 16 steps is not made);
         the parts must still have ``split_min_size`` members and not be joined by the merge
-        test
-        (:meth:`_merge_margin`). Otherwise the next re-assignment moves the members back and
-        the merge joins what is left: a split and a merge in every round."""
+        test (:meth:`_merge_margin`). Otherwise the next re-assignment moves the members
+        back and the merge joins what is left: a split and a merge in every round."""
         m = self.config.split_min_size
         x = np.stack([a.weights for a in members])
         side = np.asarray(part, dtype=bool).copy()
