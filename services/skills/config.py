@@ -329,6 +329,22 @@ lift 4, via 6):
   the demonstrations' chance correlations). Recognition is the same in every cell (the gate
   and learning do not read these), as are the seeds passing on our rows. A dash: a run
   lost to a race with an edit of the tree.
+
+The start term (``gate_start_term``, issue 9, stop 26; decision.py): on the same other
+generator, recognition at half observation answered "unknown" on a third of the tests of
+some settings (6 skills, seed 2: 10 of 30), with a gate from the true labels alike. Not
+novelty (squared distances 1-8 against 149): the reject option, between skills that make
+almost the same reach relative to where it starts (end displacement (-1.5, -2.2, 2.9)
+against (-1.7, -2.3, 3.6) nu) from places 14 cm apart, which the start-relative gate
+(eq. 2.15) cannot see. Nothing to choose: the start's covariance is the pooled expert's
+at phase 0 (floor included; with one sample's noise of the gate's 0.3 added, the term was
+too weak to separate two reaches 20 cm apart in ``test_library.py``). On that generator's
+seed 1 (12 settings) every test was then right at both observed fractions; on our tuning
+rows (the eight of ``consolidation_expert_min_separation`` above) the seeds passing were
+the same in total (88; 12 skills 100-104 one more, 6 skills at goal std 0.065 one fewer),
+and salad seed 100 the same with and without it. Salad's subjects each start from their
+own rest place; learned on three subjects and tested on a fourth (seeds 100-102, scratch),
+every test was right with and without it.
 """
 
 from __future__ import annotations
@@ -415,6 +431,9 @@ class LibraryConfig(Config, frozen=True, kw_only=True):
     # The gate's own observation noise (evidence and "unknown" test of eq. 2.13 on a partial
     # observation; the response, eq. 2.14, has Sigma_o); 0: Sigma_o (see the module doc).
     gate_observation_noise_var_nu2: Annotated[float, msgspec.Meta(ge=0.0)] = 0.3
+    # The responsibilities also weigh where a motion began (its first sample against each
+    # component's start, decision.py): the gate's evidence is start-relative (eq. 2.15).
+    gate_start_term: bool = True
     # The gate's evidence: the Student-t posterior predictive of each component (True) or
     # the Gaussian with the plug-in covariance (False; mixture.py).
     gate_predictive: bool = True

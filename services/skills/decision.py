@@ -21,8 +21,14 @@ in the phase end too) and in the novelty test, while eq. (2.14) always condition
 :math:`\\sigma_o`. A departure: the thesis has one :math:`\\Sigma_o`, and scores the
 weights of the observation, not the
 observation itself (see :mod:`kobo.services.skills.config` for the figures). The
-responsibilities are eq. (2.5) on these evidences, ``k* = argmax`` (eq. 2.13), and the
-answer is "unknown" when
+responsibilities are eq. (2.5) on these evidences, ``k* = argmax`` (eq. 2.13); with the
+library's ``gate_start_term`` they also weigh where the motion began. The gate's evidence
+is start-relative (eq. 2.15), so the same reach from two places scores alike; each
+component's log posterior gets :math:`-\\frac12 (y^e_0 - s_k)^T \\Lambda (y^e_0 - s_k)`,
+the first sample in the experts' coordinates against the component's start :math:`s_k`
+(its expert's mean human path at phase 0) under the pooled within-skill precision there
+(a departure: the thesis' gate sees only the start-relative motion). The answer is
+"unknown" when
 the observation is novel for every component: :math:`r^T S^{-1} r` above the chi-square
 quantile ``chi2.isf(runtime_novelty_p, M)``. The chosen expert is then conditioned on the
 observation (eq. 2.14), in the expert's coordinates (see
@@ -397,6 +403,7 @@ def decide(
     force: bool = False,
     ambiguity_log_odds: float = 0.0,
     gate_noise_var: float | None = None,
+    start_term: tuple[Array, Array] | None = None,
 ) -> Decision:
     """Eq. (2.13) with "unknown", then eq. (2.14) on the chosen expert (see module doc).
 
@@ -404,6 +411,11 @@ def decide(
     in the experts' (default: the same). ``force``: never "unknown" (condition the best
     component whatever its novelty). ``gate_noise_var``: the observation noise of the
     gate's evidence and novelty test (default: ``noise_var``, which eq. 2.14 always uses).
+    ``start_term``: each component's start point ``(K, Dh)`` and a precision ``(Dh, Dh)``
+    in the experts' coordinates; the responsibilities then also weigh where the motion
+    began, :math:`-\\frac12 (y^e_0 - s_k)^T \\Lambda (y^e_0 - s_k)` added to each
+    component's log posterior (the gate's start-relative evidence, eq. 2.15, does not see
+    it; the evidence, novelty and phase ends stay the trajectory's).
     """
     u = np.asarray(progress, dtype=np.float64)
     y = np.asarray(values, dtype=np.float64)
@@ -421,6 +433,10 @@ def decide(
     z_best = gr[best_g] if gr.ndim == 1 else gr[best_g, cols]
     ev, maha = log_ml[best_g, cols], d2[best_g, cols]
     lg = cache.log_alphas + ev
+    if start_term is not None:
+        starts, precision = start_term
+        off = y_e[0] - starts  # (K, Dh)
+        lg = lg - 0.5 * np.einsum("kd,de,ke->k", off, precision, off)
     if gr.shape[0] > 2:
         # Refine the leading component's phase end (it decides k* and the response) to
         # the vertex of the parabola through its best candidate and the neighbours; the

@@ -181,6 +181,7 @@ class SkillLibrary:
         self.mixture: IncrementalMixture | None = None
         self.log_sequence = 0  # last record of the service's demonstration log learned
         self._cache: tuple[GateCache, ExpertCache, Array] | None = None
+        self._start_term: tuple[Array, Array] | None = None  # built with _cache
         self._timings: dict[int, _Timing] | None = None
         self._keep: dict[int, npt.NDArray[np.intp]] = {}  # sub-sample indices per length
         self._grid = np.linspace(self.config.phase_grid_min, 1.0, self.config.phase_grid_size)
@@ -397,7 +398,24 @@ class SkillLibrary:
                 ids,
             )
             self._cache = (gate, experts, self._path_lengths(comps, gate.means))
+            self._start_term = self._starts(comps) if self.config.gate_start_term else None
         return self._cache
+
+    def _starts(self, comps: Sequence[Component]) -> tuple[Array, Array] | None:
+        """Each component's start point ``(K, Dh)`` (its expert's mean human path at phase
+        0, where it really is) and the precision ``(Dh, Dh)`` of a motion's first sample
+        about it: the pooled within-skill expert covariance (floor included) at phase 0.
+        None without components."""
+        assert self.mixture is not None
+        if not comps:
+            return None
+        n, dh = self.basis.n_basis, self.n_human
+        at_start = np.kron(np.eye(dh), self.basis(np.zeros(1)))  # (Dh, P): H at phase 0
+        means: Array = np.array([at_start @ c.expert.mean[: dh * n] for c in comps])
+        pooled = self.mixture.pooled_expert()[: dh * n, : dh * n]  # leading block's factor
+        spread = at_start @ pooled
+        precision = np.asarray(np.linalg.inv(spread @ spread.T), np.float64)
+        return means, precision
 
     def _path_lengths(self, comps: Sequence[Component], gate_means: Array) -> Array:
         """The whole human path's arc length ``(K,)`` of each component, as an observation's
@@ -526,6 +544,7 @@ class SkillLibrary:
             force=component_id is not None,
             ambiguity_log_odds=self.config.ambiguity_log_odds,
             gate_noise_var=self.config.gate_observation_noise_var_nu2 or None,
+            start_term=self._start_term if component_id is None else None,
         )
         elapsed = float(t[-1] - t[0])
         onset = 0.0

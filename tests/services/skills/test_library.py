@@ -415,3 +415,27 @@ def test_with_eight_demonstrations_the_response_follows_the_coupling_closer() ->
     after = evaluate(demos[:8], demos[8:], own, observe=1.0, workspaces=ws)
     assert before["overall_counts"] == after["overall_counts"]
     assert after["robot_rmse"] < 0.8 * before["robot_rmse"]
+
+
+def test_the_same_reach_from_two_places_is_told_apart_by_where_it_starts() -> None:
+    # Two skills make the same reach (the same shape relative to its start, eq. 2.15) from
+    # two rest places 20 cm apart, and the robot answers each its own way (learning, on the
+    # whole demonstration, keeps them apart). The gate compares shapes, so half a reach
+    # cannot tell them apart; where the motion began can.
+    rng = np.random.default_rng(5)
+    train, test = [], []
+    for label, offset, robot_rad in (("near", 0.0, 0.0), ("far", 0.2, 0.5)):
+        for i in range(12):
+            d = make_demo("tomato", rng, offset_m=(0.0, offset, 0.0), noise_m=0.003)
+            assert d.robot is not None
+            (train if i < 8 else test).append(
+                (label, dataclasses.replace(d, robot=d.robot + robot_rad))
+            )
+    ws = {"s1": Workspace.from_recording(calibration())}
+    shape_only = LibraryConfig(phase_mode="time", gate_start_term=False)
+    with_start = LibraryConfig(phase_mode="time")
+    before = evaluate(train, test, shape_only, observe=0.5, workspaces=ws)
+    after = evaluate(train, test, with_start, observe=0.5, workspaces=ws)
+    assert before["components"] == after["components"] == 2
+    assert before["overall_counts"]["correct"] < len(test)
+    assert after["overall_counts"]["correct"] == len(test)
