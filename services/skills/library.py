@@ -180,8 +180,7 @@ class SkillLibrary:
         self.workspaces: dict[str, Workspace] = {}
         self.mixture: IncrementalMixture | None = None
         self.log_sequence = 0  # last record of the service's demonstration log learned
-        self._cache: tuple[GateCache, ExpertCache, Array] | None = None
-        self._start_term: tuple[Array, Array] | None = None  # built with _cache
+        self._cache: tuple[GateCache, ExpertCache, Array, tuple[Array, Array] | None] | None = None
         self._timings: dict[int, _Timing] | None = None
         self._keep: dict[int, npt.NDArray[np.intp]] = {}  # sub-sample indices per length
         self._grid = np.linspace(self.config.phase_grid_min, 1.0, self.config.phase_grid_size)
@@ -364,9 +363,12 @@ class SkillLibrary:
         return result
 
     # --- run time ------------------------------------------------------------------------
-    def _decision_cache(self) -> tuple[GateCache, ExpertCache, Array]:
+    def _decision_cache(
+        self,
+    ) -> tuple[GateCache, ExpertCache, Array, tuple[Array, Array] | None]:
         """Everything per component that a decision needs, computed once per change: the
-        gate, the experts and the (dead-banded) arc length of each gate mean path ``(K,)``."""
+        gate, the experts, the (dead-banded) arc length of each gate mean path ``(K,)`` and,
+        with ``gate_start_term``, the components' starts (:meth:`_starts`)."""
         if self._cache is None:
             assert self.mixture is not None
             comps = self.mixture.components
@@ -397,8 +399,8 @@ class SkillLibrary:
                 self.config.trajectory_samples,
                 ids,
             )
-            self._cache = (gate, experts, self._path_lengths(comps, gate.means))
-            self._start_term = self._starts(comps) if self.config.gate_start_term else None
+            starts = self._starts(comps) if self.config.gate_start_term else None
+            self._cache = (gate, experts, self._path_lengths(comps, gate.means), starts)
         return self._cache
 
     def _starts(self, comps: Sequence[Component]) -> tuple[Array, Array] | None:
@@ -519,7 +521,7 @@ class SkillLibrary:
             ).astype(np.intp)
             if len(self._keep) < 4096:
                 self._keep[t.size] = keep
-        cache, experts, lengths = self._decision_cache()
+        cache, experts, lengths, starts = self._decision_cache()
         if component_id is not None:
             k = cache.ids.index(component_id)
             cache, lengths = cache.select(k, 0.0), lengths[k : k + 1]
@@ -544,7 +546,7 @@ class SkillLibrary:
             force=component_id is not None,
             ambiguity_log_odds=self.config.ambiguity_log_odds,
             gate_noise_var=self.config.gate_observation_noise_var_nu2 or None,
-            start_term=self._start_term if component_id is None else None,
+            start_term=starts if component_id is None else None,
         )
         elapsed = float(t[-1] - t[0])
         onset = 0.0
