@@ -999,8 +999,8 @@ class IncrementalMixture:
     ) -> tuple[list[Absorbed], list[Absorbed]] | None:
         """The two member sets of a split of ``comp`` once re-assignment has settled them,
         or None when the split does not hold (module doc): hard E-steps between the two
-        parts only, each member scored as :meth:`_reassign` scores it (leave-one-out under
-        its own part), until the partition repeats (no member moves, or members on the
+        parts only, each member scored as :meth:`_reassign` scores it
+        (:meth:`_hard_scores`), until the partition repeats (no member moves, or members on the
         boundary flip back and forth; a split still drifting after 16 steps is not made);
         the parts must still have ``split_min_size`` members and not be joined by the merge
         test (:meth:`_merge_margin`). Otherwise the next re-assignment moves the members
@@ -1014,12 +1014,7 @@ class IncrementalMixture:
                 return None
             one = self._rebuild(comp, [a for a, p in zip(members, side, strict=True) if p], -1)
             two = self._rebuild(comp, [a for a, p in zip(members, side, strict=True) if not p], -1)
-            score_one = math.log(one.support) + np.asarray(one.expert.logpdf(x))
-            score_two = math.log(two.support) + np.asarray(two.expert.logpdf(x))
-            if self.config.reassign_leave_one_out:
-                score_one[side] = self._leave_one_out(one, x[side])
-                score_two[~side] = self._leave_one_out(two, x[~side])
-            new = score_one >= score_two
+            new = np.argmax(self._hard_scores((one, two), x, (~side).astype(np.intp)), 0) == 0
             if new.tobytes() in seen:
                 # Settled, or members flip back and forth: a few on the boundary are
                 # tolerated, a part that swaps wholesale is not a partition.
@@ -1037,6 +1032,21 @@ class IncrementalMixture:
             return None
         return (ones, rest) if len(ones) >= len(rest) else (rest, ones)
 
+    def _hard_scores(self, comps: Sequence[Component], w: Array, owner: Array) -> Array:
+        """The hard E-step's score ``(K, n)`` of members ``w`` ``(n, Q)`` under ``comps``:
+        :math:`\\log s_k + \\log\\mathcal{N}(\\bar w_n | \\mu_k, \\Sigma_k)`, and under its own
+        component (index ``owner`` ``(n,)`` into ``comps``) without itself with
+        ``reassign_leave_one_out`` (:meth:`_leave_one_out`; module doc, consolidation)."""
+        lg: Array = np.log(np.array([c.support for c in comps]))[:, None] + np.stack(
+            [np.asarray(c.expert.logpdf(w)) for c in comps]
+        )
+        if self.config.reassign_leave_one_out:
+            for k, c in enumerate(comps):
+                own = np.flatnonzero(owner == k)
+                if own.size and c.support >= _MIN_ABSORBING_SUPPORT:
+                    lg[k, own] = self._leave_one_out(c, w[own])
+        return lg
+
     def _reassign(self) -> int:
         """Hard E-step: every remembered demonstration to the component of its largest
         training responsibility; the components whose members changed are rebuilt."""
@@ -1049,15 +1059,9 @@ class IncrementalMixture:
         comps = [c for c in self.components if c.id in hard]
         idx = [i for i, a in enumerate(self.memory) if a.component_id in hard]
         w = np.stack([self.memory[i].weights for i in idx])  # (n, Q)
-        lg = np.log(np.array([c.support for c in comps]))[:, None] + np.stack(
-            [np.asarray(c.expert.logpdf(w)) for c in comps]
-        )  # (K, n)
-        if self.config.reassign_leave_one_out:
-            owner = np.array([self.memory[i].component_id for i in idx])
-            for k, c in enumerate(comps):
-                own = np.flatnonzero(owner == c.id)
-                if own.size and c.support >= _MIN_ABSORBING_SUPPORT:
-                    lg[k, own] = self._leave_one_out(c, w[own])
+        slot = {c.id: k for k, c in enumerate(comps)}
+        owner = np.array([slot[self.memory[i].component_id] for i in idx])
+        lg = self._hard_scores(comps, w, owner)
         targets = [comps[int(k)].id for k in np.argmax(lg, axis=0)]
         touched: set[int] = set()
         out = list(self.memory)
